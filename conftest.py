@@ -1,0 +1,168 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Workspace-wide pytest setup: a private DDS domain per run and helpers to run real nodes.
+
+Every test run takes a ROS_DOMAIN_ID no other pegflex test run on this machine holds (an
+flock on /tmp/pegflex-domain-<id>.lock) and limits discovery to localhost, so parallel runs
+never see each other's nodes. Subprocesses inherit both through the environment.
+"""
+
+import fcntl
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import time
+from typing import Callable, Iterator, List
+
+import pytest
+
+WORKSPACE = Path(__file__).resolve().parent
+
+
+def _claim_domain() -> int:
+    for domain in range(17, 101):
+        handle = open(f'/tmp/pegflex-domain-{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _claim_domain.handle = handle  # held (and the lock with it) for the whole run
+        return domain
+    raise RuntimeError('no free ROS_DOMAIN_ID in 17..100 for this test run')
+
+
+os.environ['ROS_DOMAIN_ID'] = str(_claim_domain())
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ['PYTHONUNBUFFERED'] = '1'
+
+
+class Process:
+    """A child process (a real node or tool) whose output is kept for failure messages."""
+
+    def __init__(self, argv: List[str], log: Path) -> None:
+        self.argv = argv
+        self.log = log
+        self._out = open(log, 'wb')
+        self.popen = subprocess.Popen(argv, stdout=self._out, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+
+    def output(self) -> str:
+        """Everything the process printed so far."""
+        self._out.flush()
+        return self.log.read_text(errors='replace')
+
+    def wait_for_output(self, text: str, timeout: float = 30.0) -> None:
+        """Wait until ``text`` appears in the output; fail with the output after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.output():
+                return
+            if self.popen.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f'{self.argv} did not print {text!r} within {timeout} s '
+                             f'(exit {self.popen.poll()}):\n{self.output()}')
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+        """Send ``sig`` and wait; SIGKILL the process group if it does not exit in time."""
+        if self.popen.poll() is None:
+            try:
+                os.killpg(self.popen.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(5)
+        self._out.close()
+        return self.popen.returncode
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., Process]]:
+    """Start processes for a test; all are stopped (SIGINT, then SIGKILL) at teardown."""
+    started: List[Process] = []
+
+    def _spawn(*argv: str) -> Process:
+        argv_list = [str(a) for a in argv]
+        if argv_list[0].endswith('.py'):
+            argv_list.insert(0, sys.executable)
+        proc = Process(argv_list, tmp_path / f'proc{len(started)}.log')
+        started.append(proc)
+        return proc
+
+    yield _spawn
+    for proc in started:
+        proc.stop()
+
+
+def ros_executable(package: str, executable: str) -> str:
+    """Return ``<prefix>/lib/<package>/<executable>`` from the ament index, as ros2 run does."""
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(package)) / 'lib' / package / executable
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f'{path} is not an executable (was the workspace built?)')
+    return str(path)
+
+
+@pytest.fixture
+def ros_exe() -> Callable[[str, str], str]:
+    """Return the ``ros_executable`` lookup, for tests that start installed nodes."""
+    return ros_executable
+
+
+class RosClient:
+    """A test-side rclpy node spun by a background executor; calls wait on futures, bounded."""
+
+    def __init__(self, name: str) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+        import threading
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def call(self, client, request, timeout: float = 30.0):
+        """Call a service once it is available; fail after ``timeout`` seconds."""
+        assert client.wait_for_service(timeout_sec=timeout), \
+            f'service {client.srv_name} not available after {timeout} s'
+        future = client.call_async(request)
+        return self.wait(future, timeout)
+
+    @staticmethod
+    def wait(future, timeout: float = 30.0):
+        """Wait for an rclpy future without spinning (the executor thread spins)."""
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise AssertionError(f'no answer within {timeout} s')
+            time.sleep(0.002)
+        return future.result()
+
+    def close(self) -> None:
+        """Shut the executor down, join it, then destroy the node and the context."""
+        import rclpy
+        self.executor.shutdown()
+        self._thread.join(10)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros_client(request) -> Iterator[RosClient]:
+    """Yield a fresh test-side node on the run's private domain, torn down after the test."""
+    client = RosClient('pegflex_test_' + re.sub(r'\W', '_', request.node.name)[:40])
+    try:
+        yield client
+    finally:
+        client.close()

@@ -1,0 +1,25 @@
+# The predicted sag of a grasped object under gravity.
+# Frame gripper: origin on the clamp line where the free part of the object starts,
+# x along the undeformed object toward its tip, z up at pitch 0.
+
+string EULER_BERNOULLI = "euler_bernoulli"
+string ELASTICA = "elastica"
+string TIMOSHENKO = "timoshenko"
+
+std_msgs/Header header            # frame_id "gripper"
+string object_id
+string beam_model                 # euler_bernoulli | elastica | timoshenko (the model actually used)
+float64 length                    # [m] whole object length
+float64 free_length               # [m] length - grasp_depth, the cantilevered part
+float64 thickness                 # [m] extent along the bending axis (z of frame gripper)
+float64 width                     # [m] extent across (y of frame gripper)
+float64 slenderness               # [-] free_length / sqrt(I / A) at the clamp
+float64 pitch                     # [rad] gripper pitch the model was computed for (> 0 raises the tip)
+float64 tip_deflection            # [m] downward displacement of the tip in frame gripper, downward positive
+float64 tip_angle                 # [rad] slope of the tip in frame gripper, < 0 when it points down;
+                                  # the tip is level in frame cell when pitch + tip_angle = 0
+float64[] centerline_x            # [m] deformed neutral axis, frame gripper, from the clamp (0) to the tip
+float64[] centerline_z            # [m] same samples, z
+NurbsSurface undeformed           # [m] bottom surface S_u, frame gripper
+NurbsSurface deformed             # [m] bottom surface S_d, frame gripper (same knots and weights as S_u)
+Material material
