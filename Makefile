@@ -30,7 +30,7 @@ $(STAMP): requirements.txt tools/venv_setup.py tools/ros2run
 
 # colcon runs only when a package source changed since the last build.
 install/.pegflex-built: $(STAMP) $(SOURCES)
-	source $(VENV)/local_setup.bash && $(VENV)/bin/colcon build $(COLCON_FLAGS)
+	source $(VENV)/local_setup.bash && flock .colcon.lock $(VENV)/bin/colcon build $(COLCON_FLAGS)
 	touch $@
 
 build: install/.pegflex-built

@@ -20,6 +20,9 @@ float64 tip_angle                 # [rad] slope of the tip in frame gripper, < 0
                                   # the tip is level in frame cell when pitch + tip_angle = 0
 float64[] centerline_x            # [m] deformed neutral axis, frame gripper, from the clamp (0) to the tip
 float64[] centerline_z            # [m] same samples, z
+float64[] section_s               # [m] arc length from the clamp line of the section samples below
+float64[] section_area            # [m^2] cross-section area A(s) at section_s
+float64[] section_inertia         # [m^4] second moment of area I(s) about the neutral axis (bending in z)
 NurbsSurface undeformed           # [m] bottom surface S_u, frame gripper
 NurbsSurface deformed             # [m] bottom surface S_d, frame gripper (same knots and weights as S_u)
 Material material
