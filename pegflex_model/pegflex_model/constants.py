@@ -1,0 +1,44 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Physical defaults and numerical tolerances of the model, in one place."""
+
+from dataclasses import dataclass
+
+#: Standard gravity [m/s^2].
+GRAVITY = 9.81
+
+#: Poisson's ratio assumed when a material gives none (rubber-like, nearly incompressible).
+DEFAULT_POISSON_RATIO = 0.49
+
+#: Length of the object held between the gripper jaws [m], from the grasped end.
+#: The paper does not give it; 6 mm is a physical jaw depth for the small parallel gripper of the
+#: cell (finger pads of 5-10 mm), and it is the value that calibrated on the 80 mm strip alone
+#: (see ``validate``); the 60 and 40 mm strips are then predictions.
+DEFAULT_GRASP_DEPTH = 0.006
+
+#: The beam model names, in the order ``validate`` prints them.
+MODELS = ('euler_bernoulli', 'elastica', 'timoshenko')
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Numerical tolerances and thresholds used across the core."""
+
+    #: Newton on the discretised elastica stops when the update is below this [rad].
+    elastica_step: float = 1e-12
+    #: Newton iterations per load step before the load is split.
+    elastica_iterations: int = 30
+    #: Grid points of the elastica / beam solver along the free length.
+    solver_points: int = 61
+    #: ``auto`` switches to the elastica above this linear tip deflection / free length.
+    large_deflection: float = 0.02
+    #: ``auto`` switches to Timoshenko below this slenderness (Han et al. 1999, paper 3.1.2).
+    slender: float = 100.0
+    #: A face whose area is below this fraction of (largest extent)^2 is degenerate.
+    degenerate_area: float = 1e-12
+    #: Slicing planes stay this fraction of the length inside the end faces.
+    slice_inset: float = 1e-4
+    #: Relative weight of the second-difference smoothing in the NURBS least squares.
+    nurbs_smoothing: float = 1e-6
+
+
+TOL = Tolerances()

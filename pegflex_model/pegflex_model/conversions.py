@@ -1,0 +1,142 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The one module that converts pegflex_msgs messages to core types and back."""
+
+from typing import Optional, Tuple
+
+from geometry_msgs.msg import Point
+import numpy as np
+from pegflex_model.constants import DEFAULT_POISSON_RATIO
+from pegflex_model.material import Material
+from pegflex_model.nurbs import NurbsSurface
+from pegflex_model.section import Section
+from pegflex_msgs.msg import (DeformationModel, Material as MaterialMsg,
+                              NurbsSurface as NurbsSurfaceMsg, ObjectFeatures)
+
+
+def material_from_msg(msg: MaterialMsg) -> Material:
+    """Return the core Material; poisson_ratio 0 means 'not given' (0.49 assumed)."""
+    nu = float(msg.poisson_ratio)
+    return Material(density=float(msg.density), youngs_modulus=float(msg.youngs_modulus),
+                    poisson_ratio=nu if nu != 0.0 else DEFAULT_POISSON_RATIO)
+
+
+def material_to_msg(material: Material) -> MaterialMsg:
+    """Return the Material message of a core Material."""
+    return MaterialMsg(density=material.density, youngs_modulus=material.youngs_modulus,
+                       poisson_ratio=material.poisson_ratio)
+
+
+def section_from_model_msg(msg: DeformationModel) -> Section:
+    """
+    Return the Section carried by a DeformationModel (section_s/area/inertia, width, thickness).
+
+    :raises ValueError: when the arrays are missing, of different lengths or invalid.
+    """
+    if len(msg.section_s) < 2:
+        raise ValueError('the deformation model carries no section (section_s has '
+                         f'{len(msg.section_s)} samples, expected >= 2)')
+    return Section(s=np.asarray(msg.section_s, dtype=np.float64),
+                   area=np.asarray(msg.section_area, dtype=np.float64),
+                   inertia=np.asarray(msg.section_inertia, dtype=np.float64),
+                   width=float(msg.width), thickness=float(msg.thickness))
+
+
+def mesh_from_msg(mesh) -> Tuple[np.ndarray, np.ndarray]:
+    """Return (vertices (n, 3) float [m], faces (m, 3) int) of a shape_msgs/Mesh."""
+    vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=np.float64)
+    faces = np.array([t.vertex_indices for t in mesh.triangles], dtype=np.int64)
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def mesh_to_msg(vertices: np.ndarray, faces: np.ndarray):
+    """Return a shape_msgs/Mesh of vertices (n, 3) [m] and faces (m, 3)."""
+    from shape_msgs.msg import Mesh, MeshTriangle
+    msg = Mesh()
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z))
+                    for x, y, z in np.asarray(vertices, dtype=np.float64)]
+    msg.triangles = [MeshTriangle(vertex_indices=np.asarray(f, dtype=np.uint32))
+                     for f in np.asarray(faces)]
+    return msg
+
+
+def surface_to_msg(surface: NurbsSurface) -> NurbsSurfaceMsg:
+    """Return the NurbsSurface message (control points row-major, index i * count_v + j)."""
+    points = surface.control_points.reshape(-1, 3)
+    return NurbsSurfaceMsg(
+        degree_u=surface.degree_u, degree_v=surface.degree_v,
+        knots_u=surface.knots_u.tolist(), knots_v=surface.knots_v.tolist(),
+        count_u=surface.count_u, count_v=surface.count_v,
+        control_points=[Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points],
+        weights=surface.weights.reshape(-1).tolist())
+
+
+def surface_from_msg(msg: NurbsSurfaceMsg) -> NurbsSurface:
+    """
+    Return the core NurbsSurface of a message.
+
+    :raises ValueError: when counts, knots, points or weights are inconsistent or non-finite.
+    """
+    cu, cv = int(msg.count_u), int(msg.count_v)
+    if cu * cv == 0 or len(msg.control_points) != cu * cv:
+        raise ValueError(f'surface has {len(msg.control_points)} control points, expected '
+                         f'count_u * count_v = {cu} * {cv} > 0')
+    points = np.array([(p.x, p.y, p.z) for p in msg.control_points], dtype=np.float64)
+    return NurbsSurface(degree_u=int(msg.degree_u), degree_v=int(msg.degree_v),
+                        knots_u=np.asarray(msg.knots_u, dtype=np.float64),
+                        knots_v=np.asarray(msg.knots_v, dtype=np.float64),
+                        control_points=points.reshape(cu, cv, 3),
+                        weights=np.asarray(msg.weights, dtype=np.float64).reshape(-1))
+
+
+def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> DeformationModel:
+    """Return the DeformationModel message of a pipeline Deformation (every field filled)."""
+    msg = DeformationModel()
+    msg.header.frame_id = 'gripper'
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.object_id = object_id
+    geometry, section, solution = deformation.geometry, deformation.section, deformation.solution
+    msg.beam_model = solution.model
+    msg.length = geometry.length
+    msg.free_length = geometry.free_length
+    msg.thickness = geometry.thickness
+    msg.width = geometry.width
+    msg.slenderness = geometry.slenderness
+    msg.pitch = deformation.pitch
+    msg.tip_deflection = solution.tip_deflection
+    msg.tip_angle = solution.tip_angle
+    msg.centerline_x = deformation.centerline_x.tolist()
+    msg.centerline_z = deformation.centerline_z.tolist()
+    msg.section_s = section.s.tolist()
+    msg.section_area = section.area.tolist()
+    msg.section_inertia = section.inertia.tolist()
+    msg.undeformed = surface_to_msg(deformation.undeformed)
+    msg.deformed = surface_to_msg(deformation.deformed)
+    msg.material = material_to_msg(deformation.material)
+    return msg
+
+
+def surfaces_from_model_msg(msg: DeformationModel) -> Tuple[NurbsSurface, NurbsSurface, float]:
+    """
+    Return (undeformed, deformed, free_length) of a DeformationModel message.
+
+    :raises ValueError: surfaces missing, inconsistent (different knots, counts or weights) or
+        non-finite, or free_length not > 0.
+    """
+    free_length = float(msg.free_length)
+    if not np.isfinite(free_length) or free_length <= 0.0:
+        raise ValueError(f'model free_length must be > 0 m, got {free_length}')
+    undeformed = surface_from_msg(msg.undeformed)
+    deformed = surface_from_msg(msg.deformed)
+    undeformed.check_shares_basis(deformed)
+    return undeformed, deformed, free_length
+
+
+def features_to_msg(values: np.ndarray, grid_u: int, grid_v: int, free_length: float,
+                    object_id: str = '', header: Optional[object] = None) -> ObjectFeatures:
+    """Return the ObjectFeatures message (values row-major, u outer, v inner)."""
+    msg = ObjectFeatures(object_id=object_id, values=np.asarray(values, float).tolist(),
+                         grid_u=int(grid_u), grid_v=int(grid_v), length=float(free_length))
+    if header is not None:
+        msg.header = header
+    return msg
