@@ -87,7 +87,8 @@ class Tolerances:
     level_residual: float = 1e-6        # [rad] |pitch + tip_angle| accepted as level
     timing_grid: int = 4001             # samples of u in [0, 1] for the peak speeds and accels
     timing_margin: float = 1.02         # duration factor over the grid estimate
-    bracket_growth: float = 1.5         # factor between pitch brackets tried
+    scan_step: float = 0.05             # [rad] pitch step of the bracket scan from 0
+    branch_jump: float = 0.5            # [rad] residual change per scan step taken as a jump
 
 
 TOLERANCES = Tolerances()
@@ -345,7 +346,8 @@ def level_pitch(section, material, limits: TrajectoryLimits = TrajectoryLimits()
     :param model: beam model for pegflex_model.beam.solve_beam; 'auto' is resolved once at
         pitch 0 and that model is kept for every pitch (so the residual stays continuous).
     :return: (pitch [rad], BeamSolution at that pitch).
-    :raises Unreachable: no pitch in [-max_pitch, max_pitch] levels the tip.
+    :raises Unreachable: no pitch in [-max_pitch, max_pitch] levels the tip on the equilibrium
+        branch continuous from pitch 0.
     :raises InvalidModel: the beam model rejects the section or material.
     """
     from pegflex_model.beam import solve_beam
@@ -357,7 +359,7 @@ def level_pitch(section, material, limits: TrajectoryLimits = TrajectoryLimits()
         if pitch not in solutions:
             try:
                 sol = solve_beam(section, material, pitch=pitch, model=used[0])
-            except ValueError as exc:
+            except (ValueError, RuntimeError) as exc:  # RuntimeError: SolverError
                 raise InvalidModel(f'the beam model failed at pitch {pitch:.6f} rad: {exc}')
             if not math.isfinite(sol.tip_angle):
                 raise InvalidModel(f'the beam model gave a non-finite tip angle at pitch '
@@ -378,18 +380,27 @@ def level_pitch(section, material, limits: TrajectoryLimits = TrajectoryLimits()
     def residual(pitch: float) -> float:
         return pitch + solve(pitch).tip_angle
 
-    lo = 0.0
-    hi = min(abs(f0), limits.max_pitch)
+    # scan in steps of TOLERANCES.scan_step from pitch 0: the residual must change sign along
+    # one continuous equilibrium branch (a jump means the solver left the hanging branch, e.g.
+    # an object so soft that it would fold over when pitched up)
+    lo, r_lo = 0.0, f0 * direction
     while True:
-        if residual(direction * hi) * direction >= 0.0:
+        hi = min(lo + TOLERANCES.scan_step, limits.max_pitch)
+        r_hi = residual(direction * hi) * direction
+        if abs(r_hi - r_lo) > TOLERANCES.branch_jump:
+            raise Unreachable(
+                f'the beam model has no continuous level-tip equilibrium: the tip angle jumps '
+                f'from {r_lo - direction * lo:.3f} to {r_hi - direction * hi:.3f} rad between '
+                f'pitch {direction * lo:.3f} and {direction * hi:.3f} rad (the object is too '
+                f'soft to be held with its tip level)')
+        if r_hi >= 0.0:
             break
         if hi >= limits.max_pitch:
             raise Unreachable(
                 f'no pitch up to max_pitch={limits.max_pitch:.4f} rad levels the tip '
                 f'(tip angle {solve(direction * hi).tip_angle:.4f} rad at pitch '
                 f'{direction * hi:.4f} rad): the object is too soft for this limit')
-        lo = hi
-        hi = min(hi * TOLERANCES.bracket_growth, limits.max_pitch)
+        lo, r_lo = hi, r_hi
     a, b = sorted((direction * lo, direction * hi))
     pitch = brentq(residual, a, b, xtol=TOLERANCES.level_pitch_xtol, rtol=4 * np.finfo(float).eps)
     sol = solve(pitch)
@@ -500,7 +511,10 @@ def plan_insertion(section, material, cp: ArrayLike, geometry: CellGeometry = Ce
     else:
         from pegflex_model.beam import solve_beam
         p0 = _pose(start, 'start')
-        sol = solve_beam(section, material, pitch=float(p0[2]), model=model)
+        try:
+            sol = solve_beam(section, material, pitch=float(p0[2]), model=model)
+        except (ValueError, RuntimeError) as exc:
+            raise InvalidModel(f'the beam model failed at the given start: {exc}')
     p1, depth, clamped = end_pose(section.free_length, geometry, limits)
     timed = time_parametrise(p0, p1, c, limits)
     check_workspace(timed.poses, geometry, limits)
