@@ -1,0 +1,171 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The flexible object as a chain of rigid boxes (paper Fig. 6), ROS-free and numpy only.
+
+The free length ``L`` of the object is split into ``links`` segments of length ``l = L / links``.
+The revolute joints sit at the segment midpoints ``s_j = (j + 1/2) l`` (j = 0 .. links - 1): a
+rigid root stub ``[0, l/2]`` held by the gripper, ``links - 1`` full boxes and a half box at the
+tip, ``links + 1`` bodies in all. Placing the joints at the midpoints makes the chain a midpoint
+rule of the beam: with springs ``k = E I / l`` its static sag converges as ``1 / links^2``
+(joints on the segment ends would converge as ``1 / links``, 10 % off at 20 links).
+
+Angles are in the x-z plane of frame gripper (pitch-like: > 0 turns toward +z); the pose of
+the chain in frame cell is the gripper pose (x, z, pitch), the clamp-line origin.
+"""
+
+from dataclasses import dataclass
+from typing import Any, Sequence, Tuple
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Chain:
+    """
+    Box-chain discretisation of the free part of an object.
+
+    ``width`` and ``thickness`` are per body, shape (links + 1,) [m]; ``Chain.uniform`` builds
+    the constant-section case.
+    """
+
+    free_length: float
+    links: int
+    width: np.ndarray
+    thickness: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.free_length) and self.free_length > 0.0):
+            raise ValueError(f'free_length must be a finite length > 0 m, got {self.free_length}')
+        if int(self.links) != self.links or self.links < 1:
+            raise ValueError(f'links must be an integer >= 1, got {self.links}')
+        for name in ('width', 'thickness'):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != (self.links + 1,) or not np.all(np.isfinite(value)) or \
+                    np.any(value <= 0.0):
+                raise ValueError(f'{name} must be {self.links + 1} finite values > 0 m '
+                                 f'(one per body), got {value!r}')
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def uniform(cls, free_length: float, width: float, thickness: float,
+                links: int = 20) -> 'Chain':
+        """Return a chain of constant width and thickness [m]."""
+        n = int(links)
+        return cls(float(free_length), n, np.full(n + 1, float(width)),
+                   np.full(n + 1, float(thickness)))
+
+    @classmethod
+    def from_section(cls, s: Sequence[float], area: Sequence[float], inertia: Sequence[float],
+                     width: float, links: int = 20) -> 'Chain':
+        """
+        Return a chain whose body thickness follows a varying section.
+
+        The thickness of each body is that of the rectangle with the section's A and I at the
+        body centre, h = sqrt(12 I / A); the width is A / h there (``width`` is used where the
+        section gives no area).
+        """
+        s = np.asarray(s, dtype=np.float64)
+        area = np.asarray(area, dtype=np.float64)
+        inertia = np.asarray(inertia, dtype=np.float64)
+        if s.ndim != 1 or s.size < 2 or area.shape != s.shape or inertia.shape != s.shape:
+            raise ValueError('section s, area and inertia must be 1-D arrays of one length >= 2')
+        if np.any(area <= 0.0) or np.any(inertia <= 0.0) or np.any(np.diff(s) <= 0.0):
+            raise ValueError('section needs area > 0, inertia > 0 and s strictly increasing')
+        chain = cls.uniform(float(s[-1]), width, 1.0, links)
+        mid = chain.body_start + 0.5 * chain.body_length
+        a = np.interp(mid, s, area)
+        h = np.sqrt(12.0 * np.interp(mid, s, inertia) / a)
+        return cls(chain.free_length, chain.links, a / h, h)
+
+    @property
+    def segment(self) -> float:
+        """Return the joint spacing l = free_length / links [m]."""
+        return self.free_length / self.links
+
+    @property
+    def body_start(self) -> np.ndarray:
+        """Return the arc length where each body starts, (links + 1,) [m] from the clamp."""
+        starts = (np.arange(self.links + 1) - 0.5) * self.segment
+        starts[0] = 0.0
+        return starts
+
+    @property
+    def body_length(self) -> np.ndarray:
+        """Return the length of each body, (links + 1,) [m]: l/2, l, ..., l, l/2."""
+        lengths = np.full(self.links + 1, self.segment)
+        lengths[0] = lengths[-1] = 0.5 * self.segment
+        return lengths
+
+    @property
+    def joint_s(self) -> np.ndarray:
+        """Return the arc length of the revolute joints, (links,) [m]."""
+        return (np.arange(self.links) + 0.5) * self.segment
+
+
+def body_angles(chain: Chain, s: Any, x: Any, z: Any) -> np.ndarray:
+    """
+    Return the absolute body angles that lay the chain on a deformed centreline.
+
+    Parameters
+    ----------
+    chain : Chain
+    s, x, z : (k,) float, [m], frame gripper
+        arc length from the clamp and the deformed neutral axis (a BeamSolution's fields).
+
+    Returns
+    -------
+    (links + 1,) float, [rad], frame gripper: body 0 (the clamped stub) is 0; body i is the
+    direction of the chord of the centreline over its span.
+
+    """
+    s = np.asarray(s, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    z = np.asarray(z, dtype=np.float64)
+    if s.ndim != 1 or s.size < 2 or x.shape != s.shape or z.shape != s.shape:
+        raise ValueError('centreline s, x, z must be 1-D arrays of one length >= 2')
+    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
+        raise ValueError('centreline contains NaN or inf')
+    scale = s[-1] / chain.free_length  # tolerate a model sampled on a slightly different length
+    a = chain.body_start * scale
+    b = a + chain.body_length * scale
+    dx = np.interp(b, s, x) - np.interp(a, s, x)
+    dz = np.interp(b, s, z) - np.interp(a, s, z)
+    angles = np.arctan2(dz, dx)
+    angles[0] = 0.0
+    return angles
+
+
+def joint_angles(absolute: np.ndarray) -> np.ndarray:
+    """Return the relative joint angles (..., links) from absolute body angles (..., links+1)."""
+    return np.diff(np.asarray(absolute, dtype=np.float64), axis=-1)
+
+
+def place(chain: Chain, poses: Any, angles: Any) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Place the chain at gripper poses, vectorised.
+
+    Parameters
+    ----------
+    chain : Chain
+    poses : (m, 3) float, (x [m], z [m], pitch [rad]) of the clamp-line origin, frame cell
+    angles : (m, links + 1) or (links + 1,) float, [rad], absolute body angles, frame gripper
+
+    Returns
+    -------
+    centres : (m, links + 1, 2) float, [m], body centres (x, z), frame cell
+    directions : (m, links + 1) float, [rad], body axis angle from +x of frame cell
+    tip : (m, 2) float, [m], the tip (x, z), frame cell
+
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    angles = np.broadcast_to(np.asarray(angles, dtype=np.float64),
+                             (poses.shape[0], chain.links + 1))
+    directions = poses[:, 2:3] + angles
+    cos, sin = np.cos(directions), np.sin(directions)
+    lengths = chain.body_length
+    step_x, step_z = cos * lengths, sin * lengths
+    start_x = poses[:, 0:1] + np.cumsum(step_x, axis=1) - step_x
+    start_z = poses[:, 1:2] + np.cumsum(step_z, axis=1) - step_z
+    centres = np.stack([start_x + 0.5 * step_x, start_z + 0.5 * step_z], axis=-1)
+    tip = np.stack([start_x[:, -1] + step_x[:, -1], start_z[:, -1] + step_z[:, -1]], axis=-1)
+    return centres, directions, tip

@@ -1,0 +1,179 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The fast, vectorised collision and clearance path (numpy, ROS-free).
+
+The plate with its hole is, in 3-D, four boxes around a rectangular opening. The object is a
+chain of boxes centred on the hole's y (the gripper moves in the insertion plane x-z of frame
+cell). For such boxes the 3-D distance to the upper and lower lips (which span the plate's
+whole width) is their planar distance in x-z, and the distance to the two side parts is
+``hypot(dy, d_xz)`` with ``dy = (hole_width - width) / 2`` and ``d_xz`` the planar distance to
+the plate's x slab. So the 3-D clearance is computed exactly as 2-D rectangle distances:
+separating-axis test for overlap, else the smallest vertex-to-rectangle distance both ways
+(exact for disjoint convex polygons). Negative values are a penetration estimate (the largest
+separating-axis gap), i.e. contact.
+"""
+
+from dataclasses import dataclass
+from typing import Any, Tuple
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances of the sweep, in one place."""
+
+    contact: float = 1e-6          # [m] a distance below this is contact
+    clearance_cap: float = 0.05    # [m] distances above this are reported as this (far away)
+
+
+TOLERANCES = Tolerances()
+
+
+@dataclass(frozen=True)
+class Rim:
+    """
+    The plate around the hole as axis-aligned rectangles in x-z of frame cell.
+
+    ``boxes`` (k, 4): xmin, xmax, zmin, zmax [m] of the lips (distance is planar);
+    ``slab`` (4,): the plate's x slab over its full height, for the side parts, which lie
+    ``hole_width / 2`` from the hole's y.
+    """
+
+    boxes: np.ndarray
+    slab: np.ndarray
+    hole_width: float
+    hole_y: float
+    front_x: float
+    back_x: float
+    hole_z: float
+    hole_height: float
+
+    @classmethod
+    def from_geometry(cls, geometry: Any) -> 'Rim':
+        """Build the rim from a ``pegflex_executor.cell_geometry.CellGeometry``."""
+        g = geometry
+        x0, x1 = g.hole_x, g.plate_back_x
+        top, bottom = g.hole_z + 0.5 * g.plate_height, g.hole_z - 0.5 * g.plate_height
+        lips = np.array([[x0, x1, g.hole_z + 0.5 * g.hole_height, top],
+                         [x0, x1, bottom, g.hole_z - 0.5 * g.hole_height]])
+        return cls(lips, np.array([x0, x1, bottom, top]), float(g.hole_width), float(g.hole_y),
+                   float(x0), float(x1), float(g.hole_z), float(g.hole_height))
+
+
+def rect_distance(centres: np.ndarray, directions: np.ndarray, half_length: np.ndarray,
+                  half_thickness: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """
+    Return the signed planar distance of oriented rectangles to one axis-aligned rectangle.
+
+    Parameters
+    ----------
+    centres : (..., 2) float, [m], rectangle centres (x, z)
+    directions : (...) float, [rad], angle of each rectangle's long axis from +x
+    half_length, half_thickness : (...) float, [m], broadcastable to ``directions``
+    box : (4,) float, [m], xmin, xmax, zmin, zmax
+
+    Returns
+    -------
+    (...) float, [m]: the distance when apart, <= 0 (minus the smallest overlap along a
+    separating axis) when the rectangles overlap.
+
+    """
+    ux, uz = np.cos(directions), np.sin(directions)
+    ex, ez = 0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])
+    dx = 0.5 * (box[0] + box[1]) - centres[..., 0]
+    dz = 0.5 * (box[2] + box[3]) - centres[..., 1]
+    aux, auz = np.abs(ux), np.abs(uz)
+    # separating axes: x, z (the box's), u, n (the rectangle's)
+    sep = np.maximum.reduce([
+        np.abs(dx) - ex - half_length * aux - half_thickness * auz,
+        np.abs(dz) - ez - half_length * auz - half_thickness * aux,
+        np.abs(dx * ux + dz * uz) - half_length - ex * aux - ez * auz,
+        np.abs(dz * ux - dx * uz) - half_thickness - ex * auz - ez * aux,
+    ])
+    apart = sep > 0.0
+    if not np.any(apart):
+        return sep
+    best = np.full(sep.shape, np.inf)
+    # rectangle corners against the box
+    for a in (-1.0, 1.0):
+        for b in (-1.0, 1.0):
+            px = -dx + a * half_length * ux - b * half_thickness * uz
+            pz = -dz + a * half_length * uz + b * half_thickness * ux
+            gx = np.maximum(np.abs(px) - ex, 0.0)
+            gz = np.maximum(np.abs(pz) - ez, 0.0)
+            np.minimum(best, np.hypot(gx, gz), out=best)
+    # box corners against the rectangle (in the rectangle's frame)
+    for a in (-1.0, 1.0):
+        for b in (-1.0, 1.0):
+            qx, qz = dx + a * ex, dz + b * ez
+            gu = np.maximum(np.abs(qx * ux + qz * uz) - half_length, 0.0)
+            gn = np.maximum(np.abs(qz * ux - qx * uz) - half_thickness, 0.0)
+            np.minimum(best, np.hypot(gu, gn), out=best)
+    return np.where(apart, best, sep)
+
+
+def chain_distance(rim: Rim, centres: np.ndarray, directions: np.ndarray, length: np.ndarray,
+                   thickness: np.ndarray, width: np.ndarray,
+                   cap: float = TOLERANCES.clearance_cap) -> np.ndarray:
+    """
+    Return the signed distance of a placed chain to the rim, per pose.
+
+    Parameters
+    ----------
+    rim : Rim
+    centres : (m, b, 2) float, [m], body centres, frame cell (from ``chain.place``)
+    directions : (m, b) float, [rad]
+    length, thickness, width : (b,) float, [m], per body
+    cap : float, [m], poses whose bodies are all farther than this report ``cap``
+
+    Returns
+    -------
+    (m,) float, [m], the smallest distance over the bodies (<= 0 on contact), at most ``cap``.
+
+    """
+    hl = 0.5 * np.asarray(length)
+    ht = 0.5 * np.asarray(thickness)
+    reach = hl + ht  # radius of a disc around each body centre
+    out = np.full(centres.shape[0], float(cap))
+    # bodies whose bounding disc is farther than cap from the plate slab cannot matter
+    gap_x = np.maximum(np.maximum(rim.front_x - centres[..., 0], centres[..., 0] - rim.back_x),
+                       0.0) - reach
+    near = gap_x < cap
+    if not np.any(near):
+        return out
+    pose_idx, body_idx = np.nonzero(near)
+    c = centres[pose_idx, body_idx]
+    d = directions[pose_idx, body_idx]
+    h_l, h_t = hl[body_idx], ht[body_idx]
+    dist = np.full(pose_idx.shape, float(cap))
+    for box in rim.boxes:
+        np.minimum(dist, rect_distance(c, d, h_l, h_t, box), out=dist)
+    dy = 0.5 * (rim.hole_width - np.asarray(width)[body_idx])
+    side = rect_distance(c, d, h_l, h_t, rim.slab)
+    side = np.where(dy > 0.0, np.hypot(dy, np.maximum(side, 0.0)), side)
+    np.minimum(dist, side, out=dist)
+    np.minimum.at(out, pose_idx, dist)
+    return out
+
+
+def outcome(min_distance: np.ndarray, tip_x: np.ndarray, target_x: float,
+            contact: float = TOLERANCES.contact) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (success, clearance) per trajectory from its distances and final tip.
+
+    Parameters
+    ----------
+    min_distance : (k,) float, [m], smallest distance over each trajectory's poses
+    tip_x : (k,) float, [m], x of the tip at the trajectory's end, frame cell
+    target_x : float, [m], the tip must reach at least this x (the target depth)
+
+    Returns
+    -------
+    success : (k,) bool, no contact and the tip at depth
+    clearance : (k,) float, [m], the minimal clearance, 0 on contact
+
+    """
+    touched = min_distance < contact
+    success = ~touched & (tip_x >= target_x)
+    return success, np.where(touched, 0.0, min_distance)

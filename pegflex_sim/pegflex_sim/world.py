@@ -1,0 +1,245 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The pybullet cell: the plate with its hole and the flexible object as a box chain (ROS-free).
+
+One :class:`World` owns one pybullet client (DIRECT, headless, unless ``gui=True``). The plate
+comes from the one cell geometry (``pegflex_executor.cell_geometry``); the chain from
+:class:`pegflex_sim.chain.Chain`. Two modes:
+
+- kinematic: the chain's joints are set to the angles of the beam model for the current pitch
+  (the paper's simulator); nothing is integrated.
+- dynamic: each joint is a rotational spring ``k = E I(s_j) / l`` with damping
+  ``c = damping_ratio * 2 * sqrt(k * J)`` (J the rotational inertia of the distal chain about
+  the joint, as a rigid body), integrated by pybullet under gravity, so the chain sags by itself
+  and bends on contact. The base (the clamp) is moved kinematically.
+
+The plate's collision margins are 0; the chain's bodies are convex hulls of their boxes whose
+pybullet margin (fixed at 1 mm on multibody links) is added back, so distances are those of
+the exact boxes (a box shape would instead round its corners by the margin).
+"""
+
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from pegflex_sim.chain import Chain, joint_angles
+from pegflex_sim.clearance import TOLERANCES
+
+GRAVITY = 9.81  # [m/s^2]
+
+
+def pitch_quaternion(pitch: float) -> tuple:
+    """Return the pybullet (x, y, z, w) quaternion of a pitch [rad] about -y of frame cell."""
+    return (0.0, -float(np.sin(0.5 * pitch)), 0.0, float(np.cos(0.5 * pitch)))
+
+
+class World:
+    """A pybullet client with the plate and (after :meth:`set_chain`) the object chain."""
+
+    def __init__(self, geometry: Any, gui: bool = False, time_step: float = 1e-4) -> None:
+        import pybullet as p
+        self._p = p
+        self.geometry = geometry
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        self.time_step = float(time_step)
+        p.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=self.client)
+        p.setTimeStep(self.time_step, physicsClientId=self.client)
+        self.plate = self._make_plate()
+        self.chain: Optional[Chain] = None
+        self.chain_body: Optional[int] = None
+        self.stiffness = np.zeros(0)
+        self.damping = np.zeros(0)
+        self.y = float(geometry.hole_y)
+
+    def close(self) -> None:
+        """Disconnect the pybullet client."""
+        if self.client is not None:
+            self._p.disconnect(physicsClientId=self.client)
+            self.client = None
+
+    def _make_plate(self) -> list:
+        p, g = self._p, self.geometry
+        t = g.plate_thickness
+        x = g.hole_x + 0.5 * t
+        lip = 0.5 * (g.plate_height - g.hole_height)
+        side = 0.5 * (g.plate_width - g.hole_width)
+        half, pos = [], []
+        for sign in (1.0, -1.0):  # upper and lower lips, over the plate's whole width
+            half.append([0.5 * t, 0.5 * g.plate_width, 0.5 * lip])
+            pos.append([x, g.hole_y, g.hole_z + sign * 0.5 * (g.hole_height + lip)])
+        for sign in (1.0, -1.0):  # side parts beside the opening
+            half.append([0.5 * t, 0.5 * side, 0.5 * g.hole_height])
+            pos.append([x, g.hole_y + sign * 0.5 * (g.hole_width + side), g.hole_z])
+        bodies = []
+        for h, c in zip(half, pos):  # separate bodies: pybullet reports one point per pair
+            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=h,
+                                           physicsClientId=self.client)
+            visual = p.createVisualShape(p.GEOM_BOX, halfExtents=h,
+                                         rgbaColor=[0.6, 0.6, 0.65, 1.0],
+                                         physicsClientId=self.client)
+            body = p.createMultiBody(0.0, shape, visual, c, physicsClientId=self.client)
+            p.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=self.client)
+            bodies.append(body)
+        return bodies
+
+    def set_chain(self, chain: Chain, density: float = 1150.0, youngs_modulus: float = 3.6e6,
+                  inertia: Optional[Sequence[float]] = None, damping_ratio: float = 0.7) -> int:
+        """
+        Replace the object chain; return its pybullet body id.
+
+        Parameters
+        ----------
+        chain : Chain
+        density : float, [kg/m^3]
+        youngs_modulus : float, [Pa]
+        inertia : (links,) float, [m^4], I at each joint (default: b h^3 / 12 of the bodies)
+        damping_ratio : float, [-], of each joint's spring against its distal rigid inertia
+
+        """
+        p = self._p
+        if self.chain_body is not None:
+            p.removeBody(self.chain_body, physicsClientId=self.client)
+        lengths = chain.body_length
+        shapes, visuals, masses = [], [], []
+        for i in range(chain.links + 1):
+            half = [0.5 * lengths[i], 0.5 * chain.width[i], 0.5 * chain.thickness[i]]
+            frame = [0.5 * lengths[i], 0.0, 0.0]
+            corners = [[x, y, z] for x in (0.0, lengths[i]) for y in (-half[1], half[1])
+                       for z in (-half[2], half[2])]
+            shapes.append(p.createCollisionShape(p.GEOM_MESH, vertices=corners,
+                                                 physicsClientId=self.client))
+            visuals.append(p.createVisualShape(p.GEOM_BOX, halfExtents=half,
+                                               visualFramePosition=frame,
+                                               rgbaColor=[0.9, 0.3, 0.2, 1.0],
+                                               physicsClientId=self.client))
+            masses.append(density * lengths[i] * chain.width[i] * chain.thickness[i])
+        n = chain.links
+        body = p.createMultiBody(
+            0.0, shapes[0], visuals[0], [0.0, self.y, 0.0],
+            linkMasses=masses[1:], linkCollisionShapeIndices=shapes[1:],
+            linkVisualShapeIndices=visuals[1:],
+            linkPositions=[[lengths[i], 0.0, 0.0] for i in range(n)],
+            linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+            linkInertialFramePositions=[[0.5 * lengths[i + 1], 0.0, 0.0] for i in range(n)],
+            linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+            linkParentIndices=list(range(n)), linkJointTypes=[p.JOINT_REVOLUTE] * n,
+            linkJointAxis=[[0.0, -1.0, 0.0]] * n, physicsClientId=self.client)
+        for link in range(-1, n):
+            p.changeDynamics(body, link, collisionMargin=0.0, linearDamping=0.0,
+                             angularDamping=0.0, jointDamping=0.0, physicsClientId=self.client)
+        self._margin = self._calibrate_margins(body, chain)
+        p.setJointMotorControlArray(body, list(range(n)), p.VELOCITY_CONTROL,
+                                    forces=[0.0] * n, physicsClientId=self.client)
+        if inertia is None:
+            inertia = (chain.width * chain.thickness ** 3 / 12.0)[1:]
+        self.stiffness = youngs_modulus * np.asarray(inertia, dtype=np.float64) / chain.segment
+        # rotational inertia of the distal part about each joint, as if rigid and straight
+        mass = np.asarray(masses)
+        centre = chain.body_start + 0.5 * lengths
+        distal = np.array([np.sum(mass[j + 1:] * ((centre[j + 1:] - chain.joint_s[j]) ** 2 +
+                                                 lengths[j + 1:] ** 2 / 12.0))
+                           for j in range(n)])
+        self.damping = damping_ratio * 2.0 * np.sqrt(self.stiffness * distal)
+        self.chain, self.chain_body = chain, body
+        return body
+
+    def _calibrate_margins(self, body: int, chain: Chain) -> dict:
+        """
+        Measure the collision margin pybullet applies to each chain body.
+
+        pybullet keeps a margin (1 mm) on multibody links whatever changeDynamics reports, and a
+        convex hull is inflated by exactly its margin; a zero-margin probe slab at a known gap
+        above the straight chain reveals it, and :meth:`distance` adds it back.
+        """
+        p = self._p
+        gap = 0.01
+        top = float(np.max(chain.thickness)) * 0.5
+        probe_half = [chain.free_length + 0.1, 0.1, 0.01]
+        probe = p.createMultiBody(
+            0.0, p.createCollisionShape(p.GEOM_BOX, halfExtents=probe_half,
+                                        physicsClientId=self.client),
+            -1, [0.5 * chain.free_length, self.y, 10.0 + top + gap + probe_half[2]],
+            physicsClientId=self.client)
+        p.changeDynamics(probe, -1, collisionMargin=0.0, physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(body, [0.0, self.y, 10.0], [0.0, 0.0, 0.0, 1.0],
+                                          physicsClientId=self.client)
+        margins = {}
+        for link in range(-1, chain.links):
+            points = p.getClosestPoints(body, probe, 1.0, linkIndexA=link,
+                                        physicsClientId=self.client)
+            half = 0.5 * chain.thickness[link + 1]
+            margins[link] = (gap + top - half) - min(pt[8] for pt in points)
+        p.removeBody(probe, physicsClientId=self.client)
+        return margins
+
+    def set_chain_pose(self, pose: Sequence[float], angles: Optional[Sequence[float]] = None,
+                       ) -> None:
+        """
+        Put the clamp at a gripper pose; in kinematic use also set the body angles.
+
+        Parameters
+        ----------
+        pose : (3,) float, (x [m], z [m], pitch [rad]), frame cell
+        angles : (links + 1,) float, [rad], absolute body angles in frame gripper, or None to
+            keep the joints as they are (dynamic mode)
+
+        """
+        p = self._p
+        x, z, pitch = (float(v) for v in pose)
+        p.resetBasePositionAndOrientation(self.chain_body, [x, self.y, z],
+                                          pitch_quaternion(pitch), physicsClientId=self.client)
+        if angles is not None:
+            for j, q in enumerate(joint_angles(angles)):
+                p.resetJointState(self.chain_body, j, float(q), 0.0, physicsClientId=self.client)
+
+    def joint_positions(self) -> np.ndarray:
+        """Return the chain's joint angles (links,) [rad]."""
+        states = self._p.getJointStates(self.chain_body, list(range(self.chain.links)),
+                                        physicsClientId=self.client)
+        return np.array([s[0] for s in states])
+
+    def step_dynamic(self, steps: int = 1) -> None:
+        """Integrate the spring-damper chain for ``steps`` time steps (dynamic mode)."""
+        p = self._p
+        n = self.chain.links
+        joints = list(range(n))
+        for _ in range(int(steps)):
+            states = p.getJointStates(self.chain_body, joints, physicsClientId=self.client)
+            q = np.array([s[0] for s in states])
+            dq = np.array([s[1] for s in states])
+            torque = -self.stiffness * q - self.damping * dq
+            p.setJointMotorControlArray(self.chain_body, joints, p.TORQUE_CONTROL,
+                                        forces=torque.tolist(), physicsClientId=self.client)
+            p.stepSimulation(physicsClientId=self.client)
+
+    def settle(self, seconds: float = 0.5, tolerance: float = 1e-7) -> float:
+        """Integrate until the joint velocities die out (or ``seconds`` pass); return sim time."""
+        steps = max(1, int(0.01 / self.time_step))
+        elapsed = 0.0
+        while elapsed < seconds:
+            self.step_dynamic(steps)
+            elapsed += steps * self.time_step
+            states = self._p.getJointStates(self.chain_body, list(range(self.chain.links)),
+                                            physicsClientId=self.client)
+            if max(abs(s[1]) for s in states) * self.chain.segment < tolerance / 0.01:
+                break
+        return elapsed
+
+    def tip(self) -> np.ndarray:
+        """Return the chain tip (x, z) [m] in frame cell."""
+        p = self._p
+        state = p.getLinkState(self.chain_body, self.chain.links - 1,
+                               computeForwardKinematics=True, physicsClientId=self.client)
+        pos, orn = np.array(state[4]), state[5]
+        axis = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)[:, 0]
+        end = pos + self.chain.body_length[-1] * axis
+        return np.array([end[0], end[2]])
+
+    def distance(self, cap: float = TOLERANCES.clearance_cap) -> float:
+        """Return the signed smallest distance [m] chain <-> plate (<= 0 on contact, <= cap)."""
+        best = float(cap)
+        for part in self.plate:
+            for pt in self._p.getClosestPoints(self.chain_body, part, cap,
+                                               physicsClientId=self.client):
+                best = min(best, float(pt[8]) + self._margin[pt[3]])
+        return best
