@@ -1,0 +1,279 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Geometry of a scanned object from its triangle mesh: validation, axes, cross-sections.
+
+The object frame found here is frame gripper: x along the length (longest extent of the
+oriented bounding box) from the clamp line toward the tip, z along the thickness (smallest
+extent, the axis that bends under gravity when the object is held flat), y = z cross x across
+the width. Its origin is the centroid of the clamp section (on the neutral axis).
+
+Signs are fixed by the mass distribution so the result does not depend on the mesh pose: the
+grasped end is the heavier half along x (the volume centroid lies at x <= mid-length), and z
+points so that the volume centroid lies at or below mid-thickness (a one-sided notch is on
+top). Cross-sections are cut by planes x = const; the area A, first and second moments come
+from Green's theorem over the oriented intersection segments, edge by edge, so holes and
+several loops need no polygon assembly, and I(x) is taken about each section's centroid.
+"""
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+from pegflex_model.constants import TOL
+from pegflex_model.section import Section
+
+
+class MeshError(ValueError):
+    """The mesh cannot describe a solid object (empty, non-finite, degenerate, flat)."""
+
+
+class GraspError(ValueError):
+    """The grasp depth does not fit the object (< 0 or >= its length)."""
+
+
+@dataclass(frozen=True)
+class ObjectGeometry:
+    """
+    What the mesh says about the object, in frame gripper.
+
+    length, width, thickness : float, [m] (width and thickness at the clamp section)
+    grasp_depth, free_length : float, [m]; free_length = length - grasp_depth
+    slenderness : float, [-], free_length / sqrt(I / A) at the clamp
+    section : Section along the free length
+    rotation : (3, 3) float, rows are the gripper x, y, z axes in the mesh frame
+    origin : (3,) float, [m], gripper origin in the mesh frame
+    bottom_points : (m, 3) float, [m], samples of the undeformed bottom surface, frame gripper
+    bottom_u, bottom_v : (m,) float, their surface parameters (u = x / free_length, v across)
+    """
+
+    length: float
+    width: float
+    thickness: float
+    grasp_depth: float
+    free_length: float
+    slenderness: float
+    section: Section
+    rotation: np.ndarray
+    origin: np.ndarray
+    bottom_points: np.ndarray
+    bottom_u: np.ndarray
+    bottom_v: np.ndarray
+
+    def to_gripper(self, points: np.ndarray) -> np.ndarray:
+        """Return mesh-frame points (n, 3) [m] expressed in frame gripper."""
+        return (np.asarray(points, dtype=np.float64) - self.origin) @ self.rotation.T
+
+
+def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (vertices (n, 3) float64, faces (m, 3) int64) or raise MeshError saying what is wrong.
+
+    Checks: at least 4 vertices and 4 faces, finite coordinates, indices in range, and no face
+    of (near) zero area.
+    """
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f'mesh arrays are not numeric: {exc}') from exc
+    if v.size == 0 or f.size == 0:
+        raise MeshError(f'the mesh is empty ({v.size // 3 if v.ndim else 0} vertices, '
+                        f'{f.size // 3 if f.ndim else 0} triangles); expected a closed '
+                        'triangle mesh of the object')
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise MeshError(f'expected vertices (n, 3) and triangles (m, 3), got {v.shape} and '
+                        f'{f.shape}')
+    if v.shape[0] < 4 or f.shape[0] < 4:
+        raise MeshError(f'a closed mesh needs >= 4 vertices and >= 4 triangles, got '
+                        f'{v.shape[0]} and {f.shape[0]}')
+    bad = ~np.all(np.isfinite(v), axis=1)
+    if np.any(bad):
+        raise MeshError(f'{int(bad.sum())} vertices have NaN or inf coordinates (first: vertex '
+                        f'{int(np.nonzero(bad)[0][0])}); expected finite metres')
+    if not np.issubdtype(f.dtype, np.integer):
+        raise MeshError(f'triangle indices must be integers, got {f.dtype}')
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise MeshError(f'triangle indices must lie in [0, {v.shape[0] - 1}], got '
+                        f'[{f.min()}, {f.max()}]')
+    extent = float(np.max(np.ptp(v, axis=0)))
+    if extent <= 0.0:
+        raise MeshError('all vertices coincide; expected an object of non-zero size')
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    degenerate = area2 <= 2.0 * TOL.degenerate_area * extent ** 2
+    if np.any(degenerate):
+        raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
+                        f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
+    return v, f
+
+
+def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (rotation rows l, w, t; obb centre; extents sorted l >= w >= t) of the mesh."""
+    from trimesh.bounds import oriented_bounds
+    try:
+        to_origin, extents = oriented_bounds(v)
+    except Exception as exc:  # qhull on flat or degenerate input
+        raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') from exc
+    order = np.argsort(-np.asarray(extents))
+    rotation = to_origin[:3, :3][order]
+    rotation[1] = np.cross(rotation[2], rotation[0])   # proper rotation (det +1)
+    centre = -to_origin[:3, :3].T @ to_origin[:3, 3]
+    return rotation, centre, np.asarray(extents)[order]
+
+
+def _volume_centroid(v: np.ndarray, f: np.ndarray) -> Tuple[float, np.ndarray]:
+    tri = v[f]
+    vol6 = np.einsum('ij,ij->i', tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))
+    volume = vol6.sum() / 6.0
+    centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (24.0 * volume) \
+        if volume != 0.0 else np.zeros(3)
+    return float(volume), centroid
+
+
+def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray) -> dict:
+    """
+    Cut the mesh (already in the object frame, x = length) by planes x = stations.
+
+    :returns: dict of (k,) arrays over the stations: area, first moments sy, sz, second moment
+        izz = int z^2 dA, extents ymin, ymax, zmin, zmax; and the bottom segments
+        (station index, y1, z1, y2, z2) of faces whose normal points down.
+    """
+    tri = v[f]
+    lx = tri[:, :, 0]
+    lo = np.searchsorted(stations, lx.min(axis=1), side='right')
+    hi = np.searchsorted(stations, lx.max(axis=1), side='left')
+    counts = np.maximum(hi - lo, 0)
+    face = np.repeat(np.arange(f.shape[0]), counts)
+    start = np.repeat(lo, counts)
+    offset = np.arange(face.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    station = start + offset
+    p = tri[face]                                       # (P, 3, 3)
+    d = p[:, :, 0] - stations[station][:, None]         # signed distance to the plane
+    neg = d < 0.0
+    a_idx = np.array([0, 1, 2])
+    b_idx = np.array([1, 2, 0])
+    crossing = neg[:, a_idx] != neg[:, b_idx]           # exactly two edges per pair
+    rows, edges = np.nonzero(crossing)
+    edges = edges.reshape(-1, 2)
+    rows = rows.reshape(-1, 2)[:, 0]
+    da, db = d[rows[:, None], a_idx[edges]], d[rows[:, None], b_idx[edges]]
+    pa, pb = p[rows[:, None], a_idx[edges]], p[rows[:, None], b_idx[edges]]
+    pts = pa + (pb - pa) * (da / (da - db))[:, :, None]  # (P, 2, 3)
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    y1, z1, y2, z2 = pts[:, 0, 1], pts[:, 0, 2], pts[:, 1, 1], pts[:, 1, 2]
+    swap = (y2 - y1) * (-normal[:, 2]) + (z2 - z1) * normal[:, 1] < 0.0
+    y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
+    z1, z2 = np.where(swap, z2, z1), np.where(swap, z1, z2)
+    c = y1 * z2 - y2 * z1
+    k = stations.size
+    out = {
+        'area': np.bincount(station, 0.5 * c, k),
+        'sy': np.bincount(station, (y1 + y2) * c / 6.0, k),
+        'sz': np.bincount(station, (z1 + z2) * c / 6.0, k),
+        'izz': np.bincount(station, (z1 * z1 + z1 * z2 + z2 * z2) * c / 12.0, k),
+    }
+    for name, values, fn, init in (('ymin', np.minimum(y1, y2), np.minimum, np.inf),
+                                   ('ymax', np.maximum(y1, y2), np.maximum, -np.inf),
+                                   ('zmin', np.minimum(z1, z2), np.minimum, np.inf),
+                                   ('zmax', np.maximum(z1, z2), np.maximum, -np.inf)):
+        arr = np.full(k, init)
+        fn.at(arr, station, values)
+        out[name] = arr
+    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    down = unit[:, 2] < -0.5
+    out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
+    return out
+
+
+def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
+                 n_sections: int = 41, n_across: int = 9) -> ObjectGeometry:
+    """
+    Return the object's geometry in frame gripper.
+
+    :param vertices: (n, 3) float, [m], any rigid frame.
+    :param faces: (m, 3) int, triangles (either winding; inverted meshes are flipped).
+    :param grasp_depth: [m] length held between the jaws, from the grasped end.
+    :param n_sections: cross-sections along the free length (>= 4).
+    :param n_across: bottom-surface samples across the width per section (>= 2).
+    :raises MeshError: invalid mesh, zero thickness, or a section with no material.
+    :raises GraspError: grasp_depth < 0 or >= the length.
+    """
+    v, f = validate_mesh(vertices, faces)
+    rotation, centre, extents = _canonical_frame(v, f)
+    length = float(extents[0])
+    if extents[2] <= 1e-6 * length:
+        raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
+                        f'{length:.3g} m object); expected a closed solid')
+    local = (v - centre) @ rotation.T
+    volume, centroid = _volume_centroid(local, f)
+    if abs(volume) <= 1e-9 * float(np.prod(extents)):
+        raise MeshError('the mesh encloses no volume (open or flat surface); expected a '
+                        'closed solid')
+    if volume < 0.0:                                     # inward normals: flip the winding
+        f = f[:, ::-1]
+        volume, centroid = _volume_centroid(local, f)
+    tol = 1e-9 * length
+    if centroid[0] > tol:
+        rotation[0] *= -1.0
+    if centroid[2] > tol:
+        rotation[2] *= -1.0
+    rotation[1] = np.cross(rotation[2], rotation[0])
+    local = (v - centre) @ rotation.T
+    grasp_depth = float(grasp_depth)
+    if not np.isfinite(grasp_depth) or grasp_depth < 0.0 or grasp_depth >= length:
+        raise GraspError(f'grasp_depth must be in [0, length = {length:.6g} m), got '
+                         f'{grasp_depth:.6g} m')
+    x_min = float(local[:, 0].min())
+    x_max = float(local[:, 0].max())
+    clamp = x_min + grasp_depth
+    free_length = x_max - clamp
+    s = np.linspace(0.0, free_length, max(int(n_sections), 4))
+    inset = TOL.slice_inset * length
+    stations = np.clip(clamp + s, x_min + inset, x_max - inset)
+    cut = slice_sections(local, f, stations)
+    area = cut['area']
+    if np.any(area <= 0.0):
+        bad = int(np.nonzero(area <= 0.0)[0][0])
+        raise MeshError(f'the cross-section at s = {s[bad]:.4g} m has no material (area '
+                        f'{area[bad]:.3g} m^2); expected a closed solid along the whole length')
+    zc = cut['sz'] / area
+    inertia = cut['izz'] - area * zc ** 2
+    if np.any(inertia <= 0.0):
+        raise MeshError('a cross-section has zero second moment of area (zero thickness)')
+    yc0 = float(cut['sy'][0] / area[0])
+    zc0 = float(zc[0])
+    width = float(cut['ymax'][0] - cut['ymin'][0])
+    thickness = float(cut['zmax'][0] - cut['zmin'][0])
+    section = Section(s=s, area=area, inertia=inertia, width=width, thickness=thickness)
+    origin_local = np.array([clamp, yc0, zc0])
+    origin = centre + rotation.T @ origin_local
+    points, u, vv = _bottom_samples(cut, s, stations - clamp, yc0, zc0, max(int(n_across), 2))
+    return ObjectGeometry(length=length, width=width, thickness=thickness,
+                          grasp_depth=grasp_depth, free_length=free_length,
+                          slenderness=section.slenderness, section=section, rotation=rotation,
+                          origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv)
+
+
+def _bottom_samples(cut: dict, s: np.ndarray, x: np.ndarray, yc0: float, zc0: float,
+                    n_across: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample the downward-facing boundary on a (section, across) grid; gaps are dropped."""
+    station, y1, z1, y2, z2 = cut['bottom']
+    k = s.size
+    v = np.linspace(0.0, 1.0, n_across)
+    y_grid = cut['ymin'][:, None] + v[None, :] * (cut['ymax'] - cut['ymin'])[:, None]
+    z = np.full((k, n_across), np.inf)
+    ya, yb = np.minimum(y1, y2), np.maximum(y1, y2)
+    yg = y_grid[station]                                 # (B, n_across)
+    span = np.where(yb - ya > 0.0, yb - ya, 1.0)
+    frac = (yg - y1[:, None]) / np.where(np.abs(y2 - y1) > 0.0, y2 - y1, 1.0)[:, None]
+    inside = (yg >= ya[:, None] - 1e-12 * span[:, None]) & (yg <= yb[:, None] +
+                                                            1e-12 * span[:, None])
+    zg = z1[:, None] + np.clip(frac, 0.0, 1.0) * (z2 - z1)[:, None]
+    rows, cols = np.nonzero(inside)
+    np.minimum.at(z, (station[rows], cols), zg[rows, cols])
+    ok = np.isfinite(z)
+    kk, jj = np.nonzero(ok)
+    points = np.stack([x[kk], y_grid[kk, jj] - yc0, z[kk, jj] - zc0], axis=1)
+    return points, s[kk] / s[-1], v[jj]
