@@ -67,8 +67,8 @@ def test_levelling_pitch_is_not_one_linear_correction():
 
 
 def test_softer_objects_need_more_pitch():
-    pitches = [level_pitch(*OBJECTS[name])[0] for name in ('stiff', '40mm', '60mm', '80mm',
-                                                          'very_soft')]
+    names = ('stiff', '40mm', '60mm', '80mm', 'very_soft')
+    pitches = [level_pitch(*OBJECTS[name])[0] for name in names]
     assert np.all(np.diff(pitches) > 0.0)
     assert math.degrees(pitches[0]) < 0.1 and math.degrees(pitches[-1]) > 45.0
 
