@@ -23,6 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'trajectory_node = pegflex_executor.trajectory_node:main',
         ],
     },
 )
