@@ -10,10 +10,10 @@ GRAVITY = 9.81
 DEFAULT_POISSON_RATIO = 0.49
 
 #: Length of the object held between the gripper jaws [m], from the grasped end.
-#: The paper does not give it; 6 mm is a physical jaw depth for the small parallel gripper of the
-#: cell (finger pads of 5-10 mm), and it is the value that calibrated on the 80 mm strip alone
-#: (see ``validate``); the 60 and 40 mm strips are then predictions.
-DEFAULT_GRASP_DEPTH = 0.006
+#: The paper does not give it. 6.8 mm is a physical jaw depth for a small parallel gripper
+#: (finger pads of 5-10 mm), calibrated on the 80 mm strip alone: the elastica then gives its
+#: measured 29.25 mm; the 60 and 40 mm strips are predictions (``validate --calibrate``).
+DEFAULT_GRASP_DEPTH = 0.0068
 
 #: The beam model names, in the order ``validate`` prints them.
 MODELS = ('euler_bernoulli', 'elastica', 'timoshenko')
