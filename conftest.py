@@ -53,7 +53,8 @@ class Process:
 
     def output(self) -> str:
         """Everything the process printed so far."""
-        self._out.flush()
+        if not self._out.closed:
+            self._out.flush()
         return self.log.read_text(errors='replace')
 
     def wait_for_output(self, text: str, timeout: float = 30.0) -> None:

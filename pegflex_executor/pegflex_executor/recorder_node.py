@@ -1,0 +1,110 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+recorder: write the cell's topics to an MCAP bag that rosbag2 reads (see bag.py).
+
+Topics are discovered on the graph every ``discovery_period`` and recorded when their name
+matches one of the ``topics`` regular expressions. Subscriptions are raw: the CDR bytes go to
+the file untouched. The bag is closed with its summary on SIGINT; a killed recorder leaves a
+file readable up to the last chunk (closed at least every ``flush_period``).
+"""
+
+import re
+import time
+from typing import Dict, List, Optional
+
+from pegflex_executor.bag import BagWriter, message_class
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy.qos
+
+DEFAULT_TOPICS = ['/pegflex/.*', '/joint_states']
+
+
+class Recorder(Node):
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        self.declare_parameter('output', '', ParameterDescriptor(
+            description='MCAP file to write; empty = pegflex_<UTC time>.mcap in the cwd',
+            read_only=True))
+        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='regular expressions; a topic is recorded when one matches its '
+                        'whole name', read_only=True))
+        self.declare_parameter('discovery_period', 0.5, ParameterDescriptor(
+            description='[s] how often the graph is scanned for new topics'))
+        self.declare_parameter('flush_period', 1.0, ParameterDescriptor(
+            description='[s] the open chunk is written at least this often'))
+        output = self.get_parameter('output').value or \
+            time.strftime('pegflex_%Y%m%dT%H%M%SZ.mcap', time.gmtime())
+        patterns: List[str] = list(self.get_parameter('topics').value)
+        try:
+            self._patterns = [re.compile(p) for p in patterns]
+        except re.error as err:
+            raise ValueError(f'bad topic pattern in {patterns}: {err}') from err
+        self._writer = BagWriter(output, flush_period=self.get_parameter('flush_period').value)
+        self._recorded: Dict[str, object] = {}
+        self._timer = self.create_timer(self.get_parameter('discovery_period').value,
+                                        self._discover)
+        self._flush_timer = self.create_timer(self.get_parameter('flush_period').value / 2,
+                                              self._writer.flush_if_due)
+        self._discover()
+        self.get_logger().info(f'recorder ready: writing {output}, topics {patterns}')
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or not any(p.fullmatch(topic) for p in self._patterns):
+                continue
+            type_name = types[0]
+            try:
+                cls = message_class(type_name)
+                self._writer.add_topic(topic, type_name)
+            except (ValueError, OSError) as err:
+                self.get_logger().warning(f'not recording {topic}: {err}')
+                self._recorded[topic] = None
+                continue
+            qos = self._qos_for(topic)
+            self._recorded[topic] = self.create_subscription(
+                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _qos_for(self, topic: str) -> QoSProfile:
+        """Match the publishers: transient-local when they all latch, best effort if any is."""
+        infos = self.get_publishers_info_by_topic(topic)
+        qos = QoSProfile(depth=100)
+        if infos and all(i.qos_profile.durability == rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL
+                         for i in infos):
+            qos.durability = rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL
+        if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+            qos.reliability = ReliabilityPolicy.BEST_EFFORT
+        return qos
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self._writer.write(topic, data, time.time_ns())
+
+    def close(self) -> Optional[str]:
+        """Write the bag's summary; return its path."""
+        self._writer.close()
+        self.get_logger().info(f'wrote {self._writer.messages} messages to {self._writer.path}')
+        return self._writer.path
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

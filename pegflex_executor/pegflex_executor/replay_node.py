@@ -1,0 +1,171 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+replay: play an MCAP bag onto the graph with its original timing.
+
+``replay BAG [--rate R] [--loop] [--start-offset S] [--topics T ...] [--delay D]
+[--wait-subscribers TIMEOUT] [--quiet]``
+publishes each recorded CDR message on its topic at its recorded time offset divided by the
+rate, for bags written by ``recorder`` and by rosbag2 (or any writer of the ``ros2`` MCAP
+profile). Publishers take the recorded QoS where the bag has it (rosbag2's
+``offered_qos_profiles``), else reliable depth 100. Progress goes to the terminal (stderr).
+"""
+
+import argparse
+import sys
+import threading
+import time
+from typing import Dict, List, Optional
+
+from pegflex_executor.bag import Bag, BagMessage, message_class, read_bag
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+
+
+def qos_from_bag(qos_yaml: str) -> QoSProfile:
+    """Return the QoS recorded by rosbag2 (first offered profile), else reliable depth 100."""
+    qos = QoSProfile(depth=100)
+    if not qos_yaml:
+        return qos
+    import yaml
+    try:
+        profiles = yaml.safe_load(qos_yaml) or []
+        first = profiles[0] if isinstance(profiles, list) and profiles else {}
+    except yaml.YAMLError:
+        return qos
+    durability = str(first.get('durability', '')).lower()
+    reliability = str(first.get('reliability', '')).lower()
+    if durability in ('1', 'transient_local'):
+        qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    if reliability in ('2', 'best_effort'):
+        qos.reliability = ReliabilityPolicy.BEST_EFFORT
+    return qos
+
+
+class Replayer(Node):
+
+    def __init__(self, bag: Bag) -> None:
+        super().__init__('replay')
+        self._topic_publishers: Dict[str, object] = {}
+        for message in bag.messages:
+            if message.topic not in self._topic_publishers:
+                self._topic_publishers[message.topic] = self.create_publisher(
+                    message_class(message.type_name), message.topic,
+                    qos_from_bag(message.qos_yaml))
+
+    def wait_for_subscribers(self, timeout: float) -> bool:
+        """Wait until every topic has a subscriber, at most ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self._topic_publishers.values()):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def wait_for_acks(self, timeout: float) -> bool:
+        """Wait until reliable subscribers acknowledged everything (late matches resend)."""
+        from rclpy.duration import Duration
+        return all(p.wait_for_all_acked(Duration(seconds=timeout))
+                   for p in self._topic_publishers.values())
+
+    def publish(self, message: BagMessage) -> None:
+        """Publish one recorded message, CDR bytes as they are."""
+        self._topic_publishers[message.topic].publish(message.data)
+
+
+def play(node: Replayer, messages: List[BagMessage], rate: float, loop: bool,
+         start_offset: float, quiet: bool, stop: threading.Event) -> int:
+    """Publish the messages with their recorded timing; return how many were published."""
+    if not messages:
+        return 0
+    first = messages[0].log_time + int(start_offset * 1e9)
+    selected = [m for m in messages if m.log_time >= first]
+    span = max((selected[-1].log_time - first) / 1e9, 1e-9) if selected else 0.0
+    published = 0
+    while not stop.is_set():
+        started = time.monotonic()
+        for i, message in enumerate(selected):
+            due = started + (message.log_time - first) / 1e9 / rate
+            while not stop.is_set() and time.monotonic() < due:
+                time.sleep(min(0.05, due - time.monotonic()))
+            if stop.is_set():
+                break
+            node.publish(message)
+            published += 1
+            if not quiet:
+                offset = (message.log_time - first) / 1e9
+                sys.stderr.write(f'\r[replay] {offset:8.3f} / {span:.3f} s  '
+                                 f'{i + 1}/{len(selected)} messages')
+                sys.stderr.flush()
+        if not loop:
+            break
+    if not quiet:
+        sys.stderr.write('\n')
+    return published
+
+
+def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', help='MCAP file')
+    parser.add_argument('--rate', type=float, default=1.0, help='time factor (2 = twice as fast)')
+    parser.add_argument('--loop', action='store_true', help='play again and again until stopped')
+    parser.add_argument('--start-offset', type=float, default=0.0,
+                        help='[s] skip this much of the bag from its first message')
+    parser.add_argument('--topics', nargs='+', help='play only these topics')
+    parser.add_argument('--delay', type=float, default=1.0,
+                        help='[s] wait before playing, so subscribers can match')
+    parser.add_argument('--wait-subscribers', type=float, default=0.0, metavar='TIMEOUT',
+                        help='[s] after the delay, wait up to TIMEOUT until every topic has '
+                             'a subscriber')
+    parser.add_argument('--quiet', action='store_true', help='no progress line')
+    args = parser.parse_args(argv)
+    if args.rate <= 0 or min(args.start_offset, args.delay, args.wait_subscribers) < 0:
+        parser.error('--rate must be > 0; --start-offset, --delay, --wait-subscribers >= 0')
+    return args
+
+
+def main(args=None) -> int:
+    argv = remove_ros_args(args if args is not None else sys.argv)[1:]
+    options = parse_args(argv)
+    try:
+        bag = read_bag(options.bag, options.topics)
+    except (OSError, ValueError) as err:
+        print(f'replay: {err}', file=sys.stderr)
+        return 1
+    if bag.truncated:
+        print(f'replay: {options.bag} ends early (no summary, e.g. a killed recorder); '
+              f'playing its {len(bag.messages)} readable messages', file=sys.stderr)
+    rclpy.init(args=args)
+    node = Replayer(bag)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    stop = threading.Event()
+    published = 0
+    try:
+        time.sleep(options.delay)
+        if options.wait_subscribers > 0 and \
+                not node.wait_for_subscribers(options.wait_subscribers):
+            node.get_logger().warning('not every topic has a subscriber; playing anyway')
+        node.get_logger().info(f'replay ready: {len(bag.messages)} messages on '
+                               f'{len(bag.topics())} topics from {options.bag}')
+        published = play(node, bag.messages, options.rate, options.loop,
+                         options.start_offset, options.quiet, stop)
+        if not node.wait_for_acks(5.0):
+            node.get_logger().warning('some subscribers did not acknowledge every message')
+        node.get_logger().info(f'replay done: published {published} messages')
+    except (KeyboardInterrupt, ExternalShutdownException):
+        stop.set()
+    finally:
+        executor.shutdown()
+        spinner.join(5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,173 @@
+# SPDX-License-Identifier: Apache-2.0
+"""MCAP bags: schemas, write/read, an independent reader and writer (rosbags), record/replay."""
+
+import signal
+import time
+
+from pegflex_executor import bag
+from pegflex_msgs.msg import CellStatus, ScannedObject
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
+
+DEPENDENCIES = ['std_msgs/Header', 'builtin_interfaces/Time', 'shape_msgs/Mesh',
+                'shape_msgs/MeshTriangle', 'geometry_msgs/Point', 'pegflex_msgs/Material']
+
+
+def test_schema_has_every_dependency_once():
+    text = bag.schema_text('pegflex_msgs/msg/ScannedObject')
+    assert text.startswith('# One object as the 3D scanner saw it')
+    for dep in DEPENDENCIES:
+        assert text.count(f'\n{bag.SEPARATOR}\nMSG: {dep}\n') == 1, dep
+    assert text.count('MSG: ') == len(DEPENDENCIES)
+
+
+def test_schema_is_parsed_by_an_independent_reader():
+    from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(bag.schema_text('pegflex_msgs/msg/CellStatus'),
+                                      'pegflex_msgs/msg/CellStatus'))
+    sent = CellStatus(object_id='strip_80', stage='plan', message='cp found')
+    sent.header.stamp.sec = 7
+    decoded = store.deserialize_cdr(serialize_message(sent), 'pegflex_msgs/msg/CellStatus')
+    assert (decoded.object_id, decoded.stage, decoded.message) == ('strip_80', 'plan', 'cp found')
+    assert decoded.header.stamp.sec == 7
+
+
+def test_write_read_round_trip(tmp_path):
+    path = str(tmp_path / 'a.mcap')
+    writer = bag.BagWriter(path)
+    writer.add_topic('/pegflex/scan', 'pegflex_msgs/msg/ScannedObject')
+    writer.add_topic('/chatter', 'std_msgs/msg/String')
+    sent = []
+    for i in range(20):
+        scan = ScannedObject(object_id=f'obj-{i}', grasp_depth=0.001 * i)
+        writer.write('/pegflex/scan', serialize_message(scan), 1_000_000_000 + i * 1000)
+        writer.write('/chatter', serialize_message(String(data=str(i))), 1_000_000_500 + i * 1000)
+        sent.append(scan)
+    writer.close()
+    read = bag.read_bag(path)
+    assert not read.truncated
+    assert read.topics() == {'/pegflex/scan': 'pegflex_msgs/msg/ScannedObject',
+                             '/chatter': 'std_msgs/msg/String'}
+    scans = [deserialize_message(m.data, ScannedObject) for m in read.messages
+             if m.topic == '/pegflex/scan']
+    assert scans == sent
+    assert [m.log_time for m in read.messages] == sorted(m.log_time for m in read.messages)
+    only = bag.read_bag(path, topics=['/chatter'])
+    assert [deserialize_message(m.data, String).data for m in only.messages] == \
+        [str(i) for i in range(20)]
+
+
+def test_truncated_file_reads_up_to_its_last_chunk(tmp_path):
+    path = str(tmp_path / 'cut.mcap')
+    writer = bag.BagWriter(path, flush_period=3600.0)
+    writer.add_topic('/chatter', 'std_msgs/msg/String')
+    for i in range(10):
+        writer.write('/chatter', serialize_message(String(data=f'a{i}')), 10 + i)
+    writer.flush()  # chunk 1 is on disk
+    for i in range(10):
+        writer.write('/chatter', serialize_message(String(data=f'b{i}')), 100 + i)
+    writer.flush()
+    size = len(open(path, 'rb').read())
+    for i in range(10):
+        writer.write('/chatter', serialize_message(String(data=f'c{i}')), 200 + i)
+    writer.flush()
+    data = open(path, 'rb').read()
+    cut = tmp_path / 'cut2.mcap'
+    cut.write_bytes(data[:size + (len(data) - size) // 2])  # the third chunk half written
+    read = bag.read_bag(str(cut))
+    assert read.truncated
+    assert [deserialize_message(m.data, String).data for m in read.messages] == \
+        [f'a{i}' for i in range(10)] + [f'b{i}' for i in range(10)]
+
+
+def test_rejects_a_file_that_is_not_a_bag(tmp_path):
+    path = tmp_path / 'x.mcap'
+    path.write_bytes(b'not an mcap file at all')
+    with pytest.raises(ValueError, match='not an MCAP file'):
+        bag.read_bag(str(path))
+
+
+def _collect(ros_client, msg_type, topic):
+    received = []
+    ros_client.node.create_subscription(msg_type, topic, received.append, 100)
+    return received
+
+
+def _wait_until(predicate, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_record_then_replay_message_by_message(spawn, ros_exe, ros_client, tmp_path):
+    path = tmp_path / 'run.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', 'discovery_period:=0.1')
+    recorder.wait_for_output('recorder ready')
+    publisher = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status', 100)
+    assert _wait_until(lambda: publisher.get_subscription_count() > 0), recorder.output()
+    sent = [CellStatus(object_id=f'obj-{i}', stage='plan', message=f'step {i}')
+            for i in range(30)]
+    for msg in sent:
+        publisher.publish(msg)
+        time.sleep(0.01)
+    time.sleep(0.5)
+    assert recorder.stop(signal.SIGINT) == 0, recorder.output()
+    recorded = bag.read_bag(str(path))
+    assert not recorded.truncated
+    assert [deserialize_message(m.data, CellStatus) for m in recorded.messages
+            if m.topic == '/pegflex/cell_status'] == sent
+    ros_client.node.destroy_publisher(publisher)
+
+    received = _collect(ros_client, CellStatus, '/pegflex/cell_status')
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(path), '--rate', '4',
+                   '--delay', '0.2', '--wait-subscribers', '30', '--quiet')
+    assert _wait_until(lambda: len(received) >= len(sent)), replay.output()
+    assert received == sent
+    replay.popen.wait(30)
+    assert 'published 30 messages' in replay.output()
+
+
+def test_killed_recorder_leaves_a_readable_bag(spawn, ros_exe, ros_client, tmp_path):
+    path = tmp_path / 'killed.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', 'discovery_period:=0.1',
+                     '-p', 'flush_period:=0.2')
+    recorder.wait_for_output('recorder ready')
+    publisher = ros_client.node.create_publisher(String, '/pegflex/test_chatter', 100)
+    assert _wait_until(lambda: publisher.get_subscription_count() > 0), recorder.output()
+    for i in range(20):
+        publisher.publish(String(data=str(i)))
+        time.sleep(0.02)
+    time.sleep(1.0)  # several flush periods: everything above is in closed chunks
+    publisher.publish(String(data='late'))
+    recorder.stop(signal.SIGKILL)
+    read = bag.read_bag(str(path))
+    assert read.truncated
+    assert [deserialize_message(m.data, String).data for m in read.messages][:20] == \
+        [str(i) for i in range(20)]
+
+
+def test_replays_a_bag_written_by_rosbags(spawn, ros_exe, ros_client, tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import get_typestore, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    Text = store.types['std_msgs/msg/String']
+    out = tmp_path / 'theirs'
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection('/pegflex/their_chatter', Text.__msgtype__,
+                                     typestore=store)
+        for i in range(15):
+            writer.write(conn, 5_000_000_000 + i * 10_000_000,
+                         store.serialize_cdr(Text(data=f'm{i}'), Text.__msgtype__))
+    mcap_file = next(out.glob('*.mcap'))
+    received = _collect(ros_client, String, '/pegflex/their_chatter')
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(mcap_file), '--delay', '0.2',
+                   '--wait-subscribers', '30', '--quiet')
+    assert _wait_until(lambda: len(received) >= 15), replay.output()
+    assert [m.data for m in received] == [f'm{i}' for i in range(15)]
