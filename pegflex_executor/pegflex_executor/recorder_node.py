@@ -13,12 +13,11 @@ import time
 from typing import Dict, List, Optional
 
 from pegflex_executor.bag import BagWriter, message_class
+from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor
-import rclpy.qos
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 DEFAULT_TOPICS = ['/pegflex/.*', '/joint_states']
 
@@ -74,9 +73,9 @@ class Recorder(Node):
         """Match the publishers: transient-local when they all latch, best effort if any is."""
         infos = self.get_publishers_info_by_topic(topic)
         qos = QoSProfile(depth=100)
-        if infos and all(i.qos_profile.durability == rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL
+        if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                          for i in infos):
-            qos.durability = rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
         if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
             qos.reliability = ReliabilityPolicy.BEST_EFFORT
         return qos
