@@ -14,7 +14,7 @@ separating-axis gap), i.e. contact.
 """
 
 from dataclasses import dataclass
-from typing import Any, Tuple
+from typing import Any, Optional, Tuple
 
 import numpy as np
 
@@ -113,9 +113,44 @@ def rect_distance(centres: np.ndarray, directions: np.ndarray, half_length: np.n
     return np.where(apart, best, sep)
 
 
+def _lip_distance(cx: np.ndarray, cz: np.ndarray, ux: np.ndarray, uz: np.ndarray,
+                  hl: np.ndarray, ht: np.ndarray, box: np.ndarray, edge: float,
+                  sign: float) -> np.ndarray:
+    """
+    Return the signed distance of rectangles to one lip (upper: sign 1, lower: sign -1).
+
+    Same result as :func:`rect_distance` for distances below the lip's own size: only the
+    lip's two corners on the hole's edge can be nearest, and its far face is never reached.
+    """
+    ex, ez = 0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])
+    mx, mz = 0.5 * (box[0] + box[1]), 0.5 * (box[2] + box[3])
+    dx, dz = mx - cx, mz - cz
+    aux, auz = np.abs(ux), np.abs(uz)
+    sep = np.maximum(np.maximum(
+        np.abs(dx) - ex - hl * aux - ht * auz,
+        np.abs(dz) - ez - hl * auz - ht * aux), np.maximum(
+        np.abs(dx * ux + dz * uz) - hl - ex * aux - ez * auz,
+        np.abs(dz * ux - dx * uz) - ht - ex * auz - ez * aux))
+    best = np.full(sep.shape, np.inf)
+    for a in (-1.0, 1.0):  # rectangle corners against the lip (a half-strip near its edge)
+        for b in (-1.0, 1.0):
+            px = cx + a * hl * ux - b * ht * uz
+            pz = cz + a * hl * uz + b * ht * ux
+            gx = np.maximum(np.abs(px - mx) - ex, 0.0)
+            gz = np.maximum(sign * (edge - pz), 0.0)
+            np.minimum(best, np.hypot(gx, gz), out=best)
+    for x in (box[0], box[1]):  # the lip's two corners on the hole's edge
+        qx, qz = x - cx, edge - cz
+        gu = np.maximum(np.abs(qx * ux + qz * uz) - hl, 0.0)
+        gn = np.maximum(np.abs(qz * ux - qx * uz) - ht, 0.0)
+        np.minimum(best, np.hypot(gu, gn), out=best)
+    return np.where(sep > 0.0, best, sep)
+
+
 def chain_distance(rim: Rim, centres: np.ndarray, directions: np.ndarray, length: np.ndarray,
                    thickness: np.ndarray, width: np.ndarray,
-                   cap: float = TOLERANCES.clearance_cap) -> np.ndarray:
+                   cap: float = TOLERANCES.clearance_cap,
+                   active: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Return the signed distance of a placed chain to the rim, per pose.
 
@@ -126,32 +161,36 @@ def chain_distance(rim: Rim, centres: np.ndarray, directions: np.ndarray, length
     directions : (m, b) float, [rad]
     length, thickness, width : (b,) float, [m], per body
     cap : float, [m], poses whose bodies are all farther than this report ``cap``
+    active : (m,) bool or None, poses to evaluate (the others report ``cap``)
 
     Returns
     -------
     (m,) float, [m], the smallest distance over the bodies (<= 0 on contact), at most ``cap``.
 
     """
-    hl = 0.5 * np.asarray(length)
-    ht = 0.5 * np.asarray(thickness)
-    reach = hl + ht  # radius of a disc around each body centre
+    hl = 0.5 * np.asarray(length, dtype=np.float64)
+    ht = 0.5 * np.asarray(thickness, dtype=np.float64)
     out = np.full(centres.shape[0], float(cap))
-    # bodies whose bounding disc is farther than cap from the plate slab cannot matter
-    gap_x = np.maximum(np.maximum(rim.front_x - centres[..., 0], centres[..., 0] - rim.back_x),
-                       0.0) - reach
+    ux, uz = np.cos(directions), np.sin(directions)
+    # x extent of every body; bodies farther than cap from the plate's x slab cannot matter
+    reach_x = hl * np.abs(ux) + ht * np.abs(uz)
+    gap_x = np.maximum(rim.front_x - centres[..., 0], centres[..., 0] - rim.back_x) - reach_x
     near = gap_x < cap
-    if not np.any(near):
-        return out
+    if active is not None:
+        near &= np.asarray(active, dtype=bool)[:, None]
     pose_idx, body_idx = np.nonzero(near)
-    c = centres[pose_idx, body_idx]
-    d = directions[pose_idx, body_idx]
+    if pose_idx.size == 0:
+        return out
+    cx, cz = centres[pose_idx, body_idx, 0], centres[pose_idx, body_idx, 1]
+    bux, buz = ux[pose_idx, body_idx], uz[pose_idx, body_idx]
     h_l, h_t = hl[body_idx], ht[body_idx]
-    dist = np.full(pose_idx.shape, float(cap))
-    for box in rim.boxes:
-        np.minimum(dist, rect_distance(c, d, h_l, h_t, box), out=dist)
-    dy = 0.5 * (rim.hole_width - np.asarray(width)[body_idx])
-    side = rect_distance(c, d, h_l, h_t, rim.slab)
-    side = np.where(dy > 0.0, np.hypot(dy, np.maximum(side, 0.0)), side)
+    upper, lower = rim.boxes
+    dist = np.minimum(_lip_distance(cx, cz, bux, buz, h_l, h_t, upper, upper[2], 1.0),
+                      _lip_distance(cx, cz, bux, buz, h_l, h_t, lower, lower[3], -1.0))
+    # side parts: beside the opening, dy away in y; in x-z the plate's slab (a vertical band)
+    dy = 0.5 * (rim.hole_width - np.asarray(width, dtype=np.float64)[body_idx])
+    band = np.maximum(gap_x[pose_idx, body_idx], 0.0)
+    side = np.where(dy > 0.0, np.hypot(np.maximum(dy, 0.0), band), gap_x[pose_idx, body_idx])
     np.minimum(dist, side, out=dist)
     np.minimum.at(out, pose_idx, dist)
     return out

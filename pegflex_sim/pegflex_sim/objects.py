@@ -1,0 +1,122 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Objects by name or mesh file, as the scanner and the sweep see them (ROS-free).
+
+A name is looked up in ``pegflex_model.catalogue.CATALOGUE`` (the paper's strips ``strip_40``,
+``strip_60``, ``strip_80`` and others); anything else is read as a mesh file (STL, OBJ, PLY)
+with trimesh, with the default material (silicone Shore A 60) and grasp depth unless given.
+"""
+
+from dataclasses import dataclass
+import os
+from typing import Any, Iterator, List, Optional
+
+import numpy as np
+
+MESH_SUFFIXES = ('.stl', '.obj', '.ply')
+
+
+class ObjectError(ValueError):
+    """An object name or mesh file could not be resolved."""
+
+
+@dataclass(frozen=True)
+class SimObject:
+    """
+    One object to scan or sweep.
+
+    vertices : (n, 3) float, [m], object frame; faces : (m, 3) int
+    material : pegflex_model.material.Material; grasp_depth : [m]
+    """
+
+    object_id: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    material: Any
+    grasp_depth: float
+    source: str = ''
+
+
+def catalogue_names() -> List[str]:
+    """Return the catalogue's object names, sorted."""
+    from pegflex_model.catalogue import CATALOGUE
+    return sorted(CATALOGUE)
+
+
+def resolve(name_or_path: str, material: Any = None,
+            grasp_depth: Optional[float] = None) -> SimObject:
+    """
+    Return the object for a catalogue name or a mesh file path.
+
+    :raises ObjectError: unknown name, unreadable or empty mesh file.
+    """
+    from pegflex_model.catalogue import CATALOGUE
+    from pegflex_model.constants import DEFAULT_GRASP_DEPTH
+    from pegflex_model.material import SILICONE_SHORE_A60
+    if name_or_path in CATALOGUE:
+        item = CATALOGUE[name_or_path]
+        return SimObject(item.name, np.asarray(item.mesh.vertices, dtype=np.float64),
+                         np.asarray(item.mesh.faces, dtype=np.int64),
+                         material or item.material,
+                         item.grasp_depth if grasp_depth is None else float(grasp_depth),
+                         'catalogue')
+    if not name_or_path.lower().endswith(MESH_SUFFIXES):
+        raise ObjectError(f'unknown object {name_or_path!r}: not a catalogue name '
+                          f'({", ".join(sorted(CATALOGUE))}) and not a mesh file '
+                          f'({"/".join(MESH_SUFFIXES)})')
+    vertices, faces = read_mesh(name_or_path)
+    object_id = os.path.splitext(os.path.basename(name_or_path))[0]
+    return SimObject(object_id, vertices, faces, material or SILICONE_SHORE_A60,
+                     DEFAULT_GRASP_DEPTH if grasp_depth is None else float(grasp_depth),
+                     os.path.abspath(name_or_path))
+
+
+def read_mesh(path: str) -> tuple:
+    """Return (vertices (n, 3) float [m], faces (m, 3) int) of an STL/OBJ/PLY file."""
+    import trimesh
+    if not os.path.isfile(path):
+        raise ObjectError(f'mesh file {path!r} does not exist')
+    try:
+        mesh = trimesh.load(path, force='mesh')
+    except Exception as exc:  # trimesh raises many types on malformed files
+        raise ObjectError(f'mesh file {path!r} could not be read: {exc}')
+    vertices = np.asarray(getattr(mesh, 'vertices', np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(mesh, 'faces', np.zeros((0, 3))), dtype=np.int64)
+    if len(vertices) < 4 or len(faces) < 4 or not np.all(np.isfinite(vertices)):
+        raise ObjectError(f'mesh file {path!r} holds no usable closed triangle mesh '
+                          f'({len(vertices)} vertices, {len(faces)} faces)')
+    return vertices, faces
+
+
+def folder_meshes(folder: str) -> List[str]:
+    """Return the mesh files (STL, OBJ, PLY) of a folder, sorted by name."""
+    if not os.path.isdir(folder):
+        raise ObjectError(f'mesh folder {folder!r} does not exist')
+    return sorted(os.path.join(folder, f) for f in os.listdir(folder)
+                  if f.lower().endswith(MESH_SUFFIXES))
+
+
+def model(obj: SimObject, pitch: float = 0.0, beam_model: str = 'auto') -> Any:
+    """Return the pegflex_model Deformation of an object (raises the model's ValueErrors)."""
+    from pegflex_model.pipeline import model_mesh
+    return model_mesh(obj.vertices, obj.faces, obj.material, obj.grasp_depth, pitch,
+                      beam_model)
+
+
+def scan_noise(vertices: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Return vertices with isotropic Gaussian noise of ``sigma`` [m] (a scanner's error)."""
+    if sigma < 0.0 or not np.isfinite(sigma):
+        raise ValueError(f'scan noise must be a finite sigma >= 0 m, got {sigma}')
+    if sigma == 0.0:
+        return np.array(vertices, dtype=np.float64)
+    return vertices + rng.normal(0.0, sigma, np.shape(vertices))
+
+
+def iterate(names: List[str]) -> Iterator[SimObject]:
+    """Yield resolved objects for names, mesh paths or folders (expanded to their meshes)."""
+    for name in names:
+        if os.path.isdir(name):
+            for path in folder_meshes(name):
+                yield resolve(path)
+        else:
+            yield resolve(name)
