@@ -1,0 +1,161 @@
+# SPDX-License-Identifier: Apache-2.0
+"""density_server: the learned density behind get_control_point, add_experience, info."""
+
+import os
+import threading
+from typing import Optional
+
+from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from .conversions import experience_from_request, fill_query_error, fill_query_response
+from .density import DensityConfig, QueryError, SearchBox, WEIGHTINGS
+from .live import LiveDensity
+from .qos import SERVICE_QOS
+from .store import ExperienceStore, validate
+
+DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
+
+
+class DensityServer(Node):
+    """Serve the compound KDE of the experience store; inserts are durable before answered."""
+
+    def __init__(self) -> None:
+        super().__init__('density_server')
+        ro = {'read_only': True}
+        self.declare_parameter('store_path', DEFAULT_STORE, ParameterDescriptor(
+            description='SQLite experience store (created if missing)', **ro))
+        self.declare_parameter('sigma_p', 0.05, ParameterDescriptor(
+            description='cp bandwidth [-] in box units (cp axes standardised by the box)',
+            floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=1.0)], **ro))
+        self.declare_parameter('sigma_o', 0.05, ParameterDescriptor(
+            description='feature bandwidth [-]',
+            floating_point_range=[FloatingPointRange(from_value=1e-6, to_value=1e3)], **ro))
+        self.declare_parameter('weighting', 'clearance', ParameterDescriptor(
+            description='particle weights: clearance (eq. 14) | equal', **ro))
+        self.declare_parameter('cp_lower', [-0.5, -0.5, -0.5], ParameterDescriptor(
+            description='cp search box lower bounds (x, z, pitch), normalised', **ro))
+        self.declare_parameter('cp_upper', [1.5, 1.5, 1.5], ParameterDescriptor(
+            description='cp search box upper bounds (x, z, pitch), normalised', **ro))
+        self.declare_parameter('sparse', False, ParameterDescriptor(
+            description='compress the particles into fewer, wider kernels', **ro))
+        self.declare_parameter('sparse_target', 2000, ParameterDescriptor(
+            description='kernels of the sparse density',
+            integer_range=[IntegerRange(from_value=1, to_value=10_000_000)], **ro))
+        p = {n: self.get_parameter(n).value for n in (
+            'store_path', 'sigma_p', 'sigma_o', 'weighting', 'cp_lower', 'cp_upper', 'sparse',
+            'sparse_target')}
+        if p['weighting'] not in WEIGHTINGS:
+            raise ValueError(f'weighting must be one of {WEIGHTINGS}, got {p["weighting"]!r}')
+        config = DensityConfig(p['sigma_p'], p['sigma_o'], p['weighting'],
+                               SearchBox(tuple(p['cp_lower']), tuple(p['cp_upper'])))
+        self._store_path = os.path.expanduser(p['store_path'])
+        self._store = ExperienceStore(self._store_path)
+        self._live = LiveDensity(self._store, config, p['sparse_target'] if p['sparse'] else 0)
+        self._live.recompress()
+        self._config = config
+        self.get_logger().info(
+            f'store {self._store_path}: {self._live.experiences} experiences, '
+            f'{self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
+            f'{config.sigma_o}, weighting {config.weighting}, box {config.box.lower}..'
+            f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]})')
+        queries = ReentrantCallbackGroup()
+        self._insert_group = MutuallyExclusiveCallbackGroup()
+        self._srv_query = self.create_service(
+            GetControlPoint, '/pegflex/get_control_point', self._on_query,
+            qos_profile=SERVICE_QOS, callback_group=queries)
+        self._srv_add = self.create_service(
+            AddExperience, '/pegflex/add_experience', self._on_add, qos_profile=SERVICE_QOS,
+            callback_group=self._insert_group)
+        self._srv_info = self.create_service(
+            GetDensityInfo, '/pegflex/get_density_info', self._on_info, qos_profile=SERVICE_QOS,
+            callback_group=queries)
+        self._compressing = threading.Lock()
+        self._timer = self.create_timer(0.5, self._on_timer,
+                                        callback_group=MutuallyExclusiveCallbackGroup())
+        self.get_logger().info('density_server ready')
+
+    def _on_query(self, request: GetControlPoint.Request,
+                  response: GetControlPoint.Response) -> GetControlPoint.Response:
+        try:
+            return fill_query_response(response, self._live.snapshot().query(request.features))
+        except QueryError as e:
+            return fill_query_error(response, e)
+
+    def _on_add(self, request: AddExperience.Request,
+                response: AddExperience.Response) -> AddExperience.Response:
+        response.particles = self._live.particles
+        try:
+            exp = experience_from_request(request)
+            validate(exp, self._store.feature_dimension)
+        except ValueError as e:
+            dim = self._store.feature_dimension
+            wrong_dim = dim is not None and len(request.features) != dim
+            response.error_code = (AddExperience.Response.WRONG_DIMENSION if wrong_dim
+                                   else AddExperience.Response.INVALID_ARGUMENT)
+            response.accepted = False
+            response.message = f'rejected: {e}'
+            return response
+        try:
+            response.particles = self._live.record(exp)
+        except Exception as e:  # noqa: B902 - sqlite3 errors of any kind: not committed
+            self.get_logger().error(f'store could not commit: {e}')
+            response.accepted = False
+            response.error_code = AddExperience.Response.STORAGE_ERROR
+            response.message = f'the store could not commit: {e}'
+            return response
+        response.accepted = True
+        response.error_code = AddExperience.Response.NONE
+        response.message = 'committed'
+        return response
+
+    def _on_info(self, request: GetDensityInfo.Request,
+                 response: GetDensityInfo.Response) -> GetDensityInfo.Response:
+        snap = self._live.snapshot()
+        response.success = True
+        response.message = 'ok'
+        response.experiences = self._live.experiences
+        response.particles = snap.particles
+        response.kernels = len(snap.kernels)
+        response.objects = self._live.objects
+        response.feature_dimension = self._live.feature_dimension
+        response.sigma_p = self._config.sigma_p
+        response.sigma_o = self._config.sigma_o
+        response.weighting = self._config.weighting
+        response.store_path = self._store_path
+        return response
+
+    def _on_timer(self) -> None:
+        if self._live.needs_recompress():
+            self._live.recompress()
+
+    def close(self) -> None:
+        """Close the store (every acknowledged experience is already on disk)."""
+        self._store.close()
+
+
+def main(args: Optional[list] = None) -> None:
+    """Run the density_server node."""
+    rclpy.init(args=args)
+    executor = MultiThreadedExecutor(num_threads=4)
+    node = None
+    try:
+        node = DensityServer()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+            node.close()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,240 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+density_tool: inspect, exchange and plot an experience store; query a running density_server.
+
+Subcommands::
+
+    density_tool info   --store PATH                     experiences, particles, objects, d
+    density_tool import --store PATH FILE.npz|FILE.csv   add a dataset (one transaction)
+    density_tool export --store PATH FILE.npz|FILE.csv   write the store (format: store.py)
+    density_tool plot   --store PATH --features F,.. --out fig.png   Fig. 7 cloud + density slice
+    density_tool sparse --store PATH --features F,.. [--targets 5000,1000,...]  compression study
+    density_tool query  --features F,...                 call /pegflex/get_control_point (DDS)
+    density_tool add    --object-id ID --features F,.. --cp X,Z,P --success 1 --clearance C
+                                                         call /pegflex/add_experience (DDS)
+    density_tool status                                  call /pegflex/get_density_info (DDS)
+
+The offline subcommands read the SQLite file directly (WAL allows it while a server runs).
+"""
+
+import argparse
+import sys
+import time
+from typing import List, Optional
+
+import numpy as np
+
+from .density import CompoundKDE, DensityConfig, QueryError, SearchBox
+from .store import ExperienceStore
+
+
+def _floats(text: str) -> List[float]:
+    try:
+        return [float(v) for v in text.replace(' ', '').split(',') if v]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
+
+
+def _config(args: argparse.Namespace) -> DensityConfig:
+    return DensityConfig(args.sigma_p, args.sigma_o, args.weighting,
+                         SearchBox(tuple(args.cp_lower), tuple(args.cp_upper)))
+
+
+def _density(args: argparse.Namespace) -> CompoundKDE:
+    with ExperienceStore(args.store) as store:
+        arr = store.arrays(success_only=True)
+    return CompoundKDE.from_particles(arr.object_id, arr.features, arr.cp, arr.min_clearance,
+                                      _config(args))
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print what the store holds."""
+    with ExperienceStore(args.store) as store:
+        arr = store.arrays()
+        meta = store.metadata()
+    print(f'store {args.store}')
+    print(f'experiences {len(arr)}  successes (particles) {int(arr.success.sum())}  '
+          f'failures {int((~arr.success).sum())}')
+    print(f'feature_dimension {meta.get("feature_dimension", 0)}  schema_version '
+          f'{meta.get("schema_version")}')
+    for obj in np.unique(arr.object_id):
+        sel = arr.object_id == obj
+        ok = sel & arr.success
+        mean_c = arr.min_clearance[ok].mean() * 1e3 if ok.any() else 0.0
+        print(f'  {obj}: {int(sel.sum())} attempts, {int(ok.sum())} successes, mean clearance '
+              f'{mean_c:.2f} mm, sources {sorted(set(arr.source[sel].tolist()))}')
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """Add a dataset to the store."""
+    with ExperienceStore(args.store) as store:
+        n = store.import_(args.file)
+        print(f'imported {n} experiences from {args.file}; the store holds {store.count()}')
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Write the store to a dataset file."""
+    with ExperienceStore(args.store) as store:
+        n = store.export(args.file)
+    print(f'exported {n} experiences to {args.file}')
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Write the Fig. 7 style point cloud and a density slice at cp* to a PNG."""
+    from .plotting import plot_store
+    with ExperienceStore(args.store) as store:
+        arr = store.arrays(success_only=True)
+    kde = CompoundKDE.from_particles(arr.object_id, arr.features, arr.cp, arr.min_clearance,
+                                     _config(args))
+    result = plot_store(args.out, arr, kde, args.features)
+    print(f'wrote {args.out}: cp* = {np.round(result.cp, 4).tolist()}, density '
+          f'{result.density:.6g}')
+    return 0
+
+
+def cmd_sparse(args: argparse.Namespace) -> int:
+    """Print argmax shift and L2 density difference against compression ratio."""
+    from .sparse import study
+    kde = _density(args)
+    print(f'{kde.particles} particles; f0 = {args.features}')
+    print('| target | kernels | ratio | argmax shift [box] | L2 diff (rel) | compress [s] | '
+          'query [ms] |')
+    print('|---|---|---|---|---|---|---|')
+    for r in study(kde, args.features, [int(t) for t in args.targets]):
+        print(f'| {r["target"]} | {r["kernels"]} | {r["ratio"]:.1f} | {r["argmax_shift"]:.2e} | '
+              f'{r["l2_difference"]:.2e} | {r["compress_s"]:.3f} | {r["query_ms"]:.2f} |')
+    return 0
+
+
+def _call(srv_type, name: str, request, timeout: float):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from .qos import SERVICE_QOS
+    rclpy.init()
+    node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS)
+        if not client.wait_for_service(timeout_sec=timeout):
+            print(f'service {name} not available after {timeout} s', file=sys.stderr)
+            return None
+        future = client.call_async(request)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            print(f'no answer from {name} within {timeout} s', file=sys.stderr)
+            return None
+        return future.result()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    """Call /pegflex/get_control_point and print the response."""
+    from pegflex_msgs.srv import GetControlPoint
+    res = _call(GetControlPoint, '/pegflex/get_control_point',
+                GetControlPoint.Request(features=args.features), args.timeout)
+    if res is None:
+        return 2
+    print(f'success: {res.success}\nerror_code: {res.error_code}\nmessage: {res.message}\n'
+          f'control_point: x={res.control_point.x:.6f} z={res.control_point.z:.6f} '
+          f'pitch={res.control_point.pitch:.6f}\ndensity: {res.density:.6g}\n'
+          f'expected_clearance: {res.expected_clearance:.6g}\nparticles: {res.particles}')
+    return 0 if res.success else 1
+
+
+def cmd_add(args: argparse.Namespace) -> int:
+    """Call /pegflex/add_experience and print the response."""
+    from pegflex_msgs.msg import ControlPoint
+    from pegflex_msgs.srv import AddExperience
+    if len(args.cp) != 3:
+        print('--cp needs 3 values x,z,pitch', file=sys.stderr)
+        return 2
+    req = AddExperience.Request(object_id=args.object_id, features=args.features,
+                                control_point=ControlPoint(x=args.cp[0], z=args.cp[1],
+                                                           pitch=args.cp[2]),
+                                success=bool(args.success), min_clearance=args.clearance,
+                                source=args.source)
+    res = _call(AddExperience, '/pegflex/add_experience', req, args.timeout)
+    if res is None:
+        return 2
+    print(f'accepted: {res.accepted}\nerror_code: {res.error_code}\nmessage: {res.message}\n'
+          f'particles: {res.particles}')
+    return 0 if res.accepted else 1
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """Call /pegflex/get_density_info and print the response."""
+    from pegflex_msgs.srv import GetDensityInfo
+    res = _call(GetDensityInfo, '/pegflex/get_density_info', GetDensityInfo.Request(),
+                args.timeout)
+    if res is None:
+        return 2
+    for name in ('success', 'message', 'experiences', 'particles', 'kernels', 'objects',
+                 'feature_dimension', 'sigma_p', 'sigma_o', 'weighting', 'store_path'):
+        print(f'{name}: {getattr(res, name)}')
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    p = argparse.ArgumentParser(prog='density_tool', description=__doc__.split('\n')[1])
+    sub = p.add_subparsers(dest='command', required=True)
+
+    def store_cmd(name: str, fn, help_text: str) -> argparse.ArgumentParser:
+        s = sub.add_parser(name, help=help_text)
+        s.add_argument('--store', required=True, help='SQLite experience store')
+        s.set_defaults(fn=fn)
+        return s
+
+    def density_args(s: argparse.ArgumentParser) -> None:
+        s.add_argument('--features', type=_floats, required=True, help='f0, comma-separated')
+        s.add_argument('--sigma-p', type=float, default=0.05)
+        s.add_argument('--sigma-o', type=float, default=0.05)
+        s.add_argument('--weighting', default='clearance', choices=('clearance', 'equal'))
+        s.add_argument('--cp-lower', type=_floats, default=[-0.5, -0.5, -0.5])
+        s.add_argument('--cp-upper', type=_floats, default=[1.5, 1.5, 1.5])
+
+    store_cmd('info', cmd_info, 'print what the store holds')
+    store_cmd('import', cmd_import, 'add a .npz/.csv dataset').add_argument('file')
+    store_cmd('export', cmd_export, 'write the store as .npz/.csv').add_argument('file')
+    s = store_cmd('plot', cmd_plot, 'PNG: Fig. 7 point cloud and a density slice at cp*')
+    density_args(s)
+    s.add_argument('--out', required=True, help='PNG file to write')
+    s = store_cmd('sparse', cmd_sparse, 'argmax shift and L2 difference vs compression')
+    density_args(s)
+    s.add_argument('--targets', type=_floats, default=[5000, 2000, 1000, 500, 200, 100, 50])
+    for name, fn, help_text in (('query', cmd_query, 'call /pegflex/get_control_point'),
+                                ('add', cmd_add, 'call /pegflex/add_experience'),
+                                ('status', cmd_status, 'call /pegflex/get_density_info')):
+        s = sub.add_parser(name, help=help_text)
+        s.add_argument('--timeout', type=float, default=10.0, help='[s] wait bound')
+        s.set_defaults(fn=fn)
+        if name in ('query', 'add'):
+            s.add_argument('--features', type=_floats, required=True)
+        if name == 'add':
+            s.add_argument('--object-id', required=True)
+            s.add_argument('--cp', type=_floats, required=True, help='x,z,pitch (normalised)')
+            s.add_argument('--success', type=int, choices=(0, 1), required=True)
+            s.add_argument('--clearance', type=float, default=0.0, help='[m]')
+            s.add_argument('--source', default='sim', choices=('sim', 'real'))
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run density_tool."""
+    args = parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (ValueError, QueryError, OSError) as e:
+        print(f'density_tool {args.command}: {e}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,152 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The density a server keeps up to date while experiences arrive (ROS-free, thread-safe).
+
+Writers (:meth:`LiveDensity.record`) are serialised by a lock: the experience is committed to
+the store first, then appended to growable particle buffers. Readers take :meth:`snapshot`,
+an immutable :class:`~pegflex_learning.density.CompoundKDE` over views of the buffers' filled
+prefix (appends never touch that prefix), so queries run concurrently with inserts and never
+see a half-written particle. With ``sparse_target > 0`` the snapshot is the compressed density
+of the particles up to the last :meth:`recompress` plus the newer particles raw; the server
+recompresses in the background when the raw tail grows.
+"""
+
+import threading
+from typing import Dict, Optional
+
+import numpy as np
+
+from .density import CompoundKDE, DensityConfig, Kernels
+from .sparse import compress
+from .store import Experience, ExperienceArrays, ExperienceStore
+
+
+class LiveDensity:
+    """
+    Store plus density for one server.
+
+    :param store: the experience store (owned by the caller).
+    :param config: bandwidths, weighting, search box.
+    :param sparse_target: kernels of the sparse density (0: no compression).
+    """
+
+    def __init__(self, store: ExperienceStore, config: DensityConfig,
+                 sparse_target: int = 0) -> None:
+        self.store = store
+        self.config = config
+        self.sparse_target = int(sparse_target)
+        self._lock = threading.Lock()
+        self._objects: Dict[str, int] = {}
+        self._n = 0
+        d = store.feature_dimension or 0
+        self._u = np.zeros((0, 3))
+        self._f = np.zeros((0, d))
+        self._obj = np.zeros(0, dtype=np.int64)
+        self._c = np.zeros(0)
+        self._compressed: Optional[Kernels] = None
+        self._compressed_upto = 0
+        self._snapshot: Optional[CompoundKDE] = None
+        self.experiences = store.count()
+        arr = store.arrays(success_only=True)
+        self._append_arrays(arr)
+
+    # -- writers --------------------------------------------------------------------------
+
+    def _append_arrays(self, arr: ExperienceArrays) -> None:
+        n = len(arr)
+        if n == 0:
+            return
+        obj = np.array([self._objects.setdefault(str(o), len(self._objects))
+                        for o in arr.object_id], dtype=np.int64)
+        self._reserve(self._n + n, arr.features.shape[1])
+        s = slice(self._n, self._n + n)
+        self._u[s] = self.config.box.standardise(arr.cp)
+        self._f[s] = arr.features
+        self._obj[s] = obj
+        self._c[s] = arr.min_clearance
+        self._n += n
+        self._snapshot = None
+
+    def _reserve(self, n: int, d: int) -> None:
+        if self._f.shape[1] != d:
+            if self._n:
+                raise ValueError(f'features have dimension {d}, the density holds '
+                                 f'{self._f.shape[1]}')
+            self._f = np.zeros((0, d))
+        cap = self._u.shape[0]
+        if n <= cap:
+            return
+        cap = max(n, 2 * cap, 1024)
+        # new buffers: snapshots keep views of the old ones, which are never written again
+        for name, shape in (('_u', (cap, 3)), ('_f', (cap, d)), ('_obj', (cap,)), ('_c', (cap,))):
+            old = getattr(self, name)
+            new = np.zeros(shape, dtype=old.dtype)
+            new[:self._n] = old[:self._n]
+            setattr(self, name, new)
+
+    def record(self, exp: Experience) -> int:
+        """Commit ``exp`` to the store, then (if successful) add it; return the particles."""
+        with self._lock:
+            self.store.add(exp)
+            self.experiences += 1
+            if exp.success:
+                self._append_arrays(ExperienceArrays.from_experiences([exp]))
+            return self._n
+
+    def recompress(self) -> bool:
+        """Compress every particle so far into the sparse density (no-op without sparse)."""
+        if self.sparse_target <= 0:
+            return False
+        with self._lock:
+            n = self._n
+            raw = self._raw(0, n)
+        if n == 0:
+            return False
+        kernels = compress(CompoundKDE(raw, self.config), self.sparse_target).kernels
+        with self._lock:
+            if n > self._compressed_upto:
+                self._compressed, self._compressed_upto = kernels, n
+                self._snapshot = None
+        return True
+
+    def needs_recompress(self) -> bool:
+        """Return whether the raw tail outgrew a tenth of the target (sparse on)."""
+        if self.sparse_target <= 0:
+            return False
+        return self._n - self._compressed_upto > max(64, self.sparse_target // 10)
+
+    # -- readers --------------------------------------------------------------------------
+
+    def _raw(self, start: int, stop: int) -> Kernels:
+        m = stop - start
+        return Kernels(self._u[start:stop], self._f[start:stop],
+                       np.full(m, self.config.sigma_p), np.full(m, self.config.sigma_o),
+                       self._obj[start:stop], np.ones(m), self._c[start:stop])
+
+    def snapshot(self) -> CompoundKDE:
+        """Return the current density (immutable; safe to query from any thread)."""
+        with self._lock:
+            snap = self._snapshot
+            if snap is None:
+                if self._compressed is not None:
+                    kernels = Kernels.concat([self._compressed,
+                                              self._raw(self._compressed_upto, self._n)])
+                else:
+                    kernels = self._raw(0, self._n)
+                snap = self._snapshot = CompoundKDE(kernels, self.config)
+            return snap
+
+    @property
+    def particles(self) -> int:
+        """Return the successful experiences in the density."""
+        return self._n
+
+    @property
+    def objects(self) -> int:
+        """Return the distinct objects among all stored experiences."""
+        return len(self.store.objects())
+
+    @property
+    def feature_dimension(self) -> int:
+        """Return the store's feature dimension (0 while none)."""
+        return self.store.feature_dimension or 0

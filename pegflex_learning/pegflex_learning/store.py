@@ -1,0 +1,407 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The durable experience store: one SQLite file (stdlib sqlite3, WAL journal).
+
+Every insertion attempt is kept, successful or not (failures feed the success statistics;
+only successes become particles of the density). A write is durable once :meth:`add` or
+:meth:`add_many` has returned: each call is one transaction committed with
+``synchronous=FULL``, so the commit has reached the disk (WAL fsync) before the call returns.
+
+Schema (``schema_version`` 1)::
+
+    meta(key TEXT PRIMARY KEY, value TEXT)
+        feature_dimension   decimal integer, written by the first experience
+        schema_version, created_at (unix seconds)
+    experiences(id INTEGER PRIMARY KEY, object_id TEXT, features BLOB (d float64, little
+        endian), cp_x REAL, cp_z REAL, cp_pitch REAL, success INTEGER 0|1,
+        min_clearance REAL [m], source TEXT 'sim'|'real', created_at REAL [unix s])
+
+Exchange format (:meth:`ExperienceStore.export` / :meth:`ExperienceStore.import_`), chosen by
+the file name's ending:
+
+``.npz`` (numpy, ``format = 'pegflex_experiences'``, ``format_version = 1``), n experiences,
+dimension d: ``object_id (n,) str``, ``features (n, d) float64``, ``cp (n, 3) float64``
+(x, z, pitch, normalised), ``success (n,) bool``, ``min_clearance (n,) float64 [m]``,
+``source (n,) str``, ``created_at (n,) float64 [unix s]``, ``feature_dimension () int64``.
+
+``.csv`` (UTF-8, one header line): ``object_id,source,success,min_clearance,cp_x,cp_z,
+cp_pitch,created_at,f0,f1,...,f{d-1}`` with success as 0/1 and floats written with repr
+precision.
+"""
+
+import csv
+from dataclasses import dataclass, field
+import math
+import os
+import sqlite3
+import threading
+import time
+from typing import Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+SOURCES = ('sim', 'real')
+SCHEMA_VERSION = 1
+NPZ_FORMAT = 'pegflex_experiences'
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS experiences (
+    id INTEGER PRIMARY KEY,
+    object_id TEXT NOT NULL,
+    features BLOB NOT NULL,
+    cp_x REAL NOT NULL,
+    cp_z REAL NOT NULL,
+    cp_pitch REAL NOT NULL,
+    success INTEGER NOT NULL CHECK (success IN (0, 1)),
+    min_clearance REAL NOT NULL,
+    source TEXT NOT NULL CHECK (source IN ('sim', 'real')),
+    created_at REAL NOT NULL
+);
+"""
+
+
+@dataclass
+class Experience:
+    """
+    One insertion attempt.
+
+    :param object_id: the object's id (non-empty).
+    :param features: (d,) float, [-], the object's feature vector.
+    :param cp: (3,) float, [-], the normalised control point (x, z, pitch).
+    :param success: whether the insertion succeeded.
+    :param min_clearance: [m] minimal clearance over the motion, >= 0 (kept for failures too).
+    :param source: ``'sim'`` or ``'real'``.
+    :param created_at: [unix s] when it was recorded (now when left at 0).
+    """
+
+    object_id: str
+    features: np.ndarray
+    cp: np.ndarray
+    success: bool
+    min_clearance: float = 0.0
+    source: str = 'sim'
+    created_at: float = field(default=0.0)
+
+    def __post_init__(self) -> None:
+        self.features = np.asarray(self.features, dtype=np.float64).reshape(-1)
+        self.cp = np.asarray(self.cp, dtype=np.float64).reshape(-1)
+        self.success = bool(self.success)
+        self.min_clearance = float(self.min_clearance)
+        self.created_at = float(self.created_at) or time.time()
+        validate(self)
+
+
+def validate(exp: Experience, feature_dimension: Optional[int] = None) -> None:
+    """Raise ValueError naming what is wrong with ``exp`` and what was expected."""
+    if not isinstance(exp.object_id, str) or not exp.object_id:
+        raise ValueError('object_id must be a non-empty string')
+    if exp.features.size == 0:
+        raise ValueError('features must hold at least one value')
+    if not np.all(np.isfinite(exp.features)):
+        raise ValueError('features must be finite (no NaN or inf)')
+    if exp.cp.shape != (3,) or not np.all(np.isfinite(exp.cp)):
+        raise ValueError(f'cp must be 3 finite values (x, z, pitch), got {exp.cp.tolist()}')
+    if not math.isfinite(exp.min_clearance) or exp.min_clearance < 0.0:
+        raise ValueError(f'min_clearance must be a finite value >= 0 m, got {exp.min_clearance}')
+    if exp.source not in SOURCES:
+        raise ValueError(f'source must be one of {SOURCES}, got {exp.source!r}')
+    if feature_dimension is not None and exp.features.size != feature_dimension:
+        raise ValueError(f'features have dimension {exp.features.size}, the store holds '
+                         f'dimension {feature_dimension}')
+
+
+@dataclass(frozen=True)
+class ExperienceArrays:
+    """
+    Column view of many experiences (what the density is built from).
+
+    ``object_id (n,) str``, ``features (n, d) float64``, ``cp (n, 3) float64``,
+    ``success (n,) bool``, ``min_clearance (n,) float64 [m]``, ``source (n,) str``,
+    ``created_at (n,) float64 [unix s]``.
+    """
+
+    object_id: np.ndarray
+    features: np.ndarray
+    cp: np.ndarray
+    success: np.ndarray
+    min_clearance: np.ndarray
+    source: np.ndarray
+    created_at: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.cp.shape[0])
+
+    def experiences(self) -> List[Experience]:
+        """Return the rows as Experience objects."""
+        return [Experience(str(self.object_id[i]), self.features[i], self.cp[i],
+                           bool(self.success[i]), float(self.min_clearance[i]),
+                           str(self.source[i]), float(self.created_at[i]))
+                for i in range(len(self))]
+
+    @staticmethod
+    def from_experiences(exps: Sequence[Experience], dimension: int = 0) -> 'ExperienceArrays':
+        """Stack Experience objects into columns (``dimension`` shapes an empty result)."""
+        d = exps[0].features.size if exps else dimension
+        return ExperienceArrays(
+            np.array([e.object_id for e in exps], dtype=str),
+            np.array([e.features for e in exps], dtype=np.float64).reshape(len(exps), d),
+            np.array([e.cp for e in exps], dtype=np.float64).reshape(len(exps), 3),
+            np.array([e.success for e in exps], dtype=bool),
+            np.array([e.min_clearance for e in exps], dtype=np.float64),
+            np.array([e.source for e in exps], dtype=str),
+            np.array([e.created_at for e in exps], dtype=np.float64))
+
+
+class ExperienceStore:
+    """
+    Experiences in one SQLite file (WAL); safe to share between threads of one process.
+
+    :param path: the database file, created (with its directory) if missing.
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = str(path)
+        directory = os.path.dirname(os.path.abspath(self.path))
+        os.makedirs(directory, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
+                                   timeout=30.0)
+        mode = self._db.execute('PRAGMA journal_mode=WAL').fetchone()[0]
+        if mode.lower() != 'wal':
+            raise RuntimeError(f'{self.path}: SQLite refused WAL journal mode (got {mode})')
+        self._db.execute('PRAGMA synchronous=FULL')
+        self._db.executescript(_SCHEMA)
+        with self._transaction():
+            self._db.execute('INSERT OR IGNORE INTO meta VALUES (?, ?)',
+                             ('schema_version', str(SCHEMA_VERSION)))
+            self._db.execute('INSERT OR IGNORE INTO meta VALUES (?, ?)',
+                             ('created_at', repr(time.time())))
+        self._dimension = self._read_dimension()
+
+    # -- transactions -------------------------------------------------------------------------
+
+    def _transaction(self):
+        store = self
+
+        class _Tx:
+            def __enter__(self):
+                store._db.execute('BEGIN IMMEDIATE')
+
+            def __exit__(self, exc_type, exc, tb):
+                store._db.execute('COMMIT' if exc_type is None else 'ROLLBACK')
+                return False
+        return _Tx()
+
+    def _read_dimension(self) -> Optional[int]:
+        row = self._db.execute("SELECT value FROM meta WHERE key='feature_dimension'").fetchone()
+        return int(row[0]) if row else None
+
+    # -- public API ---------------------------------------------------------------------------
+
+    @property
+    def feature_dimension(self) -> Optional[int]:
+        """Return the store's feature dimension (None until the first experience)."""
+        return self._dimension
+
+    def metadata(self) -> dict:
+        """Return the meta table as a dict of strings."""
+        with self._lock:
+            return dict(self._db.execute('SELECT key, value FROM meta').fetchall())
+
+    def set_metadata(self, key: str, value: str) -> None:
+        """Write one metadata entry (not ``feature_dimension``, which the store owns)."""
+        if key == 'feature_dimension':
+            raise ValueError('feature_dimension is set by the first experience')
+        with self._lock, self._transaction():
+            self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)', (key, str(value)))
+
+    def add(self, exp: Experience) -> int:
+        """Commit one experience durably; return its row id (ValueError when invalid)."""
+        with self._lock:
+            return self._insert([exp])[0]
+
+    def add_many(self, exps: Iterable[Experience]) -> int:
+        """Commit many experiences in one transaction (all or none); return how many."""
+        exps = list(exps)
+        with self._lock:
+            return len(self._insert(exps))
+
+    def _insert(self, exps: Sequence[Experience]) -> List[int]:
+        if not exps:
+            return []
+        dim = self._dimension
+        for exp in exps:
+            validate(exp, dim)
+            dim = exp.features.size
+        ids = []
+        with self._transaction():
+            if self._dimension is None:
+                self._db.execute('INSERT INTO meta VALUES (?, ?)', ('feature_dimension', str(dim)))
+            for e in exps:
+                cur = self._db.execute(
+                    'INSERT INTO experiences (object_id, features, cp_x, cp_z, cp_pitch, success,'
+                    ' min_clearance, source, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)',
+                    (e.object_id, e.features.astype('<f8').tobytes(), float(e.cp[0]),
+                     float(e.cp[1]), float(e.cp[2]), int(e.success), e.min_clearance, e.source,
+                     e.created_at))
+                ids.append(cur.lastrowid)
+        self._dimension = dim
+        return ids
+
+    def add_arrays(self, arrays: ExperienceArrays) -> int:
+        """Commit column data (e.g. a large simulated sweep) in one transaction."""
+        n = len(arrays)
+        if n == 0:
+            return 0
+        feats = np.ascontiguousarray(arrays.features, dtype='<f8').reshape(n, -1)
+        d = feats.shape[1]
+        with self._lock:
+            if self._dimension is not None and d != self._dimension:
+                raise ValueError(f'features have dimension {d}, the store holds dimension '
+                                 f'{self._dimension}')
+            cp = np.asarray(arrays.cp, dtype=np.float64).reshape(n, 3)
+            clear = np.asarray(arrays.min_clearance, dtype=np.float64).reshape(n)
+            if not (np.isfinite(feats).all() and np.isfinite(cp).all()
+                    and np.isfinite(clear).all() and (clear >= 0).all()):
+                raise ValueError('features, cp and min_clearance must be finite, clearance >= 0')
+            bad = set(np.unique(arrays.source).tolist()) - set(SOURCES)
+            if bad:
+                raise ValueError(f'source must be one of {SOURCES}, got {sorted(bad)}')
+            if any(not str(o) for o in np.unique(arrays.object_id)):
+                raise ValueError('object_id must be non-empty')
+            now = time.time()
+            created = np.where(np.asarray(arrays.created_at) > 0, arrays.created_at, now)
+            rows = ((str(arrays.object_id[i]), feats[i].tobytes(), float(cp[i, 0]),
+                     float(cp[i, 1]), float(cp[i, 2]), int(bool(arrays.success[i])),
+                     float(clear[i]), str(arrays.source[i]), float(created[i]))
+                    for i in range(n))
+            with self._transaction():
+                if self._dimension is None:
+                    self._db.execute('INSERT INTO meta VALUES (?, ?)',
+                                     ('feature_dimension', str(d)))
+                self._db.executemany(
+                    'INSERT INTO experiences (object_id, features, cp_x, cp_z, cp_pitch, success,'
+                    ' min_clearance, source, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)',
+                    rows)
+            self._dimension = d
+        return n
+
+    def count(self, success: Optional[bool] = None) -> int:
+        """Return how many experiences are stored (all, or only successes / failures)."""
+        with self._lock:
+            if success is None:
+                return self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+            return self._db.execute('SELECT COUNT(*) FROM experiences WHERE success=?',
+                                    (int(success),)).fetchone()[0]
+
+    def objects(self) -> List[str]:
+        """Return the distinct object ids, sorted."""
+        with self._lock:
+            return [r[0] for r in self._db.execute(
+                'SELECT DISTINCT object_id FROM experiences ORDER BY object_id')]
+
+    def arrays(self, success_only: bool = False) -> ExperienceArrays:
+        """Return every experience (or only successes) as columns, in insertion order."""
+        query = ('SELECT object_id, features, cp_x, cp_z, cp_pitch, success, min_clearance, '
+                 'source, created_at FROM experiences')
+        if success_only:
+            query += ' WHERE success=1'
+        query += ' ORDER BY id'
+        with self._lock:
+            rows = self._db.execute(query).fetchall()
+            d = self._dimension or 0
+        return _rows_to_arrays(rows, d)
+
+    def experiences(self) -> List[Experience]:
+        """Return every stored experience, in insertion order."""
+        return self.arrays().experiences()
+
+    def export(self, path: str) -> int:
+        """Write every experience to ``path`` (.npz or .csv, see module doc); return how many."""
+        arr = self.arrays()
+        write_arrays(path, arr, self._dimension or 0)
+        return len(arr)
+
+    def import_(self, path: str) -> int:
+        """Add every experience of ``path`` (.npz or .csv) in one transaction; return how many."""
+        return self.add_arrays(read_arrays(path))
+
+    def close(self) -> None:
+        """Close the database (every acknowledged write is already on disk)."""
+        with self._lock:
+            self._db.close()
+
+    def __enter__(self) -> 'ExperienceStore':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _rows_to_arrays(rows: List[Tuple], d: int) -> ExperienceArrays:
+    n = len(rows)
+    if n == 0:
+        return ExperienceArrays.from_experiences([], d)
+    cols = list(zip(*rows))
+    feats = np.frombuffer(b''.join(cols[1]), dtype='<f8').reshape(n, d).astype(np.float64)
+    cp = np.column_stack([np.array(cols[2]), np.array(cols[3]), np.array(cols[4])])
+    return ExperienceArrays(np.array(cols[0], dtype=str), feats, cp.astype(np.float64),
+                            np.array(cols[5], dtype=bool), np.array(cols[6], dtype=np.float64),
+                            np.array(cols[7], dtype=str), np.array(cols[8], dtype=np.float64))
+
+
+_CSV_HEAD = ['object_id', 'source', 'success', 'min_clearance', 'cp_x', 'cp_z', 'cp_pitch',
+             'created_at']
+
+
+def write_arrays(path: str, arr: ExperienceArrays, dimension: int) -> None:
+    """Write experiences to ``path`` in the exchange format its ending names (.npz, .csv)."""
+    path = str(path)
+    if path.endswith('.npz'):
+        np.savez_compressed(path, format=np.array(NPZ_FORMAT), format_version=np.int64(1),
+                            feature_dimension=np.int64(dimension), object_id=arr.object_id,
+                            features=arr.features, cp=arr.cp, success=arr.success,
+                            min_clearance=arr.min_clearance, source=arr.source,
+                            created_at=arr.created_at)
+    elif path.endswith('.csv'):
+        with open(path, 'w', newline='', encoding='utf-8') as f:
+            writer = csv.writer(f)
+            writer.writerow(_CSV_HEAD + [f'f{k}' for k in range(dimension)])
+            for i in range(len(arr)):
+                writer.writerow([arr.object_id[i], arr.source[i], int(arr.success[i])]
+                                + [repr(float(v)) for v in (arr.min_clearance[i], *arr.cp[i],
+                                                            arr.created_at[i])]
+                                + [repr(float(v)) for v in arr.features[i]])
+    else:
+        raise ValueError(f'{path}: expected a file name ending in .npz or .csv')
+
+
+def read_arrays(path: str) -> ExperienceArrays:
+    """Read an exchange file (.npz or .csv); raise ValueError when it is not one."""
+    path = str(path)
+    if path.endswith('.npz'):
+        with np.load(path, allow_pickle=False) as z:
+            if 'format' not in z or str(z['format']) != NPZ_FORMAT:
+                raise ValueError(f'{path}: not a {NPZ_FORMAT} npz file')
+            n = z['cp'].shape[0]
+            d = int(z['feature_dimension'])
+            return ExperienceArrays(z['object_id'].astype(str),
+                                    z['features'].astype(np.float64).reshape(n, d),
+                                    z['cp'].astype(np.float64).reshape(n, 3),
+                                    z['success'].astype(bool),
+                                    z['min_clearance'].astype(np.float64),
+                                    z['source'].astype(str), z['created_at'].astype(np.float64))
+    if path.endswith('.csv'):
+        with open(path, newline='', encoding='utf-8') as f:
+            reader = csv.reader(f)
+            head = next(reader, None)
+            if head is None or head[:len(_CSV_HEAD)] != _CSV_HEAD:
+                raise ValueError(f'{path}: expected the header {",".join(_CSV_HEAD)},f0,...')
+            d = len(head) - len(_CSV_HEAD)
+            rows = list(reader)
+        exps = [Experience(r[0], [float(v) for v in r[8:]], [float(r[4]), float(r[5]),
+                                                             float(r[6])],
+                           r[2] == '1', float(r[3]), r[1], float(r[7])) for r in rows]
+        return ExperienceArrays.from_experiences(exps, d)
+    raise ValueError(f'{path}: expected a file name ending in .npz or .csv')

@@ -1,0 +1,70 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Synthetic sweeps shaped like the paper's Table 1 / Fig. 7, for tests, benchmarks and demos.
+
+Each object has a feature vector; its successful control points fill a near-convex blob (an
+ellipsoid) of the cp grid, with clearance falling from the blob's centre to its rim, as in
+the simulated sweeps of paper section 4.1. Failures outside the blob carry clearance 0.
+"""
+
+from typing import Optional
+
+import numpy as np
+
+from .store import ExperienceArrays
+
+
+def sweep(objects: int = 3, per_object: int = 8000, dimension: int = 10,
+          seed: int = 0, success_only: bool = False,
+          lower: float = -0.5, upper: float = 1.5) -> ExperienceArrays:
+    """
+    Return a synthetic sweep: ``per_object`` cps per object on a jittered grid of the box.
+
+    :param objects: number of objects (features spaced apart by about 0.1 per axis).
+    :param per_object: control points tried per object.
+    :param dimension: feature dimension d.
+    :param seed: random seed (the result is deterministic for a seed).
+    :param success_only: keep only the successful attempts.
+    :param lower: lower bound of the cp box on every axis.
+    :param upper: upper bound of the cp box on every axis.
+    """
+    rng = np.random.default_rng(seed)
+    ids, feats, cps, succ, clear = [], [], [], [], []
+    base = np.linspace(0.0, 1.0, dimension)
+    for o in range(objects):
+        f = (0.05 + 0.1 * o) * (base + 0.5) + rng.normal(0.0, 0.002, dimension)
+        centre = np.array([0.5 + 0.15 * o, 0.6 - 0.1 * o, 0.55 + 0.05 * o])
+        radii = np.array([0.35, 0.25, 0.3]) / (1.0 + 0.3 * o)
+        cp = rng.uniform(lower, upper, (per_object, 3))
+        r = np.sqrt((((cp - centre) / radii) ** 2).sum(1))
+        ok = r < 1.0
+        c = np.where(ok, 0.006 * (1.0 - r) + rng.uniform(0.0, 0.0005, per_object), 0.0)
+        ids.append(np.full(per_object, f'strip-{o}'))
+        feats.append(np.tile(f, (per_object, 1)))
+        cps.append(cp)
+        succ.append(ok)
+        clear.append(c)
+    arr = ExperienceArrays(np.concatenate(ids), np.vstack(feats), np.vstack(cps),
+                           np.concatenate(succ), np.concatenate(clear),
+                           np.full(objects * per_object, 'sim'),
+                           np.zeros(objects * per_object))
+    return select(arr, arr.success) if success_only else arr
+
+
+def successes(n: int, objects: int = 3, dimension: int = 10, seed: int = 0,
+              rng: Optional[np.random.Generator] = None) -> ExperienceArrays:
+    """Return exactly ``n`` successful experiences (drawn from :func:`sweep` blobs)."""
+    per = 8000
+    while True:
+        arr = sweep(objects, per, dimension, seed, success_only=True)
+        if len(arr) >= n:
+            break
+        per *= 2
+    keep = np.sort((rng or np.random.default_rng(seed)).choice(len(arr), n, replace=False))
+    return select(arr, keep)
+
+
+def select(arr: ExperienceArrays, index: np.ndarray) -> ExperienceArrays:
+    """Return the rows ``index`` (mask or integer array) of ``arr``."""
+    return ExperienceArrays(*(getattr(arr, n)[index] for n in (
+        'object_id', 'features', 'cp', 'success', 'min_clearance', 'source', 'created_at')))
