@@ -24,6 +24,7 @@ raises the tip, so the transverse component is g cos(pitch) and the axial one g 
 """
 
 from dataclasses import dataclass
+from functools import lru_cache
 import math
 from typing import Tuple
 
@@ -65,16 +66,9 @@ class BeamSolution:
     iterations: int = 0
 
 
-def integration_weights(n: int, length: float) -> Tuple[np.ndarray, np.ndarray]:
-    """
-    Return 4th-order cumulative integration matrices on a uniform grid of ``n`` points.
-
-    Returns (C0, Ct), both (n, n): (C0 @ f)[i] = int_0^{s_i} f and (Ct @ f)[i] = int_{s_i}^L f,
-    from piecewise cubic interpolation (one-sided at the two end intervals). n >= 4.
-    """
-    if n < 4:
-        raise ValueError(f'the integration grid needs >= 4 points, got {n}')
-    h = length / (n - 1)
+@lru_cache(maxsize=32)
+def _unit_weights(n: int) -> Tuple[np.ndarray, np.ndarray]:
+    h = 1.0 / (n - 1)
     w = np.zeros((n - 1, n))
     rows = np.arange(1, n - 2)
     for offset, c in zip((-1, 0, 1, 2), (-1.0, 13.0, 13.0, -1.0)):
@@ -84,7 +78,22 @@ def integration_weights(n: int, length: float) -> Tuple[np.ndarray, np.ndarray]:
     w *= h / 24.0
     c0 = np.vstack([np.zeros((1, n)), np.cumsum(w, axis=0)])
     ct = c0[-1][None, :] - c0
+    c0.setflags(write=False)
+    ct.setflags(write=False)
     return c0, ct
+
+
+def integration_weights(n: int, length: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return 4th-order cumulative integration matrices on a uniform grid of ``n`` points.
+
+    Returns (C0, Ct), both (n, n): (C0 @ f)[i] = int_0^{s_i} f and (Ct @ f)[i] = int_{s_i}^L f,
+    from piecewise cubic interpolation (one-sided at the two end intervals). n >= 4.
+    """
+    if n < 4:
+        raise ValueError(f'the integration grid needs >= 4 points, got {n}')
+    c0, ct = _unit_weights(int(n))
+    return c0 * length, ct * length
 
 
 def _grid(section: Section, n: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,7 +164,8 @@ def choose_model(section: Section, material: Material, pitch: float = 0.0,
 
 
 def solve_beam(section: Section, material: Material, pitch: float = 0.0, model: str = 'auto',
-               gravity: float = GRAVITY, points: int = 0) -> BeamSolution:
+               gravity: float = GRAVITY, points: int = 0,
+               closed_form: bool = True) -> BeamSolution:
     """
     Solve the clamped-free beam under self-weight.
 
@@ -166,6 +176,8 @@ def solve_beam(section: Section, material: Material, pitch: float = 0.0, model: 
     :param gravity: [m/s^2] magnitude of gravity (>= 0).
     :param points: solver grid points along the free length (0 = TOL.solver_points; the uniform
         Euler-Bernoulli closed form is evaluated on the same grid).
+    :param closed_form: use eq. 6 for a uniform section under ``euler_bernoulli`` (False forces
+        the numerical varying-section solution, for comparison).
     :returns: the deformed axis on a uniform grid over [0, free length].
     :raises ValueError: unknown model, non-finite pitch or negative gravity.
     :raises SolverError: the elastica did not converge.
@@ -189,7 +201,7 @@ def solve_beam(section: Section, material: Material, pitch: float = 0.0, model: 
     q_t = material.density * g_t * area
     if model == 'elastica':
         return _elastica(s, area, inertia, material, pitch, gravity, c0, ct)
-    if model == 'euler_bernoulli' and _is_uniform(section):
+    if model == 'euler_bernoulli' and _is_uniform(section) and closed_form:
         ei = material.youngs_modulus * float(inertia[0])
         w = euler_bernoulli_analytic(s, float(q_t[0]), ei, length)
         slope = euler_bernoulli_slope_analytic(s, float(q_t[0]), ei, length)
@@ -215,25 +227,25 @@ def _elastica(s: np.ndarray, area: np.ndarray, inertia: np.ndarray, material: Ma
     ei = material.youngs_modulus * inertia
     kernel = c0 @ (ct / ei[:, None])                         # theta = kernel @ (Q * t x g)
     kernel = kernel[1:, :]
+    kernel_free = np.ascontiguousarray(kernel[:, 1:])
     eye = np.eye(n - 1)
     theta = np.zeros(n)
     iterations = 0
     load = 0.0
     step = 1.0
+    solve = np.linalg.solve
     while load < 1.0:
         target = min(1.0, load + step)
         trial = theta.copy()
         converged = False
+        qg_x, qg_z = target * mass_beyond * g_x, target * mass_beyond * g_z
         for _ in range(TOL.elastica_iterations):
             iterations += 1
             c, sn = np.cos(trial), np.sin(trial)
-            cross = target * mass_beyond * (c * g_z - sn * g_x)
-            dcross = target * mass_beyond * (-sn * g_z - c * g_x)
-            residual = trial[1:] - kernel @ cross
-            jac = eye - kernel[:, 1:] * dcross[None, 1:]
-            delta = np.linalg.solve(jac, residual)
-            largest = float(np.max(np.abs(delta)))
-            if not math.isfinite(largest):
+            residual = trial[1:] - kernel @ (c * qg_z - sn * qg_x)
+            delta = solve(eye - kernel_free * (-sn[1:] * qg_z[1:] - c[1:] * qg_x[1:]), residual)
+            largest = np.abs(delta).max()
+            if not largest < 1e3:       # NaN or a blown-up step
                 break
             if largest > 0.5:
                 delta *= 0.5 / largest

@@ -125,11 +125,12 @@ def _catalogue() -> Dict[str, CatalogueObject]:
                         '80 mm silicone strip, 2 mm thick, width 20 -> 10 mm'),
         CatalogueObject('strip_80_notched',
                         make_notched_mesh(0.080, b, h, 0.045, 0.010, 0.001), a60, gd,
-                        '80 x 15 x 2 mm silicone strip with a 1 mm deep, 10 mm long notch on top '
-                        'at 45 mm from the end away from the grasp'),
+                        '80 x 15 x 2 mm silicone strip with a 1 mm deep notch on top, 45-55 mm '
+                        'from the grasped end'),
         CatalogueObject('strip_80_holed',
                         make_holed_mesh(0.080, b, h, 0.040, 0.020, 0.006), a60, gd,
-                        '80 x 15 x 2 mm silicone strip with a 6 x 20 mm through-hole'),
+                        '80 x 15 x 2 mm silicone strip with a 6 mm wide through-hole, 40-60 mm '
+                        'from the grasped end'),
     ]
     return {item.name: item for item in items}
 

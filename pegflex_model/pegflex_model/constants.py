@@ -23,12 +23,13 @@ MODELS = ('euler_bernoulli', 'elastica', 'timoshenko')
 class Tolerances:
     """Numerical tolerances and thresholds used across the core."""
 
-    #: Newton on the discretised elastica stops when the update is below this [rad].
-    elastica_step: float = 1e-12
+    #: Newton on the discretised elastica stops once an update is below this [rad] (the error
+    #: left after it is about its square: quadratic convergence).
+    elastica_step: float = 1e-7
     #: Newton iterations per load step before the load is split.
     elastica_iterations: int = 30
     #: Grid points of the elastica / beam solver along the free length.
-    solver_points: int = 61
+    solver_points: int = 41
     #: ``auto`` switches to the elastica above this linear tip deflection / free length.
     large_deflection: float = 0.02
     #: ``auto`` switches to Timoshenko below this slenderness (Han et al. 1999, paper 3.1.2).

@@ -143,7 +143,7 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray) -> dict:
     tri = v[f]
     lx = tri[:, :, 0]
     lo = np.searchsorted(stations, lx.min(axis=1), side='right')
-    hi = np.searchsorted(stations, lx.max(axis=1), side='left')
+    hi = np.searchsorted(stations, lx.max(axis=1), side='right')   # min < station <= max
     counts = np.maximum(hi - lo, 0)
     face = np.repeat(np.arange(f.shape[0]), counts)
     start = np.repeat(lo, counts)
@@ -151,7 +151,7 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray) -> dict:
     station = start + offset
     p = tri[face]                                       # (P, 3, 3)
     d = p[:, :, 0] - stations[station][:, None]         # signed distance to the plane
-    neg = d < 0.0
+    neg = d < 0.0                                       # a vertex on the plane counts as > 0
     a_idx = np.array([0, 1, 2])
     b_idx = np.array([1, 2, 0])
     crossing = neg[:, a_idx] != neg[:, b_idx]           # exactly two edges per pair
@@ -266,10 +266,9 @@ def _bottom_samples(cut: dict, s: np.ndarray, x: np.ndarray, yc0: float, zc0: fl
     z = np.full((k, n_across), np.inf)
     ya, yb = np.minimum(y1, y2), np.maximum(y1, y2)
     yg = y_grid[station]                                 # (B, n_across)
-    span = np.where(yb - ya > 0.0, yb - ya, 1.0)
+    tol = 1e-9 * (cut['ymax'] - cut['ymin'])[station][:, None]
     frac = (yg - y1[:, None]) / np.where(np.abs(y2 - y1) > 0.0, y2 - y1, 1.0)[:, None]
-    inside = (yg >= ya[:, None] - 1e-12 * span[:, None]) & (yg <= yb[:, None] +
-                                                            1e-12 * span[:, None])
+    inside = (yg >= ya[:, None] - tol) & (yg <= yb[:, None] + tol)
     zg = z1[:, None] + np.clip(frac, 0.0, 1.0) * (z2 - z1)[:, None]
     rows, cols = np.nonzero(inside)
     np.minimum.at(z, (station[rows], cols), zg[rows, cols])
