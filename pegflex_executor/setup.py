@@ -24,6 +24,7 @@ setup(
     entry_points={
         'console_scripts': [
             'trajectory_node = pegflex_executor.trajectory_node:main',
+            'coordinator = pegflex_executor.coordinator_node:main',
             'recorder = pegflex_executor.recorder_node:main',
             'replay = pegflex_executor.replay_node:main',
         ],

@@ -1,0 +1,233 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+coordinator: drive every scanned object through the cell, one at a time.
+
+For each ScannedObject on ``/pegflex/scan``: ``/pegflex/compute_deformation`` (at pitch 0, the
+object held level) -> ``/pegflex/extract_features`` -> ``/pegflex/get_control_point`` ->
+``/pegflex/plan_insertion`` -> ``/pegflex/grasp`` -> ``/pegflex/execute_insertion`` (action,
+with feedback) -> ``/pegflex/outcome``, with ``/pegflex/cell_status`` at every stage and,
+optionally, the outcome sent to ``/pegflex/add_experience`` (online learning).
+
+Objects queue up in arrival order while one is being handled; an object id already queued or
+handled is ignored (logged), so none is dropped or handled twice. Every call has a timeout;
+a missing service, a failed stage or a rejected goal marks the object failed with the reason
+and the cell goes on with the next one. The pipeline is a coroutine: it awaits its clients
+(own reentrant callback group) and never blocks the executor.
+"""
+
+from collections import deque
+import time
+from typing import Deque, Dict, List, Optional, Set
+
+from pegflex_msgs.action import ExecuteInsertion
+from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
+from pegflex_msgs.srv import (AddExperience, ComputeDeformation, ExtractFeatures,
+                              GetControlPoint, GraspObject, PlanInsertion)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+STAGE_SERVICES = {
+    'model': (ComputeDeformation, '/pegflex/compute_deformation'),
+    'features': (ExtractFeatures, '/pegflex/extract_features'),
+    'control_point': (GetControlPoint, '/pegflex/get_control_point'),
+    'plan': (PlanInsertion, '/pegflex/plan_insertion'),
+    'grasp': (GraspObject, '/pegflex/grasp'),
+    'learn': (AddExperience, '/pegflex/add_experience'),
+}
+
+
+class StageFailed(Exception):
+    """A stage of the pipeline failed; the message says which and why."""
+
+
+class Coordinator(Node):
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('coordinator', **kwargs)
+        positive = FloatingPointRange(from_value=0.001, to_value=3600.0)
+        self.declare_parameter('service_timeout', 10.0, ParameterDescriptor(
+            description='[s] limit for each service call', floating_point_range=[positive]))
+        self.declare_parameter('insert_timeout_margin', 30.0, ParameterDescriptor(
+            description='[s] added to the trajectory duration to bound the insertion action',
+            floating_point_range=[positive]))
+        self.declare_parameter('online_learning', False, ParameterDescriptor(
+            description='send every outcome to /pegflex/add_experience'))
+        self.declare_parameter('experience_source', 'sim', ParameterDescriptor(
+            description='source recorded with online-learning experiences: sim | real'))
+        self._clients_group = ReentrantCallbackGroup()
+        self._stage_clients = {
+            stage: self.create_client(srv, name, callback_group=self._clients_group)
+            for stage, (srv, name) in STAGE_SERVICES.items()}
+        self._insert = ActionClient(self, ExecuteInsertion, '/pegflex/execute_insertion',
+                                    callback_group=self._clients_group)
+        self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status', 10)
+        self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome', 10)
+        self._queue: Deque[ScannedObject] = deque()
+        self._seen: Set[str] = set()
+        self.outcomes: List[InsertionOutcome] = []
+        self._scan_sub = self.create_subscription(ScannedObject, '/pegflex/scan', self._on_scan,
+                                                  100)
+        # One object at a time: the worker's group stays held while its coroutine awaits.
+        self._worker = self.create_timer(0.02, self._work,
+                                         callback_group=MutuallyExclusiveCallbackGroup())
+        self.get_logger().info('coordinator ready')
+
+    def _on_scan(self, msg: ScannedObject) -> None:
+        if msg.object_id in self._seen:
+            self.get_logger().warning(f'object {msg.object_id!r} already queued or handled; '
+                                      'ignoring the repeated scan')
+            return
+        self._seen.add(msg.object_id)
+        self._queue.append(msg)
+        self._status(msg.object_id, CellStatus.STAGE_SCAN, f'queued ({len(self._queue)} waiting)')
+
+    def _status(self, object_id: str, stage: str, message: str = '') -> None:
+        status = CellStatus(object_id=object_id, stage=stage, message=message)
+        status.header.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(status)
+
+    async def _work(self) -> None:
+        if not self._queue:
+            return
+        while self._queue:
+            await self._handle(self._queue.popleft())
+        self._status('', CellStatus.STAGE_IDLE, 'queue empty')
+
+    async def _call(self, stage: str, request, timeout: Optional[float] = None):
+        client = self._stage_clients[stage]
+        if not client.service_is_ready():
+            raise StageFailed(f'{stage}: service {client.srv_name} is not available')
+        future = client.call_async(request)
+        response = await self._bounded(future, timeout or self._param('service_timeout'))
+        if response is None:
+            client.remove_pending_request(future)
+            raise StageFailed(f'{stage}: no answer from {client.srv_name} within '
+                              f"{timeout or self._param('service_timeout')} s")
+        ok = response.accepted if stage == 'learn' else response.success
+        if not ok:
+            raise StageFailed(f'{stage}: {response.message or "failed"} '
+                              f'(error_code {response.error_code})')
+        return response
+
+    async def _bounded(self, future: Future, timeout: float):
+        """Await ``future``; None when it did not finish within ``timeout`` seconds."""
+        timer = self.create_timer(timeout, future.cancel, callback_group=self._clients_group)
+        try:
+            return await future
+        finally:
+            timer.cancel()
+            self.destroy_timer(timer)
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    async def _handle(self, scan: ScannedObject) -> None:
+        oid = scan.object_id
+        outcome = InsertionOutcome(object_id=oid, success=False, min_clearance=float('nan'))
+        latency: Dict[str, float] = {}
+        started = time.perf_counter()
+        executed = False  # the arm moved: the outcome is an experience worth learning from
+
+        async def stage(name: str, status: str, request):
+            self._status(oid, status)
+            t0 = time.perf_counter()
+            response = await self._call(name, request)
+            latency[name] = (time.perf_counter() - t0) * 1e3
+            return response
+
+        try:
+            model = (await stage('model', CellStatus.STAGE_MODEL,
+                                 ComputeDeformation.Request(object=scan, pitch=0.0))).model
+            features = (await stage('features', CellStatus.STAGE_FEATURES,
+                                    ExtractFeatures.Request(model=model))).features
+            outcome.features = list(features.values)
+            cp = (await stage('control_point', CellStatus.STAGE_PLAN,
+                              GetControlPoint.Request(features=features.values))).control_point
+            outcome.control_point = cp
+            trajectory = (await stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
+                model=model, control_point=cp))).trajectory
+            latency['scan_to_plan'] = (time.perf_counter() - started) * 1e3
+            await stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan,
+                                                                             model=model))
+            self._status(oid, CellStatus.STAGE_INSERT)
+            t0 = time.perf_counter()
+            result = await self._execute(trajectory, model)
+            executed = True
+            latency['insert'] = (time.perf_counter() - t0) * 1e3
+            outcome.success = result.success
+            outcome.min_clearance = result.min_clearance
+            outcome.failure_reason = '' if result.success else f'insert: {result.message}'
+        except StageFailed as err:
+            outcome.failure_reason = str(err)
+        outcome.header.stamp = self.get_clock().now().to_msg()
+        self._outcome_pub.publish(outcome)
+        self.outcomes.append(outcome)
+        self._status(oid, CellStatus.STAGE_DONE if outcome.success else CellStatus.STAGE_FAILED,
+                     outcome.failure_reason or
+                     f'inserted, min clearance {outcome.min_clearance * 1e3:.2f} mm')
+        stages = ' '.join(f'{k}={v:.1f}ms' for k, v in latency.items())
+        self.get_logger().info(f'{oid}: {"success" if outcome.success else "FAILED"} '
+                               f'{outcome.failure_reason} | {stages}')
+        if self._param('online_learning') and executed:
+            await self._learn(outcome)
+
+    async def _execute(self, trajectory, model):
+        if not self._insert.server_is_ready():
+            raise StageFailed('insert: action /pegflex/execute_insertion is not available')
+        goal = ExecuteInsertion.Goal(trajectory=trajectory, model=model)
+        handle = await self._bounded(self._insert.send_goal_async(
+            goal, feedback_callback=self._on_feedback), self._param('service_timeout'))
+        if handle is None:
+            raise StageFailed('insert: no answer to the goal within the service timeout')
+        if not handle.accepted:
+            raise StageFailed('insert: goal rejected by /pegflex/execute_insertion')
+        last = trajectory.time_from_start[-1] if trajectory.time_from_start else None
+        duration = (last.sec + last.nanosec * 1e-9) if last else 0.0
+        wrapped = await self._bounded(handle.get_result_async(),
+                                      duration + self._param('insert_timeout_margin'))
+        if wrapped is None:
+            await handle.cancel_goal_async()
+            raise StageFailed('insert: the insertion did not finish in time (canceled)')
+        return wrapped.result
+
+    def _on_feedback(self, feedback) -> None:
+        fb = feedback.feedback
+        self.get_logger().debug(f'insert progress {fb.progress:.2f}, '
+                                f'clearance {fb.clearance * 1e3:.2f} mm')
+
+    async def _learn(self, outcome: InsertionOutcome) -> None:
+        request = AddExperience.Request(
+            object_id=outcome.object_id, features=outcome.features,
+            control_point=outcome.control_point, success=outcome.success,
+            min_clearance=max(outcome.min_clearance, 0.0) if outcome.success else 0.0,
+            source=self._param('experience_source'))
+        try:
+            response = await self._call('learn', request)
+            self.get_logger().info(f'{outcome.object_id}: experience stored '
+                                   f'({response.particles} particles)')
+        except StageFailed as err:
+            self.get_logger().error(f'{outcome.object_id}: experience not stored: {err}')
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = Coordinator()
+    executor = MultiThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,72 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The coordinator against real nodes over DDS: queueing, failure paths, no double handling."""
+
+import time
+
+from pegflex_model.catalogue import CATALOGUE
+from pegflex_model.conversions import material_to_msg, mesh_to_msg
+from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
+from pegflex_msgs.srv import ComputeDeformation
+import pytest
+
+pytestmark = pytest.mark.dds
+
+
+def scan_msg(name: str, object_id: str) -> ScannedObject:
+    item = CATALOGUE[name]
+    msg = ScannedObject(object_id=object_id, grasp_depth=item.grasp_depth,
+                        material=material_to_msg(item.material))
+    msg.header.frame_id = 'scanner'
+    msg.mesh = mesh_to_msg(item.mesh.vertices, item.mesh.faces)
+    return msg
+
+
+def _wait_until(predicate, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def cell_without_density(spawn, ros_exe):
+    procs = [spawn(ros_exe('pegflex_model', 'deformation_node')),
+             spawn(ros_exe('pegflex_model', 'feature_node')),
+             spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                   '-p', 'service_timeout:=20.0')]
+    for proc, ready in zip(procs, ('ready', 'ready', 'coordinator ready')):
+        proc.wait_for_output(ready)
+    return procs
+
+
+def test_missing_density_server_fails_each_object_and_goes_on(cell_without_density,
+                                                               ros_client):
+    outcomes, statuses = [], []
+    ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
+                                        10)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
+    pub = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    assert _wait_until(lambda: pub.get_subscription_count() > 0)
+    # wait until the coordinator sees the model services, then send three objects at once
+    client = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    assert client.wait_for_service(timeout_sec=30)
+    time.sleep(1.0)
+    for i, name in enumerate(['strip_40', 'strip_60', 'strip_80']):
+        pub.publish(scan_msg(name, f'obj-{i}'))
+    pub.publish(scan_msg('strip_40', 'obj-0'))  # a repeated scan of the same object
+    assert _wait_until(lambda: len(outcomes) >= 3), cell_without_density[2].output()
+    time.sleep(1.0)
+    assert [o.object_id for o in outcomes] == ['obj-0', 'obj-1', 'obj-2']
+    for outcome in outcomes:
+        assert not outcome.success
+        assert 'control_point' in outcome.failure_reason
+        assert '/pegflex/get_control_point is not available' in outcome.failure_reason
+        assert len(outcome.features) > 0  # model and features ran on the real nodes
+    stages = [(s.object_id, s.stage) for s in statuses]
+    for oid in ('obj-0', 'obj-1', 'obj-2'):
+        seen = [stage for o, stage in stages if o == oid]
+        assert seen[:1] == ['scan'] and seen[-1] == 'failed'
+        assert {'model', 'features', 'plan'} <= set(seen)
+    assert 'already queued or handled' in cell_without_density[2].output()
