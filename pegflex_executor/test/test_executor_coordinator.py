@@ -41,8 +41,7 @@ def cell_without_density(spawn, ros_exe):
     return procs
 
 
-def test_missing_density_server_fails_each_object_and_goes_on(cell_without_density,
-                                                               ros_client):
+def test_missing_density_server_fails_each_object_and_goes_on(cell_without_density, ros_client):
     outcomes, statuses = [], []
     ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
                                         10)
