@@ -9,8 +9,11 @@ comes from the one cell geometry (``pegflex_executor.cell_geometry``); the chain
 - kinematic: the chain's joints are set to the angles of the beam model for the current pitch
   (the paper's simulator); nothing is integrated.
 - dynamic: each joint is a rotational spring ``k = E I(s_j) / l`` with damping
-  ``c = damping_ratio * 2 * sqrt(k * J)`` (J the rotational inertia of the distal chain about
-  the joint, as a rigid body), integrated by pybullet under gravity, so the chain sags by itself
+  ``c = damping_ratio * 2 * sqrt(k * J)`` (J the rotational inertia about the joint of
+  the joint's own link), integrated by pybullet under gravity with a time step small enough
+  for the stiffest spring (``STABILITY / omega``), plus mass-proportional damping
+  ``-beta M(q) dq`` (beta = 2 damping_ratio omega_1 of the first cantilever mode) that settles
+  the slow bending modes, so the chain sags by itself
   and bends on contact. The base (the clamp) is moved kinematically.
 
 The plate's collision margins are 0; the chain's bodies are convex hulls of their boxes whose
@@ -26,6 +29,8 @@ from pegflex_sim.chain import Chain, joint_angles
 from pegflex_sim.clearance import TOLERANCES
 
 GRAVITY = 9.81  # [m/s^2]
+#: omega * dt of the stiffest link spring in dynamic mode (explicit integration is stable < 2)
+STABILITY = 0.2
 
 
 def pitch_quaternion(pitch: float) -> tuple:
@@ -49,6 +54,8 @@ class World:
         self.chain_body: Optional[int] = None
         self.stiffness = np.zeros(0)
         self.damping = np.zeros(0)
+        self.step = self.time_step
+        self.mass_damping = 0.0
         self.y = float(geometry.hole_y)
 
     def close(self) -> None:
@@ -133,13 +140,20 @@ class World:
         if inertia is None:
             inertia = (chain.width * chain.thickness ** 3 / 12.0)[1:]
         self.stiffness = youngs_modulus * np.asarray(inertia, dtype=np.float64) / chain.segment
-        # rotational inertia of the distal part about each joint, as if rigid and straight
+        # explicit springs and dampers: damp each joint against the inertia of its own link
+        # about the joint (the fastest local mode), and keep the step well inside stability
         mass = np.asarray(masses)
-        centre = chain.body_start + 0.5 * lengths
-        distal = np.array([np.sum(mass[j + 1:] * ((centre[j + 1:] - chain.joint_s[j]) ** 2 +
-                                                 lengths[j + 1:] ** 2 / 12.0))
-                           for j in range(n)])
-        self.damping = damping_ratio * 2.0 * np.sqrt(self.stiffness * distal)
+        own = mass[1:] * lengths[1:] ** 2 / 3.0
+        self.damping = damping_ratio * 2.0 * np.sqrt(self.stiffness * own)
+        omega = float(np.max(np.sqrt(self.stiffness / own)))
+        self.step = min(self.time_step, STABILITY / omega)
+        # mass-proportional (Rayleigh) damping for the slow bending modes: damping_ratio of the
+        # first cantilever mode, omega_1 = 1.875^2 sqrt(E I / (rho A L^4)) at the clamp
+        ei = youngs_modulus * float(inertia[0])
+        rho_a = density * float(chain.width[0] * chain.thickness[0])
+        omega_1 = 1.875 ** 2 * np.sqrt(ei / (rho_a * chain.free_length ** 4))
+        self.mass_damping = min(2.0 * damping_ratio * omega_1, 0.5 / self.step)
+        p.setTimeStep(self.step, physicsClientId=self.client)
         self.chain, self.chain_body = chain, body
         return body
 
@@ -207,22 +221,28 @@ class World:
             states = p.getJointStates(self.chain_body, joints, physicsClientId=self.client)
             q = np.array([s[0] for s in states])
             dq = np.array([s[1] for s in states])
-            torque = -self.stiffness * q - self.damping * dq
+            mass = np.asarray(p.calculateMassMatrix(self.chain_body, q.tolist(),
+                                                    physicsClientId=self.client))
+            torque = -self.stiffness * q - self.damping * dq - self.mass_damping * (mass @ dq)
             p.setJointMotorControlArray(self.chain_body, joints, p.TORQUE_CONTROL,
                                         forces=torque.tolist(), physicsClientId=self.client)
             p.stepSimulation(physicsClientId=self.client)
 
-    def settle(self, seconds: float = 0.5, tolerance: float = 1e-7) -> float:
-        """Integrate until the joint velocities die out (or ``seconds`` pass); return sim time."""
-        steps = max(1, int(0.01 / self.time_step))
-        elapsed = 0.0
+    def settle(self, seconds: float = 1.0, tolerance: float = 1e-7) -> float:
+        """
+        Integrate until the tip stops moving (or ``seconds`` pass); return the sim time [s].
+
+        Settled: the tip moved less than ``tolerance`` [m] over the last 0.01 s.
+        """
+        steps = max(1, int(round(0.01 / self.step)))
+        elapsed, last = 0.0, self.tip()
         while elapsed < seconds:
             self.step_dynamic(steps)
-            elapsed += steps * self.time_step
-            states = self._p.getJointStates(self.chain_body, list(range(self.chain.links)),
-                                            physicsClientId=self.client)
-            if max(abs(s[1]) for s in states) * self.chain.segment < tolerance / 0.01:
+            elapsed += steps * self.step
+            tip = self.tip()
+            if float(np.hypot(*(tip - last))) < tolerance:
                 break
+            last = tip
         return elapsed
 
     def tip(self) -> np.ndarray:

@@ -1,0 +1,70 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The box chain: discretisation, placement, and agreement with the pybullet chain."""
+
+import math
+
+import numpy as np
+from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_model.beam import solve_beam
+from pegflex_model.material import Material
+from pegflex_model.section import Section
+from pegflex_sim.chain import body_angles, Chain, joint_angles, place
+from pegflex_sim.world import World
+import pytest
+
+
+def test_chain_bodies_cover_the_free_length_with_midpoint_joints():
+    chain = Chain.uniform(0.074, 0.015, 0.002, links=10)
+    assert chain.body_length.sum() == pytest.approx(0.074)
+    assert chain.body_length[0] == pytest.approx(0.0037)
+    assert chain.body_length[-1] == pytest.approx(0.0037)
+    np.testing.assert_allclose(chain.joint_s, (np.arange(10) + 0.5) * 0.0074)
+    np.testing.assert_allclose(chain.body_start[1:], chain.joint_s)
+
+
+def test_chain_rejects_bad_input():
+    with pytest.raises(ValueError, match='free_length'):
+        Chain.uniform(float('nan'), 0.015, 0.002)
+    with pytest.raises(ValueError, match='links'):
+        Chain.uniform(0.05, 0.015, 0.002, links=0)
+    with pytest.raises(ValueError, match='thickness'):
+        Chain.uniform(0.05, 0.015, -0.002)
+
+
+def test_from_section_recovers_the_rectangle():
+    section = Section.uniform(0.06, 0.015, 0.002)
+    chain = Chain.from_section(section.s, section.area, section.inertia, 0.015, links=8)
+    np.testing.assert_allclose(chain.thickness, 0.002)
+    np.testing.assert_allclose(chain.width, 0.015)
+
+
+def test_chain_follows_the_beam_centreline_and_pitch():
+    section = Section.uniform(0.074, 0.015, 0.002)
+    material = Material(density=1150.0, youngs_modulus=3.6e6)
+    sol = solve_beam(section, material, pitch=0.0, model='elastica')
+    chain = Chain.uniform(section.free_length, 0.015, 0.002, links=40)
+    angles = body_angles(chain, sol.s, sol.x, sol.z)
+    assert angles[0] == 0.0 and np.all(np.diff(angles) <= 1e-12)  # bends monotonically down
+    _, _, tip = place(chain, [0.0, 0.0, 0.0], angles)
+    assert tip[0, 0] == pytest.approx(sol.x[-1], abs=2e-4)
+    assert tip[0, 1] == pytest.approx(sol.z[-1], abs=2e-4)
+    # a pitch rotates the whole chain about the clamp (about -y: > 0 raises the tip)
+    _, _, straight = place(chain, [0.1, 0.2, 0.3], np.zeros(41))
+    assert straight[0] == pytest.approx([0.1 + 0.074 * math.cos(0.3), 0.2 + 0.074 * math.sin(0.3)])
+
+
+def test_placement_matches_the_pybullet_chain():
+    chain = Chain.uniform(0.06, 0.015, 0.002, links=12)
+    rng = np.random.default_rng(3)
+    world = World(CellGeometry())
+    try:
+        world.set_chain(chain)
+        for _ in range(5):
+            pose = [rng.uniform(0.3, 0.5), rng.uniform(0.2, 0.4), rng.uniform(-0.5, 0.5)]
+            angles = np.concatenate([[0.0], np.cumsum(rng.uniform(-0.2, 0.2, 12))])
+            world.set_chain_pose(pose, angles)
+            np.testing.assert_allclose(world.joint_positions(), joint_angles(angles), atol=1e-12)
+            _, _, tip = place(chain, pose, angles)
+            np.testing.assert_allclose(world.tip(), tip[0], atol=1e-7)
+    finally:
+        world.close()
