@@ -100,6 +100,10 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
     extent = float(np.max(np.ptp(v, axis=0)))
     if extent <= 0.0:
         raise MeshError('all vertices coincide; expected an object of non-zero size')
+    spread = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
+    if spread[2] <= 1e-9 * spread[0]:
+        raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
+                        'a closed solid')
     tri = v[f]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     degenerate = area2 <= 2.0 * TOL.degenerate_area * extent ** 2

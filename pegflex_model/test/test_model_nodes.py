@@ -1,0 +1,132 @@
+# SPDX-License-Identifier: Apache-2.0
+"""deformation_node and feature_node over real DDS: services, topics, bad input."""
+
+import threading
+import time
+
+import numpy as np
+from pegflex_model.catalogue import CATALOGUE
+from pegflex_model.conversions import mesh_to_msg
+from pegflex_msgs.msg import DeformationModel, Material, ObjectFeatures, ScannedObject
+from pegflex_msgs.srv import ComputeDeformation, ExtractFeatures
+import pytest
+
+Codes = ComputeDeformation.Response
+
+
+def scanned(name='strip_80', object_id='obj'):
+    obj = CATALOGUE[name]
+    return ScannedObject(object_id=object_id,
+                         mesh=mesh_to_msg(obj.mesh.vertices, obj.mesh.faces),
+                         material=Material(density=obj.material.density,
+                                           youngs_modulus=obj.material.youngs_modulus,
+                                           poisson_ratio=0.0),
+                         grasp_depth=obj.grasp_depth)
+
+
+def bad_scans():
+    empty = scanned()
+    empty.mesh.vertices, empty.mesh.triangles = [], []
+    nan = scanned()
+    nan.mesh.vertices[0].x = float('nan')
+    inf = scanned()
+    inf.mesh.vertices[1].z = float('inf')
+    flat = scanned()
+    for p in flat.mesh.vertices:
+        p.z = 0.0
+    density = scanned()
+    density.material.density = 0.0
+    youngs = scanned()
+    youngs.material.youngs_modulus = -3.6e6
+    grasp = scanned()
+    grasp.grasp_depth = 0.08
+    return [(empty, '', Codes.INVALID_MESH, 'empty'), (nan, '', Codes.INVALID_MESH, 'NaN'),
+            (inf, '', Codes.INVALID_MESH, 'inf'), (flat, '', Codes.INVALID_MESH, 'thickness'),
+            (density, '', Codes.INVALID_MATERIAL, 'density'),
+            (youngs, '', Codes.INVALID_MATERIAL, 'Young'),
+            (grasp, '', Codes.INVALID_GRASP, 'grasp_depth'),
+            (scanned(), 'kirchhoff', Codes.INVALID_ARGUMENT, 'unknown beam model')]
+
+
+@pytest.fixture
+def nodes(spawn, ros_exe):
+    deformation = spawn(ros_exe('pegflex_model', 'deformation_node'), '--ros-args',
+                        '-p', 'centerline_samples:=31', '-p', 'nurbs_count_u:=7')
+    features = spawn(ros_exe('pegflex_model', 'feature_node'), '--ros-args',
+                     '-p', 'grid_u:=4', '-p', 'grid_v:=2')
+    deformation.wait_for_output('deformation_node ready')
+    features.wait_for_output('feature_node ready')
+    return deformation, features
+
+
+def test_services_model_strips_and_refuse_bad_input(nodes, ros_client):
+    compute = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    extract = ros_client.node.create_client(ExtractFeatures, '/pegflex/extract_features')
+    ok = ros_client.call(compute, ComputeDeformation.Request(object=scanned(), pitch=0.0))
+    assert ok.success and ok.error_code == Codes.NONE, ok.message
+    model = ok.model
+    assert model.beam_model == 'elastica' and model.header.frame_id == 'gripper'
+    assert abs(model.tip_deflection - 0.02925) < 1.5e-3
+    assert len(model.centerline_x) == 31 and model.undeformed.count_u == 7
+    assert len(model.section_s) == len(model.section_area) == len(model.section_inertia) > 2
+    assert abs(model.section_inertia[0] - 0.015 * 0.002 ** 3 / 12) < 1e-15
+    assert model.material.density == 1150.0 and model.material.poisson_ratio == 0.49
+    assert model.length == pytest.approx(0.08) and model.free_length == pytest.approx(0.0732)
+    for scan, beam_model, code, text in bad_scans():
+        answer = ros_client.call(compute, ComputeDeformation.Request(
+            object=scan, pitch=0.0, beam_model=beam_model))
+        assert not answer.success and answer.error_code == code, answer.message
+        assert text in answer.message
+    pitch = ros_client.call(compute, ComputeDeformation.Request(object=scanned(),
+                                                                pitch=float('nan')))
+    assert not pitch.success and pitch.error_code == Codes.INVALID_ARGUMENT
+    again = ros_client.call(compute, ComputeDeformation.Request(
+        object=scanned('strip_40'), pitch=0.2, beam_model='euler_bernoulli'))
+    assert again.success and again.model.beam_model == 'euler_bernoulli'
+    assert again.model.pitch == pytest.approx(0.2)
+
+    features = ros_client.call(extract, ExtractFeatures.Request(model=model))
+    assert features.success, features.message
+    assert (features.features.grid_u, features.features.grid_v) == (4, 2)
+    assert len(features.features.values) == 8 and features.features.length == model.free_length
+    assert np.all(np.diff(np.asarray(features.features.values)[::2]) > 0)
+    wide = ros_client.call(extract, ExtractFeatures.Request(model=model, grid_u=6, grid_v=3))
+    assert wide.success and len(wide.features.values) == 18
+    big = ros_client.call(extract, ExtractFeatures.Request(model=model, grid_u=1000))
+    assert not big.success and big.error_code == ExtractFeatures.Response.INVALID_ARGUMENT
+    empty = ros_client.call(extract, ExtractFeatures.Request(model=DeformationModel()))
+    assert not empty.success and empty.error_code == ExtractFeatures.Response.INVALID_MODEL
+    broken = ok.model
+    broken.deformed.weights = list(broken.deformed.weights)[:-1]
+    answer = ros_client.call(extract, ExtractFeatures.Request(model=broken))
+    assert not answer.success and answer.error_code == ExtractFeatures.Response.INVALID_MODEL
+
+
+def test_topic_path_skips_bad_scans(nodes, ros_client):
+    node = ros_client.node
+    got_models, got_features = [], []
+    done = threading.Event()
+    node.create_subscription(DeformationModel, '/pegflex/deformation', got_models.append, 10)
+
+    def on_features(msg):
+        got_features.append(msg)
+        done.set()
+    node.create_subscription(ObjectFeatures, '/pegflex/features', on_features, 10)
+    publisher = node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    deformation, _ = nodes
+    deadline = time.monotonic() + 30.0
+    while publisher.get_subscription_count() < 1 or \
+            node.count_publishers('/pegflex/features') < 1:
+        assert time.monotonic() < deadline, 'the nodes never matched the test topics'
+        time.sleep(0.05)
+    for scan, _, _, _ in bad_scans()[:-1]:
+        scan.object_id = 'bad'
+        publisher.publish(scan)
+    publisher.publish(scanned('strip_60', 'good'))
+    assert done.wait(30.0), deformation.output()
+    while not got_models and time.monotonic() < deadline + 30.0:
+        time.sleep(0.01)
+    assert [m.object_id for m in got_models] == ['good']
+    assert got_features[0].object_id == 'good' and len(got_features[0].values) == 8
+    assert abs(got_models[0].tip_deflection - 0.01025) < 1.5e-3
+    deformation.wait_for_output('not modelled')
