@@ -274,7 +274,8 @@ class CompoundKDE:
         """Build a density from successful experiences (one particle each)."""
         features = np.asarray(features, dtype=np.float64)
         cp = np.asarray(cp, dtype=np.float64).reshape(-1, 3)
-        features = features.reshape(cp.shape[0], -1)
+        features = features.reshape(cp.shape[0], -1) if cp.shape[0] else \
+            features.reshape(0, features.shape[-1] if features.ndim == 2 else 0)
         _, obj = np.unique(np.asarray(object_id, dtype=str), return_inverse=True)
         return CompoundKDE(Kernels.raw(config.box.standardise(cp), features, obj.reshape(-1),
                                        np.asarray(clearance, dtype=np.float64), config), config)
