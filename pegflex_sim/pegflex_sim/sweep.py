@@ -1,0 +1,299 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The exhaustive control-point sweep of Table 1 (``sweep`` executable, ROS-free).
+
+For each object: model it (pegflex_model), prepare the chain and P0/P1 (pegflex_executor's
+trajectory core), judge every cp of a regular grid (default 20^3 = 8000 over the box
+:data:`pegflex_sim.evaluate.CP_BOX`) with the fast or the pybullet collision path, store every
+attempt in the pegflex_learning experience store, and report Table 1 (text, ``--json``) and a
+Fig. 7 style plot (``--png``).
+
+Work is cut into chunks of cps. Finished chunks are saved in a state directory (``--state``,
+default ``<store>.sweep`` or ``.pegflex_sweep``), so an interrupted sweep run again with the same
+arguments continues where it stopped; an object's experiences are written to the store once all
+its chunks are done, and the store's metadata remembers that, so they are never written twice.
+Chunks run on local processes (``--jobs``, default all cores) or on a Dask distributed cluster
+(``--scheduler tcp://HOST:PORT``).
+"""
+
+import argparse
+from concurrent.futures import as_completed, ProcessPoolExecutor
+import hashlib
+import json
+import os
+import sys
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from pegflex_sim.evaluate import (CP_BOX, control_points, evaluate_fast, evaluate_pybullet,
+                                  PreparedObject, prepare, SweepSettings)
+from pegflex_sim.report import markdown_table, plot_fig7, summary, table_text
+
+STATE_VERSION = 1
+
+
+def evaluate_chunk(obj: PreparedObject, cps: np.ndarray, collision: str
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+    """Judge one chunk of cps (runs in a worker process or on a Dask worker)."""
+    if collision == 'pybullet':
+        return evaluate_pybullet(obj, cps, _worker_world(obj.geometry))
+    return evaluate_fast(obj, cps)
+
+
+_WORLDS: Dict[Any, Any] = {}
+
+
+def _worker_world(geometry: Any) -> Any:
+    """Return this process's pybullet world for a geometry (created once per process)."""
+    from pegflex_sim.world import World
+    if geometry not in _WORLDS:
+        _WORLDS[geometry] = World(geometry)
+    return _WORLDS[geometry]
+
+
+def _digest(*parts: Any) -> str:
+    return hashlib.sha1(repr(parts).encode()).hexdigest()[:12]
+
+
+def _safe(name: str) -> str:
+    return ''.join(c if c.isalnum() or c in '-_.' else '_' for c in name)
+
+
+class Progress:
+    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self, total: int, stream: Any = None, enabled: bool = True) -> None:
+        self.total, self.done = max(1, int(total)), 0
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
+        self.start = time.monotonic()
+        self._last_decile = -1
+
+    def advance(self, n: int, label: str = '') -> None:
+        """Count ``n`` more control points done and redraw."""
+        self.done += int(n)
+        if not self.enabled:
+            return
+        frac = min(1.0, self.done / self.total)
+        elapsed = time.monotonic() - self.start
+        bar = '#' * int(30 * frac) + '.' * (30 - int(30 * frac))
+        text = (f'sweep [{bar}] {self.done}/{self.total} cps {100 * frac:5.1f} % '
+                f'{elapsed:6.1f} s {label}')
+        if self.tty:
+            self.stream.write('\r' + text)
+            if self.done >= self.total:
+                self.stream.write('\n')
+        elif int(10 * frac) != self._last_decile:
+            self._last_decile = int(10 * frac)
+            self.stream.write(text + '\n')
+        self.stream.flush()
+
+
+def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
+          store: Optional[str] = None, state: Optional[str] = None, jobs: int = 0,
+          scheduler: Optional[str] = None, settings: SweepSettings = SweepSettings(),
+          chunk: int = 500, geometry: Any = None, progress: bool = True,
+          log: Callable[[str], None] = print) -> Dict[str, Dict[str, Any]]:
+    """
+    Run the sweep; return ``{object_id: {'cps', 'success', 'clearance', 'summary'}}``.
+
+    :param names: catalogue names, mesh files or folders of meshes.
+    :param grid: cp points per axis.
+    :param collision: 'fast' | 'pybullet'.
+    :param store: experience store file (SQLite), or None for no store.
+    :param state: resume directory (default ``<store>.sweep`` or ``.pegflex_sweep``).
+    :param jobs: local worker processes (0 = all cores, 1 = in this process).
+    :param scheduler: Dask scheduler address ``tcp://HOST:PORT`` (overrides ``jobs``).
+    :raises pegflex_sim.objects.ObjectError: an unknown name or unreadable mesh.
+    :raises ValueError: bad grid or collision path.
+    """
+    from pegflex_executor.cell_geometry import load
+    from pegflex_model.features import feature_vector
+    from pegflex_sim import objects
+    if collision not in ('fast', 'pybullet'):
+        raise ValueError(f"collision must be 'fast' or 'pybullet', got {collision!r}")
+    if int(grid) < 1:
+        raise ValueError(f'grid must be >= 1, got {grid}')
+    geometry = geometry or load()
+    cps = control_points(grid, CP_BOX)
+    resolved = list(objects.iterate(list(names)))  # fail early on a bad name or file
+    prepared: List[PreparedObject] = []
+    for obj in resolved:
+        deformation = objects.model(obj, 0.0, settings.model)
+        prepared.append(prepare(obj.object_id, deformation.section, obj.material, geometry,
+                                settings, features=feature_vector(deformation)))
+    state = state or ((store + '.sweep') if store else '.pegflex_sweep')
+    os.makedirs(state, exist_ok=True)
+    chunks = [(lo, min(lo + chunk, len(cps))) for lo in range(0, len(cps), chunk)]
+    results: Dict[str, Dict[str, Any]] = {}
+    todo = []
+    for obj in prepared:
+        key = _digest(STATE_VERSION, obj.object_id, grid, collision, settings, geometry,
+                      CP_BOX, obj.start.tolist(), obj.end.tolist(), chunk)
+        folder = os.path.join(state, f'{_safe(obj.object_id)}-{key}')
+        os.makedirs(folder, exist_ok=True)
+        results[obj.object_id] = {'key': key, 'folder': folder, 'obj': obj,
+                                  'success': np.zeros(len(cps), dtype=bool),
+                                  'clearance': np.zeros(len(cps)), 'cps': cps}
+        for i, (lo, hi) in enumerate(chunks):
+            path = os.path.join(folder, f'chunk_{i:05d}.npz')
+            if os.path.exists(path):
+                with np.load(path) as saved:
+                    results[obj.object_id]['success'][lo:hi] = saved['success']
+                    results[obj.object_id]['clearance'][lo:hi] = saved['clearance']
+            else:
+                todo.append((obj, i, lo, hi, path))
+    bar = Progress(len(cps) * len(prepared), enabled=progress)
+    bar.advance(len(cps) * len(prepared) - sum(hi - lo for _, _, lo, hi, _ in todo),
+                'resumed' if todo else 'all chunks already done')
+    if todo:
+        log(f'sweep: {len(prepared)} object(s) x {len(cps)} cps, {len(todo)} chunk(s) to run '
+            f'({collision} path, ' + (f'Dask {scheduler})' if scheduler else
+                                      f'{jobs or os.cpu_count()} local process(es))'))
+    _run(todo, collision, jobs, scheduler, results, bar)
+    if store:
+        _store(store, results)
+    for name, r in results.items():
+        obj = r['obj']
+        r['summary'] = summary(r['success'], r['clearance'], grid=int(grid),
+                               collision_path=collision, links=settings.links,
+                               samples=settings.samples, beam_model=obj.beam_model,
+                               cp_box=[list(b) for b in CP_BOX],
+                               start=obj.start.tolist(), end=obj.end.tolist())
+    return results
+
+
+def _save(path: str, success: np.ndarray, clearance: np.ndarray) -> None:
+    tmp = path + '.tmp.npz'
+    np.savez(tmp, success=success, clearance=clearance)
+    os.replace(tmp, path)
+
+
+def _run(todo: list, collision: str, jobs: int, scheduler: Optional[str],
+         results: Dict[str, Dict[str, Any]], bar: Progress) -> None:
+    def done(obj: PreparedObject, lo: int, hi: int, path: str, value: tuple) -> None:
+        success, clearance = value
+        results[obj.object_id]['success'][lo:hi] = success
+        results[obj.object_id]['clearance'][lo:hi] = clearance
+        _save(path, success, clearance)
+        bar.advance(hi - lo, obj.object_id)
+
+    if not todo:
+        return
+    cps = next(iter(results.values()))['cps']
+    if scheduler:
+        from distributed import as_completed as dask_completed, Client
+        with Client(scheduler, timeout='30s') as client:
+            futures = {}
+            for obj, _, lo, hi, path in todo:
+                future = client.submit(evaluate_chunk, obj, cps[lo:hi], collision, pure=False)
+                futures[future] = (obj, lo, hi, path)
+            for future in dask_completed(futures):
+                done(*futures[future], future.result())
+        return
+    workers = jobs or os.cpu_count() or 1
+    if workers == 1 or len(todo) == 1:
+        for obj, _, lo, hi, path in todo:
+            done(obj, lo, hi, path, evaluate_chunk(obj, cps[lo:hi], collision))
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(evaluate_chunk, obj, cps[lo:hi], collision): (obj, lo, hi, path)
+                   for obj, _, lo, hi, path in todo}
+        for future in as_completed(futures):
+            done(*futures[future], future.result())
+
+
+def _store(path: str, results: Dict[str, Dict[str, Any]]) -> None:
+    from pegflex_learning.store import ExperienceArrays, ExperienceStore
+    store = ExperienceStore(path)
+    try:
+        meta = store.metadata()
+        for name, r in results.items():
+            tag = f'pegflex_sim.sweep:{name}:{r["key"]}'
+            if meta.get(tag) == 'stored':
+                continue
+            n = len(r['cps'])
+            features = np.tile(r['obj'].features, (n, 1))
+            store.add_arrays(ExperienceArrays(
+                np.full(n, name), features, r['cps'], r['success'], r['clearance'],
+                np.full(n, 'sim'), np.zeros(n)))
+            store.set_metadata(tag, 'stored')
+    finally:
+        store.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``sweep``."""
+    parser = argparse.ArgumentParser(
+        prog='sweep', description='Exhaustive control-point sweep (paper Table 1): success and '
+        'minimal clearance per cp, experiences into the pegflex_learning store.')
+    parser.add_argument('--objects', nargs='+', required=True, metavar='NAME_OR_MESH',
+                        help='catalogue names (strip_40, strip_60, strip_80, ...), mesh files '
+                        '(STL, OBJ, PLY) or folders of meshes')
+    parser.add_argument('--grid', type=int, default=20, help='cp points per axis (default 20)')
+    parser.add_argument('--collision', choices=('fast', 'pybullet'), default='fast',
+                        help='collision path: vectorised numpy (fast) or pybullet (reference)')
+    parser.add_argument('--store', help='experience store (SQLite) to add every attempt to')
+    parser.add_argument('--json', help='write the Table 1 counts per object as JSON here')
+    parser.add_argument('--png', help='write the Fig. 7 style plot of successful cps here')
+    parser.add_argument('--markdown', help='write Table 1 beside the paper as Markdown here')
+    parser.add_argument('--state', help='resume directory (default <store>.sweep or '
+                        '.pegflex_sweep)')
+    parser.add_argument('--jobs', type=int, default=0, help='local processes (0 = all cores)')
+    parser.add_argument('--scheduler', help='Dask distributed scheduler, tcp://HOST:PORT')
+    parser.add_argument('--links', type=int, default=SweepSettings.links,
+                        help='revolute joints of the object chain')
+    parser.add_argument('--samples', type=int, default=SweepSettings.samples,
+                        help='poses judged per trajectory')
+    parser.add_argument('--chunk', type=int, default=500, help='cps per work unit')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``sweep`` (exit 0 on success, 2 on bad arguments or objects)."""
+    from pegflex_sim.objects import ObjectError
+    args = build_parser().parse_args(argv)
+    if args.grid < 1 or args.links < 1 or args.samples < 2 or args.chunk < 1:
+        print('sweep: --grid, --links, --chunk must be >= 1 and --samples >= 2',
+              file=sys.stderr)
+        return 2
+    if args.scheduler and not args.scheduler.startswith('tcp://'):
+        print(f'sweep: --scheduler must look like tcp://HOST:PORT, got {args.scheduler!r}',
+              file=sys.stderr)
+        return 2
+    settings = SweepSettings(links=args.links, samples=args.samples)
+    start = time.monotonic()
+    try:
+        results = sweep(args.objects, args.grid, args.collision, args.store, args.state,
+                        args.jobs, args.scheduler, settings, args.chunk,
+                        progress=not args.no_progress)
+    except (ObjectError, ValueError) as exc:
+        print(f'sweep: {exc}', file=sys.stderr)
+        return 2
+    elapsed = time.monotonic() - start
+    table = {name: r['summary'] for name, r in results.items()}
+    print(table_text(table, paper=True))
+    print(f'{len(table)} object(s), {args.grid}^3 = {args.grid ** 3} cps each, '
+          f'{args.collision} path, {elapsed:.2f} s')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(table, f, indent=2)
+    if args.markdown:
+        with open(args.markdown, 'w') as f:
+            f.write(markdown_table(table) + '\n')
+    if args.png:
+        plot_fig7(args.png, {n: r['cps'] for n, r in results.items()},
+                  {n: r['success'] for n, r in results.items()},
+                  {n: r['clearance'] for n, r in results.items()},
+                  f'successful control points ({args.grid}^3 grid, {args.collision} path)')
+    if args.store:
+        print(f'experiences in {args.store}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
