@@ -1,0 +1,135 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The sweep executable: tiny grids, the store, JSON, resume, bad input, Dask on loopback."""
+
+import json
+import os
+from pathlib import Path
+import socket
+import subprocess
+import sys
+
+from pegflex_learning.store import ExperienceStore
+import pytest
+
+STRIPS = ['strip_80', 'strip_60', 'strip_40']
+
+
+def run(exe, *args, timeout=240):
+    return subprocess.run([exe, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def table(path):
+    return json.loads(Path(path).read_text())
+
+
+def test_sweep_small_grid_store_json_png_and_resume(ros_exe, tmp_path):
+    exe = ros_exe('pegflex_sim', 'sweep')
+    store, out, png = tmp_path / 'exp.db', tmp_path / 't1.json', tmp_path / 'fig7.png'
+    args = ['--objects', *STRIPS, '--grid', 4, '--store', store, '--json', out, '--png', png,
+            '--chunk', 16]
+    first = run(exe, *args)
+    assert first.returncode == 0, first.stderr
+    assert 'strip_80' in first.stdout and 'collision' in first.stdout
+    assert 'sweep [' in first.stderr  # the progress bar
+    counts = table(out)
+    assert set(counts) == set(STRIPS)
+    for entry in counts.values():
+        assert entry['collision'] + entry['clear_0_2'] + entry['clear_2_4'] + \
+            entry['clear_gt_4'] == 64
+    rate = {n: 1.0 - counts[n]['collision'] / 64 for n in STRIPS}
+    assert rate['strip_40'] >= rate['strip_60'] >= rate['strip_80']
+    assert png.stat().st_size > 10000
+    s = ExperienceStore(str(store))
+    try:
+        assert s.count() == 3 * 64
+        assert s.count(success=True) == sum(64 - counts[n]['collision'] for n in STRIPS)
+        assert s.objects() == sorted(STRIPS)
+    finally:
+        s.close()
+    # a run with the same arguments finds everything done and stores nothing twice
+    again = run(exe, *args)
+    assert again.returncode == 0, again.stderr
+    assert 'all chunks already done' in again.stderr
+    assert table(out) == counts
+    # lose some chunks (as if interrupted): only those run again, with the same result
+    state = Path(str(store) + '.sweep')
+    lost = sorted(state.glob('strip_60-*/chunk_*.npz'))[:2]
+    for chunk in lost:
+        chunk.unlink()
+    resumed = run(exe, *args)
+    assert resumed.returncode == 0, resumed.stderr
+    assert '2 chunk(s) to run' in resumed.stdout
+    assert table(out) == counts
+    s = ExperienceStore(str(store))
+    try:
+        assert s.count() == 3 * 64
+    finally:
+        s.close()
+
+
+def test_sweep_interrupted_continues_where_it_stopped(ros_exe, spawn, tmp_path):
+    exe = ros_exe('pegflex_sim', 'sweep')
+    state = tmp_path / 'state'
+    args = ['--objects', 'strip_60', '--grid', 5, '--collision', 'pybullet', '--jobs', 1,
+            '--chunk', 5, '--state', state, '--json', tmp_path / 'a.json']
+    proc = spawn(exe, *args)
+    proc.wait_for_output('20.0 %', timeout=120)
+    proc.stop()
+    done = len(list(state.glob('*/chunk_*.npz')))
+    assert 0 < done < 25
+    rest = run(exe, *args)
+    assert rest.returncode == 0, rest.stderr
+    assert f'{25 - done} chunk(s) to run' in rest.stdout
+    fast = run(exe, '--objects', 'strip_60', '--grid', 5, '--state', tmp_path / 'fast',
+               '--json', tmp_path / 'b.json')
+    assert fast.returncode == 0, fast.stderr
+    a, b = table(tmp_path / 'a.json')['strip_60'], table(tmp_path / 'b.json')['strip_60']
+    assert a['collision'] == b['collision']
+
+
+def test_sweep_bad_objects_get_a_clear_error(ros_exe, tmp_path):
+    exe = ros_exe('pegflex_sim', 'sweep')
+    unknown = run(exe, '--objects', 'strip_999', '--grid', 2, '--state', tmp_path)
+    assert unknown.returncode == 2
+    assert 'unknown object' in unknown.stderr and 'strip_40' in unknown.stderr
+    broken = tmp_path / 'broken.stl'
+    broken.write_bytes(b'solid nothing\nthis is not an stl\n')
+    bad = run(exe, '--objects', broken, '--grid', 2, '--state', tmp_path)
+    assert bad.returncode == 2
+    assert 'broken.stl' in bad.stderr
+    grid = run(exe, '--objects', 'strip_40', '--grid', 0, '--state', tmp_path)
+    assert grid.returncode == 2 and '--grid' in grid.stderr
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(300)
+def test_sweep_on_a_dask_cluster_on_loopback(ros_exe, spawn, tmp_path):
+    exe = ros_exe('pegflex_sim', 'sweep')
+    port = _free_port()
+    address = f'tcp://127.0.0.1:{port}'
+    env_python = sys.executable
+    spawn(env_python, '-m', 'distributed.cli.dask_scheduler', '--host', '127.0.0.1',
+          '--port', port, '--no-dashboard').wait_for_output('Scheduler at', timeout=60)
+    for i in range(2):
+        spawn(env_python, '-m', 'distributed.cli.dask_worker', address, '--nworkers', 1,
+              '--nthreads', 1, '--no-dashboard', '--local-directory', tmp_path / f'w{i}',
+              '--name', f'w{i}').wait_for_output('Registered to', timeout=60)
+    dask = run(exe, '--objects', 'strip_80', 'strip_40', '--grid', 4, '--chunk', 8,
+               '--scheduler', address, '--state', tmp_path / 'dask', '--json',
+               tmp_path / 'dask.json')
+    assert dask.returncode == 0, dask.stderr
+    assert f'Dask {address}' in dask.stdout
+    local = run(exe, '--objects', 'strip_80', 'strip_40', '--grid', 4, '--jobs', 1,
+                '--state', tmp_path / 'local', '--json', tmp_path / 'local.json')
+    assert local.returncode == 0, local.stderr
+    d, l_ = table(tmp_path / 'dask.json'), table(tmp_path / 'local.json')
+    for name in ('strip_80', 'strip_40'):
+        assert {k: d[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')} \
+            == {k: l_[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')}
+    assert os.path.isdir(tmp_path / 'dask')
