@@ -62,6 +62,8 @@ def _boxes(boxes: Iterable[Tuple[float, float, float, float, float, float]]):
         box.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2))
         parts.append(box)
     mesh = trimesh.util.concatenate(parts)
+    # touching faces must share coordinates exactly (box centre +- half extent rounds apart)
+    mesh.vertices = np.round(mesh.vertices, 12)
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
     return mesh
 

@@ -69,9 +69,15 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
     """
     Return (vertices (n, 3) float64, faces (m, 3) int64) or raise MeshError saying what is wrong.
 
-    Checks: at least 4 vertices and 4 faces, finite coordinates, indices in range, and no face
-    of (near) zero area.
+    Checks: at least 4 vertices and 4 faces, finite coordinates, indices in range, not all
+    vertices in one plane, and no face of (near) zero area.
     """
+    v, f, _ = _validate(vertices, faces)
+    return v, f
+
+
+def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """Validate; also return the face normals (b - a) x (c - a), (m, 3), mesh frame."""
     try:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -100,43 +106,87 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
     extent = float(np.max(np.ptp(v, axis=0)))
     if extent <= 0.0:
         raise MeshError('all vertices coincide; expected an object of non-zero size')
-    spread = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
-    if spread[2] <= 1e-9 * spread[0]:
+    centred = v - v.mean(axis=0)
+    spread = np.linalg.eigvalsh(centred.T @ centred)      # ascending
+    if spread[0] <= 1e-18 * spread[2]:
         raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
                         'a closed solid')
     tri = v[f]
-    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.sqrt(np.einsum('ij,ij->i', normals, normals))
     degenerate = area2 <= 2.0 * TOL.degenerate_area * extent ** 2
     if np.any(degenerate):
         raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
                         f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
-    return v, f
+    return v, f, normals
+
+
+def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
+    """Return (area, unit axis (2,)) of the smallest rectangle around 2-D points (calipers)."""
+    from scipy.spatial import ConvexHull
+    hull = points[ConvexHull(points).vertices]
+    edges = np.roll(hull, -1, axis=0) - hull
+    angles = np.arctan2(edges[:, 1], edges[:, 0])
+    c, s = np.cos(angles), np.sin(angles)
+    px = hull[None, :, 0] * c[:, None] + hull[None, :, 1] * s[:, None]
+    py = -hull[None, :, 0] * s[:, None] + hull[None, :, 1] * c[:, None]
+    area = np.ptp(px, axis=1) * np.ptp(py, axis=1)
+    best = int(np.argmin(area))
+    return float(area[best]), np.array([c[best], s[best]])
 
 
 def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return (rotation rows l, w, t; obb centre; extents sorted l >= w >= t) of the mesh."""
-    from trimesh.bounds import oriented_bounds
+    """
+    Return (rotation rows l, w, t; box centre; extents sorted l >= w >= t) of the mesh.
+
+    The minimum-volume box with one face on a face of the convex hull (O'Rourke's bound for
+    hull-face boxes, as trimesh.bounds.oriented_bounds searches), from scipy's hull directly.
+    """
+    from scipy.spatial import ConvexHull
     try:
-        to_origin, extents = oriented_bounds(v)
+        hull = ConvexHull(v)
     except Exception as exc:  # qhull on flat or degenerate input
         raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') from exc
-    order = np.argsort(-np.asarray(extents))
-    rotation = to_origin[:3, :3][order]
+    points = v[hull.vertices]
+    normals = hull.equations[:, :3]
+    normals = normals * np.where(normals[:, [0]] < 0, -1.0, 1.0)
+    candidates = normals[np.unique(np.round(normals, 6), axis=0, return_index=True)[1]]
+    best = (np.inf, None)
+    for n in candidates:
+        n = n / np.linalg.norm(n)
+        helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+        e1 = np.cross(n, helper)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        flat = np.stack([points @ e1, points @ e2], axis=1)
+        area, axis = _min_area_rectangle(flat)
+        volume = area * float(np.ptp(points @ n))
+        if volume < best[0] * (1.0 - 1e-9):
+            a1 = axis[0] * e1 + axis[1] * e2
+            best = (volume, np.stack([a1, np.cross(n, a1), n]))
+    axes = best[1]
+    local = points @ axes.T
+    mid = (local.min(axis=0) + local.max(axis=0)) / 2.0
+    extents = np.ptp(local, axis=0)
+    order = np.argsort(-extents, kind='stable')
+    rotation = axes[order].copy()
     rotation[1] = np.cross(rotation[2], rotation[0])   # proper rotation (det +1)
-    centre = -to_origin[:3, :3].T @ to_origin[:3, 3]
-    return rotation, centre, np.asarray(extents)[order]
+    return rotation, axes.T @ mid, extents[order]
 
 
-def _volume_centroid(v: np.ndarray, f: np.ndarray) -> Tuple[float, np.ndarray]:
+def _volume_centroid(v: np.ndarray, f: np.ndarray,
+                     normals: np.ndarray) -> Tuple[float, np.ndarray]:
+    """Return (signed volume, volume centroid) from the faces' (b - a) x (c - a)."""
     tri = v[f]
-    vol6 = np.einsum('ij,ij->i', tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))
+    vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - a) = a . b x c
     volume = vol6.sum() / 6.0
     centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (24.0 * volume) \
         if volume != 0.0 else np.zeros(3)
     return float(volume), centroid
 
 
-def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray) -> dict:
+def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
+                   normals: np.ndarray = None) -> dict:
     """
     Cut the mesh (already in the object frame, x = length) by planes x = stations.
 
@@ -165,7 +215,8 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray) -> dict:
     da, db = d[rows[:, None], a_idx[edges]], d[rows[:, None], b_idx[edges]]
     pa, pb = p[rows[:, None], a_idx[edges]], p[rows[:, None], b_idx[edges]]
     pts = pa + (pb - pa) * (da / (da - db))[:, :, None]  # (P, 2, 3)
-    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) if normals is None \
+        else normals[face]
     y1, z1, y2, z2 = pts[:, 0, 1], pts[:, 0, 2], pts[:, 1, 1], pts[:, 1, 2]
     swap = (y2 - y1) * (-normal[:, 2]) + (z2 - z1) * normal[:, 1] < 0.0
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
@@ -204,20 +255,20 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
     :raises GraspError: grasp_depth < 0 or >= the length.
     """
-    v, f = validate_mesh(vertices, faces)
+    v, f, normals = _validate(vertices, faces)
     rotation, centre, extents = _canonical_frame(v, f)
     length = float(extents[0])
     if extents[2] <= 1e-6 * length:
         raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
                         f'{length:.3g} m object); expected a closed solid')
-    local = (v - centre) @ rotation.T
-    volume, centroid = _volume_centroid(local, f)
+    volume, centroid = _volume_centroid(v - centre, f, normals)
     if abs(volume) <= 1e-9 * float(np.prod(extents)):
         raise MeshError('the mesh encloses no volume (open or flat surface); expected a '
                         'closed solid')
     if volume < 0.0:                                     # inward normals: flip the winding
         f = f[:, ::-1]
-        volume, centroid = _volume_centroid(local, f)
+        normals = -normals
+    centroid = rotation @ centroid
     tol = 1e-9 * length
     if centroid[0] > tol:
         rotation[0] *= -1.0
@@ -236,7 +287,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     inset = TOL.slice_inset * length
     stations = np.clip(clamp + s, x_min + inset, x_max - inset)
-    cut = slice_sections(local, f, stations)
+    cut = slice_sections(local, f, stations, normals @ rotation.T)
     area = cut['area']
     if np.any(area <= 0.0):
         bad = int(np.nonzero(area <= 0.0)[0][0])

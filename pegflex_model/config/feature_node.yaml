@@ -1,0 +1,4 @@
+feature_node:
+  ros__parameters:
+    grid_u: 5
+    grid_v: 3
