@@ -4,8 +4,8 @@
 import sqlite3
 
 import numpy as np
-from pegflex_learning.live import LiveDensity
 from pegflex_learning.density import DensityConfig
+from pegflex_learning.live import LiveDensity
 from pegflex_learning.store import Experience, ExperienceStore
 import pytest
 
@@ -45,7 +45,7 @@ def test_store_rejects_invalid_and_batches_are_atomic(tmp_path):
         assert store.count() == 1
         for kwargs, text in (({'source': 'lab'}, 'source'), ({'min_clearance': -1.0}, '>= 0'),
                              ({'object_id': ''}, 'object_id'), ({'cp': [0, 1]}, 'cp')):
-            fields = dict(object_id='a', features=[0.0, 0.0, 0.0], cp=[0, 0, 0], success=True)
+            fields = {'object_id': 'a', 'features': [0.0] * 3, 'cp': [0, 0, 0], 'success': True}
             fields.update(kwargs)
             with pytest.raises(ValueError, match=text):
                 store.add(Experience(**fields))

@@ -1,0 +1,207 @@
+# SPDX-License-Identifier: Apache-2.0
+"""density_server over real DDS: answers, rejections, bursts, concurrent clients, durability."""
+
+import os
+from pathlib import Path
+import signal
+import time
+
+import numpy as np
+from pegflex_learning.density import CompoundKDE, DensityConfig
+from pegflex_learning.qos import SERVICE_QOS
+from pegflex_learning.store import ExperienceStore
+from pegflex_learning.synthetic import sweep
+from pegflex_msgs.msg import ControlPoint
+from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
+import pytest
+
+pytestmark = pytest.mark.dds
+CLIENT = str(Path(__file__).resolve().parent / 'learning_client.py')
+D = 4
+
+
+def _server(spawn, ros_exe, store, *params):
+    args = ['-p', f'store_path:={store}']
+    for p in params:
+        args += ['-p', p]
+    proc = spawn(ros_exe('pegflex_learning', 'density_server'), '--ros-args', *args)
+    proc.wait_for_output('density_server ready', 30)
+    return proc
+
+
+def _add(object_id, features, cp=(0.5, 0.5, 0.5), success=True, clearance=0.001,
+         source='sim'):
+    return AddExperience.Request(object_id=object_id, features=[float(v) for v in features],
+                                 control_point=ControlPoint(x=cp[0], z=cp[1], pitch=cp[2]),
+                                 success=success, min_clearance=clearance, source=source)
+
+
+def _clients(ros_client):
+    node = ros_client.node
+    return (node.create_client(GetControlPoint, '/pegflex/get_control_point',
+                               qos_profile=SERVICE_QOS),
+            node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=SERVICE_QOS),
+            node.create_client(GetDensityInfo, '/pegflex/get_density_info',
+                               qos_profile=SERVICE_QOS))
+
+
+def _prefill(path, n_per_object=1500):
+    data = sweep(objects=2, per_object=n_per_object, dimension=D, seed=4)
+    with ExperienceStore(str(path)) as store:
+        store.add_arrays(data)
+    return data
+
+
+def test_server_answers_and_rejects(spawn, ros_exe, ros_client, tmp_path):
+    _server(spawn, ros_exe, tmp_path / 's.sqlite')
+    query, add, info = _clients(ros_client)
+    res = ros_client.call(query, GetControlPoint.Request(features=[0.1] * D))
+    assert not res.success and res.error_code == GetControlPoint.Response.NO_EXPERIENCES
+    assert 'no experiences' in res.message
+    data = sweep(objects=2, per_object=400, dimension=D, seed=5)
+    particles = 0
+    for i in range(len(data)):
+        r = ros_client.call(add, _add(str(data.object_id[i]), data.features[i], data.cp[i],
+                                      bool(data.success[i]), float(data.min_clearance[i])))
+        assert r.accepted, r.message
+        particles += int(data.success[i])
+        assert r.particles == particles
+    sel = data.object_id == 'strip-1'
+    res = ros_client.call(query, GetControlPoint.Request(features=data.features[sel][0]))
+    assert res.success, res.message
+    ok = data.success
+    core = CompoundKDE.from_particles(data.object_id[ok], data.features[ok], data.cp[ok],
+                                      data.min_clearance[ok], DensityConfig()).query(
+        data.features[sel][0])
+    assert res.particles == core.particles >= int((sel & ok).sum())
+    np.testing.assert_allclose([res.control_point.x, res.control_point.z,
+                                res.control_point.pitch], core.cp, atol=1e-9)
+    assert res.density == pytest.approx(core.density)
+    assert res.expected_clearance == pytest.approx(core.expected_clearance) and \
+        res.expected_clearance > 0.0
+    for features, code in (([0.1] * (D + 1), GetControlPoint.Response.WRONG_DIMENSION),
+                           ([float('nan')] * D, GetControlPoint.Response.INVALID_FEATURES),
+                           ([50.0] * D, GetControlPoint.Response.NO_SUPPORT)):
+        res = ros_client.call(query, GetControlPoint.Request(features=features))
+        assert not res.success and res.error_code == code, res.message
+    assert 'expected 4' in ros_client.call(
+        query, GetControlPoint.Request(features=[0.1])).message
+    for req, code in ((_add('x', [0.1] * 2), AddExperience.Response.WRONG_DIMENSION),
+                      (_add('x', [0.1] * D, source='lab'),
+                       AddExperience.Response.INVALID_ARGUMENT),
+                      (_add('', [0.1] * D), AddExperience.Response.INVALID_ARGUMENT),
+                      (_add('x', [0.1] * D, clearance=-1.0),
+                       AddExperience.Response.INVALID_ARGUMENT)):
+        r = ros_client.call(add, req)
+        assert not r.accepted and r.error_code == code, r.message
+        assert r.particles == particles
+    inf = ros_client.call(info, GetDensityInfo.Request())
+    assert (inf.experiences, inf.particles, inf.objects, inf.feature_dimension) == \
+        (len(data), particles, 2, D)
+    assert inf.weighting == 'clearance' and inf.kernels == particles
+
+
+def test_burst_of_200_concurrent_calls_is_answered_in_full(spawn, ros_exe, ros_client, tmp_path):
+    _server(spawn, ros_exe, tmp_path / 'b.sqlite')
+    query, add, info = _clients(ros_client)
+    assert add.wait_for_service(timeout_sec=20) and query.wait_for_service(timeout_sec=20)
+    futures = [add.call_async(_add(f'burst-{i}', [0.1 * (i % 3)] * D, clearance=0.001 + i * 1e-5))
+               for i in range(200)]
+    answers = [ros_client.wait(f, 60) for f in futures]
+    assert all(a.accepted for a in answers)
+    assert sorted(a.particles for a in answers) == list(range(1, 201))
+    futures = [query.call_async(GetControlPoint.Request(features=[0.1] * D)) for _ in range(200)]
+    answers = [ros_client.wait(f, 60) for f in futures]
+    assert all(a.success for a in answers), [a.message for a in answers if not a.success][:3]
+    assert ros_client.call(info, GetDensityInfo.Request()).particles == 200
+
+
+def test_several_query_processes_while_one_inserts(spawn, ros_exe, ros_client, tmp_path):
+    store = tmp_path / 'c.sqlite'
+    data = _prefill(store)
+    successes = int(data.success.sum())
+    _server(spawn, ros_exe, store)
+    f0 = ','.join(repr(float(v)) for v in data.features[0])
+    queriers = [spawn(CLIENT, 'query', '150', f0) for _ in range(3)]
+    inserter = spawn(CLIENT, 'insert', '150', 'conc', str(D))
+    for proc in queriers + [inserter]:
+        proc.wait_for_output('done', 120)
+    for proc in queriers:
+        assert 'done query ok=150 of 150' in proc.output()
+    assert 'done insert ok=150 of 150' in inserter.output()
+    _, _, info = _clients(ros_client)
+    inf = ros_client.call(info, GetDensityInfo.Request())
+    assert inf.particles == successes + 150 and inf.experiences == len(data) + 150
+
+
+def test_sigkill_mid_stream_loses_no_acknowledged_experience(spawn, ros_exe, ros_client,
+                                                             tmp_path):
+    store = tmp_path / 'd.sqlite'
+    server = _server(spawn, ros_exe, store)
+    _, add, info = _clients(ros_client)
+    assert add.wait_for_service(timeout_sec=20)
+    acked, pending, sent = [], {}, 0
+    killed = False
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        while len(pending) < 8 and sent < 2000:      # keep 8 calls in flight
+            pending[sent] = add.call_async(_add(f'dur-{sent}', [0.2] * D,
+                                                success=sent % 5 != 0))
+            sent += 1
+        for i, fut in list(pending.items()):
+            if fut.done():
+                if fut.result().accepted:
+                    acked.append(i)
+                del pending[i]
+        if len(acked) >= 100 and not killed:
+            os.killpg(server.popen.pid, signal.SIGKILL)
+            server.popen.wait(10)
+            killed = True
+            break
+        time.sleep(0.001)
+    assert killed and len(pending) > 0, 'the kill should land with calls in flight'
+    with ExperienceStore(str(store)) as s:
+        ids = set(s.arrays().object_id.tolist())
+        stored_successes = s.count(success=True)
+    missing = [i for i in acked if f'dur-{i}' not in ids]
+    assert not missing, f'acknowledged but not stored: {missing}'
+    _server(spawn, ros_exe, store)
+    # the killed server's endpoints linger in discovery until their lease ends, so a request
+    # sent before the new server matched is lost: retry, bounded
+    inf = None
+    for _ in range(15):
+        future = info.call_async(GetDensityInfo.Request())
+        t_end = time.monotonic() + 2.0
+        while not future.done() and time.monotonic() < t_end:
+            time.sleep(0.01)
+        if future.done():
+            inf = future.result()
+            break
+        info.remove_pending_request(future)
+    assert inf is not None, 'the restarted server did not answer within 30 s'
+    assert inf.particles == stored_successes
+    assert inf.particles >= sum(1 for i in acked if i % 5 != 0)
+
+
+def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
+    store = tmp_path / 't.sqlite'
+    data = _prefill(store, 600)
+    tool = ros_exe('pegflex_learning', 'density_tool')
+    f0 = ','.join(repr(float(v)) for v in data.features[0])
+    info = spawn(tool, 'info', '--store', store)
+    assert info.popen.wait(60) == 0
+    assert f'experiences {len(data)}' in info.output()
+    out = tmp_path / 'x.npz'
+    assert spawn(tool, 'export', '--store', store, out).popen.wait(60) == 0
+    imp = spawn(tool, 'import', '--store', tmp_path / 'copy.sqlite', out)
+    assert imp.popen.wait(60) == 0 and f'imported {len(data)}' in imp.output()
+    png = tmp_path / 'fig.png'
+    plot = spawn(tool, 'plot', '--store', store, '--features', f0, '--out', png)
+    assert plot.popen.wait(120) == 0, plot.output()
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 20000
+    _server(spawn, ros_exe, store)
+    q = spawn(tool, 'query', '--features', f0)
+    assert q.popen.wait(60) == 0, q.output()
+    assert 'success: True' in q.output() and 'control_point: x=' in q.output()
+    bad = spawn(tool, 'query', '--features', '0.1')
+    assert bad.popen.wait(60) == 1 and 'error_code: 2' in bad.output()
