@@ -106,17 +106,12 @@ def body_angles(chain: Chain, s: Any, x: Any, z: Any) -> np.ndarray:
     """
     Return the absolute body angles that lay the chain on a deformed centreline.
 
-    Parameters
-    ----------
-    chain : Chain
-    s, x, z : (k,) float, [m], frame gripper
-        arc length from the clamp and the deformed neutral axis (a BeamSolution's fields).
-
-    Returns
-    -------
-    (links + 1,) float, [rad], frame gripper: body 0 (the clamped stub) is 0; body i is the
-    direction of the chord of the centreline over its span.
-
+    :param chain: the chain to lay.
+    :param s: (k,) float, [m], arc length from the clamp (a BeamSolution's ``s``).
+    :param x: (k,) float, [m], deformed neutral axis x, frame gripper.
+    :param z: (k,) float, [m], deformed neutral axis z, frame gripper.
+    :return: (links + 1,) float, [rad], frame gripper: body 0 (the clamped stub) is 0; body i
+        is the direction of the chord of the centreline over its span.
     """
     s = np.asarray(s, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
@@ -144,18 +139,14 @@ def place(chain: Chain, poses: Any, angles: Any) -> Tuple[np.ndarray, np.ndarray
     """
     Place the chain at gripper poses, vectorised.
 
-    Parameters
-    ----------
-    chain : Chain
-    poses : (m, 3) float, (x [m], z [m], pitch [rad]) of the clamp-line origin, frame cell
-    angles : (m, links + 1) or (links + 1,) float, [rad], absolute body angles, frame gripper
-
-    Returns
-    -------
-    centres : (m, links + 1, 2) float, [m], body centres (x, z), frame cell
-    directions : (m, links + 1) float, [rad], body axis angle from +x of frame cell
-    tip : (m, 2) float, [m], the tip (x, z), frame cell
-
+    :param chain: the chain.
+    :param poses: (m, 3) float, (x [m], z [m], pitch [rad]) of the clamp-line origin, frame
+        cell.
+    :param angles: (m, links + 1) or (links + 1,) float, [rad], absolute body angles, frame
+        gripper.
+    :return: ``centres`` (m, links + 1, 2) float [m], body centres (x, z), frame cell;
+        ``directions`` (m, links + 1) float [rad], body axis angle from +x of frame cell;
+        ``tip`` (m, 2) float [m], the tip (x, z), frame cell.
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     angles = np.broadcast_to(np.asarray(angles, dtype=np.float64),

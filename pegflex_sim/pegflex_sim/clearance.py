@@ -66,18 +66,13 @@ def rect_distance(centres: np.ndarray, directions: np.ndarray, half_length: np.n
     """
     Return the signed planar distance of oriented rectangles to one axis-aligned rectangle.
 
-    Parameters
-    ----------
-    centres : (..., 2) float, [m], rectangle centres (x, z)
-    directions : (...) float, [rad], angle of each rectangle's long axis from +x
-    half_length, half_thickness : (...) float, [m], broadcastable to ``directions``
-    box : (4,) float, [m], xmin, xmax, zmin, zmax
-
-    Returns
-    -------
-    (...) float, [m]: the distance when apart, <= 0 (minus the smallest overlap along a
-    separating axis) when the rectangles overlap.
-
+    :param centres: (..., 2) float, [m], rectangle centres (x, z).
+    :param directions: (...) float, [rad], angle of each rectangle's long axis from +x.
+    :param half_length: (...) float, [m], broadcastable to ``directions``.
+    :param half_thickness: (...) float, [m], broadcastable to ``directions``.
+    :param box: (4,) float, [m], xmin, xmax, zmin, zmax.
+    :return: (...) float, [m]: the distance when apart, <= 0 (minus the smallest overlap along
+        a separating axis) when the rectangles overlap.
     """
     ux, uz = np.cos(directions), np.sin(directions)
     ex, ez = 0.5 * (box[1] - box[0]), 0.5 * (box[3] - box[2])
@@ -154,19 +149,16 @@ def chain_distance(rim: Rim, centres: np.ndarray, directions: np.ndarray, length
     """
     Return the signed distance of a placed chain to the rim, per pose.
 
-    Parameters
-    ----------
-    rim : Rim
-    centres : (m, b, 2) float, [m], body centres, frame cell (from ``chain.place``)
-    directions : (m, b) float, [rad]
-    length, thickness, width : (b,) float, [m], per body
-    cap : float, [m], poses whose bodies are all farther than this report ``cap``
-    active : (m,) bool or None, poses to evaluate (the others report ``cap``)
-
-    Returns
-    -------
-    (m,) float, [m], the smallest distance over the bodies (<= 0 on contact), at most ``cap``.
-
+    :param rim: the plate around the hole.
+    :param centres: (m, b, 2) float, [m], body centres, frame cell (from ``chain.place``).
+    :param directions: (m, b) float, [rad], body axis angles.
+    :param length: (b,) float, [m], per body.
+    :param thickness: (b,) float, [m], per body.
+    :param width: (b,) float, [m], per body.
+    :param cap: [m], poses whose bodies are all farther than this report ``cap``.
+    :param active: (m,) bool or None, poses to evaluate (the others report ``cap``).
+    :return: (m,) float, [m], the smallest distance over the bodies (<= 0 on contact), at most
+        ``cap``.
     """
     hl = 0.5 * np.asarray(length, dtype=np.float64)
     ht = 0.5 * np.asarray(thickness, dtype=np.float64)
@@ -201,17 +193,12 @@ def outcome(min_distance: np.ndarray, tip_x: np.ndarray, target_x: float,
     """
     Return (success, clearance) per trajectory from its distances and final tip.
 
-    Parameters
-    ----------
-    min_distance : (k,) float, [m], smallest distance over each trajectory's poses
-    tip_x : (k,) float, [m], x of the tip at the trajectory's end, frame cell
-    target_x : float, [m], the tip must reach at least this x (the target depth)
-
-    Returns
-    -------
-    success : (k,) bool, no contact and the tip at depth
-    clearance : (k,) float, [m], the minimal clearance, 0 on contact
-
+    :param min_distance: (k,) float, [m], smallest distance over each trajectory's poses.
+    :param tip_x: (k,) float, [m], x of the tip at the last judged pose, frame cell.
+    :param target_x: [m], the tip must reach at least this x (the target depth).
+    :param contact: [m], a distance below this is contact.
+    :return: ``success`` (k,) bool, no contact and the tip at depth; ``clearance`` (k,) float
+        [m], the minimal clearance, 0 on contact.
     """
     touched = min_distance < contact
     success = ~touched & (tip_x >= target_x)

@@ -121,17 +121,17 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     """
     Prepare one object: chain, P0 and P1 from the trajectory core, pitch table.
 
-    Parameters
-    ----------
-    object_id : str
-    section : pegflex_model.section.Section of the free length
-    material : pegflex_model.material.Material
-    geometry : pegflex_executor.cell_geometry.CellGeometry
-    settings : SweepSettings
-    limits : pegflex_executor.trajectory.TrajectoryLimits or None (defaults)
-    features : (d,) float, the object's feature vector, stored with its experiences
-    cp_box : the cp box the pitch table must cover
-
+    :param object_id: the object's id.
+    :param section: pegflex_model.section.Section of the free length.
+    :param material: pegflex_model.material.Material.
+    :param geometry: pegflex_executor.cell_geometry.CellGeometry.
+    :param settings: how cps are judged.
+    :param limits: pegflex_executor.trajectory.TrajectoryLimits or None (defaults).
+    :param features: (d,) float, the object's feature vector, stored with its experiences.
+    :param cp_box: the cp box the pitch table must cover.
+    :return: the prepared object.
+    :raises pegflex_executor.trajectory.PlanningError: no start pose (e.g. the tip cannot be
+        levelled).
     """
     from pegflex_executor.trajectory import plan_insertion, TrajectoryLimits
     from pegflex_model.beam import solve_beam
@@ -177,17 +177,11 @@ def evaluate_fast(obj: PreparedObject, cps: Any, chunk: int = 256
     """
     Judge control points with the vectorised path.
 
-    Parameters
-    ----------
-    obj : PreparedObject
-    cps : (k, 3) float, normalised control points
-    chunk : control points per numpy batch (memory bound)
-
-    Returns
-    -------
-    success : (k,) bool
-    clearance : (k,) float, [m], 0 on contact, at most ``settings.clearance_cap``
-
+    :param obj: the prepared object.
+    :param cps: (k, 3) float, normalised control points.
+    :param chunk: control points per numpy batch (bounds the memory).
+    :return: ``success`` (k,) bool and ``clearance`` (k,) float [m], 0 on contact, at most
+        ``settings.clearance_cap``.
     """
     cps = np.asarray(cps, dtype=np.float64).reshape(-1, 3)
     rim = Rim.from_geometry(obj.geometry)

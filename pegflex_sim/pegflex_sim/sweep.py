@@ -27,8 +27,8 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from pegflex_sim.evaluate import (CP_BOX, control_points, evaluate_fast, evaluate_pybullet,
-                                  PreparedObject, prepare, SweepSettings)
+from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
+                                  prepare, PreparedObject, SweepSettings)
 from pegflex_sim.report import markdown_table, plot_fig7, summary, table_text
 
 STATE_VERSION = 1

@@ -94,14 +94,13 @@ class World:
         """
         Replace the object chain; return its pybullet body id.
 
-        Parameters
-        ----------
-        chain : Chain
-        density : float, [kg/m^3]
-        youngs_modulus : float, [Pa]
-        inertia : (links,) float, [m^4], I at each joint (default: b h^3 / 12 of the bodies)
-        damping_ratio : float, [-], of each joint's spring against its distal rigid inertia
-
+        :param chain: the box chain.
+        :param density: [kg/m^3].
+        :param youngs_modulus: [Pa].
+        :param inertia: (links,) float, [m^4], I at each joint (default: b h^3 / 12 of the
+            bodies after each joint).
+        :param damping_ratio: [-], of each joint against its own link and of the first bending
+            mode (mass-proportional part).
         """
         p = self._p
         if self.chain_body is not None:
@@ -191,12 +190,9 @@ class World:
         """
         Put the clamp at a gripper pose; in kinematic use also set the body angles.
 
-        Parameters
-        ----------
-        pose : (3,) float, (x [m], z [m], pitch [rad]), frame cell
-        angles : (links + 1,) float, [rad], absolute body angles in frame gripper, or None to
-            keep the joints as they are (dynamic mode)
-
+        :param pose: (3,) float, (x [m], z [m], pitch [rad]), frame cell.
+        :param angles: (links + 1,) float, [rad], absolute body angles in frame gripper, or None
+            to keep the joints as they are (dynamic mode).
         """
         p = self._p
         x, z, pitch = (float(v) for v in pose)
@@ -246,7 +242,7 @@ class World:
         return elapsed
 
     def tip(self) -> np.ndarray:
-        """Return the chain tip (x, z) [m] in frame cell."""
+        """Return the tip of the chain, (x, z) [m] in frame cell."""
         p = self._p
         state = p.getLinkState(self.chain_body, self.chain.links - 1,
                                computeForwardKinematics=True, physicsClientId=self.client)

@@ -7,7 +7,7 @@ import numpy as np
 from pegflex_executor.cell_geometry import load
 from pegflex_sim import objects
 from pegflex_sim.clearance import chain_distance, rect_distance, Rim
-from pegflex_sim.evaluate import (CP_BOX, control_points, evaluate_fast, evaluate_pybullet,
+from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
                                   prepare, SweepSettings)
 import pytest
 
