@@ -31,7 +31,7 @@ Hessian is negative definite and the step stays within a trust radius, with an a
 
 from dataclasses import dataclass, field
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -46,8 +46,14 @@ class Tolerances:
     max_exponent: float = 700.0     # |f0 - f_i|^2 / 2 t^2 beyond this for all i: no support
     step_tolerance: float = 1e-6    # [box units] mode search converged when every step is below
     max_iterations: int = 80        # mode search iteration cap
-    heavy_candidates: int = 6       # starts from the heaviest kernels
-    cell_candidates: int = 6        # starts from the heaviest histogram cells (size 2 sigma_p)
+    grid_cells: int = 40            # search grid: at most this many cells per box edge
+    grid_reach: float = 4.0         # [s_i] kernels farther than this outside the box: not binned
+    grid_candidates: int = 6        # local maxima of the smoothed grid followed, at most
+    grid_ratio: float = 0.3         # local maxima below this x the grid's best are not followed
+    merge_above: int = 400          # conditionals with more kernels search a binned copy first
+    merge_cell: float = 1.0         # [narrowest s] cell edge of the binned copy
+    coarse_tolerance: float = 1e-3  # [box units] step tolerance on the binned copy
+    coarse_ratio: float = 0.98      # binned modes within this of the best are polished exactly
     merge_distance: float = 1e-4    # [box units] candidates closer than this follow one path
     chunk_elements: int = 2_000_000  # (candidates x kernels) evaluated per numpy block
 
@@ -228,10 +234,9 @@ class Conditional:
     clear: np.ndarray
     count: np.ndarray
     log_scale: float
-    uu: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, 'uu', (self.u[:, :, None] * self.u[:, None, :]).reshape(-1, 9))
+    def __len__(self) -> int:
+        return int(self.u.shape[0])
 
     def evaluate(self, x: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Return (density without scale, kernel-weighted clearance sum) at x (k, 3)."""
@@ -267,6 +272,16 @@ class CompoundKDE:
             self._log_w = np.log(self.weights)
         self._mean_clear = np.where(k.count > 0, k.csum / np.maximum(k.count, 1e-300), 0.0)
         self.particles = int(round(float(k.count.sum()))) if len(k) else 0
+        # f0-independent parts of the feature factor (features centred against cancellation)
+        d = k.f.shape[1] if k.f.ndim == 2 else 0
+        self._f_mean = k.f.mean(axis=0) if len(k) else np.zeros(d)
+        self._fc = k.f - self._f_mean
+        self._fn2 = np.einsum('ij,ij->i', self._fc, self._fc)
+        self._inv2t2 = 0.5 / (k.t * k.t)
+        with np.errstate(divide='ignore'):
+            self._log_base = self._log_w - 0.5 * d * np.log(2.0 * np.pi * k.t * k.t)
+        self._s2 = k.s * k.s
+        self._norm = (2.0 * np.pi * self._s2) ** -1.5
 
     @staticmethod
     def from_particles(object_id: Sequence, features: np.ndarray, cp: np.ndarray,
@@ -300,14 +315,15 @@ class CompoundKDE:
 
     def log_feature_factor(self, f0: np.ndarray) -> np.ndarray:
         """Return (m,) log(w_i Nd(f0; f_i, t_i^2)); raise QueryError('no_support') if none."""
-        k = self.kernels
-        diff = k.f - f0
-        e = (diff * diff).sum(1) / (2.0 * k.t * k.t)
-        if not (e <= TOL.max_exponent).any():
+        f0c = np.asarray(f0, dtype=np.float64) - self._f_mean
+        e = (self._fn2 - 2.0 * (self._fc @ f0c) + float(f0c @ f0c)) * self._inv2t2
+        np.maximum(e, 0.0, out=e)
+        e_min = float(e.min())
+        if not e_min <= TOL.max_exponent:
             raise QueryError('no_support', f'no particle carries weight near these features: '
-                             f'the nearest is {math.sqrt(2 * e.min()):.3g} sigma_o away')
-        d = f0.size
-        return self._log_w - e - 0.5 * d * np.log(2.0 * np.pi * k.t * k.t)
+                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
+        e -= self._log_base
+        return np.negative(e, out=e)
 
     def conditional(self, f0: Sequence[float]) -> Conditional:
         """Return the density conditioned on f0, restricted to the kernels carrying weight."""
@@ -316,12 +332,14 @@ class CompoundKDE:
         top = float(loga.max())
         if not math.isfinite(top):
             raise QueryError('no_support', 'no particle carries weight near these features')
-        rel = np.exp(loga - top)
+        rel = np.exp(loga - top, out=loga)
         active = rel > TOL.active_fraction * rel.sum() / rel.size
         k = self.kernels
-        s2 = k.s[active] ** 2
-        a = rel[active] * (2.0 * np.pi * s2) ** -1.5
-        return Conditional(k.u[active], s2, a, self._mean_clear[active], k.count[active], top)
+        if active.all():
+            return Conditional(k.u, self._s2, rel * self._norm, self._mean_clear, k.count, top)
+        idx = np.flatnonzero(active)
+        return Conditional(k.u[idx], self._s2[idx], rel[idx] * self._norm[idx],
+                           self._mean_clear[idx], k.count[idx], top)
 
     def density(self, cp: np.ndarray, f0: Sequence[float]) -> np.ndarray:
         """Return d(cp, f0) at cp (k, 3) (normalised cp), over every kernel carrying weight."""
@@ -332,121 +350,242 @@ class CompoundKDE:
     def query(self, f0: Sequence[float]) -> QueryResult:
         """Return cp* = argmax over the search box of d(cp, f0), with density and clearance."""
         cond = self.conditional(f0)
-        u, dens, it = find_mode(cond, self.config.sigma_p)
-        d_best, c_best = cond.evaluate(u[None, :])
-        clearance = float(c_best[0] / d_best[0]) if d_best[0] > 0 else 0.0
+        u, dens, csum, it = search(cond, self.config.sigma_p)
+        clearance = float(csum / dens) if dens > 0 else 0.0
         return QueryResult(self.config.box.unstandardise(u), u,
-                           float(d_best[0]) * math.exp(cond.log_scale), clearance,
-                           int(round(float(cond.count.sum()))), int(cond.u.shape[0]), it)
+                           float(dens) * math.exp(cond.log_scale), clearance,
+                           int(round(float(cond.count.sum()))), len(cond), it)
 
 
-def _candidates(cond: Conditional, sigma_p: float) -> np.ndarray:
-    """Return start points (k, 3): heaviest kernels and heaviest histogram cell centroids."""
-    n = cond.u.shape[0]
-    h = min(TOL.heavy_candidates, n)
-    heavy = np.argpartition(-cond.a, h - 1)[:h] if n > h else np.arange(n)
-    starts = [np.clip(cond.u[heavy], 0.0, 1.0)]
-    cells = max(1, int(math.ceil(1.0 / (2.0 * sigma_p))))
-    idx = np.clip((cond.u * cells).astype(np.int64), 0, cells - 1)
-    flat = (idx[:, 0] * cells + idx[:, 1]) * cells + idx[:, 2]
-    mass = np.bincount(flat, weights=cond.a, minlength=cells ** 3)
-    c = min(TOL.cell_candidates, int((mass > 0).sum()))
-    if c > 0:
-        best = np.argpartition(-mass, c - 1)[:c]
-        sums = np.stack([np.bincount(flat, weights=cond.a * cond.u[:, j], minlength=cells ** 3)
-                         for j in range(3)], axis=1)
-        starts.append(np.clip(sums[best] / mass[best, None], 0.0, 1.0))
+def search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float, int]:
+    """
+    Return (u*, density without scale, clearance sum, iterations) of the mixture's maximum.
+
+    Small mixtures (``TOL.merge_above`` kernels or fewer) run :func:`find_mode` from
+    :func:`grid_starts` directly. Larger ones first search :func:`merge_cells`' binned copy
+    (far fewer kernels, same mass and second moments per cell; from :func:`grid_starts`, to
+    ``TOL.coarse_tolerance``), then polish every binned mode
+    within ``TOL.coarse_ratio`` of the best with :func:`find_mode` on the exact kernels, so
+    that the answer is a maximum of the exact density (the binned copy only picks the basin).
+    """
+    if len(cond) <= TOL.merge_above:
+        return find_mode(cond, sigma_p)
+    coarse = merge_cells(cond)
+    if coarse is None:
+        return find_mode(cond, sigma_p)
+    modes, dens, it0 = find_mode(coarse, sigma_p, all_modes=True,
+                                 tolerance=TOL.coarse_tolerance)
+    starts = modes[dens >= TOL.coarse_ratio * dens.max()]
+    u, d, c, it = find_mode(cond, sigma_p, starts)
+    return u, d, c, it0 + it
+
+
+def merge_cells(cond: Conditional) -> Optional[Conditional]:
+    """
+    Return a binned copy of ``cond``: one kernel per occupied grid cell (moment matching).
+
+    Cells of edge ``TOL.merge_cell`` times the narrowest ``s``, over the box plus
+    ``TOL.grid_reach`` bandwidths (kernels farther outside are left out: their density in the
+    box is below exp(-reach^2 / 2) of their peak); each cell's kernel carries its members' mass,
+    their weighted mean and variance ``mean(s_i^2) + mean|u_i - mu|^2 / 3``. None when that
+    would not reduce the kernels much (or none is near the box).
+    """
+    s2 = cond.s2
+    s_ref = math.sqrt(float(s2.min()))
+    h = max(TOL.merge_cell * s_ref, 1.0 / TOL.grid_cells)
+    reach = TOL.grid_reach * math.sqrt(float(s2.max()))
+    pad = int(math.ceil(reach / h))
+    n = int(math.ceil(1.0 / h)) + 2 * pad
+    idx = np.floor(cond.u * (1.0 / h)).astype(np.int64) + pad
+    inside = ((idx >= 0) & (idx < n)).all(1)
+    if not inside.all():
+        idx = idx[inside]
+        u, s2, a = cond.u[inside], s2[inside], cond.a[inside]
+    else:
+        u, a = cond.u, cond.a
+    if u.shape[0] == 0:
+        return None
+    flat = (idx[:, 0] * n + idx[:, 1]) * n + idx[:, 2]
+    cells, group = np.unique(flat, return_inverse=True)
+    if cells.size > 0.5 * len(cond):
+        return None
+    mass = a * (2.0 * np.pi * s2) ** 1.5
+    g = cells.size
+    m = np.bincount(group, weights=mass, minlength=g)
+    mu = np.stack([np.bincount(group, weights=mass * u[:, j], minlength=g)
+                   for j in range(3)], axis=1) / m[:, None]
+    second = np.bincount(group, weights=mass * (s2 + np.einsum('ij,ij->i', u, u) / 3.0),
+                         minlength=g) / m
+    var = np.maximum(second - np.einsum('ij,ij->i', mu, mu) / 3.0, float(s2.min()))
+    return Conditional(mu, var, m * (2.0 * np.pi * var) ** -1.5, np.zeros(g), np.zeros(g),
+                       cond.log_scale)
+
+
+def _shift_sum(g: np.ndarray, taps: np.ndarray, axis: int) -> np.ndarray:
+    """Return the correlation of g with symmetric taps (2r+1,) along axis (zeros outside)."""
+    r = taps.size // 2
+    out = taps[r] * g
+    o = np.moveaxis(out, axis, 0)
+    v = np.moveaxis(g, axis, 0)
+    for j in range(1, r + 1):
+        o[j:] += taps[r - j] * v[:-j]
+        o[:-j] += taps[r + j] * v[j:]
+    return out
+
+
+def _max3(g: np.ndarray) -> np.ndarray:
+    """Return the maximum over each cell's 3x3x3 neighbourhood (cells outside g ignored)."""
+    out = g
+    for axis in range(3):
+        v = np.moveaxis(out, axis, 0)
+        m = v.copy()
+        np.maximum(m[1:], v[:-1], out=m[1:])
+        np.maximum(m[:-1], v[1:], out=m[:-1])
+        out = np.moveaxis(m, 0, axis)
+    return out
+
+
+def grid_starts(cond: Conditional) -> np.ndarray:
+    """
+    Return start points (k, 3) for the mode search: local maxima of a smoothed histogram.
+
+    The kernels' peak heights ``a_i`` are binned on a grid over the box (cell edge the
+    narrowest bandwidth ``s``, at most ``TOL.grid_cells`` cells per edge, two cells of padding
+    outside into which kernels up to ``TOL.grid_reach * s_i`` outside the box are clipped;
+    farther ones are left out) and smoothed by a 5-tap Gaussian of width ``s`` per axis. The
+    centres of the in-box cells that are local maxima of the smoothed heights (26 neighbours
+    in the box) and reach ``TOL.grid_ratio`` of the best, at most ``TOL.grid_candidates`` of
+    them, best first, are the starts. If the heaviest kernel was not binned, its position
+    clipped to the box is a start too.
+    """
+    s = np.sqrt(cond.s2)
+    s_ref = float(s.min())
+    n = int(min(TOL.grid_cells, max(1, math.ceil(1.0 / s_ref))))
+    pad = 2
+    taps = np.exp(-0.5 * (np.arange(-pad, pad + 1) / (n * s_ref)) ** 2)
+    reach = TOL.grid_reach * s[:, None]
+    binned = ((cond.u >= -reach) & (cond.u <= 1.0 + reach)).all(1)
+    starts = []
+    heavy = int(np.argmax(cond.a))
+    if not binned[heavy]:
+        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
+    if binned.any():
+        u, a = (cond.u, cond.a) if binned.all() else (cond.u[binned], cond.a[binned])
+        big = n + 2 * pad
+        idx = np.clip(np.floor(u * n).astype(np.int64), -pad, n - 1 + pad) + pad
+        flat = (idx[:, 0] * big + idx[:, 1]) * big + idx[:, 2]
+        g = np.bincount(flat, weights=a, minlength=big ** 3).reshape(big, big, big)
+        for axis in range(3):
+            g = _shift_sum(g, taps, axis)
+        g = np.ascontiguousarray(g[pad:pad + n, pad:pad + n, pad:pad + n])
+        top = float(g.max())
+        if top > 0:
+            flat_g = g.reshape(-1)
+            cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1))
+                                  & (flat_g >= TOL.grid_ratio * top))
+            cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.grid_candidates]
+            cells = np.stack(np.unravel_index(cand, (n, n, n)), axis=1)
+            starts.append((cells + 0.5) / n)
+    if not starts:
+        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
     return np.concatenate(starts)
 
 
 def _derivatives(cond: Conditional, x: np.ndarray) -> Tuple[np.ndarray, ...]:
     """Return density (k,), gradient (k, 3), Hessian (k, 3, 3), mean-shift target (k, 3)."""
-    u = cond.u
-    k = cond._k(x)                                    # (k, n)
-    kw = k / cond.s2                                  # (k, n)
-    dens = k.sum(1)
-    sw = kw.sum(1)
-    mu = kw @ u                                       # (k, 3)
-    grad = mu - sw[:, None] * x
-    kw2 = kw / cond.s2
-    # sum_i kw2_i (u_i - x)(u_i - x)^T = S2 - x mu2^T - mu2 x^T + sum(kw2) x x^T
-    s_uu = (kw2 @ cond.uu).reshape(-1, 3, 3)
-    mu2 = kw2 @ u
-    sw2 = kw2.sum(1)
-    hess = (s_uu - x[:, :, None] * mu2[:, None, :] - mu2[:, :, None] * x[:, None, :]
-            + sw2[:, None, None] * x[:, :, None] * x[:, None, :]
-            - sw[:, None, None] * np.eye(3)[None])
-    target = mu / np.where(sw > 0, sw, 1.0)[:, None]
-    return dens, grad, hess, target
+    k = x.shape[0]
+    dens = np.empty(k)
+    csum = np.empty(k)
+    grad = np.empty((k, 3))
+    hess = np.empty((k, 3, 3))
+    target = np.empty((k, 3))
+    inv = 1.0 / cond.s2
+    half = -0.5 * inv
+    eye = np.eye(3)
+    for r in range(k):
+        d = cond.u - x[r]                               # (n, 3)
+        kk = cond.a * np.exp(np.einsum('ij,ij->i', d, d) * half)
+        kw = kk * inv
+        sw = kw.sum()
+        dens[r] = kk.sum()
+        csum[r] = kk @ cond.clear
+        grad[r] = g = kw @ d
+        # sum_i kw_i / s_i^2 d_i d_i^T - sw I
+        hess[r] = (d.T * (kw * inv)) @ d - sw * eye
+        target[r] = x[r] + (g / sw if sw > 0 else 0.0)
+    return dens, csum, grad, hess, target
 
 
-def find_mode(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, int]:
+def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = None,
+              all_modes: bool = False, tolerance: float = TOL.step_tolerance) -> Tuple:
     """
-    Return (u*, density without scale, iterations): the maximum of the mixture on [0, 1]^3.
+    Return (u*, density without scale, clearance sum, iterations): the mixture's max on [0, 1]^3.
 
-    Bound-constrained: coordinates on a face whose gradient points outward stay fixed; the
-    free ones take a Newton step when the Hessian restricted to them is negative definite and
-    the step is within ``sigma_p`` (trust radius), else the weighted mean-shift step. A step
-    that lowered the density is replaced by the mean-shift step from the previous point.
+    From ``starts`` (default :func:`grid_starts`), bound-constrained: coordinates on a face
+    whose gradient points outward stay fixed; the free ones take a Newton step when the
+    Hessian restricted to them is negative definite and the step is within ``sigma_p`` (trust
+    radius), else the weighted mean-shift step. A step that lowered the density is replaced by
+    the mean-shift step from the previous point. A path ends when its step is below
+    ``TOL.step_tolerance``; it reports the point where the density was last evaluated. With
+    ``all_modes`` return (modes (k, 3), densities (k,), iterations) of the distinct paths.
     """
-    x = _candidates(cond, sigma_p)
+    x = grid_starts(cond) if starts is None else np.array(starts, dtype=np.float64, ndmin=2)
     k = x.shape[0]
     prev_x = x.copy()
     prev_d = np.full(k, -np.inf)
     prev_ms = np.zeros_like(x)
     done = np.zeros(k, dtype=bool)
+    dup = np.zeros(k, dtype=bool)
+    at = x.copy()
+    at_d = np.full(k, -np.inf)
+    at_c = np.zeros(k)
+    diag = np.arange(3)
     it = 0
     for it in range(1, TOL.max_iterations + 1):
-        live = ~done
-        xs = x[live]
-        dens, grad, hess, target = _derivatives(cond, xs)
-        worse = dens < prev_d[live] * (1.0 - 1e-12)
+        li = np.flatnonzero(~done)
+        xs = x[li]
+        dens, csum, grad, hess, target = _derivatives(cond, xs)
+        worse = dens < prev_d[li] * (1.0 - 1e-12)
         if worse.any():       # last Newton step went downhill: take the mean-shift step instead
-            idx = np.flatnonzero(live)[worse]
+            idx = li[worse]
             x[idx] = np.clip(prev_x[idx] + prev_ms[idx], 0.0, 1.0)
-            dens_w, grad_w, hess_w, target_w = _derivatives(cond, x[idx])
-            dens[worse], grad[worse], hess[worse], target[worse] = dens_w, grad_w, hess_w, \
-                target_w
-            xs = x[live]
+            out = _derivatives(cond, x[idx])
+            for full, part in zip((dens, csum, grad, hess, target), out):
+                full[worse] = part
+            xs = x[li]
+        at[li], at_d[li], at_c[li] = xs, dens, csum
         fixed = ((xs <= 0.0) & (grad < 0.0)) | ((xs >= 1.0) & (grad > 0.0))
         g = np.where(fixed, 0.0, grad)
-        h = hess.copy()
-        fi = np.flatnonzero(fixed.any(1))
-        for r in fi:
-            for j in np.flatnonzero(fixed[r]):
-                h[r, j, :] = 0.0
-                h[r, :, j] = 0.0
-                h[r, j, j] = -1.0
+        h = hess
+        if fixed.any():
+            h = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, hess)
+            h[:, diag, diag] = np.where(fixed, -1.0, h[:, diag, diag])
         ms = np.where(fixed, 0.0, target - xs)
         step = ms.copy()
-        eig = np.linalg.eigvalsh(h)
-        newton_ok = eig.max(1) < 0.0
+        newton_ok = np.linalg.eigvalsh(h).max(1) < 0.0
         if newton_ok.any():
             ns = -np.linalg.solve(h[newton_ok], g[newton_ok][:, :, None])[:, :, 0]
-            ok = np.linalg.norm(ns, axis=1) <= sigma_p
-            sel = np.flatnonzero(newton_ok)[ok]
-            step[sel] = ns[ok]
+            ok = np.sqrt((ns * ns).sum(1)) <= sigma_p
+            step[np.flatnonzero(newton_ok)[ok]] = ns[ok]
         new = np.clip(xs + step, 0.0, 1.0)
         moved = np.abs(new - xs).max(1)
-        li = np.flatnonzero(live)
         prev_x[li] = xs
         prev_d[li] = dens
         prev_ms[li] = ms
         x[li] = new
-        done[li[moved < TOL.step_tolerance]] = True
-        if it % 2 == 0:       # candidates that met follow one path: keep one of each
+        done[li[moved < tolerance]] = True
+        if k > 1 and it % 2 == 0:       # candidates that met follow one path: keep one of each
             gap = np.abs(x[:, None, :] - x[None, :, :]).max(2) < TOL.merge_distance
-            dup = np.triu(gap, 1).any(0) & ~done
-            done |= dup
-            prev_d[dup] = np.inf
+            met = np.triu(gap, 1).any(0) & ~done
+            dup |= met
+            done |= met
         if done.all():
             break
-    keep = np.flatnonzero(np.isfinite(prev_d) | ~done)
-    dens, _ = cond.evaluate(x[keep])
-    best = int(keep[np.argmax(dens)])
-    dens = np.full(k, -np.inf)
-    dens[best] = cond.evaluate(x[best][None])[0][0]
-    return x[best], float(dens[best]), it
+    keep = np.flatnonzero(~dup)
+    if all_modes:
+        return at[keep], at_d[keep], it
+    best = int(keep[np.argmax(at_d[keep])])
+    return at[best].copy(), float(at_d[best]), float(at_c[best]), it
 
 
 def brute_force_argmax(kde: CompoundKDE, f0: Sequence[float],
