@@ -53,15 +53,32 @@ def sweep(objects: int = 3, per_object: int = 8000, dimension: int = 10,
 
 def successes(n: int, objects: int = 3, dimension: int = 10, seed: int = 0,
               rng: Optional[np.random.Generator] = None) -> ExperienceArrays:
-    """Return exactly ``n`` successful experiences (drawn from :func:`sweep` blobs)."""
-    per = 8000
-    while True:
-        arr = sweep(objects, per, dimension, seed, success_only=True)
-        if len(arr) >= n:
-            break
-        per *= 2
-    keep = np.sort((rng or np.random.default_rng(seed)).choice(len(arr), n, replace=False))
-    return select(arr, keep)
+    """
+    Return exactly ``n`` successful experiences, distributed as :func:`sweep`'s successes.
+
+    Drawn directly (no rejected attempts, O(n) time and memory): objects in proportion to
+    their blob volumes, cps uniform in each blob (an ellipsoid inside the box), clearance
+    ``0.006 (1 - r) + U(0, 0.0005)`` at ellipsoid radius r, features as :func:`sweep`'s.
+    """
+    rng = rng or np.random.default_rng(seed)
+    base = np.linspace(0.0, 1.0, dimension)
+    frng = np.random.default_rng(seed)
+    feats, centres, radii = [], [], []
+    for o in range(objects):
+        feats.append((0.05 + 0.1 * o) * (base + 0.5) + frng.normal(0.0, 0.002, dimension))
+        centres.append([0.5 + 0.15 * o, 0.6 - 0.1 * o, 0.55 + 0.05 * o])
+        radii.append(np.array([0.35, 0.25, 0.3]) / (1.0 + 0.3 * o))
+    radii = np.array(radii)
+    volume = radii.prod(1)
+    obj = np.sort(rng.choice(objects, n, p=volume / volume.sum()))
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    r = rng.uniform(0.0, 1.0, n) ** (1.0 / 3.0)
+    cp = np.asarray(centres)[obj] + direction * r[:, None] * radii[obj]
+    clear = 0.006 * (1.0 - r) + rng.uniform(0.0, 0.0005, n)
+    names = np.array([f'strip-{o}' for o in range(objects)])
+    return ExperienceArrays(names[obj], np.asarray(feats)[obj], cp, np.ones(n, dtype=bool),
+                            clear, np.full(n, 'sim'), np.zeros(n))
 
 
 def select(arr: ExperienceArrays, index: np.ndarray) -> ExperienceArrays:
