@@ -24,8 +24,8 @@ DEFAULT_TOPICS = ['/pegflex/.*', '/joint_states']
 
 class Recorder(Node):
 
-    def __init__(self) -> None:
-        super().__init__('recorder')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('recorder', **kwargs)
         self.declare_parameter('output', '', ParameterDescriptor(
             description='MCAP file to write; empty = pegflex_<UTC time>.mcap in the cwd',
             read_only=True))

@@ -49,8 +49,8 @@ LIMIT_DOCS = {
 class TrajectoryNode(Node):
     """Plan rational Bezier insertions from deformation models (PlanInsertion)."""
 
-    def __init__(self) -> None:
-        super().__init__('trajectory_node')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('trajectory_node', **kwargs)
         self.declare_parameter('cell_geometry_file', '', ParameterDescriptor(
             description="cell geometry YAML; '' = pegflex_executor's config/cell_geometry.yaml",
             read_only=True))

@@ -24,8 +24,8 @@ DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
 class DensityServer(Node):
     """Serve the compound KDE of the experience store; inserts are durable before answered."""
 
-    def __init__(self) -> None:
-        super().__init__('density_server')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('density_server', **kwargs)
         ro = {'read_only': True}
         self.declare_parameter('store_path', DEFAULT_STORE, ParameterDescriptor(
             description='SQLite experience store (created if missing)', **ro))

@@ -23,8 +23,8 @@ Codes = ComputeDeformation.Response
 class DeformationNode(Node):
     """Model the sag of every scanned object; serve /pegflex/compute_deformation."""
 
-    def __init__(self) -> None:
-        super().__init__('deformation_node')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('deformation_node', **kwargs)
 
         def integer(name, value, low, high, text):
             self.declare_parameter(name, value, ParameterDescriptor(

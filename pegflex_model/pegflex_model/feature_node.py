@@ -18,8 +18,8 @@ Codes = ExtractFeatures.Response
 class FeatureNode(Node):
     """Turn every deformation model into its feature vector; serve /pegflex/extract_features."""
 
-    def __init__(self) -> None:
-        super().__init__('feature_node')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('feature_node', **kwargs)
         for name, value, text in (('grid_u', 5, 'feature grid points along the object'),
                                   ('grid_v', 3, 'feature grid points across the object')):
             self.declare_parameter(name, value, ParameterDescriptor(
