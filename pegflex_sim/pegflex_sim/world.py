@@ -31,6 +31,8 @@ from pegflex_sim.clearance import TOLERANCES
 GRAVITY = 9.81  # [m/s^2]
 #: omega * dt of the stiffest link spring in dynamic mode (explicit integration is stable < 2)
 STABILITY = 0.2
+#: steps between updates of the chain's mass matrix (mass-proportional damping)
+MASS_MATRIX_EVERY = 10
 
 
 def pitch_quaternion(pitch: float) -> tuple:
@@ -90,7 +92,8 @@ class World:
         return bodies
 
     def set_chain(self, chain: Chain, density: float = 1150.0, youngs_modulus: float = 3.6e6,
-                  inertia: Optional[Sequence[float]] = None, damping_ratio: float = 0.7) -> int:
+                  inertia: Optional[Sequence[float]] = None, damping_ratio: float = 0.7,
+                  exact: bool = True) -> int:
         """
         Replace the object chain; return its pybullet body id.
 
@@ -101,6 +104,10 @@ class World:
             bodies after each joint).
         :param damping_ratio: [-], of each joint against its own link and of the first bending
             mode (mass-proportional part).
+        :param exact: bodies as convex hulls whose margin :meth:`distance` adds back (exact
+            distances, but contacts act 1 mm early: for kinematic use); False: box shapes,
+            whose margin lies inside (exact faces, corners rounded by 1 mm: for dynamic use,
+            distances at corners read up to 0.4 mm large).
         """
         p = self._p
         if self.chain_body is not None:
@@ -110,10 +117,15 @@ class World:
         for i in range(chain.links + 1):
             half = [0.5 * lengths[i], 0.5 * chain.width[i], 0.5 * chain.thickness[i]]
             frame = [0.5 * lengths[i], 0.0, 0.0]
-            corners = [[x, y, z] for x in (0.0, lengths[i]) for y in (-half[1], half[1])
-                       for z in (-half[2], half[2])]
-            shapes.append(p.createCollisionShape(p.GEOM_MESH, vertices=corners,
-                                                 physicsClientId=self.client))
+            if exact:
+                corners = [[x, y, z] for x in (0.0, lengths[i]) for y in (-half[1], half[1])
+                           for z in (-half[2], half[2])]
+                shapes.append(p.createCollisionShape(p.GEOM_MESH, vertices=corners,
+                                                     physicsClientId=self.client))
+            else:
+                shapes.append(p.createCollisionShape(p.GEOM_BOX, halfExtents=half,
+                                                     collisionFramePosition=frame,
+                                                     physicsClientId=self.client))
             visuals.append(p.createVisualShape(p.GEOM_BOX, halfExtents=half,
                                                visualFramePosition=frame,
                                                rgbaColor=[0.9, 0.3, 0.2, 1.0],
@@ -213,12 +225,14 @@ class World:
         p = self._p
         n = self.chain.links
         joints = list(range(n))
-        for _ in range(int(steps)):
+        mass = None
+        for k in range(int(steps)):
             states = p.getJointStates(self.chain_body, joints, physicsClientId=self.client)
             q = np.array([s[0] for s in states])
             dq = np.array([s[1] for s in states])
-            mass = np.asarray(p.calculateMassMatrix(self.chain_body, q.tolist(),
-                                                    physicsClientId=self.client))
+            if k % MASS_MATRIX_EVERY == 0:  # M(q) changes slowly against the time step
+                mass = np.asarray(p.calculateMassMatrix(self.chain_body, q.tolist(),
+                                                        physicsClientId=self.client))
             torque = -self.stiffness * q - self.damping * dq - self.mass_damping * (mass @ dq)
             p.setJointMotorControlArray(self.chain_body, joints, p.TORQUE_CONTROL,
                                         forces=torque.tolist(), physicsClientId=self.client)

@@ -1,0 +1,171 @@
+# SPDX-License-Identifier: Apache-2.0
+"""``arm_sim``: the simulated arm, gripper and object (action execute_insertion, grasp)."""
+
+import threading
+
+from pegflex_msgs.action import ExecuteInsertion
+from pegflex_msgs.srv import GraspObject
+from pegflex_sim.cell import SimCell
+from pegflex_sim.conversions import (image_msg, joint_state_msg, markers_msg,
+                                     object_from_msgs, trajectory_from_msg)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+from visualization_msgs.msg import MarkerArray
+
+
+class ArmSim(Node):
+    """The pybullet cell behind /pegflex/grasp and /pegflex/execute_insertion."""
+
+    def __init__(self) -> None:
+        super().__init__('arm_sim')
+        d = self.declare_parameter
+        d('mode', 'kinematic', ParameterDescriptor(
+            description='object chain: kinematic (beam angles per pitch) | dynamic (springs)',
+            read_only=True))
+        d('links', 20, ParameterDescriptor(description='revolute joints of the object chain',
+                                           read_only=True,
+                                           integer_range=[IntegerRange(from_value=1,
+                                                                       to_value=200)]))
+        d('real_time_factor', 1.0, ParameterDescriptor(
+            description='pace of the execution against the wall clock (0 = as fast as possible)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        d('camera', False, ParameterDescriptor(description='publish /pegflex/camera/image_raw'))
+        d('camera_rate', 1.0, ParameterDescriptor(description='[Hz] camera images', read_only=True,
+                                                  floating_point_range=[FloatingPointRange(
+                                                      from_value=0.1, to_value=30.0)]))
+        d('state_rate', 20.0, ParameterDescriptor(description='[Hz] /joint_states and markers',
+                                                  read_only=True,
+                                                  floating_point_range=[FloatingPointRange(
+                                                      from_value=1.0, to_value=200.0)]))
+        d('arm_mount_y', -0.4, ParameterDescriptor(
+            description='[m] y of the arm base in frame cell (beside the insertion plane)',
+            read_only=True))
+        d('geometry_file', '', ParameterDescriptor(
+            description="cell geometry YAML ('' = pegflex_executor's)", read_only=True))
+        d('gui', False, ParameterDescriptor(description='pybullet GUI instead of DIRECT',
+                                            read_only=True))
+        p = {n: self.get_parameter(n).value for n in
+             ('mode', 'links', 'real_time_factor', 'camera', 'camera_rate', 'state_rate',
+              'arm_mount_y', 'geometry_file', 'gui')}
+        if p['mode'] not in ('kinematic', 'dynamic'):
+            raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
+        from pegflex_executor.cell_geometry import load
+        self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
+                             p['arm_mount_y'], p['gui'])
+        self._goal_lock = threading.Lock()
+        group = ReentrantCallbackGroup()
+        self._joints = self.create_publisher(JointState, '/joint_states', 10)
+        self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', 10)
+        self._images = self.create_publisher(Image, '/pegflex/camera/image_raw',
+                                             qos_profile_sensor_data)
+        self.create_service(GraspObject, '/pegflex/grasp', self._grasp, callback_group=group)
+        self._action = ActionServer(self, ExecuteInsertion, '/pegflex/execute_insertion',
+                                    self._execute, goal_callback=self._accept,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                    callback_group=group)
+        self.create_timer(1.0 / p['state_rate'], self._publish_state, callback_group=group)
+        self.create_timer(1.0 / p['camera_rate'], self._publish_image, callback_group=group)
+        self.get_logger().info(f'parameters: {p}')
+        self.get_logger().info('arm_sim ready')
+
+    def _grasp(self, request: GraspObject.Request, response: GraspObject.Response):
+        if self._cell.busy:
+            response.error_code = GraspObject.Response.BUSY
+            response.message = 'an insertion is running; grasp again when it has finished'
+            return response
+        try:
+            object_id, section, material = object_from_msgs(request.object, request.model)
+            response.message = self._cell.grasp(object_id, section, material,
+                                                request.model.beam_model or 'auto')
+        except (ValueError, RuntimeError) as exc:
+            response.error_code = GraspObject.Response.INVALID_OBJECT
+            response.message = f'cannot grasp the object: {exc}'
+            self.get_logger().error(response.message)
+            return response
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    def _accept(self, goal: ExecuteInsertion.Goal) -> GoalResponse:
+        if self._cell.busy:
+            self.get_logger().warning('goal rejected: an insertion is already running')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _execute(self, goal_handle) -> ExecuteInsertion.Result:
+        result = ExecuteInsertion.Result()
+        with self._goal_lock:
+            self._cell.busy = True
+            try:
+                poses, times = trajectory_from_msg(goal_handle.request.trajectory)
+
+                def feedback(progress: float, clearance: float) -> None:
+                    goal_handle.publish_feedback(ExecuteInsertion.Feedback(
+                        progress=float(progress), clearance=float(clearance)))
+
+                out = self._cell.execute(poses, times,
+                                         self.get_parameter('real_time_factor').value,
+                                         lambda: goal_handle.is_cancel_requested, feedback)
+            except Exception as exc:  # the goal must always end with a result
+                out = None
+                result.error_code = ExecuteInsertion.Result.INVALID_GOAL
+                result.message = f'execution failed: {exc}'
+                result.min_clearance = float('nan')
+            finally:
+                self._cell.busy = False
+        if out is not None:
+            result.success, result.min_clearance = out.success, out.min_clearance
+            result.error_code, result.message = out.error_code, out.message
+        if result.error_code == ExecuteInsertion.Result.CANCELED:
+            goal_handle.canceled()
+        elif result.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        self.get_logger().info(f'execute_insertion: {result.message}')
+        return result
+
+    def _publish_state(self) -> None:
+        from pegflex_sim.arm import ARM_JOINTS, GRIPPER_JOINT
+        stamp = self.get_clock().now().to_msg()
+        with self._cell.lock:
+            q = list(self._cell.arm.joints()) + [0.5 * self._cell.arm.gripper()]
+        self._joints.publish(joint_state_msg(list(ARM_JOINTS) + [GRIPPER_JOINT], q, stamp))
+        self._markers.publish(markers_msg(self._cell.geometry, self._cell.chain_bodies(),
+                                          stamp))
+
+    def _publish_image(self) -> None:
+        if self.get_parameter('camera').value:
+            self._images.publish(image_msg(self._cell.camera_image(),
+                                           self.get_clock().now().to_msg(), 'camera'))
+
+    def destroy_node(self) -> None:
+        """Disconnect pybullet, then destroy the node."""
+        self._cell.close()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    """Run arm_sim under a MultiThreadedExecutor."""
+    rclpy.init(args=args)
+    node = ArmSim()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,97 @@
+# SPDX-License-Identifier: Apache-2.0
+"""``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request."""
+
+from pegflex_msgs.msg import ScannedObject
+from pegflex_sim.conversions import scanned_object_msg
+from pegflex_sim.objects import ObjectError
+from pegflex_sim.scanner import ScanQueue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+
+class Scanner(Node):
+    """A 3-D scanner over the conveyor: one ScannedObject per object in the queue."""
+
+    def __init__(self) -> None:
+        super().__init__('scanner')
+        d = self.declare_parameter
+        d('objects', ['strip_40', 'strip_60', 'strip_80'], ParameterDescriptor(
+            description='catalogue names or mesh files (STL, OBJ, PLY), scanned in order',
+            read_only=True))
+        d('folder', '', ParameterDescriptor(description='folder whose meshes join the queue',
+                                            read_only=True))
+        d('period', 0.0, ParameterDescriptor(
+            description='[s] between scans; 0 = only on request (/pegflex/scan_next)',
+            read_only=True, floating_point_range=[FloatingPointRange(from_value=0.0,
+                                                                     to_value=3600.0)]))
+        d('loop', False, ParameterDescriptor(description='restart the queue when done',
+                                             read_only=True))
+        d('noise', 0.0, ParameterDescriptor(description='[m] sigma of the vertex noise',
+                                            read_only=True,
+                                            floating_point_range=[FloatingPointRange(
+                                                from_value=0.0, to_value=0.01)]))
+        d('seed', 0, ParameterDescriptor(description='seed of the scan noise', read_only=True))
+        d('frame_id', 'scanner', ParameterDescriptor(description='frame of the mesh vertices',
+                                                     read_only=True))
+        p = {n: self.get_parameter(n).value for n in
+             ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id')}
+        self._frame = p['frame_id']
+        self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
+                                p['seed'])
+        for problem in self._queue.problems:
+            self.get_logger().error(problem)
+        self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', 10)
+        self.create_service(Trigger, '/pegflex/scan_next', self._on_request)
+        if p['period'] > 0.0:
+            self.create_timer(p['period'], self._on_timer)
+        self.get_logger().info(f'parameters: {p}; {len(self._queue)} object(s) queued')
+        self.get_logger().info('scanner ready')
+
+    def _scan(self) -> str:
+        """Publish the next object; return what was published (raises ObjectError)."""
+        scan = self._queue.pop()
+        if scan is None:
+            raise ObjectError('the queue is done (set loop to scan it again)')
+        obj = scan.obj
+        self._pub.publish(scanned_object_msg(scan.object_id, scan.vertices, obj.faces,
+                                             obj.material, obj.grasp_depth,
+                                             self.get_clock().now().to_msg(), self._frame))
+        return f'scanned {scan.object_id} ({len(scan.vertices)} vertices)'
+
+    def _on_request(self, request: Trigger.Request, response: Trigger.Response):
+        try:
+            response.message = self._scan()
+            response.success = True
+        except ObjectError as exc:
+            response.message = str(exc)
+            self.get_logger().error(response.message)
+        return response
+
+    def _on_timer(self) -> None:
+        try:
+            self.get_logger().info(self._scan())
+        except ObjectError as exc:
+            self.get_logger().error(str(exc))
+
+
+def main(args=None) -> None:
+    """Run the scanner."""
+    rclpy.init(args=args)
+    node = Scanner()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
