@@ -29,7 +29,7 @@ import numpy as np
 
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
                                   prepare, PreparedObject, SweepSettings)
-from pegflex_sim.report import markdown_table, plot_fig7, summary, table_text
+from pegflex_sim.report import markdown_report, plot_fig7, summary, table_text
 
 STATE_VERSION = 1
 
@@ -284,7 +284,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             json.dump(table, f, indent=2)
     if args.markdown:
         with open(args.markdown, 'w') as f:
-            f.write(markdown_table(table) + '\n')
+            f.write(markdown_report(table, argv if argv is not None else sys.argv[1:],
+                                    elapsed))
     if args.png:
         plot_fig7(args.png, {n: r['cps'] for n, r in results.items()},
                   {n: r['success'] for n, r in results.items()},

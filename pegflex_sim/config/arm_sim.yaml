@@ -1,0 +1,12 @@
+# Defaults of the arm_sim node (the code defaults are the same).
+arm_sim:
+  ros__parameters:
+    mode: kinematic          # kinematic (beam angles per pitch, the paper's simulator) | dynamic (springs)
+    links: 20                # revolute joints of the object chain
+    real_time_factor: 1.0    # 1 = real time, 0 = as fast as possible
+    camera: false            # publish /pegflex/camera/image_raw (sensor_msgs/Image, rgb8, 160x120)
+    camera_rate: 1.0         # [Hz]
+    state_rate: 20.0         # [Hz] /joint_states and /pegflex/markers
+    arm_mount_y: -0.4        # [m] y of the Panda's base in frame cell, beside the insertion plane
+    geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml
+    gui: false               # pybullet GUI instead of DIRECT
