@@ -68,3 +68,17 @@ def test_placement_matches_the_pybullet_chain():
             np.testing.assert_allclose(world.tip(), tip[0], atol=1e-7)
     finally:
         world.close()
+
+
+def test_pitch_table_matches_the_beam_at_any_pitch():
+    from pegflex_executor.cell_geometry import load
+    from pegflex_sim import objects
+    from pegflex_sim.evaluate import prepare
+    obj = objects.resolve('strip_80')
+    d = objects.model(obj)
+    prepared = prepare('strip_80', d.section, obj.material, load())
+    rng = np.random.default_rng(5)
+    for pitch in rng.uniform(prepared.pitches[0], prepared.pitches[-1], 5):
+        sol = solve_beam(d.section, obj.material, pitch=pitch, model=prepared.beam_model)
+        exact = body_angles(prepared.chain, sol.s, sol.x, sol.z)
+        np.testing.assert_allclose(prepared.angles_at(np.array([pitch]))[0], exact, atol=2e-3)
