@@ -71,17 +71,17 @@ def test_sweep_small_grid_store_json_png_and_resume(ros_exe, tmp_path):
 def test_sweep_interrupted_continues_where_it_stopped(ros_exe, spawn, tmp_path):
     exe = ros_exe('pegflex_sim', 'sweep')
     state = tmp_path / 'state'
-    args = ['--objects', 'strip_60', '--grid', 5, '--collision', 'pybullet', '--jobs', 1,
-            '--chunk', 5, '--state', state, '--json', tmp_path / 'a.json']
+    args = ['--objects', 'strip_60', '--grid', 8, '--collision', 'pybullet', '--jobs', 1,
+            '--chunk', 8, '--state', state, '--json', tmp_path / 'a.json']
     proc = spawn(exe, *args)
-    proc.wait_for_output('20.0 %', timeout=120)
+    proc.wait_for_output(' s strip_60', timeout=120)  # a progress line: chunks are done
     proc.stop()
     done = len(list(state.glob('*/chunk_*.npz')))
-    assert 0 < done < 25
+    assert 0 < done < 64
     rest = run(exe, *args)
     assert rest.returncode == 0, rest.stderr
-    assert f'{25 - done} chunk(s) to run' in rest.stdout
-    fast = run(exe, '--objects', 'strip_60', '--grid', 5, '--state', tmp_path / 'fast',
+    assert f'{64 - done} chunk(s) to run' in rest.stdout
+    fast = run(exe, '--objects', 'strip_60', '--grid', 8, '--state', tmp_path / 'fast',
                '--json', tmp_path / 'b.json')
     assert fast.returncode == 0, fast.stderr
     a, b = table(tmp_path / 'a.json')['strip_60'], table(tmp_path / 'b.json')['strip_60']
