@@ -13,6 +13,8 @@
   <exec_depend>pegflex_executor</exec_depend>
   <exec_depend>pegflex_learning</exec_depend>
   <exec_depend>action_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>shape_msgs</exec_depend>
@@ -24,7 +26,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-dask</exec_depend>
-  <exec_depend>python3-distributed-pip</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
