@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 PACKAGES := pegflex_msgs $(wildcard pegflex_model pegflex_learning pegflex_executor pegflex_sim)
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -path '*/test/*')
 
-.PHONY: help setup build test demo lint lock clean
+.PHONY: help setup build test demo dataset lock clean
 
 help:
 	@echo 'make demo   set up what is missing, build, run the demo'
@@ -40,6 +40,14 @@ test: build
 
 demo: build
 	$(ENV) && python tools/demo.py
+
+# The density the cell ships: the exhaustive sweep of the paper's strips, exported (README).
+DATASET := pegflex_executor/data/paper_strips.npz
+dataset: build
+	rm -rf /tmp/pegflex-dataset && mkdir -p /tmp/pegflex-dataset
+	$(ENV) && ros2run pegflex_sim sweep --objects strip_40 strip_60 strip_80 --grid 20 \
+	    --store /tmp/pegflex-dataset/experiences.sqlite --no-progress \
+	  && ros2run pegflex_learning density_tool export --store /tmp/pegflex-dataset/experiences.sqlite $(DATASET)
 
 lock:
 	$(VENV)/bin/pip install -q --dry-run --ignore-installed --report /tmp/pegflex-lock.json -r requirements.in

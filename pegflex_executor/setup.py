@@ -14,6 +14,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        ('share/' + package_name + '/data', glob('data/*.npz')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -24,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'trajectory_node = pegflex_executor.trajectory_node:main',
+            'cell = pegflex_executor.cell_node:main',
             'coordinator = pegflex_executor.coordinator_node:main',
             'recorder = pegflex_executor.recorder_node:main',
             'replay = pegflex_executor.replay_node:main',

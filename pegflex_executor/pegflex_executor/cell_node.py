@@ -1,0 +1,175 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+cell: every node of the cell in one process, spun by one multi-threaded executor.
+
+scanner, deformation_node, feature_node, density_server, trajectory_node, arm_sim,
+coordinator and (``record:=true``) recorder. Parameters come from this package's
+``config/cell.yaml`` (one ``ros__parameters`` section per node), then from the command line, which
+wins: ``cell --ros-args -p objects:="['strip_40','strip_60']"``. A global ``-p`` reaches every
+node that declares the name.
+
+The density: the node ``cell`` has ``store_path`` (an experience store to serve; it must exist
+and hold successful experiences, or the cell refuses to start and says why) and ``dataset``
+(default: the shipped sweep of the paper's strips, ``data/paper_strips.npz``), imported into a
+fresh store under ``~/.cache/pegflex`` when ``store_path`` is empty. When the queue is done the
+cell keeps serving until SIGINT, then shuts down cleanly.
+
+``pegflex_sim`` (scanner, arm_sim) is imported at run time: it depends on this package, so this
+package cannot declare it back; build the whole workspace.
+"""
+
+import hashlib
+import importlib
+import os
+import sys
+from typing import List, Optional, Tuple
+
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+# (module, class) of every node, in start order: servers first, the scanner last.
+COMPONENTS: List[Tuple[str, str]] = [
+    ('pegflex_model.deformation_node', 'DeformationNode'),
+    ('pegflex_model.feature_node', 'FeatureNode'),
+    ('pegflex_learning.density_server', 'DensityServer'),
+    ('pegflex_executor.trajectory_node', 'TrajectoryNode'),
+    ('pegflex_sim.arm_sim_node', 'ArmSim'),
+    ('pegflex_executor.coordinator_node', 'Coordinator'),
+    ('pegflex_sim.scanner_node', 'Scanner'),
+]
+
+
+class CellRefused(RuntimeError):
+    """The cell cannot start; the message says why and what to do."""
+
+
+def share_file(*parts: str) -> str:
+    """Return a file of this package's share directory (or of the source tree)."""
+    from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+    try:
+        base = get_package_share_directory('pegflex_executor')
+    except PackageNotFoundError:
+        base = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return os.path.join(base, *parts)
+
+
+def prepare_store(store_path: str, dataset: str) -> str:
+    """
+    Return the store the density server serves, refusing a missing or empty one.
+
+    An empty ``store_path`` means: the ``dataset`` file imported once into
+    ``~/.cache/pegflex/<name>-<sha1>.sqlite`` (reused while the dataset is unchanged).
+    """
+    from pegflex_learning.store import ExperienceStore
+    if store_path:
+        path = os.path.expanduser(store_path)
+        if not os.path.exists(path):
+            raise CellRefused(f'store_path {path} does not exist; give an experience store '
+                              'made by `sweep --store` or `density_tool import`, or leave '
+                              'store_path empty to use the shipped dataset')
+    else:
+        if not os.path.exists(dataset):
+            raise CellRefused(f'dataset {dataset} does not exist (expected an npz or CSV '
+                              'export of an experience store)')
+        with open(dataset, 'rb') as f:
+            digest = hashlib.sha1(f.read()).hexdigest()[:12]
+        cache = os.path.expanduser('~/.cache/pegflex')
+        os.makedirs(cache, exist_ok=True)
+        name = os.path.splitext(os.path.basename(dataset))[0]
+        path = os.path.join(cache, f'{name}-{digest}.sqlite')
+        if not os.path.exists(path):
+            partial = path + '.partial'
+            for stale in (partial, partial + '-wal', partial + '-shm'):
+                if os.path.exists(stale):
+                    os.remove(stale)
+            with ExperienceStore(partial) as store:
+                store.import_(dataset)
+            os.replace(partial, path)
+    with ExperienceStore(path) as store:
+        successes = store.count(success=True)
+    if successes == 0:
+        raise CellRefused(f'the experience store {path} holds no successful experience: the '
+                          'density would be empty; run the sweep first (see README)')
+    return path
+
+
+class CellConfig(Node):
+    """The node ``cell``: the cell-wide parameters, resolved before the other nodes start."""
+
+    def __init__(self) -> None:
+        super().__init__('cell')
+        self.declare_parameter('store_path', '', ParameterDescriptor(
+            description="experience store to serve; '' = the shipped dataset", read_only=True))
+        self.declare_parameter('dataset', '', ParameterDescriptor(
+            description="npz/CSV dataset for an empty store_path; '' = "
+                        'data/paper_strips.npz of this package', read_only=True))
+        self.declare_parameter('record', False, ParameterDescriptor(
+            description='also run the recorder (its output parameter names the bag)',
+            read_only=True))
+
+    def store(self) -> str:
+        """Return the resolved experience store, as prepare_store does."""
+        dataset = self.get_parameter('dataset').value or share_file('data', 'paper_strips.npz')
+        return prepare_store(self.get_parameter('store_path').value, dataset)
+
+
+def with_default_params(args: Optional[List[str]]) -> List[str]:
+    """Put this package's cell.yaml before the user's ROS arguments (theirs win)."""
+    argv = list(sys.argv if args is None else args)
+    return argv[:1] + ['--ros-args', '--params-file', share_file('config', 'cell.yaml'),
+                       '--'] + argv[1:]
+
+
+def build_nodes(config: CellConfig) -> List[Node]:
+    """Construct every node of the cell; the density server gets the resolved store."""
+    components = list(COMPONENTS)
+    if config.get_parameter('record').value:
+        components.insert(0, ('pegflex_executor.recorder_node', 'Recorder'))
+    store = config.store()
+    nodes: List[Node] = []
+    for module, name in components:
+        try:
+            cls = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise CellRefused(f'cannot load {module}.{name} ({err}): build the whole '
+                              'workspace (make build / colcon build)') from err
+        if name == 'DensityServer':
+            nodes.append(cls(parameter_overrides=[Parameter('store_path', value=store)]))
+        else:
+            nodes.append(cls())
+    return nodes
+
+
+def main(args=None) -> int:
+    rclpy.init(args=with_default_params(args))
+    config = CellConfig()
+    nodes: List[Node] = []
+    executor = MultiThreadedExecutor(num_threads=8)
+    code = 0
+    try:
+        nodes = build_nodes(config)
+        for node in nodes:
+            executor.add_node(node)
+        config.get_logger().info(f'cell ready: {len(nodes)} nodes in one process')
+        executor.spin()
+    except CellRefused as err:
+        config.get_logger().fatal(f'cell refused to start: {err}')
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for node in reversed(nodes):
+            if hasattr(node, 'close'):
+                node.close()
+            node.destroy_node()
+        config.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
