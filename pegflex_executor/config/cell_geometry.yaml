@@ -12,3 +12,6 @@ cell_geometry:
   plate_width: 0.30        # [m] along y, centred on the hole
   arm_base_x: 0.0          # [m] robot base in frame cell
   arm_base_z: 0.0          # [m]
+  arm_base_y: -0.4         # [m] robot base beside the insertion plane (y = hole_y), so the
+                           # hand reaches across it; the planner works in the plane, the
+                           # simulator places the Panda here

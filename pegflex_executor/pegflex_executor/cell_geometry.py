@@ -2,8 +2,9 @@
 """
 The cell's geometry: one definition, read by the trajectory planner and the simulator.
 
-Frame ``cell``: origin on the table top at the arm's base, x toward the plate and through the
-hole (insertion direction), z up, y = z cross x (REP 103). The plate is a slab from ``hole_x``
+Frame ``cell``: origin on the table top at the arm's base (in x and z; the base itself stands
+``arm_base_y`` beside the insertion plane), x toward the plate and through the hole (insertion
+direction), z up, y = z cross x (REP 103). The plate is a slab from ``hole_x``
 (front face, where the object enters) to ``hole_x + plate_thickness``, with a rectangular
 opening ``hole_width`` (y) by ``hole_height`` (z) centred at (hole_y, hole_z). Defaults live in
 ``config/cell_geometry.yaml`` of this package; :func:`load` reads it (or another file).
@@ -32,6 +33,9 @@ class CellGeometry:
     plate_width: float = 0.30
     arm_base_x: float = 0.0
     arm_base_z: float = 0.0
+    #: [m] y of the robot base: the Panda stands beside the insertion plane (y = hole_y) so the
+    #: hand reaches across it; the planner works in the plane, the simulator places the arm here.
+    arm_base_y: float = -0.4
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -7,6 +7,6 @@ arm_sim:
     camera: false            # publish /pegflex/camera/image_raw (sensor_msgs/Image, rgb8, 160x120)
     camera_rate: 1.0         # [Hz]
     state_rate: 20.0         # [Hz] /joint_states and /pegflex/markers
-    arm_mount_y: -0.4        # [m] y of the Panda's base in frame cell, beside the insertion plane
-    geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml
+    geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml (plate, hole
+                             # and the arm base: arm_base_x, arm_base_y, arm_base_z)
     gui: false               # pybullet GUI instead of DIRECT

@@ -6,7 +6,8 @@ The clamp line (origin of frame gripper) is the Panda's ``panda_grasptarget`` (b
 fingertips, 0.105 m in front of the hand): the object is held between the finger pads and its
 free part starts there. Frame gripper in the hand's axes: gripper x (along the object) = hand
 z (approach), gripper z = hand y (the fingers close along it, on the object's flat faces),
-gripper y = hand x. The arm base sits at (arm_base_x, 0, arm_base_z) of frame cell.
+gripper y = hand x. The arm base sits at (arm_base_x, arm_base_y, arm_base_z) of frame cell
+(pegflex_executor's cell geometry: beside the insertion plane y = hole_y).
 
 Inverse kinematics: damped least squares on the 6-D pose error (pybullet's Jacobian) from the
 current posture, every step clipped to the joint limits, with a small null-space pull toward a
@@ -109,6 +110,12 @@ class Arm:
         self.fingers = [self.index[n] for n in FINGER_JOINTS]
         self.set_joints(REST)
         self.set_gripper(0.08)
+
+    @classmethod
+    def for_geometry(cls, client: int, geometry: Any) -> 'Arm':
+        """Return the arm placed by a CellGeometry (base and insertion plane y = hole_y)."""
+        return cls(client, (geometry.arm_base_x, geometry.arm_base_y, geometry.arm_base_z),
+                   y=geometry.hole_y)
 
     @property
     def arm_limits(self) -> Tuple[np.ndarray, np.ndarray]:

@@ -22,8 +22,8 @@ from visualization_msgs.msg import MarkerArray
 class ArmSim(Node):
     """The pybullet cell behind /pegflex/grasp and /pegflex/execute_insertion."""
 
-    def __init__(self) -> None:
-        super().__init__('arm_sim')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('arm_sim', **kwargs)
         d = self.declare_parameter
         d('mode', 'kinematic', ParameterDescriptor(
             description='object chain: kinematic (beam angles per pitch) | dynamic (springs)',
@@ -43,21 +43,19 @@ class ArmSim(Node):
                                                   read_only=True,
                                                   floating_point_range=[FloatingPointRange(
                                                       from_value=1.0, to_value=200.0)]))
-        d('arm_mount_y', -0.4, ParameterDescriptor(
-            description='[m] y of the arm base in frame cell (beside the insertion plane)',
-            read_only=True))
         d('geometry_file', '', ParameterDescriptor(
-            description="cell geometry YAML ('' = pegflex_executor's)", read_only=True))
+            description="cell geometry YAML ('' = pegflex_executor's); also places the arm base",
+            read_only=True))
         d('gui', False, ParameterDescriptor(description='pybullet GUI instead of DIRECT',
                                             read_only=True))
         p = {n: self.get_parameter(n).value for n in
              ('mode', 'links', 'real_time_factor', 'camera', 'camera_rate', 'state_rate',
-              'arm_mount_y', 'geometry_file', 'gui')}
+              'geometry_file', 'gui')}
         if p['mode'] not in ('kinematic', 'dynamic'):
             raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
         from pegflex_executor.cell_geometry import load
         self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
-                             p['arm_mount_y'], p['gui'])
+                             gui=p['gui'])
         self._goal_lock = threading.Lock()
         group = ReentrantCallbackGroup()
         self._joints = self.create_publisher(JointState, '/joint_states', 10)

@@ -45,16 +45,16 @@ class SimCell:
     """
     The pybullet cell with the Panda and (after grasping) one object.
 
-    :param geometry: pegflex_executor.cell_geometry.CellGeometry.
+    :param geometry: pegflex_executor.cell_geometry.CellGeometry (plate, hole and the arm
+        base at (arm_base_x, arm_base_y, arm_base_z)).
     :param mode: 'kinematic' | 'dynamic'.
     :param links: revolute joints of the object chain.
-    :param arm_y: [m] lateral mount of the arm base (y of frame cell).
     :param gui: open the pybullet GUI instead of DIRECT.
     :param target_depth: [m] behind the plate's rear face the tip must reach.
     """
 
     def __init__(self, geometry: Any, mode: str = 'kinematic', links: int = 20,
-                 arm_y: float = -0.4, gui: bool = False, target_depth: float = 0.0) -> None:
+                 gui: bool = False, target_depth: float = 0.0) -> None:
         if mode not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
         self.geometry = geometry
@@ -63,8 +63,7 @@ class SimCell:
         self.target_x = float(geometry.plate_back_x + target_depth)
         self.lock = threading.RLock()
         self.world = World(geometry, gui=gui)
-        self.arm = Arm(self.world.client, (geometry.arm_base_x, arm_y, geometry.arm_base_z),
-                       y=geometry.hole_y)
+        self.arm = Arm.for_geometry(self.world.client, geometry)
         self.object_id = ''
         self.chain: Optional[Chain] = None
         self.section = self.material = None

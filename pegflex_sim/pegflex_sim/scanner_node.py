@@ -1,5 +1,12 @@
 # SPDX-License-Identifier: Apache-2.0
-"""``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request."""
+"""
+``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request.
+
+When the queue is done (loop false) the node says so once at INFO, stops its timer and keeps
+serving /pegflex/scan_next, which then answers success=false with that message.
+"""
+
+from typing import Optional
 
 from pegflex_msgs.msg import ScannedObject
 from pegflex_sim.conversions import scanned_object_msg
@@ -15,8 +22,8 @@ from std_srvs.srv import Trigger
 class Scanner(Node):
     """A 3-D scanner over the conveyor: one ScannedObject per object in the queue."""
 
-    def __init__(self) -> None:
-        super().__init__('scanner')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('scanner', **kwargs)
         d = self.declare_parameter
         d('objects', ['strip_40', 'strip_60', 'strip_80'], ParameterDescriptor(
             description='catalogue names or mesh files (STL, OBJ, PLY), scanned in order',
@@ -45,36 +52,56 @@ class Scanner(Node):
             self.get_logger().error(problem)
         self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', 10)
         self.create_service(Trigger, '/pegflex/scan_next', self._on_request)
+        self._done_said = False
+        self._timer = None
         if p['period'] > 0.0:
-            self.create_timer(p['period'], self._on_timer)
+            self._timer = self.create_timer(p['period'], self._on_timer)
         self.get_logger().info(f'parameters: {p}; {len(self._queue)} object(s) queued')
         self.get_logger().info('scanner ready')
 
-    def _scan(self) -> str:
-        """Publish the next object; return what was published (raises ObjectError)."""
-        scan = self._queue.pop()
+    def _scan(self) -> Optional[str]:
+        """Publish the next object; return what was published, None when the queue is done."""
+        scan = self._queue.pop()  # raises ObjectError for a bad entry
         if scan is None:
-            raise ObjectError('the queue is done (set loop to scan it again)')
+            return None
         obj = scan.obj
         self._pub.publish(scanned_object_msg(scan.object_id, scan.vertices, obj.faces,
                                              obj.material, obj.grasp_depth,
                                              self.get_clock().now().to_msg(), self._frame))
         return f'scanned {scan.object_id} ({len(scan.vertices)} vertices)'
 
+    def _done(self) -> str:
+        """Return why nothing was scanned; say it once at INFO and stop the timer."""
+        message = ('the queue is done (set loop to scan it again)' if len(self._queue)
+                   else 'the queue is empty (no objects and no meshes in the folder)')
+        if self._timer is not None:
+            self._timer.cancel()
+        if not self._done_said:
+            self._done_said = True
+            self.get_logger().info(message)
+        return message
+
     def _on_request(self, request: Trigger.Request, response: Trigger.Response):
         try:
-            response.message = self._scan()
-            response.success = True
+            scanned = self._scan()
         except ObjectError as exc:
             response.message = str(exc)
             self.get_logger().error(response.message)
+            return response
+        response.success = scanned is not None
+        response.message = scanned if scanned is not None else self._done()
         return response
 
     def _on_timer(self) -> None:
         try:
-            self.get_logger().info(self._scan())
+            scanned = self._scan()
         except ObjectError as exc:
             self.get_logger().error(str(exc))
+            return
+        if scanned is None:
+            self._done()
+        else:
+            self.get_logger().info(scanned)
 
 
 def main(args=None) -> None:

@@ -16,7 +16,7 @@ import pytest
 def arm():
     g = load()
     world = World(g)
-    yield Arm(world.client, (g.arm_base_x, -0.4, g.arm_base_z), y=g.hole_y)
+    yield Arm.for_geometry(world.client, g)
     world.close()
 
 

@@ -187,3 +187,18 @@ def test_scanner_periodic_from_a_folder(spawn, ros_exe, ros_client, tmp_path):
     scans = Inbox(ros_client.node, ScannedObject, '/pegflex/scan')
     ids = [m.object_id for m in scans.wait(4, timeout=30.0)]
     assert {i.split('-')[0] for i in ids} == {'m0', 'm1'}
+
+
+def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_client):
+    node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[strip_40]',
+                 '-p', 'period:=0.2', '-p', 'loop:=false')
+    node.wait_for_output('the queue is done', timeout=60)
+    time.sleep(1.5)  # several more periods: the timer has stopped, nothing more is said
+    trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
+    reply = ros_client.call(trigger, Trigger.Request())
+    assert not reply.success and 'the queue is done' in reply.message  # still serving
+    time.sleep(0.6)
+    lines = [line for line in node.output().splitlines() if 'the queue is done' in line]
+    assert len(lines) == 1, node.output()
+    assert '[INFO]' in lines[0] and 'ERROR' not in node.output(), node.output()
+    assert 'scanned strip_40-0001' in node.output()
