@@ -1,31 +1,153 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-The `make demo` job: what the workspace can show today.
+The `make demo` job: the paper's Table 2, then the whole cell on seven objects.
 
-It grows with the packages: for now it checks the embedded ROS 2 workspace end to end (rclpy,
-the pegflex_msgs contract and every installed executable, found through the ament index).
+1. ``validate``: every beam model's maximum deflection of the 40/60/80 mm strips beside the
+   paper's measured values (Table 2).
+2. The one-process ``cell`` (scanner, deformation_node, feature_node, density_server with the
+   shipped density of the paper's strips, trajectory_node, arm_sim, coordinator, recorder) on the
+   paper's three strips and four objects the density was never learned on; a table of the
+   outcomes (features, control point, success, minimal clearance, cycle time), the recorded bag
+   and a pybullet camera snapshot (PNG) of each insertion, all under ``log/demo/``.
 """
 
 import os
+import signal
+import subprocess
 import sys
+import threading
+import time
+from typing import Dict, List
 
-from ament_index_python.packages import get_packages_with_prefixes
+OBJECTS = ['strip_40', 'strip_60', 'strip_80',                      # learned on
+           'strip_50', 'strip_70', 'strip_80_tapered', 'strip_80_notched']  # never seen
+LEARNED = {'strip_40', 'strip_60', 'strip_80'}
+OUT = os.path.join('log', 'demo')
+
+
+def ros_executable(package: str, executable: str) -> str:
+    from ament_index_python.packages import get_package_prefix
+    return os.path.join(get_package_prefix(package), 'lib', package, executable)
+
+
+def save_png(image, path: str) -> None:
+    import numpy as np
+    from PIL import Image
+    pixels = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(
+        image.height, image.width, -1)[:, :, :3]
+    Image.fromarray(pixels).resize((image.width * 3, image.height * 3)).save(path)
+
+
+class Observer:
+    """Collect outcomes, stage times and camera frames from the running cell."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from pegflex_msgs.msg import CellStatus, InsertionOutcome
+        from sensor_msgs.msg import Image
+        rclpy.init()
+        self.node = rclpy.create_node('pegflex_demo')
+        self.outcomes: List = []
+        self.first_seen: Dict[str, float] = {}
+        self.done_at: Dict[str, float] = {}
+        self.inserting = ''
+        self.frames: Dict[str, object] = {}
+        self.node.create_subscription(InsertionOutcome, '/pegflex/outcome',
+                                      self.outcomes.append, 10)
+        self.node.create_subscription(CellStatus, '/pegflex/cell_status', self._on_status, 100)
+        self.node.create_subscription(Image, '/pegflex/camera/image_raw', self._on_image,
+                                      qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_status(self, status) -> None:
+        now = time.monotonic()
+        self.first_seen.setdefault(status.object_id, now)
+        if status.stage == 'insert':
+            self.inserting = status.object_id
+        if status.stage in ('done', 'failed'):
+            self.done_at[status.object_id] = now
+            self.inserting = ''
+
+    def _on_image(self, image) -> None:
+        if self.inserting:
+            self.frames[self.inserting] = image
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.thread.join(5)
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def table2() -> None:
+    print('== Table 2: maximum deflection of the paper\'s strips (pegflex_model validate) ==')
+    subprocess.run([ros_executable('pegflex_model', 'validate')], check=True)
+
+
+def run_cell() -> int:
+    os.makedirs(OUT, exist_ok=True)
+    bag = os.path.join(OUT, 'cell.mcap')
+    if os.path.exists(bag):
+        os.remove(bag)
+    objects = '[' + ', '.join(f"'{o}'" for o in OBJECTS) + ']'
+    print(f'\n== The cell on {len(OBJECTS)} objects ({len(OBJECTS) - len(LEARNED)} never '
+          'learned on), one process ==')
+    observer = Observer()
+    log = open(os.path.join(OUT, 'cell.log'), 'w')
+    cell = subprocess.Popen([ros_executable('pegflex_executor', 'cell'), '--ros-args',
+                             '-p', f'objects:={objects}', '-p', 'period:=1.0',
+                             '-p', 'record:=true', '-p', f'output:={bag}',
+                             '-p', 'camera:=true', '-p', 'camera_rate:=8.0'],
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 300
+    try:
+        while len(observer.outcomes) < len(OBJECTS) and time.monotonic() < deadline:
+            if cell.poll() is not None:
+                print(f'the cell exited early ({cell.returncode}); see {log.name}')
+                observer.close()
+                return 1
+            time.sleep(0.2)
+        time.sleep(1.5)
+    finally:
+        if cell.poll() is None:
+            os.killpg(cell.pid, signal.SIGINT)
+            cell.wait(30)
+        log.close()
+    observer.close()
+    print(f"{'object':18s} {'seen':5s} {'|f|':>6s}  {'cp (x, z, pitch)':22s} {'result':8s} "
+          f"{'clearance':>10s} {'cycle':>7s}")
+    failed = 0
+    for outcome in observer.outcomes:
+        oid = outcome.object_id
+        name = oid.rsplit('-', 1)[0]
+        cp = outcome.control_point
+        norm = sum(v * v for v in outcome.features) ** 0.5
+        cycle = observer.done_at.get(oid, 0) - observer.first_seen.get(oid, 0)
+        clearance = ('%.2f mm' % (outcome.min_clearance * 1e3)) if outcome.success else '-'
+        print(f"{name:18s} {'yes' if name in LEARNED else 'no':5s} {norm:6.3f}  "
+              f'({cp.x:5.2f}, {cp.z:5.2f}, {cp.pitch:5.2f})   '
+              f"{'success' if outcome.success else 'FAILED':8s} {clearance:>10s} {cycle:6.2f}s"
+              + ('' if outcome.success else f'  {outcome.failure_reason}'))
+        failed += not outcome.success
+        if oid in observer.frames:
+            save_png(observer.frames[oid], os.path.join(OUT, f'{name}.png'))
+    missing = len(OBJECTS) - len(observer.outcomes)
+    print(f'\n{len(observer.outcomes) - failed} of {len(OBJECTS)} inserted'
+          + (f', {missing} without an outcome' if missing else ''))
+    print(f'bag: {bag}  (replay: ros2run pegflex_executor replay {bag})')
+    print(f'snapshots: {OUT}/<object>.png   cell log: {OUT}/cell.log')
+    return 0 if not missing else 1
 
 
 def main() -> int:
-    import rclpy
-    from pegflex_msgs.action import ExecuteInsertion
-    from pegflex_msgs.srv import GetControlPoint
-    print(f'rclpy from {os.path.dirname(rclpy.__file__)}, '
-          f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default')}")
-    print(f'pegflex_msgs: {GetControlPoint.__name__}, {ExecuteInsertion.__name__} importable')
-    for package, prefix in sorted(get_packages_with_prefixes().items()):
-        if not package.startswith('pegflex'):
-            continue
-        libdir = os.path.join(prefix, 'lib', package)
-        exes = sorted(os.listdir(libdir)) if os.path.isdir(libdir) else []
-        print(f"{package:18s} {prefix}  executables: {' '.join(exes) or '-'}")
-    return 0
+    table2()
+    return run_cell()
 
 
 if __name__ == '__main__':

@@ -22,6 +22,7 @@ import hashlib
 import importlib
 import os
 import sys
+import traceback
 from typing import List, Optional, Tuple
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -81,10 +82,8 @@ def prepare_store(store_path: str, dataset: str) -> str:
         name = os.path.splitext(os.path.basename(dataset))[0]
         path = os.path.join(cache, f'{name}-{digest}.sqlite')
         if not os.path.exists(path):
-            partial = path + '.partial'
-            for stale in (partial, partial + '-wal', partial + '-shm'):
-                if os.path.exists(stale):
-                    os.remove(stale)
+            # Import into a private file, then rename: concurrent cells never see half a store.
+            partial = f'{path}.{os.getpid()}.partial'
             with ExperienceStore(partial) as store:
                 store.import_(dataset)
             os.replace(partial, path)
@@ -143,6 +142,22 @@ def build_nodes(config: CellConfig) -> List[Node]:
     return nodes
 
 
+def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
+    """
+    Spin until shutdown; a callback that raises is logged and the cell goes on.
+
+    In one process an exception escaping one node's callback would otherwise end every node.
+    """
+    while rclpy.ok(context=executor.context):
+        try:
+            executor.spin()
+            return
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception:  # noqa: B902 - any node's bug must not stop the others
+            logger.error('a callback raised; the cell goes on:\n' + traceback.format_exc())
+
+
 def main(args=None) -> int:
     rclpy.init(args=with_default_params(args))
     config = CellConfig()
@@ -154,7 +169,7 @@ def main(args=None) -> int:
         for node in nodes:
             executor.add_node(node)
         config.get_logger().info(f'cell ready: {len(nodes)} nodes in one process')
-        executor.spin()
+        spin_through_errors(executor, config.get_logger())
     except CellRefused as err:
         config.get_logger().fatal(f'cell refused to start: {err}')
         code = 2

@@ -120,8 +120,7 @@ class Coordinator(Node):
         try:
             return await future
         finally:
-            timer.cancel()
-            self.destroy_timer(timer)
+            self.destroy_timer(timer)  # also cancels; a no-op once the node is destroyed
 
     def _param(self, name: str):
         return self.get_parameter(name).value

@@ -1,0 +1,171 @@
+# SPDX-License-Identifier: Apache-2.0
+"""The whole cell over real DDS: separate processes, the one-process `cell`, failure paths."""
+
+import math
+import os
+import signal
+import time
+
+from pegflex_executor.cell_node import COMPONENTS, share_file
+from pegflex_learning.store import ExperienceStore
+from pegflex_msgs.action import ExecuteInsertion
+from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
+from pegflex_msgs.srv import GraspObject
+import pytest
+from rclpy.action import ActionServer, GoalResponse
+from test_executor_coordinator import scan_msg
+
+pytestmark = pytest.mark.dds
+DATASET = share_file('data', 'paper_strips.npz')
+STRIPS = ['strip_40', 'strip_60', 'strip_80']
+
+
+def _wait_until(predicate, timeout=90.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _store(tmp_path) -> str:
+    path = str(tmp_path / 'experiences.sqlite')
+    with ExperienceStore(path) as store:
+        store.import_(DATASET)
+    return path
+
+
+def _listen(ros_client):
+    outcomes, statuses = [], []
+    ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
+                                        10)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
+    return outcomes, statuses
+
+
+def _start(spawn, ros_exe, *nodes):
+    procs = []
+    for package, executable, *args in nodes:
+        argv = [ros_exe(package, executable)] + (['--ros-args'] + list(args) if args else [])
+        procs.append(spawn(*argv))
+    for proc in procs:
+        proc.wait_for_output('ready', timeout=60)
+    return procs
+
+
+def _check_inserted(outcomes, statuses, ids):
+    assert sorted(o.object_id for o in outcomes) == sorted(ids)
+    for outcome in outcomes:
+        assert outcome.success, outcome.failure_reason
+        assert outcome.failure_reason == ''
+        assert 0.0 < outcome.min_clearance < 0.01
+        assert len(outcome.features) == 15
+        cp = outcome.control_point
+        assert all(-0.5 <= v <= 1.5 for v in (cp.x, cp.z, cp.pitch))
+        stages = [s.stage for s in statuses if s.object_id == outcome.object_id]
+        assert stages[0] == 'scan' and stages[-1] == 'done'
+        assert stages.index('model') < stages.index('features') < stages.index('plan') \
+            < stages.index('grasp') < stages.index('insert')
+
+
+def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros_client,
+                                                             tmp_path):
+    outcomes, statuses = _listen(ros_client)
+    procs = _start(spawn, ros_exe,
+                   ('pegflex_model', 'deformation_node'),
+                   ('pegflex_model', 'feature_node'),
+                   ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
+                   ('pegflex_executor', 'trajectory_node'),
+                   ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.0'),
+                   ('pegflex_executor', 'coordinator'))
+    _start(spawn, ros_exe, ('pegflex_sim', 'scanner', '-p', f'objects:={STRIPS}',
+                            '-p', 'period:=0.3'))
+    assert _wait_until(lambda: len(outcomes) >= 3), procs[-1].output()
+    _check_inserted(outcomes, statuses, [f'{name}-{i + 1:04d}' for i, name in enumerate(STRIPS)])
+    # the coordinator reports every stage's latency per object
+    log = procs[-1].output()
+    assert log.count('scan_to_plan=') == 3 and 'insert=' in log
+
+
+def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, ros_client,
+                                                               tmp_path):
+    """A test peer on the graph grasps but rejects every insertion goal."""
+    goals = []
+
+    def on_goal(goal):
+        goals.append(goal.trajectory.object_id)
+        return GoalResponse.REJECT
+
+    def on_grasp(request, response):
+        response.success = True
+        response.message = 'held'
+        return response
+
+    server = ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
+                          execute_callback=lambda handle: ExecuteInsertion.Result(),
+                          goal_callback=on_goal)
+    ros_client.node.create_service(GraspObject, '/pegflex/grasp', on_grasp)
+    outcomes, statuses = _listen(ros_client)
+    procs = _start(spawn, ros_exe,
+                   ('pegflex_model', 'deformation_node'),
+                   ('pegflex_model', 'feature_node'),
+                   ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
+                   ('pegflex_executor', 'trajectory_node'),
+                   ('pegflex_executor', 'coordinator'))
+    scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    assert _wait_until(lambda: scans.get_subscription_count() > 0)
+    for name in ('strip_60', 'strip_80'):
+        scans.publish(scan_msg(name, name))
+    assert _wait_until(lambda: len(outcomes) >= 2), procs[-1].output()
+    assert [o.object_id for o in outcomes] == ['strip_60', 'strip_80']
+    assert goals == ['strip_60', 'strip_80'], [o.failure_reason for o in outcomes]
+    for outcome in outcomes:
+        assert not outcome.success
+        assert outcome.failure_reason == 'insert: goal rejected by /pegflex/execute_insertion'
+        assert math.isnan(outcome.min_clearance)
+    server.destroy()
+
+
+def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, tmp_path):
+    outcomes, statuses = _listen(ros_client)
+    bag = tmp_path / 'cell.mcap'
+    cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+                 '-p', "objects:=['strip_80']", '-p', 'record:=true', '-p', f'output:={bag}',
+                 '-p', f'store_path:={_store(tmp_path)}')
+    cell.wait_for_output('cell ready', timeout=60)
+    assert f'{len(COMPONENTS) + 1} nodes in one process' in cell.output()
+    assert _wait_until(lambda: len(outcomes) >= 1), cell.output()
+    _check_inserted(outcomes, statuses, ['strip_80-0001'])
+    time.sleep(1.5)  # the cell keeps serving; the recorder flushes
+    assert cell.stop(signal.SIGINT) == 0, cell.output()
+    from pegflex_executor.bag import read_bag
+    recorded = read_bag(str(bag))
+    assert not recorded.truncated
+    topics = recorded.topics()
+    for topic in ('/pegflex/scan', '/pegflex/deformation', '/pegflex/features',
+                  '/pegflex/trajectory', '/pegflex/outcome', '/pegflex/cell_status'):
+        assert topic in topics, sorted(topics)
+
+
+def test_cell_refuses_an_empty_or_missing_store(spawn, ros_exe, tmp_path):
+    empty = str(tmp_path / 'empty.sqlite')
+    ExperienceStore(empty).close()
+    for store, reason in ((empty, 'holds no successful experience'),
+                          (str(tmp_path / 'nope.sqlite'), 'does not exist')):
+        cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+                     '-p', f'store_path:={store}')
+        assert cell.popen.wait(60) == 2, cell.output()
+        assert 'cell refused to start' in cell.output() and reason in cell.output()
+    assert not os.path.exists(tmp_path / 'nope.sqlite')
+
+
+def test_launch_file_starts_the_same_nodes_as_the_cell(ros_exe):
+    import ast
+    tree = ast.parse(open(share_file('launch', 'cell.launch.py')).read())
+    nodes = next(ast.literal_eval(n.value) for n in ast.walk(tree)
+                 if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'NODES')
+    assert len(nodes) == len(COMPONENTS)
+    for (package, executable), (module, _) in zip(nodes, COMPONENTS):
+        assert module.startswith(package + '.')
+        assert os.access(ros_exe(package, executable), os.X_OK)
