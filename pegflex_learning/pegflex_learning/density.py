@@ -31,7 +31,7 @@ Hessian is negative definite and the step stays within a trust radius, with an a
 
 from dataclasses import dataclass, field
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -56,6 +56,15 @@ class Tolerances:
     coarse_ratio: float = 0.98      # binned modes within this of the best are polished exactly
     merge_distance: float = 1e-4    # [box units] candidates closer than this follow one path
     chunk_elements: int = 2_000_000  # (candidates x kernels) evaluated per numpy block
+    plateau_cells: float = 1.5      # smoothed-grid path: grid cells per bandwidth s
+    plateau_max_cells: int = 64     # ... at most this many per box edge (else the binned path)
+    plateau_candidates: int = 8     # local maxima of the smoothed grid polished, at most
+    plateau_ratio: float = 0.5      # ... and only those reaching this x the grid's best
+    cut_off: float = 4.0            # [s] polish: kernels farther from the point are left out
+    gather_margin: float = 1.5      # [s] polish: a point may move this far before re-gathering
+    polish_iterations: int = 40     # polish iteration cap (Newton from a grid maximum)
+    polish_tolerance: float = 1e-5  # [box units] polish converged when every step is below
+    polish_drop: float = 0.005      # polish: paths this fraction below the best stop early
 
 
 TOL = Tolerances()
@@ -234,6 +243,9 @@ class Conditional:
     clear: np.ndarray
     count: np.ndarray
     log_scale: float
+    keys: Optional[np.ndarray] = None   # (n,) sorted bucket cell of each kernel (or None)
+    cell_edge: float = 0.0              # [box units] bucket cell edge
+    cells: int = 0                      # bucket cells per axis
 
     def __len__(self) -> int:
         return int(self.u.shape[0])
@@ -282,6 +294,29 @@ class CompoundKDE:
             self._log_base = self._log_w - 0.5 * d * np.log(2.0 * np.pi * k.t * k.t)
         self._s2 = k.s * k.s
         self._norm = (2.0 * np.pi * self._s2) ** -1.5
+        # the smoothed-grid search needs one bandwidth s for all kernels (raw particles)
+        self._plateau = bool(len(k)) and float(k.s.max()) <= float(k.s.min()) * (1 + 1e-9) \
+            and float(k.s.min()) * TOL.plateau_cells * TOL.plateau_max_cells >= 1.0
+        self._buckets: Optional[Tuple[np.ndarray, np.ndarray, float, int]] = None
+
+    def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
+        """
+        Return the spatial index of the kernels (order, sorted keys, cell edge, cells per axis).
+
+        Uniform cells of edge ``(TOL.cut_off + TOL.gather_margin) * max s`` over the box plus
+        one cell on every side (kernels farther out are clipped into the outer cells); the key
+        is ``(ix * cells + iy) * cells + iz``, so each (ix, iy) column is one contiguous range.
+        Built once per density on first use (idempotent, so concurrent queries may race).
+        """
+        b = self._buckets
+        if b is None:
+            edge = (TOL.cut_off + TOL.gather_margin) * float(self.kernels.s.max())
+            cells = int(math.ceil(1.0 / edge)) + 2
+            c = np.clip(np.floor(self.kernels.u / edge).astype(np.int64) + 1, 0, cells - 1)
+            keys = (c[:, 0] * cells + c[:, 1]) * cells + c[:, 2]
+            order = np.argsort(keys, kind='stable')
+            b = self._buckets = (order, keys[order], edge, cells)
+        return b
 
     @staticmethod
     def from_particles(object_id: Sequence, features: np.ndarray, cp: np.ndarray,
@@ -335,6 +370,12 @@ class CompoundKDE:
         rel = np.exp(loga - top, out=loga)
         active = rel > TOL.active_fraction * rel.sum() / rel.size
         k = self.kernels
+        if self._plateau and int(active.sum()) > TOL.merge_above:
+            order, keys, edge, cells = self.buckets()
+            idx = order[active[order]]
+            return Conditional(k.u[idx], self._s2[idx], rel[idx] * self._norm[idx],
+                               self._mean_clear[idx], k.count[idx], top,
+                               keys[active[order]], edge, cells)
         if active.all():
             return Conditional(k.u, self._s2, rel * self._norm, self._mean_clear, k.count, top)
         idx = np.flatnonzero(active)
@@ -370,6 +411,8 @@ def search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float,
     """
     if len(cond) <= TOL.merge_above:
         return find_mode(cond, sigma_p)
+    if cond.keys is not None:
+        return plateau_search(cond, sigma_p)
     coarse = merge_cells(cond)
     if coarse is None:
         return find_mode(cond, sigma_p)
@@ -517,7 +560,10 @@ def _derivatives(cond: Conditional, x: np.ndarray) -> Tuple[np.ndarray, ...]:
 
 
 def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = None,
-              all_modes: bool = False, tolerance: float = TOL.step_tolerance) -> Tuple:
+              all_modes: bool = False, tolerance: float = TOL.step_tolerance,
+              derivatives: Optional[Callable] = None,
+              max_iterations: int = TOL.max_iterations, accelerate: bool = False,
+              drop: float = 0.0) -> Tuple:
     """
     Return (u*, density without scale, clearance sum, iterations): the mixture's max on [0, 1]^3.
 
@@ -528,7 +574,18 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
     the mean-shift step from the previous point. A path ends when its step is below
     ``TOL.step_tolerance``; it reports the point where the density was last evaluated. With
     ``all_modes`` return (modes (k, 3), densities (k,), iterations) of the distinct paths.
+    ``derivatives(rows, x)`` (default: over every kernel) returns :func:`_derivatives`' tuple
+    for the candidates ``rows`` at ``x``. With ``accelerate`` (for broad plateaus, where
+    mean-shift crawls), a Newton step longer than ``sigma_p`` is shortened to ``sigma_p``
+    instead of dropped, and mean-shift steps are lengthened by a factor doubling after every
+    ascending step (back to 1 after a descent, which the ascent check undoes), both at most to
+    a trust radius per path (``sigma_p``; a quarter after each descent, doubled after each
+    ascent up to ``sigma_p``). With ``drop`` > 0, from the third iteration on, paths whose density is below
+    ``1 - drop`` times the best path's stop.
     """
+    if derivatives is None:
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return _derivatives(cond, x)
     x = grid_starts(cond) if starts is None else np.array(starts, dtype=np.float64, ndmin=2)
     k = x.shape[0]
     prev_x = x.copy()
@@ -540,16 +597,18 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
     at_d = np.full(k, -np.inf)
     at_c = np.zeros(k)
     diag = np.arange(3)
+    gain = np.ones(k)
+    trust = np.full(k, float(sigma_p))
     it = 0
-    for it in range(1, TOL.max_iterations + 1):
+    for it in range(1, max_iterations + 1):
         li = np.flatnonzero(~done)
         xs = x[li]
-        dens, csum, grad, hess, target = _derivatives(cond, xs)
+        dens, csum, grad, hess, target = derivatives(li, xs)
         worse = dens < prev_d[li] * (1.0 - 1e-12)
         if worse.any():       # last Newton step went downhill: take the mean-shift step instead
             idx = li[worse]
             x[idx] = np.clip(prev_x[idx] + prev_ms[idx], 0.0, 1.0)
-            out = _derivatives(cond, x[idx])
+            out = derivatives(idx, x[idx])
             for full, part in zip((dens, csum, grad, hess, target), out):
                 full[worse] = part
             xs = x[li]
@@ -561,12 +620,26 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
             h = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, hess)
             h[:, diag, diag] = np.where(fixed, -1.0, h[:, diag, diag])
         ms = np.where(fixed, 0.0, target - xs)
-        step = ms.copy()
+        if accelerate:
+            gain[li[worse]] = 1.0
+            trust[li[worse]] *= 0.25
+            trust[li[~worse]] = np.minimum(2.0 * trust[li[~worse]], sigma_p)
+            radius = trust[li]
+            step = ms * gain[li][:, None]
+            length = np.sqrt((step * step).sum(1))
+            step *= np.minimum(1.0, radius / np.maximum(length, 1e-300))[:, None]
+            gain[li] = np.minimum(2.0 * gain[li], 1e6)
+        else:
+            step = ms.copy()
         newton_ok = np.linalg.eigvalsh(h).max(1) < 0.0
         if newton_ok.any():
             ns = -np.linalg.solve(h[newton_ok], g[newton_ok][:, :, None])[:, :, 0]
-            ok = np.sqrt((ns * ns).sum(1)) <= sigma_p
-            step[np.flatnonzero(newton_ok)[ok]] = ns[ok]
+            length = np.sqrt((ns * ns).sum(1))
+            if accelerate:
+                step[newton_ok] = ns * np.minimum(1.0, radius[newton_ok] / length)[:, None]
+            else:
+                ok = length <= sigma_p
+                step[np.flatnonzero(newton_ok)[ok]] = ns[ok]
         new = np.clip(xs + step, 0.0, 1.0)
         moved = np.abs(new - xs).max(1)
         prev_x[li] = xs
@@ -574,6 +647,8 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
         prev_ms[li] = ms
         x[li] = new
         done[li[moved < tolerance]] = True
+        if drop > 0.0 and it >= 3:      # paths well below the best so far stop climbing
+            done |= at_d < (1.0 - drop) * at_d.max()
         if k > 1 and it % 2 == 0:       # candidates that met follow one path: keep one of each
             gap = np.abs(x[:, None, :] - x[None, :, :]).max(2) < TOL.merge_distance
             met = np.triu(gap, 1).any(0) & ~done
@@ -586,6 +661,157 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
         return at[keep], at_d[keep], it
     best = int(keep[np.argmax(at_d[keep])])
     return at[best].copy(), float(at_d[best]), float(at_c[best]), it
+
+
+def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
+    """
+    Return start points (k, 3): the heaviest local maxima of the density on a grid over the box.
+
+    For kernels of one bandwidth ``s``: grid nodes ``j / n`` (``n = ceil(TOL.plateau_cells /
+    s)``, nodes on the faces included), padded by ``TOL.grid_reach * s`` outside the box
+    (kernels farther out are left out). Each kernel's mass goes to its 8 surrounding nodes
+    (trilinear weights, which widen it by a variance of ``h^2 / 6`` per axis), and the grid is
+    smoothed by a Gaussian of variance ``s^2 - h^2 / 6`` per axis (separable, as three batched
+    matrix products), so every grid value is the density at its node up to the binning error.
+    The in-box nodes that are local maxima (26 neighbours in the box), reach
+    ``TOL.plateau_ratio`` of the best, at most ``TOL.plateau_candidates``, best first, are the
+    starts; the heaviest kernel clipped to the box when none is near it.
+    """
+    s = math.sqrt(float(cond.s2.max()))
+    n = int(min(TOL.plateau_max_cells, math.ceil(TOL.plateau_cells / s)))
+    h = 1.0 / n
+    pad = int(math.ceil(TOL.grid_reach * s / h))
+    big = n + 1 + 2 * pad
+    t = cond.u * n + pad
+    i0 = np.floor(t).astype(np.int64)
+    inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
+    if not inside.any():
+        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+    if not inside.all():
+        t, i0, a = t[inside], i0[inside], cond.a[inside]
+    else:
+        a = cond.a
+    fr = t - i0
+    flat = np.empty((8, i0.shape[0]), dtype=np.int64)
+    wts = np.empty((8, i0.shape[0]))
+    for c in range(8):
+        off = np.array([(c >> 2) & 1, (c >> 1) & 1, c & 1])
+        w = np.where(off, fr, 1.0 - fr).prod(1)
+        j = i0 + off
+        flat[c] = (j[:, 0] * big + j[:, 1]) * big + j[:, 2]
+        wts[c] = a * w
+    g = np.bincount(flat.reshape(-1), weights=wts.reshape(-1),
+                    minlength=big ** 3).reshape(big, big, big)
+    var = (s * n) ** 2 - 1.0 / 6.0                  # [cells^2], > 0 as s * n >= 1.5
+    taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
+                  / var)                            # (n + 1, big): in-box nodes from all
+    g = np.matmul(g, taps.T)                        # axis 2 (batched: no BLAS threads)
+    g = np.matmul(taps, g)                          # axis 1
+    g = np.ascontiguousarray(np.matmul(taps, g.transpose(1, 0, 2)).transpose(1, 0, 2))
+    top = float(g.max())
+    if not top > 0:
+        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+    flat_g = g.reshape(-1)
+    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= TOL.plateau_ratio * top))
+    cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.plateau_candidates]
+    return np.stack(np.unravel_index(cand, g.shape), axis=1) * h
+
+
+class _LocalSets:
+    """
+    Per-candidate kernel subsets for the polish: the kernels near each candidate.
+
+    Candidate r holds the kernels within ``(TOL.cut_off + TOL.gather_margin) * s`` of its
+    centre, gathered through the conditional's bucket keys (9 contiguous ranges); while
+    the candidate stays within ``TOL.gather_margin * s`` of the centre, every kernel within
+    ``TOL.cut_off * s`` of it is in the subset (the others weigh below exp(-cut_off^2 / 2) of
+    their peak each); farther, the subset is gathered again around the new point.
+    """
+
+    def __init__(self, cond: Conditional, centres: np.ndarray) -> None:
+        self.cond = cond
+        s = math.sqrt(float(cond.s2.max()))
+        self.margin = TOL.gather_margin * s
+        self.radius = (TOL.cut_off + TOL.gather_margin) * s
+        self.centres = np.array(centres, dtype=np.float64)
+        self._gather()
+
+    def _indices(self, c: np.ndarray) -> np.ndarray:
+        cond, cells = self.cond, self.cond.cells
+        ci = np.clip(np.floor(c / cond.cell_edge).astype(np.int64) + 1, 1, cells - 2)
+        cols = ((ci[0] + np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1])) * cells
+                + ci[1] + np.array([-1, 0, 1] * 3)) * cells + ci[2]
+        lo = np.searchsorted(cond.keys, cols - 1, side='left')
+        hi = np.searchsorted(cond.keys, cols + 1, side='right')
+        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])
+        d = cond.u[idx] - c
+        near = np.einsum('ij,ij->i', d, d) <= self.radius ** 2
+        return idx[near]
+
+    def _gather(self, rows: Optional[np.ndarray] = None) -> None:
+        if rows is None:
+            rows = np.arange(self.centres.shape[0])
+            width = 0
+        else:
+            width = self.u.shape[1]
+        sets = [self._indices(self.centres[r]) for r in rows]
+        need = max(1, max(i.size for i in sets))
+        if need > width:
+            k = self.centres.shape[0]
+            grown = (np.zeros((k, need, 3)), np.zeros((k, need)), np.ones((k, need)),
+                     np.zeros((k, need)))
+            if width:
+                for new, old in zip(grown, (self.u, self.a, self.s2, self.clear)):
+                    new[:, :width] = old
+            self.u, self.a, self.s2, self.clear = grown
+        for r, idx in zip(rows, sets):
+            m = idx.size
+            self.u[r, :m] = self.cond.u[idx]
+            self.a[r, :m] = self.cond.a[idx]
+            self.s2[r, :m] = self.cond.s2[idx]
+            self.clear[r, :m] = self.cond.clear[idx]
+            self.a[r, m:] = 0.0
+
+    def derivatives(self, rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+        """Return :func:`_derivatives`' tuple for candidates ``rows`` at x (len(rows), 3)."""
+        far = np.abs(x - self.centres[rows]).max(1) > self.margin
+        if far.any():
+            self.centres[rows[far]] = x[far]
+            self._gather(rows[far])
+        d = self.u[rows] - x[:, None, :]                # (r, L, 3)
+        inv = 1.0 / self.s2[rows]
+        kk = self.a[rows] * np.exp(-0.5 * np.einsum('rlj,rlj->rl', d, d) * inv)
+        kw = kk * inv
+        sw = kw.sum(1)
+        grad = np.einsum('rl,rlj->rj', kw, d)
+        hess = np.matmul(d.transpose(0, 2, 1) * (kw * inv)[:, None, :], d)
+        hess -= sw[:, None, None] * np.eye(3)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            target = x + np.where(sw[:, None] > 0, grad / sw[:, None], 0.0)
+        return kk.sum(1), (kk * self.clear[rows]).sum(1), grad, hess, target
+
+
+def plateau_search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float, int]:
+    """
+    Return (u*, density without scale, clearance sum, iterations) for one-bandwidth kernels.
+
+    The path for many kernels of one bandwidth (raw particles), e.g. an exhaustive sweep whose
+    successes fill the box on a lattice (a broad plateau with shallow maxima, where the binned
+    copy does not compress and mean-shift crawls): starts from :func:`smoothed_grid_starts`,
+    polished together (vectorised over candidates) by :func:`find_mode` on
+    :class:`_LocalSets` (only the kernels near each candidate, at most
+    ``TOL.polish_iterations``); the polished points are then evaluated over every kernel and
+    the best one is the answer, so density and clearance are exact.
+    """
+    starts = smoothed_grid_starts(cond)
+    local = _LocalSets(cond, starts)
+    modes, _, it = find_mode(cond, sigma_p, starts, all_modes=True,
+                             derivatives=local.derivatives,
+                             max_iterations=TOL.polish_iterations, accelerate=True,
+                             tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+    dens, csum = cond.evaluate(modes)
+    best = int(np.argmax(dens))
+    return modes[best].copy(), float(dens[best]), float(csum[best]), it
 
 
 def brute_force_argmax(kde: CompoundKDE, f0: Sequence[float],
