@@ -42,7 +42,7 @@ WEIGHTINGS = ('clearance', 'equal')
 class Tolerances:
     """The numerical tolerances of the density and its mode search, in one place."""
 
-    active_fraction: float = 1e-9   # kernels below this x mean(a) are dropped from a query
+    active_fraction: float = 1e-6   # kernels below this x mean(a) are dropped from a query
     max_exponent: float = 700.0     # |f0 - f_i|^2 / 2 t^2 beyond this for all i: no support
     step_tolerance: float = 1e-6    # [box units] mode search converged when every step is below
     max_iterations: int = 80        # mode search iteration cap
@@ -58,7 +58,7 @@ class Tolerances:
     chunk_elements: int = 2_000_000  # (candidates x kernels) evaluated per numpy block
     plateau_cells: float = 1.5      # smoothed-grid path: grid cells per bandwidth s
     plateau_max_cells: int = 64     # ... at most this many per box edge (else the binned path)
-    plateau_candidates: int = 8     # local maxima of the smoothed grid polished, at most
+    plateau_candidates: int = 4     # local maxima of the smoothed grid polished, at most
     plateau_ratio: float = 0.5      # ... and only those reaching this x the grid's best
     cut_off: float = 4.0            # [s] polish: kernels farther from the point are left out
     gather_margin: float = 1.5      # [s] polish: a point may move this far before re-gathering
@@ -580,8 +580,8 @@ def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = 
     instead of dropped, and mean-shift steps are lengthened by a factor doubling after every
     ascending step (back to 1 after a descent, which the ascent check undoes), both at most to
     a trust radius per path (``sigma_p``; a quarter after each descent, doubled after each
-    ascent up to ``sigma_p``). With ``drop`` > 0, from the third iteration on, paths whose density is below
-    ``1 - drop`` times the best path's stop.
+    ascent up to ``sigma_p``). With ``drop`` > 0, from the third iteration on, paths whose
+    density is below ``1 - drop`` times the best path's stop.
     """
     if derivatives is None:
         def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
