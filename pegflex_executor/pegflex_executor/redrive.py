@@ -335,18 +335,30 @@ def _wait_for_graph(node: Any, publishers: Dict[str, Any], compared: Sequence[st
 
 def drive(node: Any, inputs: List[Any], recorded: Dict[str, List[Any]],
           collector: _Collector, publishers: Dict[str, Any], timeout: float) -> None:
-    """Publish each input (topic, message) and wait for its recorded outputs to come back."""
+    """
+    Publish each input (topic, message) and wait for its recorded outputs to come back.
+
+    The k-th input of an object_id waits for the first k recorded outputs of that id on each
+    topic of ``recorded``; outputs without an object_id are awaited after the last input.
+    """
+    seen: Dict[str, int] = {}
     for topic, message in inputs:
         key = object_id(message)
+        seen[key] = seen.get(key, 0) + 1
         wanted = {}
         for out_topic, messages in recorded.items():
-            n = sum(1 for m in messages if object_id(m) == key) if key else 0
+            n = min(seen[key], sum(1 for m in messages if object_id(m) == key)) if key else 0
             if n:
                 wanted[(out_topic, key)] = n
         publishers[topic].publish(message)
         if not collector.wait(wanted, time.monotonic() + timeout):
             node.get_logger().warning(f'{key or topic}: not every output came back within '
                                       f'{timeout} s')
+    anonymous = {(t, ''): n for t, messages in recorded.items()
+                 for n in [sum(1 for m in messages if not object_id(m))] if n}
+    if anonymous and not collector.wait(anonymous, time.monotonic() + timeout):
+        node.get_logger().warning(f'not every output without an object_id came back within '
+                                  f'{timeout} s')
 
 
 def main(args=None) -> int:
@@ -393,12 +405,13 @@ def main(args=None) -> int:
         gaps = _wait_for_graph(node, publishers, options.compare, options.timeout)
         for gap in gaps:
             node.get_logger().warning(f'{gap} after {options.timeout} s; outputs will be missing')
+        silent = {t for t in options.compare if node.count_publishers(t) == 0}
         time.sleep(0.5)  # discovery seen; let the subscriptions match the live publishers
         node.get_logger().info(f'redrive ready: {len(inputs)} input messages on '
                                f'{", ".join(options.topics_in)}, comparing '
                                f'{", ".join(options.compare)}')
-        drive(node, inputs, recorded, collector, publishers,
-              0.5 if gaps else options.timeout)
+        drive(node, inputs, {t: m for t, m in recorded.items() if t not in silent},
+              collector, publishers, options.timeout)
         time.sleep(0.2)  # late extras
         with collector._condition:
             live = {t: list(collector.messages[t]) for t in options.compare}

@@ -103,7 +103,7 @@ def test_redrive_names_the_differing_fields(model_nodes, spawn, ros_exe):
 @pytest.mark.dds
 def test_redrive_reports_missing_outputs_and_bad_bags(model_nodes, spawn, ros_exe, tmp_path):
     model_nodes()
-    rc, out = run_redrive(spawn, ros_exe, BAGS / 'paper_strips.mcap', '--timeout', '2',
+    rc, out = run_redrive(spawn, ros_exe, BAGS / 'paper_strips.mcap', '--timeout', '5',
                           '--compare', '/pegflex/features', '/pegflex/outcome')
     assert rc == 1, out
     assert '/pegflex/features: 3 recorded, 3 matched, 3 equal' in out, out
