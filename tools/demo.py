@@ -66,7 +66,8 @@ class Observer:
 
     def _on_status(self, status) -> None:
         now = time.monotonic()
-        self.first_seen.setdefault(status.object_id, now)
+        if status.stage == 'model':  # handling starts (time in the queue excluded)
+            self.first_seen.setdefault(status.object_id, now)
         if status.stage == 'insert':
             self.inserting = status.object_id
         if status.stage in ('done', 'failed'):
@@ -86,7 +87,7 @@ class Observer:
 
 
 def table2() -> None:
-    print('== Table 2: maximum deflection of the paper\'s strips (pegflex_model validate) ==')
+    print("== Table 2: maximum deflection of the paper's strips (pegflex_model validate) ==")
     subprocess.run([ros_executable('pegflex_model', 'validate')], check=True)
 
 

@@ -114,7 +114,8 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
                    ('pegflex_executor', 'trajectory_node'),
                    ('pegflex_executor', 'coordinator'))
     scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
-    assert _wait_until(lambda: scans.get_subscription_count() > 0)
+    # deformation_node and the coordinator both listen
+    assert _wait_until(lambda: scans.get_subscription_count() >= 2)
     for name in ('strip_60', 'strip_80'):
         scans.publish(scan_msg(name, name))
     assert _wait_until(lambda: len(outcomes) >= 2), procs[-1].output()

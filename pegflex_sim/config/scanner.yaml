@@ -8,3 +8,4 @@ scanner:
     noise: 0.0               # [m] sigma of the Gaussian vertex noise
     seed: 0                  # seed of the noise
     frame_id: scanner        # frame of the mesh vertices
+    wait_for_subscriber: true   # periodic scans start once /pegflex/scan has a subscriber

@@ -2,7 +2,8 @@
 """
 ``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request.
 
-When the queue is done (loop false) the node says so once at INFO, stops its timer and keeps
+Periodic scans start once /pegflex/scan has a subscriber (``wait_for_subscriber``, default
+true). When the queue is done (loop false) the node says so once at INFO, stops its timer and keeps
 serving /pegflex/scan_next, which then answers success=false with that message.
 """
 
@@ -43,8 +44,13 @@ class Scanner(Node):
         d('seed', 0, ParameterDescriptor(description='seed of the scan noise', read_only=True))
         d('frame_id', 'scanner', ParameterDescriptor(description='frame of the mesh vertices',
                                                      read_only=True))
+        d('wait_for_subscriber', True, ParameterDescriptor(
+            description='periodic scans wait until /pegflex/scan has a subscriber, so the '
+                        'first objects are not published into the void', read_only=True))
         p = {n: self.get_parameter(n).value for n in
-             ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id')}
+             ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id',
+              'wait_for_subscriber')}
+        self._wait = p['wait_for_subscriber']
         self._frame = p['frame_id']
         self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
                                 p['seed'])
@@ -93,6 +99,8 @@ class Scanner(Node):
         return response
 
     def _on_timer(self) -> None:
+        if self._wait and self._pub.get_subscription_count() == 0:
+            return  # the conveyor holds the objects until someone listens
         try:
             scanned = self._scan()
         except ObjectError as exc:

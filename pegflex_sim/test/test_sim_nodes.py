@@ -192,7 +192,13 @@ def test_scanner_periodic_from_a_folder(spawn, ros_exe, ros_client, tmp_path):
 def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_client):
     node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[strip_40]',
                  '-p', 'period:=0.2', '-p', 'loop:=false')
+    node.wait_for_output('scanner ready', timeout=60)
+    time.sleep(1.0)  # five periods with nobody listening: the conveyor holds the object
+    assert 'scanned' not in node.output(), node.output()
+    scans = []
+    ros_client.node.create_subscription(ScannedObject, '/pegflex/scan', scans.append, 10)
     node.wait_for_output('the queue is done', timeout=60)
+    assert [m.object_id for m in scans] == ['strip_40-0001']
     time.sleep(1.5)  # several more periods: the timer has stopped, nothing more is said
     trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
     reply = ros_client.call(trigger, Trigger.Request())
