@@ -3,10 +3,11 @@
 Cell latency: from a scan being handled to its trajectory being planned, per stage.
 
 Runs the one-process ``cell`` on the paper's three strips in a loop (``--objects`` scans in
-all, the shipped density) and reads the coordinator's per-object latency line: model,
-features, control_point, plan and scan_to_plan (the four service calls, the arm's motion
-excluded; a scan that waits in the queue while the arm inserts the previous object starts its
-clock when the coordinator takes it). Prints p50/p90 per stage and writes
+all, one every ``--period`` seconds, longer than a cycle so that each scan finds the arm idle;
+the shipped density) and reads the coordinator's per-object latency line: model and features
+(until the topic path's DeformationModel and ObjectFeatures of the scan are there), control_point,
+plan and scan_to_plan (from the scan's arrival at the coordinator to the planned trajectory; the
+arm's motion excluded). Prints p50/p90 per stage and writes
 docs/benchmarks/cell.md with the date and machine.
 
     source install/setup.bash && python pegflex_executor/benchmarks/bench_cell.py [--objects 30]
@@ -40,24 +41,50 @@ def cpu() -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--objects', type=int, default=30, help='scans to time')
-    parser.add_argument('--out', default='docs/benchmarks/cell.md')
+    parser.add_argument('--period', type=float, default=4.0,
+                        help='[s] between scans: longer than a cycle, so each scan finds the '
+                             'arm idle')
+    parser.add_argument('--separate', action='store_true',
+                        help='every node in its own process (as launch/cell.launch.py)')
+    parser.add_argument('--out', default='')
     args = parser.parse_args()
     from ament_index_python.packages import get_package_prefix
-    exe = os.path.join(get_package_prefix('pegflex_executor'), 'lib', 'pegflex_executor', 'cell')
+
+    def exe(package: str, name: str) -> str:
+        return os.path.join(get_package_prefix(package), 'lib', package, name)
+
     log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
-    cell = subprocess.Popen([exe, '--ros-args', '-p', "objects:=['strip_40','strip_60','strip_80']",
-                             '-p', 'loop:=true', '-p', 'period:=0.2'],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    scanner_args = ['-p', "objects:=['strip_40','strip_60','strip_80']", '-p', 'loop:=true',
+                    '-p', f'period:={args.period}']
+    if args.separate:  # every node in its own process, as the launch file starts them
+        from pegflex_executor.cell_node import prepare_store, share_file
+        store = prepare_store('', share_file('data', 'paper_strips.npz'))
+        argvs = [[exe(p, e), '--ros-args', '--params-file', share_file('config', 'cell.yaml')]
+                 + extra for p, e, extra in (
+                     ('pegflex_model', 'deformation_node', []),
+                     ('pegflex_model', 'feature_node', []),
+                     ('pegflex_learning', 'density_server', ['-p', f'store_path:={store}']),
+                     ('pegflex_executor', 'trajectory_node', []),
+                     ('pegflex_sim', 'arm_sim', []),
+                     ('pegflex_executor', 'coordinator', []),
+                     ('pegflex_sim', 'scanner', scanner_args))]
+    else:
+        argvs = [[exe('pegflex_executor', 'cell'), '--ros-args'] + scanner_args]
+    procs = [subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                              start_new_session=True) for argv in argvs]
+    cell = procs[-1]
     rows = []
-    deadline = time.monotonic() + 30 + 10 * args.objects
+    deadline = time.monotonic() + 30 + (args.period + 10) * args.objects
     try:
         while len(rows) < args.objects and time.monotonic() < deadline and cell.poll() is None:
             time.sleep(0.5)
             with open(log.name) as f:
                 rows = [m for m in (LINE.search(line) for line in f) if m]
     finally:
-        os.killpg(cell.pid, signal.SIGINT)
-        cell.wait(30)
+        for proc in procs:
+            os.killpg(proc.pid, signal.SIGINT)
+        for proc in procs:
+            proc.wait(30)
     if len(rows) < args.objects:
         print(f'only {len(rows)} objects finished; see {log.name}', file=sys.stderr)
         return 1
@@ -75,19 +102,24 @@ def main() -> int:
             table.append(f'| {stage} | {np.percentile(v, 50):.1f} | {np.percentile(v, 90):.1f} '
                          f'| {len(v)} |')
     text = '\n'.join([
-        '# Cell latency (one-process cell, the paper\'s three strips in a loop)', '',
+        "# Cell latency (%s, the paper's three strips in a loop)"
+        % ('every node in its own process' if args.separate else 'one-process cell'), '',
         f"Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}  ",
         f'Machine: {platform.node()} {platform.machine()}, {cpu()}, Python '
         f'{platform.python_version()}  ',
         'Command: `source install/setup.bash && python pegflex_executor/benchmarks/'
-        f'bench_cell.py --objects {args.objects}`', '',
-        'scan_to_plan = model + features + control_point + plan and the coordinator\'s own '
-        'work, from the moment the coordinator takes the scan (the arm\'s motion excluded). '
+        f'bench_cell.py --objects {args.objects} --period {args.period}'
+        f"{' --separate' if args.separate else ''}`", '',
+        "scan_to_plan: from the scan's arrival at the coordinator (the arm idle) to the planned "
+        'trajectory: model and features (deformation_node and feature_node on the topic '
+        "path), control_point and plan (service calls), the arm's motion excluded. "
         'Goal: scan_to_plan p50 <= 100 ms.', '',
         *table, '', f'{successes} of {args.objects} objects inserted.', ''])
     print(text)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, 'w') as f:
+    out = args.out or ('docs/benchmarks/cell_separate.md' if args.separate
+                       else 'docs/benchmarks/cell.md')
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, 'w') as f:
         f.write(text)
     return 0
 

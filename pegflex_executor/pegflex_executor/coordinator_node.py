@@ -2,8 +2,12 @@
 """
 coordinator: drive every scanned object through the cell, one at a time.
 
-For each ScannedObject on ``/pegflex/scan``: ``/pegflex/compute_deformation`` (at pitch 0, the
-object held level) -> ``/pegflex/extract_features`` -> ``/pegflex/get_control_point`` ->
+For each ScannedObject on ``/pegflex/scan``: its DeformationModel and ObjectFeatures, taken from
+``/pegflex/deformation`` and ``/pegflex/features`` (deformation_node and feature_node model every
+scan as it arrives, so a queued object is usually modelled before its turn; after
+``topic_wait`` seconds without them the coordinator asks ``/pegflex/compute_deformation`` (pitch
+0, the object held level) and ``/pegflex/extract_features`` itself) ->
+``/pegflex/get_control_point`` ->
 ``/pegflex/plan_insertion`` -> ``/pegflex/grasp`` -> ``/pegflex/execute_insertion`` (action,
 with feedback) -> ``/pegflex/outcome``, with ``/pegflex/cell_status`` at every stage and,
 optionally, the outcome sent to ``/pegflex/add_experience`` (online learning).
@@ -11,16 +15,19 @@ optionally, the outcome sent to ``/pegflex/add_experience`` (online learning).
 Objects queue up in arrival order while one is being handled; an object id already queued or
 handled is ignored (logged), so none is dropped or handled twice. Every call has a timeout;
 a missing service, a failed stage or a rejected goal marks the object failed with the reason
-and the cell goes on with the next one. The pipeline is a coroutine: it awaits its clients
+and the cell goes on with the next one; a service not yet discovered is waited for up to
+``service_timeout``. The pipeline is a coroutine: it awaits its clients
 (own reentrant callback group) and never blocks the executor.
 """
 
 from collections import deque
+import threading
 import time
 from typing import Deque, Dict, List, Optional, Set
 
 from pegflex_msgs.action import ExecuteInsertion
-from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
+from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
+                              ScannedObject)
 from pegflex_msgs.srv import (AddExperience, ComputeDeformation, ExtractFeatures,
                               GetControlPoint, GraspObject, PlanInsertion)
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -55,6 +62,9 @@ class Coordinator(Node):
         self.declare_parameter('insert_timeout_margin', 30.0, ParameterDescriptor(
             description='[s] added to the trajectory duration to bound the insertion action',
             floating_point_range=[positive]))
+        self.declare_parameter('topic_wait', 2.0, ParameterDescriptor(
+            description="[s] wait for an object's /pegflex/deformation and /pegflex/features "
+                        'before asking the services', floating_point_range=[positive]))
         self.declare_parameter('online_learning', False, ParameterDescriptor(
             description='send every outcome to /pegflex/add_experience'))
         self.declare_parameter('experience_source', 'sim', ParameterDescriptor(
@@ -68,10 +78,22 @@ class Coordinator(Node):
         self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status', 10)
         self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome', 10)
         self._queue: Deque[ScannedObject] = deque()
+        self._arrived: Dict[str, float] = {}  # perf_counter at each scan's arrival
         self._seen: Set[str] = set()
+        self._handled: Set[str] = set()
+        self._waiters: Dict[tuple, Future] = {}
+        self._lock = threading.Lock()  # the caches are filled and read on different threads
         self.outcomes: List[InsertionOutcome] = []
         self._scan_sub = self.create_subscription(ScannedObject, '/pegflex/scan', self._on_scan,
                                                   100)
+        # Outputs of the topic path, by object id, kept until the object is handled.
+        self._models: Dict[str, DeformationModel] = {}
+        self._features: Dict[str, ObjectFeatures] = {}
+        self._model_sub = self.create_subscription(
+            DeformationModel, '/pegflex/deformation',
+            lambda m: self._keep(self._models, m), 100)
+        self._features_sub = self.create_subscription(
+            ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m), 100)
         # One object at a time: the worker's group stays held while its coroutine awaits.
         self._worker = self.create_timer(0.02, self._work,
                                          callback_group=MutuallyExclusiveCallbackGroup())
@@ -83,8 +105,34 @@ class Coordinator(Node):
                                       'ignoring the repeated scan')
             return
         self._seen.add(msg.object_id)
+        self._arrived[msg.object_id] = time.perf_counter()
         self._queue.append(msg)
         self._status(msg.object_id, CellStatus.STAGE_SCAN, f'queued ({len(self._queue)} waiting)')
+
+    def _keep(self, cache: Dict, msg) -> None:
+        with self._lock:
+            if msg.object_id not in self._seen or msg.object_id in self._handled:
+                return
+            cache[msg.object_id] = msg
+            waiter = self._waiters.pop((id(cache), msg.object_id), None)
+        if waiter is not None and not waiter.done():
+            waiter.set_result(msg)
+
+    async def _sleep(self, seconds: float) -> None:
+        """Let the executor run other callbacks for ``seconds`` (a coroutine's sleep)."""
+        await self._bounded(Future(), seconds)
+
+    async def _from_topic(self, cache: Dict, object_id: str, deadline: float):
+        """Return the object's message from a topic cache, awaited (no polling) until deadline."""
+        with self._lock:
+            waiter = None
+            if object_id not in cache and time.monotonic() < deadline:
+                waiter = self._waiters[(id(cache), object_id)] = Future()
+        if waiter is not None:
+            await self._bounded(waiter, deadline - time.monotonic())
+        with self._lock:
+            self._waiters.pop((id(cache), object_id), None)
+            return cache.pop(object_id, None)
 
     def _status(self, object_id: str, stage: str, message: str = '') -> None:
         status = CellStatus(object_id=object_id, stage=stage, message=message)
@@ -100,6 +148,9 @@ class Coordinator(Node):
 
     async def _call(self, stage: str, request, timeout: Optional[float] = None):
         client = self._stage_clients[stage]
+        deadline = time.monotonic() + self._param('service_timeout')
+        while not client.service_is_ready() and time.monotonic() < deadline:
+            await self._sleep(0.05)  # not discovered yet: wait, bounded
         if not client.service_is_ready():
             raise StageFailed(f'{stage}: service {client.srv_name} is not available')
         future = client.call_async(request)
@@ -130,6 +181,7 @@ class Coordinator(Node):
         outcome = InsertionOutcome(object_id=oid, success=False, min_clearance=float('nan'))
         latency: Dict[str, float] = {}
         started = time.perf_counter()
+        arrived = self._arrived.pop(oid, started)  # scan_to_plan counts from the arrival
         executed = False  # the arm moved: the outcome is an experience worth learning from
 
         async def stage(name: str, status: str, request):
@@ -140,17 +192,27 @@ class Coordinator(Node):
             return response
 
         try:
-            model = (await stage('model', CellStatus.STAGE_MODEL,
-                                 ComputeDeformation.Request(object=scan, pitch=0.0))).model
-            features = (await stage('features', CellStatus.STAGE_FEATURES,
-                                    ExtractFeatures.Request(model=model))).features
+            deadline = time.monotonic() + self._param('topic_wait')
+            self._status(oid, CellStatus.STAGE_MODEL)
+            model = await self._from_topic(self._models, oid, deadline)
+            latency['model'] = (time.perf_counter() - started) * 1e3
+            if model is None:
+                model = (await stage('model', CellStatus.STAGE_MODEL,
+                                     ComputeDeformation.Request(object=scan, pitch=0.0))).model
+            self._status(oid, CellStatus.STAGE_FEATURES)
+            t0 = time.perf_counter()
+            features = await self._from_topic(self._features, oid, deadline)
+            latency['features'] = (time.perf_counter() - t0) * 1e3
+            if features is None or features.length <= 0.0:
+                features = (await stage('features', CellStatus.STAGE_FEATURES,
+                                        ExtractFeatures.Request(model=model))).features
             outcome.features = list(features.values)
             cp = (await stage('control_point', CellStatus.STAGE_PLAN,
                               GetControlPoint.Request(features=features.values))).control_point
             outcome.control_point = cp
             trajectory = (await stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
                 model=model, control_point=cp))).trajectory
-            latency['scan_to_plan'] = (time.perf_counter() - started) * 1e3
+            latency['scan_to_plan'] = (time.perf_counter() - arrived) * 1e3
             await stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan,
                                                                              model=model))
             self._status(oid, CellStatus.STAGE_INSERT)
@@ -163,6 +225,9 @@ class Coordinator(Node):
             outcome.failure_reason = '' if result.success else f'insert: {result.message}'
         except StageFailed as err:
             outcome.failure_reason = str(err)
+        self._handled.add(oid)
+        self._models.pop(oid, None)
+        self._features.pop(oid, None)
         outcome.header.stamp = self.get_clock().now().to_msg()
         self._outcome_pub.publish(outcome)
         self.outcomes.append(outcome)
@@ -190,7 +255,7 @@ class Coordinator(Node):
         wrapped = await self._bounded(handle.get_result_async(),
                                       duration + self._param('insert_timeout_margin'))
         if wrapped is None:
-            await handle.cancel_goal_async()
+            await self._bounded(handle.cancel_goal_async(), self._param('service_timeout'))
             raise StageFailed('insert: the insertion did not finish in time (canceled)')
         return wrapped.result
 

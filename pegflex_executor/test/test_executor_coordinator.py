@@ -35,7 +35,7 @@ def cell_without_density(spawn, ros_exe):
     procs = [spawn(ros_exe('pegflex_model', 'deformation_node')),
              spawn(ros_exe('pegflex_model', 'feature_node')),
              spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
-                   '-p', 'service_timeout:=20.0')]
+                   '-p', 'service_timeout:=3.0')]
     for proc, ready in zip(procs, ('ready', 'ready', 'coordinator ready')):
         proc.wait_for_output(ready)
     return procs
