@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-cell: every node of the cell in one process, spun by one multi-threaded executor.
+cell: every node of the cell in one process, each spun by its own executor thread.
 
 scanner, deformation_node, feature_node, density_server, trajectory_node, arm_sim,
 coordinator and (``record:=true``) recorder. Parameters come from this package's
@@ -22,12 +22,15 @@ import hashlib
 import importlib
 import os
 import sys
+import threading
+import time
 import traceback
 from typing import List, Optional, Tuple
 
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (Executor, ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -142,7 +145,12 @@ def build_nodes(config: CellConfig) -> List[Node]:
     return nodes
 
 
-def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
+# Nodes whose callbacks run concurrently (a goal loop, queries beside inserts, a coroutine
+# awaiting its clients) get a multi-threaded executor; the others a single-threaded one.
+MULTI_THREADED = {'DensityServer': 4, 'ArmSim': 4, 'Coordinator': 2}
+
+
+def spin_through_errors(executor: Executor, logger) -> None:
     """
     Spin until shutdown; a callback that raises is logged and the cell goes on.
 
@@ -152,8 +160,8 @@ def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
         try:
             executor.spin()
             return
-        except (KeyboardInterrupt, ExternalShutdownException):
-            raise
+        except ExternalShutdownException:
+            return
         except Exception:  # noqa: B902 - any node's bug must not stop the others
             logger.error('a callback raised; the cell goes on:\n' + traceback.format_exc())
 
@@ -162,21 +170,34 @@ def main(args=None) -> int:
     rclpy.init(args=with_default_params(args))
     config = CellConfig()
     nodes: List[Node] = []
-    executor = MultiThreadedExecutor(num_threads=8)
+    spinners: List[Tuple[Executor, threading.Thread]] = []
     code = 0
     try:
         nodes = build_nodes(config)
+        # One executor per node, each in its own thread: every wait set stays small, so one
+        # node's traffic does not slow the others' dispatch (all share one interpreter).
         for node in nodes:
+            threads = MULTI_THREADED.get(type(node).__name__)
+            executor = MultiThreadedExecutor(num_threads=threads) if threads \
+                else SingleThreadedExecutor()
             executor.add_node(node)
+            thread = threading.Thread(target=spin_through_errors, name=node.get_name(),
+                                      args=(executor, node.get_logger()), daemon=True)
+            thread.start()
+            spinners.append((executor, thread))
         config.get_logger().info(f'cell ready: {len(nodes)} nodes in one process')
-        spin_through_errors(executor, config.get_logger())
+        while rclpy.ok():
+            time.sleep(0.2)
     except CellRefused as err:
         config.get_logger().fatal(f'cell refused to start: {err}')
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         pass
     finally:
-        executor.shutdown()
+        for executor, _ in spinners:
+            executor.shutdown()
+        for _, thread in spinners:
+            thread.join(10)
         for node in reversed(nodes):
             if hasattr(node, 'close'):
                 node.close()

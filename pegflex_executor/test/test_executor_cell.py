@@ -83,9 +83,10 @@ def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros
                             '-p', 'period:=0.3'))
     assert _wait_until(lambda: len(outcomes) >= 3), procs[-1].output()
     _check_inserted(outcomes, statuses, [f'{name}-{i + 1:04d}' for i, name in enumerate(STRIPS)])
-    # the coordinator reports every stage's latency per object
-    log = procs[-1].output()
-    assert log.count('scan_to_plan=') == 3 and 'insert=' in log
+    # the coordinator reports every stage's latency per object (logged after the outcome)
+    assert _wait_until(lambda: procs[-1].output().count('scan_to_plan=') == 3, 10), \
+        procs[-1].output()
+    assert procs[-1].output().count('insert=') == 3
 
 
 def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, ros_client,
@@ -133,6 +134,7 @@ def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, 
     bag = tmp_path / 'cell.mcap'
     cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
                  '-p', "objects:=['strip_80']", '-p', 'record:=true', '-p', f'output:={bag}',
+                 '-p', 'period:=3.0',  # the first scan after this test's subscriptions match
                  '-p', f'store_path:={_store(tmp_path)}')
     cell.wait_for_output('cell ready', timeout=60)
     assert f'{len(COMPONENTS) + 1} nodes in one process' in cell.output()
