@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-cell: every node of the cell in one process, each spun by its own executor thread.
+cell: every node of the cell in one process, spun by one multi-threaded executor.
 
 scanner, deformation_node, feature_node, density_server, trajectory_node, arm_sim,
 coordinator and (``record:=true``) recorder. Parameters come from this package's
@@ -22,15 +22,12 @@ import hashlib
 import importlib
 import os
 import sys
-import threading
-import time
 import traceback
 from typing import List, Optional, Tuple
 
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
-from rclpy.executors import (Executor, ExternalShutdownException, MultiThreadedExecutor,
-                             SingleThreadedExecutor)
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -145,12 +142,7 @@ def build_nodes(config: CellConfig) -> List[Node]:
     return nodes
 
 
-# Nodes whose callbacks run concurrently (a goal loop, queries beside inserts, a coroutine
-# awaiting its clients) get a multi-threaded executor; the others a single-threaded one.
-MULTI_THREADED = {'DensityServer': 4, 'ArmSim': 4, 'Coordinator': 2}
-
-
-def spin_through_errors(executor: Executor, logger) -> None:
+def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
     """
     Spin until shutdown; a callback that raises is logged and the cell goes on.
 
@@ -160,8 +152,8 @@ def spin_through_errors(executor: Executor, logger) -> None:
         try:
             executor.spin()
             return
-        except ExternalShutdownException:
-            return
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
         except Exception:  # noqa: B902 - any node's bug must not stop the others
             logger.error('a callback raised; the cell goes on:\n' + traceback.format_exc())
 
@@ -170,34 +162,21 @@ def main(args=None) -> int:
     rclpy.init(args=with_default_params(args))
     config = CellConfig()
     nodes: List[Node] = []
-    spinners: List[Tuple[Executor, threading.Thread]] = []
+    executor = MultiThreadedExecutor(num_threads=8)
     code = 0
     try:
         nodes = build_nodes(config)
-        # One executor per node, each in its own thread: every wait set stays small, so one
-        # node's traffic does not slow the others' dispatch (all share one interpreter).
         for node in nodes:
-            threads = MULTI_THREADED.get(type(node).__name__)
-            executor = MultiThreadedExecutor(num_threads=threads) if threads \
-                else SingleThreadedExecutor()
             executor.add_node(node)
-            thread = threading.Thread(target=spin_through_errors, name=node.get_name(),
-                                      args=(executor, node.get_logger()), daemon=True)
-            thread.start()
-            spinners.append((executor, thread))
         config.get_logger().info(f'cell ready: {len(nodes)} nodes in one process')
-        while rclpy.ok():
-            time.sleep(0.2)
+        spin_through_errors(executor, config.get_logger())
     except CellRefused as err:
         config.get_logger().fatal(f'cell refused to start: {err}')
         code = 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for executor, _ in spinners:
-            executor.shutdown()
-        for _, thread in spinners:
-            thread.join(10)
+        executor.shutdown()
         for node in reversed(nodes):
             if hasattr(node, 'close'):
                 node.close()

@@ -56,6 +56,8 @@ class Recorder(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or not any(p.fullmatch(topic) for p in self._patterns):
                 continue
+            if not self.get_publishers_info_by_topic(topic):
+                continue  # only subscribers so far: wait for a publisher to match its QoS
             type_name = types[0]
             try:
                 cls = message_class(type_name)

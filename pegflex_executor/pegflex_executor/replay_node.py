@@ -82,6 +82,8 @@ def play(node: Replayer, messages: List[BagMessage], rate: float, loop: bool,
         return 0
     first = messages[0].log_time + int(start_offset * 1e9)
     selected = [m for m in messages if m.log_time >= first]
+    if not selected:
+        return 0  # the offset is past the bag's end: nothing to play, even with --loop
     span = max((selected[-1].log_time - first) / 1e9, 1e-9) if selected else 0.0
     published = 0
     while not stop.is_set():

@@ -140,10 +140,11 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     start, end = np.asarray(traj.start), np.asarray(traj.end)
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width,
                                settings.links)
-    # B(t) of any cp in the box stays within [min(0, b_lo), max(1, b_hi)] (t = 1/2 extreme)
+    # B(t) is linear in cp, so over the box its extremes are those of the two box faces; the
+    # extreme lies off t = 1/2 (e.g. 1.232 at t = 0.70 for cp = 1.5), so take a dense t grid.
     lo, hi = cp_box[2]
-    b = np.array([0.0, 1.0, (lo + 0.25) / 1.5, (hi + 0.25) / 1.5])
-    reach = start[2] + b * (end[2] - start[2])
+    b = profile(np.linspace(0.0, 1.0, 2001), np.array([[0.0, 0.0, lo], [0.0, 0.0, hi]]))[..., 2]
+    reach = start[2] + np.concatenate([[0.0, 1.0], b.ravel()]) * (end[2] - start[2])
     p_lo, p_hi = float(np.min(reach)), float(np.max(reach))
     if p_hi - p_lo < 1e-6:
         p_lo, p_hi = p_lo - 1e-3, p_hi + 1e-3
