@@ -12,6 +12,7 @@ The `make demo` job: the paper's Table 2, then the whole cell on seven objects.
 """
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -121,8 +122,15 @@ def run_cell() -> int:
             cell.wait(30)
         log.close()
     observer.close()
+    latency = {}  # the coordinator's per-object stage line: 'oid: ... | model=1.2ms ...'
+    with open(log.name) as f:
+        for line in f:
+            match = re.search(r'\[coordinator\]: (\S+): .*\| (.*)$', line)
+            if match:
+                items = (item.partition('=') for item in match.group(2).split())
+                latency[match.group(1)] = {k: float(v.rstrip('ms')) for k, _, v in items}
     print(f"{'object':18s} {'seen':5s} {'|f|':>6s}  {'cp (x, z, pitch)':22s} {'result':8s} "
-          f"{'clearance':>10s} {'cycle':>7s}")
+          f"{'clearance':>10s} {'model->plan':>11s} {'cycle':>7s}")
     failed = 0
     for outcome in observer.outcomes:
         oid = outcome.object_id
@@ -131,9 +139,13 @@ def run_cell() -> int:
         norm = sum(v * v for v in outcome.features) ** 0.5
         cycle = observer.done_at.get(oid, 0) - observer.first_seen.get(oid, 0)
         clearance = ('%.2f mm' % (outcome.min_clearance * 1e3)) if outcome.success else '-'
+        stages = latency.get(oid, {})  # model..plan once handled (time in the queue excluded)
+        to_plan = sum(stages.get(k, 0.0) for k in ('model', 'features', 'control_point', 'plan'))
+        to_plan = f'{to_plan:.0f} ms' if stages else '-'
         print(f"{name:18s} {'yes' if name in LEARNED else 'no':5s} {norm:6.3f}  "
               f'({cp.x:5.2f}, {cp.z:5.2f}, {cp.pitch:5.2f})   '
-              f"{'success' if outcome.success else 'FAILED':8s} {clearance:>10s} {cycle:6.2f}s"
+              f"{'success' if outcome.success else 'FAILED':8s} {clearance:>10s} {to_plan:>11s} "
+              f'{cycle:6.2f}s'
               + ('' if outcome.success else f'  {outcome.failure_reason}'))
         failed += not outcome.success
         if oid in observer.frames:
@@ -142,7 +154,9 @@ def run_cell() -> int:
     print(f'\n{len(observer.outcomes) - failed} of {len(OBJECTS)} inserted'
           + (f', {missing} without an outcome' if missing else ''))
     print(f'bag: {bag}  (replay: ros2run pegflex_executor replay {bag})')
-    print(f'snapshots: {OUT}/<object>.png   cell log: {OUT}/cell.log')
+    shots = [o.object_id for o in observer.outcomes if o.object_id in observer.frames]
+    print(f'snapshots: {len(shots)} of {len(observer.outcomes)} in {OUT}/<object>.png   '
+          f'cell log: {OUT}/cell.log (per-stage latency of each object)')
     return 0 if not missing else 1
 
 
