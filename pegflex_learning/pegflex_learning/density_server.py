@@ -2,7 +2,6 @@
 """density_server: the learned density behind get_control_point, add_experience, info."""
 
 import os
-import threading
 from typing import Optional
 
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
@@ -74,7 +73,6 @@ class DensityServer(Node):
         self._srv_info = self.create_service(
             GetDensityInfo, '/pegflex/get_density_info', self._on_info, qos_profile=SERVICE_QOS,
             callback_group=queries)
-        self._compressing = threading.Lock()
         self._timer = self.create_timer(0.5, self._on_timer,
                                         callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info('density_server ready')

@@ -81,22 +81,15 @@ def _cube(header: Header, ns: str, ident: int, centre: Sequence[float],
 
 
 def markers_msg(geometry: Any, bodies: list, stamp: Time) -> MarkerArray:
-    """Return the plate (4 boxes) and the object chain's bodies as markers in frame cell."""
-    g = geometry
+    """
+    Return the plate and the simulated object chain's bodies as markers in frame cell.
+
+    The plate markers are the planner's own (one definition, namespace ``plate``); the chain
+    is namespace ``sim_object`` so it never replaces the planner's ``object`` at P0.
+    """
+    from pegflex_executor.conversions import plate_markers
     header = Header(stamp=stamp, frame_id='cell')
-    x = g.hole_x + 0.5 * g.plate_thickness
-    lip = 0.5 * (g.plate_height - g.hole_height)
-    side = 0.5 * (g.plate_width - g.hole_width)
-    grey = (0.6, 0.6, 0.65, 1.0)
-    unit = (0.0, 0.0, 0.0, 1.0)
-    markers = []
-    for i, sign in enumerate((1.0, -1.0)):
-        markers.append(_cube(header, 'plate', i,
-                             (x, g.hole_y, g.hole_z + sign * 0.5 * (g.hole_height + lip)), unit,
-                             (g.plate_thickness, g.plate_width, lip), grey))
-        markers.append(_cube(header, 'plate', i + 2,
-                             (x, g.hole_y + sign * 0.5 * (g.hole_width + side), g.hole_z), unit,
-                             (g.plate_thickness, side, g.hole_height), grey))
+    markers = plate_markers(geometry, header)
     for i, (centre, quat, size) in enumerate(bodies):
-        markers.append(_cube(header, 'object', i, centre, quat, size, (0.9, 0.3, 0.2, 1.0)))
+        markers.append(_cube(header, 'sim_object', i, centre, quat, size, (0.9, 0.3, 0.2, 1.0)))
     return MarkerArray(markers=markers)

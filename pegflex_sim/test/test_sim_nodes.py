@@ -122,7 +122,7 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     assert names[:7] == [f'panda_joint{i}' for i in range(1, 8)]
     assert names[7] == 'panda_finger_joint1' and len(names) == 8
     assert joints.items[-1].position[7] == pytest.approx(0.5 * 0.002, abs=1e-6)  # jaws closed
-    bodies = [m for m in markers.wait()[-1].markers if m.ns == 'object']
+    bodies = [m for m in markers.wait()[-1].markers if m.ns == 'sim_object']
     assert len(bodies) == 11
     img = images.wait()[-1]
     assert (img.width, img.height, img.encoding) == (160, 120, 'rgb8')
