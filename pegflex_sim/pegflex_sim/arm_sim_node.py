@@ -57,6 +57,7 @@ class ArmSim(Node):
         self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
                              gui=p['gui'])
         self._goal_lock = threading.Lock()
+        self._accept_lock = threading.Lock()
         group = ReentrantCallbackGroup()
         self._joints = self.create_publisher(JointState, '/joint_states', 10)
         self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', 10)
@@ -73,6 +74,10 @@ class ArmSim(Node):
         self.get_logger().info('arm_sim ready')
 
     def _grasp(self, request: GraspObject.Request, response: GraspObject.Response):
+        with self._accept_lock:  # no goal is accepted while the chain is being swapped
+            return self._grasp_locked(request, response)
+
+    def _grasp_locked(self, request: GraspObject.Request, response: GraspObject.Response):
         if self._cell.busy:
             response.error_code = GraspObject.Response.BUSY
             response.message = 'an insertion is running; grasp again when it has finished'
@@ -91,15 +96,16 @@ class ArmSim(Node):
         return response
 
     def _accept(self, goal: ExecuteInsertion.Goal) -> GoalResponse:
-        if self._cell.busy:
-            self.get_logger().warning('goal rejected: an insertion is already running')
-            return GoalResponse.REJECT
+        with self._accept_lock:  # check and reserve in one step: two goals never both pass
+            if self._cell.busy:
+                self.get_logger().warning('goal rejected: an insertion is already running')
+                return GoalResponse.REJECT
+            self._cell.busy = True  # cleared when _execute ends
         return GoalResponse.ACCEPT
 
     def _execute(self, goal_handle) -> ExecuteInsertion.Result:
         result = ExecuteInsertion.Result()
         with self._goal_lock:
-            self._cell.busy = True
             try:
                 poses, times = trajectory_from_msg(goal_handle.request.trajectory)
 
