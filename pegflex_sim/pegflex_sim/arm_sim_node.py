@@ -3,11 +3,11 @@
 
 import threading
 
+from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.srv import GraspObject
 from pegflex_sim.cell import SimCell
-from pegflex_sim.conversions import (image_msg, joint_state_msg, markers_msg,
-                                     object_from_msgs, trajectory_from_msg)
+from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_msgs
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse

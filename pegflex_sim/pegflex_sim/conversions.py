@@ -6,17 +6,10 @@ from typing import Any, Sequence, Tuple
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 import numpy as np
-from pegflex_msgs.msg import InsertionTrajectory, ScannedObject
+from pegflex_msgs.msg import ScannedObject
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
-
-
-def trajectory_from_msg(msg: InsertionTrajectory) -> Tuple[np.ndarray, np.ndarray]:
-    """Return poses (n, 3) (x [m], z [m], pitch [rad]) and times (n,) [s] of a trajectory."""
-    poses = np.array([(p.x, p.z, p.pitch) for p in msg.poses], dtype=np.float64).reshape(-1, 3)
-    times = np.array([d.sec + 1e-9 * d.nanosec for d in msg.time_from_start], dtype=np.float64)
-    return poses, times
 
 
 def object_from_msgs(obj: ScannedObject, model: Any) -> Tuple[str, Any, Any]:

@@ -24,11 +24,11 @@ the exact boxes (a box shape would instead round its corners by the margin).
 from typing import Any, Optional, Sequence
 
 import numpy as np
+from pegflex_model.constants import GRAVITY  # [m/s^2], one value for model and sim
 
 from pegflex_sim.chain import Chain, joint_angles
 from pegflex_sim.clearance import TOLERANCES
 
-GRAVITY = 9.81  # [m/s^2]
 #: omega * dt of the stiffest link spring in dynamic mode (explicit integration is stable < 2)
 STABILITY = 0.2
 #: steps between updates of the chain's mass matrix (mass-proportional damping)
