@@ -14,6 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/data/meshes', glob('data/meshes/*.stl')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -25,6 +26,7 @@ setup(
         'console_scripts': [
             'arm_sim = pegflex_sim.arm_sim_node:main',
             'scanner = pegflex_sim.scanner_node:main',
+            'report = pegflex_sim.paper_report:main',
             'sweep = pegflex_sim.sweep:main',
         ],
     },

@@ -1,0 +1,446 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The transfer experiments of the paper's sections 3.3.3, 4.2 and 5 on the stand-in (ROS-free).
+
+- :func:`two_step`: sample control points from the simulation density, try them on the stand-in
+  (one fresh perturbation each), learn a new density from those outcomes (``source=real``) and
+  compare the argmax of both densities on the same fresh trials.
+- :func:`transfer`: the simulation density's cp for objects it never saw, against the straight
+  line (cp = 0.5, 0.5, 0.5) and the best cp of the nearest training object, on paired trials.
+- :func:`closed_loop`: a camera observes the grasped object's true sag (ground truth plus
+  noise); the cell fits the effective Young's modulus and the grasp offset to it, remodels the
+  object (features, P0) and inserts; against the uncorrected model on the same trials.
+
+Every result carries its trial count and 95 % confidence intervals (Wilson for rates, normal
+for mean clearances). Randomness comes from ``numpy.random.default_rng((seed, crc32(name)))``
+per object, so a run is repeatable and an object's trials do not depend on the others.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from pegflex_sim.standin import EXACT, object_rng, Perturbation, StandIn, trials
+
+#: z of a two-sided 95 % interval.
+Z95 = 1.959963984540054
+#: The straight-line control point (the curve through the middle of P0 and P1).
+STRAIGHT = (0.5, 0.5, 0.5)
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> Tuple[float, float]:
+    """Return the Wilson score interval (low, high) of a success rate."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    # exact at the ends (rounding would put 1.0 a hair outside its own interval)
+    low = 0.0 if successes <= 0 else min(p, max(0.0, centre - half))
+    high = 1.0 if successes >= n else max(p, min(1.0, centre + half))
+    return low, high
+
+
+@dataclass(frozen=True)
+class Rate:
+    """A success rate with its Wilson interval and the mean minimal clearance [m] with its CI."""
+
+    successes: int
+    n: int
+    low: float
+    high: float
+    clearance: float           # [m] mean minimal clearance over all trials (0 on contact)
+    clearance_half: float      # [m] half width of its 95 % interval
+
+    @property
+    def rate(self) -> float:
+        """Return successes / n."""
+        return self.successes / self.n if self.n else float('nan')
+
+    @staticmethod
+    def of(success: np.ndarray, clearance: np.ndarray) -> 'Rate':
+        """Summarise trials: success (n,) bool, clearance (n,) [m]."""
+        success = np.asarray(success, dtype=bool).reshape(-1)
+        clearance = np.asarray(clearance, dtype=np.float64).reshape(-1)
+        n, k = int(success.size), int(success.sum())
+        low, high = wilson(k, n)
+        half = Z95 * float(clearance.std(ddof=1)) / math.sqrt(n) if n > 1 else float('nan')
+        return Rate(k, n, low, high, float(clearance.mean()) if n else float('nan'), half)
+
+    def text(self) -> str:
+        """Return e.g. '97.5 % [94.3, 98.9] (195/200), 3.12 +- 0.10 mm'."""
+        return (f'{100 * self.rate:.1f} % [{100 * self.low:.1f}, {100 * self.high:.1f}] '
+                f'({self.successes}/{self.n}), {1e3 * self.clearance:.2f} +- '
+                f'{1e3 * self.clearance_half:.2f} mm')
+
+    def as_dict(self) -> Dict[str, float]:
+        """Return the figures as a JSON-able dict."""
+        return {'successes': self.successes, 'n': self.n, 'rate': self.rate, 'low': self.low,
+                'high': self.high, 'clearance_m': self.clearance,
+                'clearance_half_m': self.clearance_half}
+
+
+@dataclass
+class Density:
+    """The simulation density and what it was learned on."""
+
+    kde: Any                                     # pegflex_learning.density.CompoundKDE
+    config: Any                                  # its DensityConfig
+    training: Dict[str, np.ndarray] = field(default_factory=dict)   # object id -> features
+    source: str = ''
+
+    @staticmethod
+    def load(path: str, objects: Optional[Sequence[str]] = None, config: Any = None
+             ) -> 'Density':
+        """
+        Build the density of a dataset (npz/CSV export) or an experience store (.sqlite).
+
+        :param objects: learn on these object ids only (default: all in the file).
+        """
+        from pegflex_learning.density import CompoundKDE, DensityConfig
+        from pegflex_learning.store import ExperienceStore, read_arrays
+        if path.endswith(('.sqlite', '.db')):
+            with ExperienceStore(path) as store:
+                arr = store.arrays()
+        else:
+            arr = read_arrays(path)
+        keep = arr.success.copy()
+        if objects is not None:
+            keep &= np.isin(arr.object_id, list(objects))
+        config = config or DensityConfig()
+        kde = CompoundKDE.from_particles(arr.object_id[keep], arr.features[keep], arr.cp[keep],
+                                         arr.min_clearance[keep], config)
+        training = {}
+        for name in np.unique(arr.object_id[keep]):
+            training[str(name)] = arr.features[np.flatnonzero(arr.object_id == name)[0]]
+        return Density(kde, config, training, path)
+
+    def best_cp(self, features: np.ndarray) -> np.ndarray:
+        """Return the argmax cp (3,) for features (raises QueryError when unsupported)."""
+        return np.asarray(self.kde.query(features).cp, dtype=np.float64)
+
+    def nearest(self, features: np.ndarray) -> Tuple[str, float]:
+        """Return the training object nearest in feature space and its distance."""
+        names = sorted(self.training)
+        d = [float(np.linalg.norm(self.training[n] - features)) for n in names]
+        i = int(np.argmin(d))
+        return names[i], d[i]
+
+    def outside(self, features: np.ndarray) -> float:
+        """Return how far features lie outside the training objects' per-feature range."""
+        t = np.array([self.training[n] for n in sorted(self.training)])
+        out = np.maximum(t.min(axis=0) - features, 0.0) + \
+            np.maximum(features - t.max(axis=0), 0.0)
+        return float(np.linalg.norm(out))
+
+    def inside(self, features: np.ndarray) -> bool:
+        """Return whether features lie within one sigma_o of the training range."""
+        return self.outside(features) <= self.config.sigma_o
+
+
+def sample_cps(kde: Any, features: np.ndarray, n: int, rng: np.random.Generator
+               ) -> np.ndarray:
+    """
+    Draw n control points from the density conditioned on features (the paper's step 2 input).
+
+    A kernel is picked with its mixture weight, then a point from its Gaussian (box units);
+    draws outside the search box are drawn again (the density is truncated to the box).
+    """
+    cond = kde.conditional(features)
+    u = np.asarray(cond.u, dtype=np.float64)
+    s2 = np.broadcast_to(np.asarray(cond.s2, dtype=np.float64), (len(u),))
+    weight = np.asarray(cond.a, dtype=np.float64) * (2.0 * np.pi * s2) ** 1.5
+    weight = weight / weight.sum()
+    out = np.empty((0, 3))
+    while len(out) < n:
+        pick = rng.choice(len(u), size=2 * n, p=weight)
+        x = u[pick] + rng.standard_normal((2 * n, 3)) * np.sqrt(s2[pick])[:, None]
+        out = np.vstack([out, x[np.all((x >= 0.0) & (x <= 1.0), axis=1)]])
+    return kde.config.box.unstandardise(out[:n])
+
+
+def standin(name: str, geometry: Any, perturbation: Perturbation, seed: int,
+            bias: Optional[float] = None) -> StandIn:
+    """
+    Return the stand-in of a catalogue name or mesh file, with its systematic E error.
+
+    :param bias: the object's relative E error in this cell; None: drawn from the seed.
+    """
+    from pegflex_sim.objects import resolve
+    obj = resolve(name)
+    if bias is None:
+        bias = perturbation.bias(seed, obj.object_id)
+    return StandIn(obj, geometry, bias=bias)
+
+
+def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int = 200,
+             evaluate: int = 200, perturbation: Perturbation = Perturbation(), seed: int = 0,
+             store_path: Optional[str] = None, bias: Optional[float] = None
+             ) -> Dict[str, Any]:
+    """
+    Two-step learning (paper 3.3.3) for the training objects ``names``.
+
+    Per object: ``learn`` cps sampled from the simulation density, each tried once on the
+    stand-in (its own perturbation) and stored as a ``real`` experience; the real density is
+    built from all objects' real experiences (the same bandwidths and weighting). Then the
+    argmax of the simulation density ("before") and of the real density ("after") are tried
+    on the same ``evaluate`` fresh perturbations.
+
+    :param store_path: keep the real experiences in this SQLite store (default: in memory).
+    :param bias: every object's systematic E error (default: drawn per object from the seed).
+    :return: ``{'objects': {name: {...}}, 'learn': n, 'evaluate': n}``.
+    """
+    from pegflex_learning.density import CompoundKDE
+    from pegflex_learning.store import Experience, ExperienceStore
+    stands = {name: standin(name, geometry, perturbation, seed, bias) for name in names}
+    real: List[Any] = []
+    learned: Dict[str, Rate] = {}
+    for name, si in stands.items():
+        rng = object_rng(seed, si.obj.object_id, 1)
+        cps = sample_cps(density.kde, si.features, learn, rng)
+        draws = perturbation.sample(rng, learn)
+        success = np.zeros(learn, dtype=bool)
+        clearance = np.zeros(learn)
+        for i in range(learn):
+            s, c = si.evaluate(cps[i:i + 1], draws[i])
+            success[i], clearance[i] = s[0], c[0]
+        learned[name] = Rate.of(success, clearance)
+        real += [Experience(si.obj.object_id, si.features, cps[i], bool(success[i]),
+                            float(clearance[i]), 'real') for i in range(learn)]
+    if store_path:
+        with ExperienceStore(store_path) as store:
+            store.add_many(real)
+    ok = [e for e in real if e.success]
+    kde_real = CompoundKDE.from_particles([e.object_id for e in ok],
+                                          np.array([e.features for e in ok]),
+                                          np.array([e.cp for e in ok]),
+                                          np.array([e.min_clearance for e in ok]),
+                                          density.config)
+    results = {}
+    for name, si in stands.items():
+        rng = object_rng(seed, si.obj.object_id, 2)
+        before = density.best_cp(si.features)
+        after = np.asarray(kde_real.query(si.features).cp, dtype=np.float64)
+        draws = perturbation.sample(rng, evaluate)
+        success, clearance = trials(si, np.array([before, after]), draws)
+        exact_s, exact_c = si.evaluate(np.array([before, after]), np.zeros(5))
+        results[name] = {
+            'bias': si.bias, 'cp_sim': before.tolist(), 'cp_real': after.tolist(),
+            'sampled': learned[name].as_dict(),
+            'before': Rate.of(success[:, 0], clearance[:, 0]).as_dict(),
+            'after': Rate.of(success[:, 1], clearance[:, 1]).as_dict(),
+            'sim_clearance_before_m': float(exact_c[0]) if exact_s[0] else 0.0,
+            'sim_clearance_after_m': float(exact_c[1]) if exact_s[1] else 0.0,
+        }
+    return {'objects': results, 'learn': learn, 'evaluate': evaluate,
+            'perturbation': perturbation.describe(), 'seed': seed,
+            'real_experiences': len(real), 'real_particles': len(ok)}
+
+
+def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
+             perturbation: Perturbation = Perturbation(), seed: int = 0) -> Dict[str, Any]:
+    """
+    Try the simulation density's cp on objects it did not learn on, against two baselines.
+
+    Per object, on the same ``n`` perturbations (paired): ``learned`` (argmax of the density at
+    the object's features), ``straight`` (cp = 0.5, 0.5, 0.5), ``nearest`` (the argmax at the
+    features of the nearest training object: its best cp). Also the exact (unperturbed)
+    outcome of each cp. An object is *inside* the training range when its features lie within
+    one sigma_o of the training objects' per-feature range.
+    """
+    from pegflex_learning.density import QueryError
+    out = {}
+    for name in names:
+        si = standin(name, geometry, perturbation, seed)
+        nearest, distance = density.nearest(si.features)
+        cps = {'straight': np.array(STRAIGHT), 'nearest': density.best_cp(density.training[
+            nearest])}
+        try:
+            cps['learned'] = density.best_cp(si.features)
+        except QueryError as exc:  # no particle near these features: the cell would refuse
+            cps['learned'] = None
+            refused = str(exc)
+        else:
+            refused = ''
+        methods = [m for m in ('learned', 'straight', 'nearest') if cps[m] is not None]
+        rng = object_rng(seed, si.obj.object_id, 3)
+        draws = perturbation.sample(rng, n)
+        stacked = np.array([cps[m] for m in methods])
+        success, clearance = trials(si, stacked, draws)
+        exact_s, exact_c = si.evaluate(stacked, np.zeros(5))
+        out[si.obj.object_id] = {
+            'source': si.obj.source, 'bias': si.bias,
+            'free_length_m': float(si.nominal.chain.free_length),
+            'inside': density.inside(si.features), 'outside_distance': density.outside(
+                si.features), 'nearest': nearest, 'nearest_distance': distance,
+            'refused': refused,
+            'cp': {m: (None if cps[m] is None else np.asarray(cps[m]).tolist()) for m in cps},
+            'rates': {m: Rate.of(success[:, j], clearance[:, j]).as_dict()
+                      for j, m in enumerate(methods)},
+            'exact': {m: {'success': bool(exact_s[j]), 'clearance_m': float(exact_c[j])}
+                      for j, m in enumerate(methods)},
+        }
+    return {'objects': out, 'n': n, 'perturbation': perturbation.describe(), 'seed': seed,
+            'training': sorted(density.training), 'sigma_o': density.config.sigma_o}
+
+
+def sensitivity(density: Density, name: str, geometry: Any, n: int = 200,
+                perturbation: Perturbation = Perturbation(), seed: int = 0
+                ) -> Dict[str, Any]:
+    """
+    Return the learned cp's rate under each error alone, and under all of them.
+
+    The systematic E error is the object's (:meth:`Perturbation.bias`); the per-trial errors
+    are the same ``n`` draws throughout, each component kept alone in turn.
+    """
+    from pegflex_sim.standin import COMPONENTS
+    si = standin(name, geometry, perturbation, seed)
+    bias = si.bias
+    cp = density.best_cp(si.features)[None, :]
+    draws = perturbation.sample(object_rng(seed, si.obj.object_id, 4), n)
+    cases = [('youngs_modulus (systematic)', bias, np.zeros_like(draws))]
+    for j, component in enumerate(COMPONENTS):
+        keep = np.zeros(len(COMPONENTS))
+        keep[j] = 1.0
+        cases.append((component, 0.0, draws * keep))
+    cases.append(('all', bias, draws))
+    out: Dict[str, Any] = {'object': si.obj.object_id, 'bias': bias, 'n': n, 'rates': {}}
+    for label, b, d in cases:
+        si.bias = b
+        success, clearance = trials(si, cp, d)
+        out['rates'][label] = Rate.of(success[:, 0], clearance[:, 0]).as_dict()
+    si.bias = bias
+    return out
+
+
+# --- closing the loop -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Camera:
+    """A side camera that sees the grasped object's centreline: ground truth plus noise."""
+
+    points: int = 12            # [-] centreline points seen, uniform in arc length
+    noise: float = 0.0003       # [m] standard deviation of each coordinate
+
+
+def observe(truth: Any, camera: Camera, rng: np.random.Generator, model: str = 'auto'
+            ) -> np.ndarray:
+    """Return the seen centreline (points, 2) (x, z) [m], frame gripper, gripper level."""
+    from pegflex_model.beam import solve_beam
+    angle = float(truth.draw[2])
+    sol = solve_beam(truth.section, truth.material, angle, model)
+    s = np.linspace(0.0, float(sol.s[-1]), camera.points + 1)[1:]
+    x, z = np.interp(s, sol.s, sol.x), np.interp(s, sol.s, sol.z)
+    c, si = math.cos(angle), math.sin(angle)   # the object is clamped pitched by angle
+    seen = np.column_stack([c * x - si * z, si * x + c * z])
+    return seen + rng.normal(0.0, camera.noise, seen.shape)
+
+
+def shifted_section(section: Any, offset: float) -> Any:
+    """Return the section of a grasp ``offset`` [m] deeper (> 0) or shallower, resampled."""
+    from pegflex_model.section import Section
+    length = float(section.s[-1]) - offset
+    s = np.linspace(0.0, length, len(section.s))
+    return Section(s, np.interp(s + offset, section.s, section.area),
+                   np.interp(s + offset, section.s, section.inertia), section.width,
+                   section.thickness, section.shear_coefficient)
+
+
+def fit_model(si: StandIn, seen: np.ndarray, model: str = 'auto',
+              bounds: Tuple[Tuple[float, float], ...] = ((-0.5, 1.0), (-0.005, 0.005))
+              ) -> Tuple[float, float, float]:
+    """
+    Fit the relative E error and the grasp offset [m] to a seen centreline (least squares).
+
+    The model centreline at the same arc-length fractions as the camera's points, against the
+    seen points; returns (e, offset, rms residual [m]).
+    """
+    from pegflex_model.beam import solve_beam
+    from scipy.optimize import least_squares
+    frac = np.linspace(0.0, 1.0, len(seen) + 1)[1:]
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        section = shifted_section(si.section, float(p[1]))
+        material = _scaled(si.material, float(p[0]))
+        sol = solve_beam(section, material, 0.0, model)
+        s = frac * float(sol.s[-1])
+        return np.concatenate([np.interp(s, sol.s, sol.x) - seen[:, 0],
+                               np.interp(s, sol.s, sol.z) - seen[:, 1]])
+
+    lo = [bounds[0][0], bounds[1][0]]
+    hi = [bounds[0][1], bounds[1][1]]
+    fit = least_squares(residual, x0=[0.0, 0.0], bounds=(lo, hi), x_scale=[0.1, 0.001],
+                        diff_step=[1e-3, 1e-3])
+    rms = float(np.sqrt(np.mean(fit.fun ** 2)))
+    return float(fit.x[0]), float(fit.x[1]), rms
+
+
+def _scaled(material: Any, e: float) -> Any:
+    from dataclasses import replace
+    return replace(material, youngs_modulus=material.youngs_modulus * (1.0 + e))
+
+
+def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
+                perturbation: Perturbation = Perturbation(), camera: Camera = Camera(),
+                seed: int = 0, bias: Optional[float] = None) -> Dict[str, Any]:
+    """
+    Insert with and without the camera's model correction, on the same perturbations.
+
+    Without: the learned cp of the nominal model, planned from the nominal model. With: the
+    camera's centreline fitted (E, grasp offset), the object remodelled at the corrected grasp
+    depth and E (features, P0 and P1), its learned cp queried and planned from that model; both
+    tried on the draw's truth. Also the error of the predicted tip position at the grasp pose
+    (gripper level) before and after the correction.
+    """
+    from pegflex_model.beam import solve_beam
+    from pegflex_sim.evaluate import evaluate_fast
+    exact = Camera(camera.points, 0.0)
+    out = {}
+    for name in names:
+        si = standin(name, geometry, perturbation, seed, bias)
+        obj = si.obj
+        cp0 = density.best_cp(si.features)
+        rng = object_rng(seed, obj.object_id, 5)
+        draws = perturbation.sample(rng, n)
+        results = np.zeros((n, 2), dtype=bool)
+        clear = np.zeros((n, 2))
+        errors = np.zeros((n, 4))
+        tips = np.zeros((n, 2))
+        model = si.nominal.beam_model
+        nominal = solve_beam(si.section, si.material, 0.0, model)
+        for i, draw in enumerate(draws):
+            truth = si.truth(draw)
+            tip = observe(truth, exact, rng, model)[-1]
+            s, c = evaluate_fast(truth.prepared, cp0[None, :])
+            results[i, 0], clear[i, 0] = s[0], c[0]
+            seen = observe(truth, camera, rng, si.nominal.beam_model)
+            e, offset, _ = fit_model(si, seen, model)
+            corrected = StandIn(obj, geometry, si.settings, obj.grasp_depth + offset,
+                                _scaled(obj.material, e), si.bias)
+            cp1 = density.best_cp(corrected.features)
+            truth1 = corrected.truth(draw)
+            s, c = evaluate_fast(truth1.prepared, cp1[None, :])
+            results[i, 1], clear[i, 1] = s[0], c[0]
+            errors[i] = [e, (1.0 + si.bias) * (1.0 + draw[0]) - 1.0, offset, draw[1]]
+            fitted = solve_beam(corrected.section, corrected.material, 0.0, model)
+            tips[i] = [math.hypot(nominal.x[-1] - tip[0], nominal.z[-1] - tip[1]),
+                       math.hypot(fitted.x[-1] - tip[0], fitted.z[-1] - tip[1])]
+        out[obj.object_id] = {
+            'bias': si.bias,
+            'without': Rate.of(results[:, 0], clear[:, 0]).as_dict(),
+            'with': Rate.of(results[:, 1], clear[:, 1]).as_dict(),
+            'tip_error_before_m': float(np.sqrt(np.mean(tips[:, 0] ** 2))),
+            'tip_error_after_m': float(np.sqrt(np.mean(tips[:, 1] ** 2))),
+            'e_error_before': float(np.sqrt(np.mean(errors[:, 1] ** 2))),
+            'e_error_after': float(np.sqrt(np.mean((errors[:, 0] - errors[:, 1]) ** 2))),
+            'offset_error_before_m': float(np.sqrt(np.mean(errors[:, 3] ** 2))),
+            'offset_error_after_m': float(np.sqrt(np.mean((errors[:, 2] - errors[:, 3]) ** 2))),
+        }
+    return {'objects': out, 'n': n, 'perturbation': perturbation.describe(),
+            'camera': {'points': camera.points, 'noise_m': camera.noise}, 'seed': seed}
+
+
+__all__ = ['Camera', 'closed_loop', 'Density', 'EXACT', 'fit_model', 'observe', 'Rate',
+           'sample_cps', 'sensitivity', 'transfer', 'two_step', 'wilson']

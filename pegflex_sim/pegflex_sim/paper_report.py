@@ -1,0 +1,598 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+``report``: regenerate the reproduction of the paper and the transfer experiments (docs/).
+
+One command writes ``<out>/report.md`` with its figures (PNG) in ``<out>/report/`` and every
+number in ``<out>/report/results.json``, from data, never by hand:
+
+- Table 2 (maximum deflection of the paper's strips, every beam model, beside the paper);
+- Table 1 (the exhaustive sweep of the paper's strips, beside the paper) and the Fig. 7 point
+  clouds of successful control points;
+- success against object length on the stand-in for the real cell (learned cp vs the straight
+  line), and which of the stand-in's errors hurts how much;
+- two-step learning (sim -> real) per training object and against a systematic error of E;
+- transfer to objects the density never saw (catalogue objects and mesh files with a varying
+  section), against the straight line and the nearest training object's best cp;
+- closing the loop: a camera's view of the sag corrects E and the grasp offset before inserting;
+- the dynamic pybullet chain against the quasi-static stand-in on a sample of trials;
+- the benchmark tables of ``docs/benchmarks/`` (each written by its own script, with its date).
+
+``report --quick --out /tmp/r`` runs every part on a small grid and few trials (CI does); the
+default sizes give at least 200 trials per compared condition. ``--seed`` fixes every draw.
+"""
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+import datetime
+import glob
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+TRAINING = ('strip_40', 'strip_60', 'strip_80')
+#: Catalogue objects never learned on (other lengths, thickness, stiffness, varying sections).
+UNSEEN_CATALOGUE = ('strip_50', 'strip_70', 'strip_100', 'strip_80_thick', 'strip_80_stiff',
+                    'strip_60_rigid', 'strip_80_tapered', 'strip_80_notched', 'strip_80_holed')
+#: Strips by length for the success-against-length figure.
+LENGTHS = ('strip_40', 'strip_50', 'strip_60', 'strip_70', 'strip_80', 'strip_100')
+#: Systematic E errors of the cell for the two-step and closed-loop sweeps.
+BIASES = (-0.2, -0.1, 0.0, 0.1, 0.2)
+
+
+def share_dir(*parts: str) -> str:
+    """Return a path in this package's share directory (or the source tree)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        base = get_package_share_directory('pegflex_sim')
+    except Exception:  # noqa: B902 - not installed: the source tree
+        base = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+    path = os.path.join(base, *parts)
+    if not os.path.exists(path):
+        path = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', *parts)
+    return os.path.normpath(path)
+
+
+def default_dataset() -> str:
+    """Return the shipped simulation dataset (pegflex_executor's data/paper_strips.npz)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return os.path.join(get_package_share_directory('pegflex_executor'), 'data',
+                            'paper_strips.npz')
+    except Exception:  # noqa: B902 - not installed: the source tree
+        here = os.path.dirname(os.path.abspath(__file__))
+        return os.path.normpath(os.path.join(here, '..', '..', 'pegflex_executor', 'data',
+                                             'paper_strips.npz'))
+
+
+def mesh_files() -> List[str]:
+    """Return the shipped mesh files of unseen objects with a varying section."""
+    return sorted(glob.glob(os.path.join(share_dir('data', 'meshes'), '*.stl')))
+
+
+class Sizes:
+    """How many trials and how fine a grid each part uses."""
+
+    def __init__(self, quick: bool) -> None:
+        self.quick = quick
+        self.grid = 6 if quick else 20              # Table 1 cps per axis
+        self.trials = 12 if quick else 200          # paired trials per condition
+        self.learn = 12 if quick else 200           # two-step: real trials per object
+        self.biases = (0.2,) if quick else BIASES
+        self.dynamic = 1 if quick else 12           # dynamic cross-check trials
+        self.dynamic_links = 4 if quick else 6
+        self.lengths = ('strip_40', 'strip_80') if quick else LENGTHS
+        self.unseen = ('strip_70',) if quick else UNSEEN_CATALOGUE
+
+
+# --- the parts (each runs in a worker process and returns JSON-able data) -------------------
+
+def part_table2() -> Dict[str, Any]:
+    """Return Table 2 rows (pegflex_model.validate)."""
+    from pegflex_model.validate import rows
+    return {'rows': rows()}
+
+
+def part_table1(grid: int) -> Dict[str, Any]:
+    """Run the sweep of the paper's strips; return its summaries and the cp clouds."""
+    from pegflex_sim.sweep import sweep
+    import tempfile
+    with tempfile.TemporaryDirectory() as state:
+        results = sweep(list(TRAINING), grid, state=state, jobs=1, progress=False,
+                        log=lambda _: None)
+    return {'grid': grid, 'summary': {n: r['summary'] for n, r in results.items()},
+            'cps': {n: r['cps'].tolist() for n, r in results.items()},
+            'success': {n: r['success'].tolist() for n, r in results.items()},
+            'clearance': {n: r['clearance'].tolist() for n, r in results.items()}}
+
+
+def _density(dataset: str) -> Any:
+    from pegflex_sim.experiments import Density
+    return Density.load(dataset, objects=TRAINING)
+
+
+def _geometry() -> Any:
+    from pegflex_executor.cell_geometry import load
+    return load()
+
+
+def part_transfer(dataset: str, names: Sequence[str], n: int, seed: int) -> Dict[str, Any]:
+    """Run the transfer experiment on some objects."""
+    from pegflex_sim.experiments import transfer
+    return transfer(_density(dataset), names, _geometry(), n=n, seed=seed)
+
+
+def part_two_step(dataset: str, names: Sequence[str], learn: int, n: int, seed: int,
+                  bias: Optional[float]) -> Dict[str, Any]:
+    """Run two-step learning (biases drawn per object when ``bias`` is None)."""
+    from pegflex_sim.experiments import two_step
+    return two_step(_density(dataset), names, _geometry(), learn=learn, evaluate=n, seed=seed,
+                    bias=bias)
+
+
+def part_closed_loop(dataset: str, names: Sequence[str], n: int, seed: int,
+                     bias: Optional[float]) -> Dict[str, Any]:
+    """Run the closed-loop comparison."""
+    from pegflex_sim.experiments import closed_loop
+    return closed_loop(_density(dataset), names, _geometry(), n=n, seed=seed, bias=bias)
+
+
+def part_sensitivity(dataset: str, name: str, n: int, seed: int) -> Dict[str, Any]:
+    """Run the per-error sensitivity of one object."""
+    from pegflex_sim.experiments import sensitivity
+    return sensitivity(_density(dataset), name, _geometry(), n=n, seed=seed)
+
+
+def part_dynamic(dataset: str, name: str, n: int, links: int, seed: int) -> Dict[str, Any]:
+    """Judge the learned cp on the dynamic chain and the quasi-static stand-in, same draws."""
+    from pegflex_sim.experiments import standin
+    from pegflex_sim.standin import evaluate_dynamic, object_rng, Perturbation
+    density = _density(dataset)
+    perturbation = Perturbation()
+    si = standin(name, _geometry(), perturbation, seed)
+    cp = density.best_cp(si.features)
+    draws = perturbation.sample(object_rng(seed, si.obj.object_id, 6), n)
+    rows = []
+    for draw in draws:
+        start = time.monotonic()
+        ok_d, c_d = evaluate_dynamic(si, cp, draw, links=links)
+        seconds = time.monotonic() - start
+        ok_q, c_q = si.evaluate(cp[None, :], draw)
+        rows.append({'dynamic_success': bool(ok_d), 'dynamic_clearance_m': float(c_d),
+                     'static_success': bool(ok_q[0]), 'static_clearance_m': float(c_q[0]),
+                     'seconds': seconds})
+    return {'object': si.obj.object_id, 'links': links, 'cp': cp.tolist(), 'trials': rows}
+
+
+# --- running -------------------------------------------------------------------------------
+
+def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tuple]]:
+    """Return the report's work as (key, function, args), largest first."""
+    unseen = list(sizes.unseen) + mesh_files()[:2 if sizes.quick else None]
+    work: List[Tuple[str, Callable, tuple]] = []
+    for bias in sizes.biases:
+        work.append((f'closed_loop/bias{bias:+.2f}', part_closed_loop,
+                     (dataset, ['strip_80'], sizes.trials, seed, bias)))
+    work.append(('closed_loop/objects', part_closed_loop,
+                 (dataset, ['strip_60', 'strip_70'] if not sizes.quick else ['strip_60'],
+                  sizes.trials, seed, None)))
+    work.append(('dynamic', part_dynamic,
+                 (dataset, 'strip_60', sizes.dynamic, sizes.dynamic_links, seed)))
+    work.append(('two_step/objects', part_two_step,
+                 (dataset, list(TRAINING), sizes.learn, sizes.trials, seed, None)))
+    for bias in sizes.biases:
+        work.append((f'two_step/bias{bias:+.2f}', part_two_step,
+                     (dataset, ['strip_80'], sizes.learn, sizes.trials, seed, bias)))
+    half = (len(unseen) + 1) // 2
+    work.append(('transfer/a', part_transfer, (dataset, unseen[:half], sizes.trials, seed)))
+    work.append(('transfer/b', part_transfer, (dataset, unseen[half:], sizes.trials, seed)))
+    work.append(('lengths', part_transfer, (dataset, list(sizes.lengths), sizes.trials, seed)))
+    work.append(('sensitivity', part_sensitivity, (dataset, 'strip_80', sizes.trials, seed)))
+    work.append(('table1', part_table1, (sizes.grid,)))
+    work.append(('table2', part_table2, ()))
+    return work
+
+
+def run(work: List[Tuple[str, Callable, tuple]], processes: int,
+        log: Callable[[str], None] = print) -> Dict[str, Any]:
+    """Run every part (in worker processes when ``processes`` > 1); return {key: result}."""
+    results: Dict[str, Any] = {}
+    start = time.monotonic()
+    if processes <= 1:
+        for key, fn, args in work:
+            results[key] = fn(*args)
+            log(f'report: {key} done ({time.monotonic() - start:.0f} s)')
+        return results
+    with ProcessPoolExecutor(max_workers=processes) as pool:
+        futures = {key: pool.submit(fn, *args) for key, fn, args in work}
+        for key, future in futures.items():
+            results[key] = future.result()
+            log(f'report: {key} done ({time.monotonic() - start:.0f} s)')
+    return results
+
+
+# --- writing ---------------------------------------------------------------------------------
+
+def machine() -> str:
+    """Return the machine in one line (CPU model, cores, OS, Python)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    cpu = line.split(':', 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return (f'{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, '
+            f'Python {platform.python_version()}, numpy {np.__version__}')
+
+
+def commit() -> str:
+    """Return the workspace's git commit, or '' outside a checkout."""
+    try:
+        return subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True,
+                              text=True, timeout=5, check=False).stdout.strip()
+    except OSError:
+        return ''
+
+
+def pct(rate: Dict[str, float]) -> str:
+    """Return a rate dict as '97.5 % [94.3, 98.9]'."""
+    return f'{100 * rate["rate"]:.1f} % [{100 * rate["low"]:.1f}, {100 * rate["high"]:.1f}]'
+
+
+def mm(value_m: float, half_m: Optional[float] = None) -> str:
+    """Return metres as millimetres (with a +- half width)."""
+    if value_m is None or not math.isfinite(value_m):
+        return '-'
+    if half_m is None or not math.isfinite(half_m):
+        return f'{1e3 * value_m:.2f}'
+    return f'{1e3 * value_m:.2f} +- {1e3 * half_m:.2f}'
+
+
+def merged_transfer(results: Dict[str, Any], keys: Sequence[str]) -> Dict[str, Any]:
+    """Return the objects of several transfer parts as one dict."""
+    out: Dict[str, Any] = {}
+    for key in keys:
+        out.update(results[key]['objects'])
+    return out
+
+
+def _bars(rates: Sequence[Dict[str, float]]) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return rates [%] and their lower / upper error bar lengths."""
+    r = np.array([q['rate'] for q in rates]) * 100
+    lo = np.maximum(r - np.array([q['low'] for q in rates]) * 100, 0.0)
+    hi = np.maximum(np.array([q['high'] for q in rates]) * 100 - r, 0.0)
+    return r, lo, hi
+
+
+def plot_lengths(path: str, lengths: Dict[str, Any]) -> None:
+    """Write success rate (Wilson interval) against free length, learned vs straight line."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    items = sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m'])
+    x = np.array([v['free_length_m'] * 1e3 for _, v in items])
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for method, style in (('learned', 'o-'), ('straight', 's--')):
+        rates = [v['rates'][method] for _, v in items if method in v['rates']]
+        xs = [xv for xv, (_, v) in zip(x, items) if method in v['rates']]
+        r, lo, hi = _bars(rates)
+        ax.errorbar(xs, r, yerr=[lo, hi], fmt=style, capsize=3, label=method)
+    for xv, (name, v) in zip(x, items):
+        ax.annotate(name.replace('strip_', ''), (xv, 2), fontsize=7, ha='center')
+    ax.set_xlabel('free length [mm]')
+    ax.set_ylabel('success on the stand-in [%] (95 % Wilson)')
+    ax.set_ylim(-5, 105)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def plot_bias(path: str, results: Dict[str, Any], biases: Sequence[float]) -> None:
+    """Write success against the systematic E error: sim density, two-step, camera."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    series = (('sim density', 'two_step', 'before', 'o-'),
+              ('two-step (real density)', 'two_step', 'after', 's-'),
+              ('camera correction', 'closed_loop', 'with', '^-'))
+    for label, part, field, style in series:
+        rates = []
+        for bias in biases:
+            objects = results[f'{part}/bias{bias:+.2f}']['objects']
+            rates.append(next(iter(objects.values()))[field])
+        r, lo, hi = _bars(rates)
+        ax.errorbar(np.array(biases) * 100, r, yerr=[lo, hi], fmt=style, capsize=3,
+                    label=label)
+    ax.set_xlabel("systematic error of the strip's E in the cell [%]")
+    ax.set_ylabel('strip_80 success on the stand-in [%]')
+    ax.set_ylim(-5, 105)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], seed: int,
+          seconds: float, dataset: str, bench_dir: str = 'docs/benchmarks') -> str:
+    """Write report.md, the PNGs and results.json under ``out``; return the page's path."""
+    from pegflex_sim.report import markdown_table, NOTES, plot_fig7
+    from pegflex_sim.standin import Perturbation
+    figures = os.path.join(out, 'report')
+    os.makedirs(figures, exist_ok=True)
+    t1 = results['table1']
+    plot_fig7(os.path.join(figures, 'fig7.png'),
+              {n: np.array(v) for n, v in t1['cps'].items()},
+              {n: np.array(v) for n, v in t1['success'].items()},
+              {n: np.array(v) for n, v in t1['clearance'].items()},
+              f'successful control points ({t1["grid"]}^3 grid)')
+    lengths = results['lengths']['objects']
+    plot_lengths(os.path.join(figures, 'success_vs_length.png'), lengths)
+    plot_bias(os.path.join(figures, 'systematic_e.png'), results, sizes.biases)
+    slim = {k: v for k, v in results.items() if k != 'table1'}
+    slim['table1'] = {'grid': t1['grid'], 'summary': t1['summary']}
+    with open(os.path.join(figures, 'results.json'), 'w') as f:
+        json.dump(slim, f, indent=1, default=float)
+
+    lines: List[str] = []
+    add = lines.append
+    now = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
+    add('# pegflex: the paper reproduced, and learning that transfers')
+    add('')
+    add(f'Generated {now} on {machine()}, commit `{commit() or "-"}`, in {seconds:.0f} s by '
+        '(from the workspace root, after `source install/setup.bash`):')
+    add('')
+    add('```bash')
+    add('ros2run pegflex_sim report ' + ' '.join(argv))
+    add('```')
+    add('')
+    quick = 'QUICK run (small grid, few trials): not for conclusions; ' if sizes.quick else ''
+    add(f'Seed {seed}; {quick}'
+        f'{sizes.trials} paired trials per condition; success rates with 95 % Wilson '
+        'intervals, mean minimal clearance (0 on contact) with its 95 % normal interval. '
+        f'Simulation density: `{os.path.basename(dataset)}` (the sweep of '
+        f'{", ".join(TRAINING)}). Every figure here is written by this command; nothing is '
+        'edited by hand.')
+    add('')
+    # Table 2
+    add("## Table 2: maximum deflection of the paper's strips [mm]")
+    add('')
+    from pegflex_model.constants import MODELS as models
+    add("| strip | E [MPa] | measured (paper) | paper's model | pegflex (auto) | " +
+        ' | '.join(models) + ' |')
+    add('|---|---:|---:|---:|---:|' + '---:|' * len(models))
+    for r in results['table2']['rows']:
+        measured = '-' if r['measured_mm'] is None else f'{r["measured_mm"]:.2f}'
+        add(f'| {r["length_mm"]} mm | {r["youngs_mpa"]:.1f} | {measured} | '
+            f'{r["paper_mm"]:.2f} | {r["default_mm"]:.2f} | ' +
+            ' | '.join(f'{r[m + "_mm"]:.2f}' for m in models) + ' |')
+    add('')
+    # Table 1
+    add(f'## Table 1: exhaustive sweep ({t1["grid"]}^3 control points per strip)')
+    add('')
+    add(markdown_table(t1['summary']))
+    add('')
+    add(NOTES)
+    add('')
+    add('![Fig. 7](report/fig7.png)')
+    add('')
+    # the stand-in
+    p = Perturbation()
+    add('## The stand-in for the real cell')
+    add('')
+    add('`pegflex_sim.standin`: the cell plans with its model of the object (the scanned mesh at '
+        'the nominal grasp, the catalogue material, the nominal plate) and executes on a truth '
+        f"that differs: {p.describe()}. E's systematic part is drawn once per object and seed "
+        "(the cell's batch of silicone); the rest per trial. Trials are judged quasi-statically "
+        "(the true static shape at every pose, the sweep's success rule); the dynamic pybullet "
+        'chain checks that on a sample (below).')
+    add('')
+    sens = results['sensitivity']
+    add(f'Which error hurts: {sens["object"]}\'s learned cp (its systematic E error here '
+        f'{100 * sens["bias"]:+.1f} %), each error alone and all together:')
+    add('')
+    add('| error | success | mean clearance [mm] |')
+    add('|---|---:|---:|')
+    for label, rate in sens['rates'].items():
+        add(f'| {label} | {pct(rate)} | {mm(rate["clearance_m"], rate["clearance_half_m"])} |')
+    add('')
+    # success vs length
+    add('## Success against object length (learned cp vs straight line, stand-in)')
+    add('')
+    add('| object | free length [mm] | E error | learned | straight | sim clearance of the '
+        'learned cp [mm] | stand-in clearance [mm] | sim - stand-in [mm] |')
+    add('|---|---:|---:|---:|---:|---:|---:|---:|')
+    for name, v in sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m']):
+        r = v['rates']
+        if 'learned' not in r:
+            add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
+                f'refused | {pct(r["straight"])} | - | - | - |')
+            continue
+        sim, real = v['exact']['learned']['clearance_m'], r['learned']['clearance_m']
+        add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
+            f'{pct(r["learned"])} | {pct(r["straight"])} | {mm(sim)} | '
+            f'{mm(real, r["learned"]["clearance_half_m"])} | {mm(sim - real)} |')
+    add('')
+    add('The paper saw about 1 mm less clearance on its real setup than in simulation for the '
+        "80 mm strip; the last column is that difference here (the simulation's clearance of "
+        "the learned cp minus the mean over the stand-in's trials, failures counted as 0).")
+    add('')
+    add('![success vs length](report/success_vs_length.png)')
+    add('')
+    # two-step
+    two = results['two_step/objects']
+    add('## Two-step learning (paper 3.3.3)')
+    add('')
+    add(f'Per training object: {two["learn"]} cps sampled from the simulation density, each tried '
+        'once on the stand-in (its own draw) and stored as a `real` experience; the real density '
+        f'is built from those ({two["real_particles"]} successes of {two["real_experiences"]}). '
+        f"Before = the simulation density's argmax, after = the real density's, on the same "
+        f'{two["evaluate"]} fresh draws.')
+    add('')
+    add('| object | E error | sampled cps on the stand-in | before | after | sim clearance '
+        'before [mm] | stand-in clearance before [mm] | after [mm] |')
+    add('|---|---:|---:|---:|---:|---:|---:|---:|')
+    for name, v in two['objects'].items():
+        add(f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["sampled"])} | {pct(v["before"])} | '
+            f'{pct(v["after"])} | {mm(v["sim_clearance_before_m"])} | '
+            f'{mm(v["before"]["clearance_m"], v["before"]["clearance_half_m"])} | '
+            f'{mm(v["after"]["clearance_m"], v["after"]["clearance_half_m"])} |')
+    add('')
+    add('Against a systematic error of E (strip_80; the same sizes, one cell per error):')
+    add('')
+    add('| E error | sim density | two-step | camera correction | uncorrected (camera run) |')
+    add('|---:|---:|---:|---:|---:|')
+    for bias in sizes.biases:
+        t = next(iter(results[f'two_step/bias{bias:+.2f}']['objects'].values()))
+        c = next(iter(results[f'closed_loop/bias{bias:+.2f}']['objects'].values()))
+        add(f'| {100 * bias:+.0f} % | {pct(t["before"])} | {pct(t["after"])} | '
+            f'{pct(c["with"])} | {pct(c["without"])} |')
+    add('')
+    add('![systematic E error](report/systematic_e.png)')
+    add('')
+    # transfer
+    unseen = merged_transfer(results, ('transfer/a', 'transfer/b'))
+    tr = results['transfer/a']
+    add('## Transfer to objects never learned on')
+    add('')
+    add(f'Learned on {", ".join(tr["training"])} only. Inside = the object\'s features lie '
+        f'within sigma_o = {tr["sigma_o"]} of the training objects\' per-feature range. '
+        "Learned = the density's argmax at the object's features; straight = cp (0.5, 0.5, "
+        "0.5); nearest = the argmax at the nearest training object's features (its best cp). "
+        f'{tr["n"]} paired trials per object.')
+    add('')
+    add('| object | from | free length [mm] | inside | nearest | learned | straight | '
+        "nearest's cp |")
+    add('|---|---|---:|---|---|---:|---:|---:|')
+    inside_ok = inside_n = 0
+    for name, v in unseen.items():
+        r = v['rates']
+        source = 'mesh file' if v['source'] not in ('', 'catalogue') else 'catalogue'
+        learned = pct(r['learned']) if 'learned' in r else f'refused ({v["refused"]})'
+        if v['inside'] and 'learned' in r:
+            inside_ok += r['learned']['successes']
+            inside_n += r['learned']['n']
+        add(f'| {name} | {source} | {1e3 * v["free_length_m"]:.1f} | '
+            f'{"yes" if v["inside"] else "no"} ({v["outside_distance"]:.3f}) | {v["nearest"]} | '
+            f'{learned} | {pct(r["straight"])} | {pct(r["nearest"])} |')
+    add('')
+    if inside_n:
+        from pegflex_sim.experiments import wilson
+        lo, hi = wilson(inside_ok, inside_n)
+        add(f'Inside the training range, the learned cp succeeds in {inside_ok}/{inside_n} = '
+            f'{100 * inside_ok / inside_n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] of the trials '
+            '(goal of issue #8: >= 95 %).')
+        add('')
+    # closed loop
+    loop = results['closed_loop/objects']
+    add("## Closing the loop (the paper's future work, section 5)")
+    add('')
+    add(f'A side camera sees {loop["camera"]["points"]} points of the grasped centreline '
+        f'(the truth plus {1e3 * loop["camera"]["noise_m"]:.1f} mm noise per coordinate) with the '
+        'gripper level; the cell fits the effective E and the grasp offset to them (least '
+        'squares), remodels the object (features, P0, P1), queries its cp and inserts. The '
+        'clamp angle error is not fitted (the effective E absorbs part of it).')
+    add('')
+    add('| object | E error | without | with | tip error without [mm] | with [mm] |')
+    add('|---|---:|---:|---:|---:|---:|')
+    rows = dict(loop['objects'])
+    for bias in sizes.biases:
+        for name, v in results[f'closed_loop/bias{bias:+.2f}']['objects'].items():
+            rows[f'{name} (E {100 * bias:+.0f} %)'] = v
+    for name, v in rows.items():
+        add(f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["without"])} | {pct(v["with"])} | '
+            f'{mm(v["tip_error_before_m"])} | {mm(v["tip_error_after_m"])} |')
+    add('')
+    # dynamic
+    dyn = results['dynamic']
+    agree = sum(r['dynamic_success'] == r['static_success'] for r in dyn['trials'])
+    both = [r for r in dyn['trials'] if r['dynamic_success'] and r['static_success']]
+    diff = [abs(r['dynamic_clearance_m'] - r['static_clearance_m']) for r in both]
+    secs = [r['seconds'] for r in dyn['trials']]
+    add('## The dynamic chain against the quasi-static stand-in')
+    add('')
+    add(f'{dyn["object"]}, learned cp, {len(dyn["trials"])} draws, the dynamic pybullet chain '
+        f'({dyn["links"]} spring joints, the timed plan, settled at P0): the outcome agrees in '
+        f'{agree}/{len(dyn["trials"])} trials; where both succeed the minimal clearances differ '
+        f'by {mm(float(np.mean(diff))) if diff else "-"} mm on average (largest '
+        f'{mm(float(np.max(diff))) if diff else "-"} mm); a dynamic trial took '
+        f'{np.mean(secs):.1f} s on average, which is why the statistics use the quasi-static '
+        'stand-in.')
+    add('')
+    # benchmarks
+    add('## Benchmarks')
+    add('')
+    add('Each table below is written by its own script (command, date and machine in it), '
+        'collected here as it stands in `docs/benchmarks/`.')
+    add('')
+    for path in sorted(glob.glob(os.path.join(bench_dir, '*.md'))):
+        with open(path) as f:
+            text = f.read().strip().splitlines()
+        title = text[0].lstrip('# ') if text else os.path.basename(path)
+        link = os.path.relpath(path, out)
+        add(f'### {title} ([{os.path.basename(path)}]({link}))')
+        add('')
+        lines.extend(line.replace('# ', '#### ', 1) if line.startswith('#') else line
+                     for line in text[1:])
+        add('')
+    page = os.path.join(out, 'report.md')
+    with open(page, 'w') as f:
+        f.write('\n'.join(lines) + '\n')
+    return page
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``report``."""
+    parser = argparse.ArgumentParser(prog='report', description='Regenerate docs/report.md: '
+                                     'Tables 1 and 2, Fig. 7, the stand-in, two-step learning, '
+                                     'transfer, closed loop and the benchmark tables.')
+    parser.add_argument('--out', default='docs', help='output folder (default docs)')
+    parser.add_argument('--dataset', default='', help='simulation dataset (npz/CSV/sqlite; '
+                        'default: pegflex_executor data/paper_strips.npz)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of every draw (default 0)')
+    parser.add_argument('--quick', action='store_true',
+                        help='small grid and few trials: checks the code paths (CI)')
+    parser.add_argument('--jobs', type=int, default=0, help='worker processes (0 = all cores)')
+    parser.add_argument('--benchmarks', default='docs/benchmarks',
+                        help='folder of the benchmark tables to collect (default '
+                        'docs/benchmarks)')
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``report``: exit 0 with the page written, 2 on bad arguments."""
+    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    dataset = args.dataset or default_dataset()
+    if not os.path.exists(dataset):
+        print(f'report: dataset {dataset} does not exist (an npz/CSV export or a store)',
+              file=sys.stderr)
+        return 2
+    if args.jobs < 0:
+        print('report: --jobs must be >= 0', file=sys.stderr)
+        return 2
+    sizes = Sizes(args.quick)
+    start = time.monotonic()
+    results = run(jobs(sizes, dataset, args.seed), args.jobs or os.cpu_count() or 1,
+                  log=lambda m: print(m, file=sys.stderr))
+    page = write(args.out, results, sizes, argv, args.seed, time.monotonic() - start, dataset,
+                 args.benchmarks)
+    print(f'report: wrote {page} and {os.path.join(args.out, "report")}/ '
+          f'({time.monotonic() - start:.0f} s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,73 @@
+# SPDX-License-Identifier: Apache-2.0
+"""``report --quick``: every part of docs/report.md on a small grid, via the installed command."""
+
+import json
+import subprocess
+
+import pytest
+
+SECTIONS = ('## Table 2', '## Table 1', '## The stand-in for the real cell',
+            '## Success against object length', '## Two-step learning',
+            '## Transfer to objects never learned on', '## Closing the loop',
+            '## The dynamic chain', '## Benchmarks')
+
+
+@pytest.fixture(scope='module')
+def quick_report(tmp_path_factory):
+    from conftest import ros_executable
+    out = tmp_path_factory.mktemp('report')
+    bench = out / 'bench'
+    bench.mkdir()
+    (bench / 'x.md').write_text('# X benchmark\n\nDate: today\n\n| a |\n|---|\n| 1 |\n')
+    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--quick', '--out', str(out),
+                          '--benchmarks', str(bench), '--jobs', '2'],
+                         capture_output=True, text=True, timeout=280)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return out, json.loads((out / 'report' / 'results.json').read_text())
+
+
+def test_report_writes_every_section_and_figure(quick_report):
+    out, _ = quick_report
+    page = (out / 'report.md').read_text()
+    for section in SECTIONS:
+        assert section in page, section
+    assert 'QUICK run' in page and '### X benchmark' in page
+    for png in ('fig7.png', 'success_vs_length.png', 'systematic_e.png'):
+        data = (out / 'report' / png).read_bytes()
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000, png
+
+
+def _rates(node):
+    if isinstance(node, dict):
+        if {'successes', 'n', 'low', 'high'} <= set(node):
+            yield node
+        for value in node.values():
+            yield from _rates(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _rates(value)
+
+
+def test_report_figures_are_consistent(quick_report):
+    _, results = quick_report
+    rates = list(_rates(results))
+    assert len(rates) > 20
+    for r in rates:
+        assert r['n'] == 12 and 0 <= r['successes'] <= 12  # --quick: 12 trials each
+        assert r['low'] <= r['rate'] <= r['high']
+    unseen = {**results['transfer/a']['objects'], **results['transfer/b']['objects']}
+    assert {'strip_70', 'holed_75'} <= set(unseen)
+    assert unseen['holed_75']['source'].endswith('holed_75.stl')  # from a mesh file
+    summary = results['table1']['summary']
+    assert set(summary) == {'strip_40', 'strip_60', 'strip_80'}
+
+
+def test_two_step_and_camera_recover_a_systematic_error(quick_report):
+    # strip_80 in a cell whose strips are 20 % stiffer than the catalogue says: the simulation
+    # density's cp often fails; learning on the stand-in and the camera's correction do not
+    _, results = quick_report
+    two = results['two_step/bias+0.20']['objects']['strip_80']
+    loop = results['closed_loop/bias+0.20']['objects']['strip_80']
+    assert two['after']['successes'] > two['before']['successes']
+    assert loop['with']['successes'] > loop['without']['successes']
+    assert loop['tip_error_after_m'] < 0.5 * loop['tip_error_before_m']
