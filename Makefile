@@ -11,12 +11,13 @@ PYTEST_ARGS ?=
 PACKAGES := pegflex_msgs $(wildcard pegflex_model pegflex_learning pegflex_executor pegflex_sim)
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -path '*/test/*')
 
-.PHONY: help setup build test demo dataset lock clean
+.PHONY: help setup build test demo report dataset lock clean
 
 help:
 	@echo 'make demo   set up what is missing, build, run the demo'
 	@echo 'make test   set up what is missing, build, run every test'
 	@echo 'make build  set up what is missing and build (colcon) into install/'
+	@echo 'make report regenerate docs/report.md (the paper reproduced, transfer)'
 
 setup: $(STAMP)
 
@@ -40,6 +41,10 @@ test: build
 
 demo: build
 	$(ENV) && python tools/demo.py
+
+# docs/report.md: Tables 1 and 2, Fig. 7, the stand-in, two-step, transfer, closed loop (README).
+report: build
+	$(ENV) && ros2run pegflex_sim report --out docs
 
 # The density the cell ships: the exhaustive sweep of the paper's strips, exported (README).
 DATASET := pegflex_executor/data/paper_strips.npz

@@ -16,7 +16,6 @@ agreement of both paths on that sample is reported too.
 import argparse
 import datetime
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -28,24 +27,10 @@ from pegflex_model.features import feature_vector
 from pegflex_sim import objects
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
                                   prepare, SweepSettings)
+from pegflex_sim.paper_report import machine
 from pegflex_sim.sweep import sweep
 
 STRIPS = ('strip_80', 'strip_60', 'strip_40')
-
-
-def machine() -> str:
-    """Return a one-line description of this machine."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    cpu = line.split(':', 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f'{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, ' \
-           f'Python {platform.python_version()}, numpy {np.__version__}'
 
 
 def main() -> int:

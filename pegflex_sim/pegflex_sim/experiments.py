@@ -240,16 +240,20 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
 
 
 def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
-             perturbation: Perturbation = Perturbation(), seed: int = 0) -> Dict[str, Any]:
+             perturbation: Perturbation = Perturbation(), seed: int = 0,
+             camera: Optional['Camera'] = None) -> Dict[str, Any]:
     """
     Try the simulation density's cp on objects it did not learn on, against two baselines.
 
     Per object, on the same ``n`` perturbations (paired): ``learned`` (argmax of the density at
     the object's features), ``straight`` (cp = 0.5, 0.5, 0.5), ``nearest`` (the argmax at the
     features of the nearest training object: its best cp). Also the exact (unperturbed)
-    outcome of each cp. An object is *inside* the training range when its features lie within
-    one sigma_o of the training objects' per-feature range.
+    outcome of each cp. With a ``camera``, also ``camera``: the learned cp after the camera's
+    correction of the model (:func:`correct_and_insert`), on the same draws. An object is
+    *inside* the training range when its features lie within one sigma_o of the training
+    objects' per-feature range.
     """
+    from pegflex_sim.evaluate import evaluate_fast
     from pegflex_learning.density import QueryError
     out = {}
     for name in names:
@@ -268,8 +272,20 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
         rng = object_rng(seed, si.obj.object_id, 3)
         draws = perturbation.sample(rng, n)
         stacked = np.array([cps[m] for m in methods])
-        success, clearance = trials(si, stacked, draws)
+        corrected = camera is not None and cps['learned'] is not None
+        width = len(methods) + int(corrected)
+        success = np.zeros((n, width), dtype=bool)
+        clearance = np.zeros((n, width))
+        noise = object_rng(seed, si.obj.object_id, 7)
+        for i, draw in enumerate(draws):
+            truth = si.truth(draw)
+            s, c = evaluate_fast(truth.prepared, stacked)
+            success[i, :len(methods)], clearance[i, :len(methods)] = s, c
+            if corrected:
+                fix = correct_and_insert(si, density, truth, camera, noise)
+                success[i, -1], clearance[i, -1] = fix.success, fix.clearance
         exact_s, exact_c = si.evaluate(stacked, np.zeros(5))
+        rated = methods + (['camera'] if corrected else [])
         out[si.obj.object_id] = {
             'source': si.obj.source, 'bias': si.bias,
             'free_length_m': float(si.nominal.chain.free_length),
@@ -278,7 +294,7 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
             'refused': refused,
             'cp': {m: (None if cps[m] is None else np.asarray(cps[m]).tolist()) for m in cps},
             'rates': {m: Rate.of(success[:, j], clearance[:, j]).as_dict()
-                      for j, m in enumerate(methods)},
+                      for j, m in enumerate(rated)},
             'exact': {m: {'success': bool(exact_s[j]), 'clearance_m': float(exact_c[j])}
                       for j, m in enumerate(methods)},
         }
@@ -382,6 +398,37 @@ def _scaled(material: Any, e: float) -> Any:
     return replace(material, youngs_modulus=material.youngs_modulus * (1.0 + e))
 
 
+@dataclass(frozen=True)
+class Correction:
+    """One insertion after the camera's correction."""
+
+    success: bool
+    clearance: float        # [m]
+    e: float                # [-] fitted relative E error (against the catalogue's E)
+    offset: float           # [m] fitted grasp offset
+    model: StandIn          # the remodelled object the cell planned with
+
+
+def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera,
+                       rng: np.random.Generator) -> Correction:
+    """
+    Observe the truth's sag, fit E and the grasp offset, remodel, query, plan and insert.
+
+    The remodelled object keeps the cell's systematic error (the truth does not change); its
+    features, cp, P0 and P1 come from the corrected grasp depth and E.
+    """
+    from pegflex_sim.evaluate import evaluate_fast
+    model = si.nominal.beam_model
+    seen = observe(truth, camera, rng, model)
+    e, offset, _ = fit_model(si, seen, model)
+    obj = si.obj
+    corrected = StandIn(obj, si.geometry, si.settings, obj.grasp_depth + offset,
+                        _scaled(obj.material, e), si.bias)
+    cp = density.best_cp(corrected.features)
+    s, c = evaluate_fast(corrected.truth(truth.draw).prepared, cp[None, :])
+    return Correction(bool(s[0]), float(c[0]), e, offset, corrected)
+
+
 def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
                 perturbation: Perturbation = Perturbation(), camera: Camera = Camera(),
                 seed: int = 0, bias: Optional[float] = None) -> Dict[str, Any]:
@@ -415,16 +462,10 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
             tip = observe(truth, exact, rng, model)[-1]
             s, c = evaluate_fast(truth.prepared, cp0[None, :])
             results[i, 0], clear[i, 0] = s[0], c[0]
-            seen = observe(truth, camera, rng, si.nominal.beam_model)
-            e, offset, _ = fit_model(si, seen, model)
-            corrected = StandIn(obj, geometry, si.settings, obj.grasp_depth + offset,
-                                _scaled(obj.material, e), si.bias)
-            cp1 = density.best_cp(corrected.features)
-            truth1 = corrected.truth(draw)
-            s, c = evaluate_fast(truth1.prepared, cp1[None, :])
-            results[i, 1], clear[i, 1] = s[0], c[0]
-            errors[i] = [e, (1.0 + si.bias) * (1.0 + draw[0]) - 1.0, offset, draw[1]]
-            fitted = solve_beam(corrected.section, corrected.material, 0.0, model)
+            fix = correct_and_insert(si, density, truth, camera, rng)
+            results[i, 1], clear[i, 1] = fix.success, fix.clearance
+            errors[i] = [fix.e, (1.0 + si.bias) * (1.0 + draw[0]) - 1.0, fix.offset, draw[1]]
+            fitted = solve_beam(fix.model.section, fix.model.material, 0.0, model)
             tips[i] = [math.hypot(nominal.x[-1] - tip[0], nominal.z[-1] - tip[1]),
                        math.hypot(fitted.x[-1] - tip[0], fitted.z[-1] - tip[1])]
         out[obj.object_id] = {
@@ -442,5 +483,6 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
             'camera': {'points': camera.points, 'noise_m': camera.noise}, 'seed': seed}
 
 
-__all__ = ['Camera', 'closed_loop', 'Density', 'EXACT', 'fit_model', 'observe', 'Rate',
-           'sample_cps', 'sensitivity', 'transfer', 'two_step', 'wilson']
+__all__ = ['Camera', 'closed_loop', 'correct_and_insert', 'Correction', 'Density', 'EXACT',
+           'fit_model', 'observe', 'Rate', 'sample_cps', 'sensitivity', 'transfer', 'two_step',
+           'wilson']

@@ -42,6 +42,8 @@ UNSEEN_CATALOGUE = ('strip_50', 'strip_70', 'strip_100', 'strip_80_thick', 'stri
                     'strip_60_rigid', 'strip_80_tapered', 'strip_80_notched', 'strip_80_holed')
 #: Strips by length for the success-against-length figure.
 LENGTHS = ('strip_40', 'strip_50', 'strip_60', 'strip_70', 'strip_80', 'strip_100')
+#: Work units the transfer experiment is cut into.
+TRANSFER_PARTS = 4
 #: Systematic E errors of the cell for the two-step and closed-loop sweeps.
 BIASES = (-0.2, -0.1, 0.0, 0.1, 0.2)
 
@@ -85,7 +87,7 @@ class Sizes:
         self.trials = 12 if quick else 200          # paired trials per condition
         self.learn = 12 if quick else 200           # two-step: real trials per object
         self.biases = (0.2,) if quick else BIASES
-        self.dynamic = 1 if quick else 12           # dynamic cross-check trials
+        self.dynamic = 1 if quick else 20           # dynamic cross-check trials per object
         self.dynamic_links = 4 if quick else 6
         self.lengths = ('strip_40', 'strip_80') if quick else LENGTHS
         self.unseen = ('strip_70',) if quick else UNSEEN_CATALOGUE
@@ -124,8 +126,8 @@ def _geometry() -> Any:
 
 def part_transfer(dataset: str, names: Sequence[str], n: int, seed: int) -> Dict[str, Any]:
     """Run the transfer experiment on some objects."""
-    from pegflex_sim.experiments import transfer
-    return transfer(_density(dataset), names, _geometry(), n=n, seed=seed)
+    from pegflex_sim.experiments import Camera, transfer
+    return transfer(_density(dataset), names, _geometry(), n=n, seed=seed, camera=Camera())
 
 
 def part_two_step(dataset: str, names: Sequence[str], learn: int, n: int, seed: int,
@@ -149,25 +151,27 @@ def part_sensitivity(dataset: str, name: str, n: int, seed: int) -> Dict[str, An
     return sensitivity(_density(dataset), name, _geometry(), n=n, seed=seed)
 
 
-def part_dynamic(dataset: str, name: str, n: int, links: int, seed: int) -> Dict[str, Any]:
+def part_dynamic(dataset: str, names: Sequence[str], n: int, links: int, seed: int
+                 ) -> Dict[str, Any]:
     """Judge the learned cp on the dynamic chain and the quasi-static stand-in, same draws."""
     from pegflex_sim.experiments import standin
     from pegflex_sim.standin import evaluate_dynamic, object_rng, Perturbation
     density = _density(dataset)
     perturbation = Perturbation()
-    si = standin(name, _geometry(), perturbation, seed)
-    cp = density.best_cp(si.features)
-    draws = perturbation.sample(object_rng(seed, si.obj.object_id, 6), n)
     rows = []
-    for draw in draws:
-        start = time.monotonic()
-        ok_d, c_d = evaluate_dynamic(si, cp, draw, links=links)
-        seconds = time.monotonic() - start
-        ok_q, c_q = si.evaluate(cp[None, :], draw)
-        rows.append({'dynamic_success': bool(ok_d), 'dynamic_clearance_m': float(c_d),
-                     'static_success': bool(ok_q[0]), 'static_clearance_m': float(c_q[0]),
-                     'seconds': seconds})
-    return {'object': si.obj.object_id, 'links': links, 'cp': cp.tolist(), 'trials': rows}
+    for name in names:
+        si = standin(name, _geometry(), perturbation, seed)
+        cp = density.best_cp(si.features)
+        for draw in perturbation.sample(object_rng(seed, si.obj.object_id, 6), n):
+            start = time.monotonic()
+            ok_d, c_d = evaluate_dynamic(si, cp, draw, links=links)
+            middle = time.monotonic()
+            ok_q, c_q = si.evaluate(cp[None, :], draw)
+            rows.append({'object': si.obj.object_id, 'dynamic_success': bool(ok_d),
+                         'dynamic_clearance_m': float(c_d), 'static_success': bool(ok_q[0]),
+                         'static_clearance_m': float(c_q[0]), 'seconds': middle - start,
+                         'static_seconds': time.monotonic() - middle})
+    return {'objects': list(names), 'links': links, 'trials': rows}
 
 
 # --- running -------------------------------------------------------------------------------
@@ -182,16 +186,17 @@ def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tup
     work.append(('closed_loop/objects', part_closed_loop,
                  (dataset, ['strip_60', 'strip_70'] if not sizes.quick else ['strip_60'],
                   sizes.trials, seed, None)))
-    work.append(('dynamic', part_dynamic,
-                 (dataset, 'strip_60', sizes.dynamic, sizes.dynamic_links, seed)))
+    work.append(('dynamic', part_dynamic, (dataset, ['strip_60'] if sizes.quick else
+                                           ['strip_60', 'strip_80'], sizes.dynamic,
+                                           sizes.dynamic_links, seed)))
     work.append(('two_step/objects', part_two_step,
                  (dataset, list(TRAINING), sizes.learn, sizes.trials, seed, None)))
     for bias in sizes.biases:
         work.append((f'two_step/bias{bias:+.2f}', part_two_step,
                      (dataset, ['strip_80'], sizes.learn, sizes.trials, seed, bias)))
-    half = (len(unseen) + 1) // 2
-    work.append(('transfer/a', part_transfer, (dataset, unseen[:half], sizes.trials, seed)))
-    work.append(('transfer/b', part_transfer, (dataset, unseen[half:], sizes.trials, seed)))
+    for i in range(TRANSFER_PARTS):  # balanced over the workers
+        work.append((f'transfer/{i}', part_transfer,
+                     (dataset, unseen[i::TRANSFER_PARTS], sizes.trials, seed)))
     work.append(('lengths', part_transfer, (dataset, list(sizes.lengths), sizes.trials, seed)))
     work.append(('sensitivity', part_sensitivity, (dataset, 'strip_80', sizes.trials, seed)))
     work.append(('table1', part_table1, (sizes.grid,)))
@@ -463,38 +468,42 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
     add('![systematic E error](report/systematic_e.png)')
     add('')
     # transfer
-    unseen = merged_transfer(results, ('transfer/a', 'transfer/b'))
-    tr = results['transfer/a']
+    unseen = merged_transfer(results, [f'transfer/{i}' for i in range(TRANSFER_PARTS)])
+    tr = results['transfer/0']
     add('## Transfer to objects never learned on')
     add('')
     add(f'Learned on {", ".join(tr["training"])} only. Inside = the object\'s features lie '
         f'within sigma_o = {tr["sigma_o"]} of the training objects\' per-feature range. '
         "Learned = the density's argmax at the object's features; straight = cp (0.5, 0.5, "
-        "0.5); nearest = the argmax at the nearest training object's features (its best cp). "
-        f'{tr["n"]} paired trials per object.')
+        "0.5); nearest = the argmax at the nearest training object's features (its best cp); "
+        "camera = the learned cp after the camera's correction of the model (closing the "
+        f'loop, below). {tr["n"]} paired trials per object.')
     add('')
     add('| object | from | free length [mm] | inside | nearest | learned | straight | '
-        "nearest's cp |")
-    add('|---|---|---:|---|---|---:|---:|---:|')
-    inside_ok = inside_n = 0
+        "nearest's cp | camera |")
+    add('|---|---|---:|---|---|---:|---:|---:|---:|')
+    pooled: Dict[str, List[int]] = {'learned': [0, 0], 'camera': [0, 0]}
     for name, v in unseen.items():
         r = v['rates']
         source = 'mesh file' if v['source'] not in ('', 'catalogue') else 'catalogue'
         learned = pct(r['learned']) if 'learned' in r else f'refused ({v["refused"]})'
-        if v['inside'] and 'learned' in r:
-            inside_ok += r['learned']['successes']
-            inside_n += r['learned']['n']
+        for method, counts in pooled.items():
+            if v['inside'] and method in r:
+                counts[0] += r[method]['successes']
+                counts[1] += r[method]['n']
+        camera = pct(r['camera']) if 'camera' in r else '-'
         add(f'| {name} | {source} | {1e3 * v["free_length_m"]:.1f} | '
             f'{"yes" if v["inside"] else "no"} ({v["outside_distance"]:.3f}) | {v["nearest"]} | '
-            f'{learned} | {pct(r["straight"])} | {pct(r["nearest"])} |')
+            f'{learned} | {pct(r["straight"])} | {pct(r["nearest"])} | {camera} |')
     add('')
-    if inside_n:
-        from pegflex_sim.experiments import wilson
-        lo, hi = wilson(inside_ok, inside_n)
-        add(f'Inside the training range, the learned cp succeeds in {inside_ok}/{inside_n} = '
-            f'{100 * inside_ok / inside_n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] of the trials '
-            '(goal of issue #8: >= 95 %).')
-        add('')
+    from pegflex_sim.experiments import wilson
+    for method, (k, n) in pooled.items():
+        if n:
+            lo, hi = wilson(k, n)
+            add(f'- Inside the training range, {method}: {k}/{n} = {100 * k / n:.1f} % '
+                f'[{100 * lo:.1f}, {100 * hi:.1f}] of the trials succeed (goal of issue #8: '
+                '>= 95 %).')
+    add('')
     # closed loop
     loop = results['closed_loop/objects']
     add("## Closing the loop (the paper's future work, section 5)")
@@ -517,19 +526,22 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
     add('')
     # dynamic
     dyn = results['dynamic']
-    agree = sum(r['dynamic_success'] == r['static_success'] for r in dyn['trials'])
-    both = [r for r in dyn['trials'] if r['dynamic_success'] and r['static_success']]
+    rows = dyn['trials']
+    agree = sum(r['dynamic_success'] == r['static_success'] for r in rows)
+    both = [r for r in rows if r['dynamic_success'] and r['static_success']]
     diff = [abs(r['dynamic_clearance_m'] - r['static_clearance_m']) for r in both]
-    secs = [r['seconds'] for r in dyn['trials']]
     add('## The dynamic chain against the quasi-static stand-in')
     add('')
-    add(f'{dyn["object"]}, learned cp, {len(dyn["trials"])} draws, the dynamic pybullet chain '
-        f'({dyn["links"]} spring joints, the timed plan, settled at P0): the outcome agrees in '
-        f'{agree}/{len(dyn["trials"])} trials; where both succeed the minimal clearances differ '
-        f'by {mm(float(np.mean(diff))) if diff else "-"} mm on average (largest '
-        f'{mm(float(np.max(diff))) if diff else "-"} mm); a dynamic trial took '
-        f'{np.mean(secs):.1f} s on average, which is why the statistics use the quasi-static '
-        'stand-in.')
+    add(f'{", ".join(dyn["objects"])}, learned cp, {len(rows)} draws in all, judged by the '
+        f'dynamic pybullet chain ({dyn["links"]} spring joints, inertia, damping and contact, '
+        'moved along the timed plan after settling at P0) and by the quasi-static stand-in: the '
+        f'outcome agrees in {agree}/{len(rows)} trials; where both succeed the minimal '
+        f'clearances differ by {mm(float(np.mean(diff))) if diff else "-"} mm on average '
+        f'(largest {mm(float(np.max(diff))) if diff else "-"} mm). A dynamic trial took '
+        f'{np.mean([r["seconds"] for r in rows]):.2f} s, a quasi-static one '
+        f'{np.mean([r["static_seconds"] for r in rows]):.3f} s; the explicit springs need a '
+        'time step that shrinks with the square of the link length, so a 20-link chain of a '
+        'short strip takes minutes per insertion: the statistics use the quasi-static stand-in.')
     add('')
     # benchmarks
     add('## Benchmarks')

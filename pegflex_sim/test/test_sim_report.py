@@ -55,9 +55,12 @@ def test_report_figures_are_consistent(quick_report):
     for r in rates:
         assert r['n'] == 12 and 0 <= r['successes'] <= 12  # --quick: 12 trials each
         assert r['low'] <= r['rate'] <= r['high']
-    unseen = {**results['transfer/a']['objects'], **results['transfer/b']['objects']}
+    unseen = {}
+    for key in [k for k in results if k.startswith('transfer/')]:
+        unseen.update(results[key]['objects'])
     assert {'strip_70', 'holed_75'} <= set(unseen)
     assert unseen['holed_75']['source'].endswith('holed_75.stl')  # from a mesh file
+    assert set(unseen['strip_70']['rates']) == {'learned', 'straight', 'nearest', 'camera'}
     summary = results['table1']['summary']
     assert set(summary) == {'strip_40', 'strip_60', 'strip_80'}
 
