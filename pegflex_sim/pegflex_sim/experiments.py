@@ -277,6 +277,7 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
         success = np.zeros((n, width), dtype=bool)
         clearance = np.zeros((n, width))
         noise = object_rng(seed, si.obj.object_id, 7)
+        camera_refused = 0
         for i, draw in enumerate(draws):
             truth = si.truth(draw)
             s, c = evaluate_fast(truth.prepared, stacked)
@@ -284,6 +285,7 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
             if corrected:
                 fix = correct_and_insert(si, density, truth, camera, noise)
                 success[i, -1], clearance[i, -1] = fix.success, fix.clearance
+                camera_refused += bool(fix.refused)
         exact_s, exact_c = si.evaluate(stacked, np.zeros(5))
         rated = methods + (['camera'] if corrected else [])
         out[si.obj.object_id] = {
@@ -291,7 +293,7 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
             'free_length_m': float(si.nominal.chain.free_length),
             'inside': density.inside(si.features), 'outside_distance': density.outside(
                 si.features), 'nearest': nearest, 'nearest_distance': distance,
-            'refused': refused,
+            'refused': refused, 'camera_refused': camera_refused,
             'cp': {m: (None if cps[m] is None else np.asarray(cps[m]).tolist()) for m in cps},
             'rates': {m: Rate.of(success[:, j], clearance[:, j]).as_dict()
                       for j, m in enumerate(rated)},
@@ -406,7 +408,8 @@ class Correction:
     clearance: float        # [m]
     e: float                # [-] fitted relative E error (against the catalogue's E)
     offset: float           # [m] fitted grasp offset
-    model: StandIn          # the remodelled object the cell planned with
+    model: Optional[StandIn]  # the remodelled object the cell planned with (None: refused)
+    refused: str = ''       # why the cell could not plan the remodelled object ('' = it could)
 
 
 def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera,
@@ -415,16 +418,23 @@ def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera
     Observe the truth's sag, fit E and the grasp offset, remodel, query, plan and insert.
 
     The remodelled object keeps the cell's systematic error (the truth does not change); its
-    features, cp, P0 and P1 come from the corrected grasp depth and E.
+    features, cp, P0 and P1 come from the corrected grasp depth and E. When the remodelled
+    object cannot be planned (no start pose levels its tip) or the density has no cp for its
+    features, the cell does not insert: a failure, with the reason in ``refused``.
     """
+    from pegflex_executor.trajectory import PlanningError
+    from pegflex_learning.density import QueryError
     from pegflex_sim.evaluate import evaluate_fast
     model = si.nominal.beam_model
     seen = observe(truth, camera, rng, model)
     e, offset, _ = fit_model(si, seen, model)
     obj = si.obj
-    corrected = StandIn(obj, si.geometry, si.settings, obj.grasp_depth + offset,
-                        _scaled(obj.material, e), si.bias)
-    cp = density.best_cp(corrected.features)
+    try:
+        corrected = StandIn(obj, si.geometry, si.settings, obj.grasp_depth + offset,
+                            _scaled(obj.material, e), si.bias)
+        cp = density.best_cp(corrected.features)
+    except (PlanningError, QueryError) as exc:
+        return Correction(False, 0.0, e, offset, None, str(exc))
     s, c = evaluate_fast(corrected.truth(truth.draw).prepared, cp[None, :])
     return Correction(bool(s[0]), float(c[0]), e, offset, corrected)
 
@@ -455,6 +465,7 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
         clear = np.zeros((n, 2))
         errors = np.zeros((n, 4))
         tips = np.zeros((n, 2))
+        refused = 0
         model = si.nominal.beam_model
         nominal = solve_beam(si.section, si.material, 0.0, model)
         for i, draw in enumerate(draws):
@@ -465,15 +476,19 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
             fix = correct_and_insert(si, density, truth, camera, rng)
             results[i, 1], clear[i, 1] = fix.success, fix.clearance
             errors[i] = [fix.e, (1.0 + si.bias) * (1.0 + draw[0]) - 1.0, fix.offset, draw[1]]
-            fitted = solve_beam(fix.model.section, fix.model.material, 0.0, model)
-            tips[i] = [math.hypot(nominal.x[-1] - tip[0], nominal.z[-1] - tip[1]),
-                       math.hypot(fitted.x[-1] - tip[0], fitted.z[-1] - tip[1])]
+            refused += bool(fix.refused)
+            after = float('nan')
+            if fix.model is not None:
+                fitted = solve_beam(fix.model.section, fix.model.material, 0.0, model)
+                after = math.hypot(fitted.x[-1] - tip[0], fitted.z[-1] - tip[1])
+            tips[i] = [math.hypot(nominal.x[-1] - tip[0], nominal.z[-1] - tip[1]), after]
         out[obj.object_id] = {
             'bias': si.bias,
             'without': Rate.of(results[:, 0], clear[:, 0]).as_dict(),
             'with': Rate.of(results[:, 1], clear[:, 1]).as_dict(),
             'tip_error_before_m': float(np.sqrt(np.mean(tips[:, 0] ** 2))),
-            'tip_error_after_m': float(np.sqrt(np.mean(tips[:, 1] ** 2))),
+            'tip_error_after_m': float(np.sqrt(np.nanmean(tips[:, 1] ** 2))),
+            'refused': refused,
             'e_error_before': float(np.sqrt(np.mean(errors[:, 1] ** 2))),
             'e_error_after': float(np.sqrt(np.mean((errors[:, 0] - errors[:, 1]) ** 2))),
             'offset_error_before_m': float(np.sqrt(np.mean(errors[:, 3] ** 2))),

@@ -279,16 +279,18 @@ def _bars(rates: Sequence[Dict[str, float]]) -> Tuple[np.ndarray, np.ndarray, np
 
 
 def plot_lengths(path: str, lengths: Dict[str, Any]) -> None:
-    """Write success rate (Wilson interval) against free length, learned vs straight line."""
+    """Write success rate (Wilson interval) against free length: learned, camera, straight."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     items = sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m'])
     x = np.array([v['free_length_m'] * 1e3 for _, v in items])
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for method, style in (('learned', 'o-'), ('straight', 's--')):
+    for method, style in (('learned', 'o-'), ('camera', '^-'), ('straight', 's--')):
         rates = [v['rates'][method] for _, v in items if method in v['rates']]
         xs = [xv for xv, (_, v) in zip(x, items) if method in v['rates']]
+        if not rates:
+            continue
         r, lo, hi = _bars(rates)
         ax.errorbar(xs, r, yerr=[lo, hi], fmt=style, capsize=3, label=method)
     for xv, (name, v) in zip(x, items):
@@ -414,20 +416,21 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
         add(f'| {label} | {pct(rate)} | {mm(rate["clearance_m"], rate["clearance_half_m"])} |')
     add('')
     # success vs length
-    add('## Success against object length (learned cp vs straight line, stand-in)')
+    add('## Success against object length (stand-in)')
     add('')
-    add('| object | free length [mm] | E error | learned | straight | sim clearance of the '
-        'learned cp [mm] | stand-in clearance [mm] | sim - stand-in [mm] |')
-    add('|---|---:|---:|---:|---:|---:|---:|---:|')
+    add('| object | free length [mm] | E error | learned | camera | straight | sim clearance '
+        'of the learned cp [mm] | stand-in clearance [mm] | sim - stand-in [mm] |')
+    add('|---|---:|---:|---:|---:|---:|---:|---:|---:|')
     for name, v in sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m']):
         r = v['rates']
+        camera = pct(r['camera']) if 'camera' in r else '-'
         if 'learned' not in r:
             add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
-                f'refused | {pct(r["straight"])} | - | - | - |')
+                f'refused | {camera} | {pct(r["straight"])} | - | - | - |')
             continue
         sim, real = v['exact']['learned']['clearance_m'], r['learned']['clearance_m']
         add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
-            f'{pct(r["learned"])} | {pct(r["straight"])} | {mm(sim)} | '
+            f'{pct(r["learned"])} | {camera} | {pct(r["straight"])} | {mm(sim)} | '
             f'{mm(real, r["learned"]["clearance_half_m"])} | {mm(sim - real)} |')
     add('')
     add('The paper saw about 1 mm less clearance on its real setup than in simulation for the '

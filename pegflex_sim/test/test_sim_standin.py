@@ -141,3 +141,20 @@ def test_dynamic_chain_agrees_with_the_quasi_static_stand_in():
     ok_static, clearance_static = si.evaluate(cp[None, :], draw)
     assert ok_dynamic and ok_static[0]
     assert clearance_dynamic == pytest.approx(clearance_static[0], abs=0.001)
+
+
+def test_camera_correction_refuses_an_object_it_cannot_plan():
+    # a 100 mm strip 30 % softer than its catalogue E: the camera sees it, the remodelled strip
+    # cannot be levelled at any pitch, so the cell does not insert (and says why)
+    density = ex.Density.load(_dataset(), objects=('strip_40', 'strip_60', 'strip_80'))
+    si = StandIn(resolve('strip_100'), GEOMETRY, bias=-0.3)
+    fix = ex.correct_and_insert(si, density, si.truth(np.zeros(len(COMPONENTS))),
+                                ex.Camera(noise=0.0), np.random.default_rng(0))
+    assert fix.e == pytest.approx(-0.3, abs=0.01)
+    assert not fix.success and fix.model is None
+    assert 'levels the tip' in fix.refused
+
+
+def _dataset() -> str:
+    from pegflex_sim.paper_report import default_dataset
+    return default_dataset()
