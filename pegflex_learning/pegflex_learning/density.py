@@ -20,18 +20,26 @@ with ``s_i = sigma_p`` and ``t_i = sigma_o`` for raw particles (a sparse density
 i of N objects; an object whose successes all have zero clearance spreads its 1/N equally.
 ``weighting='equal'``: every particle weighs 1/m.
 
-Query: for features f0, ``a_i = w_i Nd(f0; f_i, t_i^2)`` is computed once for all kernels (in
-log space); kernels whose ``a_i`` is below ``Tolerances.active_fraction`` times the mean are
-dropped (together they change the density by less than that fraction). What remains is a
-weighted 3-D Gaussian mixture over u; its maximum over the unit cube is found by
-:func:`find_mode`: candidates from the heaviest kernels and the heaviest cells of a weighted
-histogram, then bound-constrained weighted mean-shift, switched to a Newton step wherever the
-Hessian is negative definite and the step stays within a trust radius, with an ascent check.
+Query: for features f0, ``a_i = w_i Nd(f0; f_i, t_i^2)``. Kernels sharing one feature vector
+and bandwidth t (the particles of one object: a sweep tries many control points on one scanned
+object) form a feature group (:class:`FeatureGroups`), so the feature factor is computed once
+per group (in log space). Truncation is per group: a group whose mass ``sum_(i in g) a_i`` is
+below ``Tolerances.active_fraction`` times the mean group mass is dropped, so the dropped groups
+together carry less than that fraction of the total mass (with one particle per group this is
+the per-kernel rule); kernels of weight 0 never count. What remains is a weighted 3-D Gaussian
+mixture over u; its maximum over the unit cube is found by :func:`search` (for one-bandwidth
+kernels :func:`plateau_search`, else :func:`find_mode`: candidates from the heaviest kernels
+and the heaviest cells of a weighted histogram, then bound-constrained weighted mean-shift,
+switched to a Newton step wherever the Hessian is negative definite and the step stays within
+a trust radius, with an ascent check). When a single group remains, the mixture is that
+group's own cp mixture times the constant ``Nd(f0; f_g, t_g^2)``: its argmax and expected
+clearance do not depend on f0, so :meth:`CompoundKDE.group_mode` searches it once per group
+and every query of that group scales its density exactly (not an approximation).
 """
 
 from dataclasses import dataclass, field
 import math
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -42,7 +50,7 @@ WEIGHTINGS = ('clearance', 'equal')
 class Tolerances:
     """The numerical tolerances of the density and its mode search, in one place."""
 
-    active_fraction: float = 1e-6   # kernels below this x mean(a) are dropped from a query
+    active_fraction: float = 1e-6   # groups below this x mean group mass: dropped
     max_exponent: float = 700.0     # |f0 - f_i|^2 / 2 t^2 beyond this for all i: no support
     step_tolerance: float = 1e-6    # [box units] mode search converged when every step is below
     max_iterations: int = 80        # mode search iteration cap
@@ -267,6 +275,65 @@ class Conditional:
         return self.a * np.exp(-np.maximum(r2, 0.0) / (2.0 * self.s2))
 
 
+@dataclass(frozen=True)
+class FeatureGroups:
+    """
+    The kernels grouped by identical (feature vector, feature bandwidth t).
+
+    The particles of one object share its feature vector (a sweep tries many control points on
+    one scanned object), so the feature factor ``Nd(f0; f_g, t_g^2)`` is computed once per
+    group. ``index (m,)`` group of each kernel; ``fc (G, d)`` group features centred on
+    ``f_mean`` (against cancellation); ``fn2 (G,)`` their squared norms; ``inv2t2 (G,)``
+    ``1 / 2 t_g^2``; ``log_norm (G,)`` ``-d/2 log(2 pi t_g^2)``; ``log_mass (G,)`` log of the
+    members' weight sum; ``size (G,)`` members of weight > 0.
+    """
+
+    index: np.ndarray
+    f_mean: np.ndarray
+    fc: np.ndarray
+    fn2: np.ndarray
+    inv2t2: np.ndarray
+    log_norm: np.ndarray
+    log_mass: np.ndarray
+    size: np.ndarray
+
+    @staticmethod
+    def of(kernels: Kernels, weights: np.ndarray) -> 'FeatureGroups':
+        """Group ``kernels`` (exact equality of features and t); O(m d) for sorted stores."""
+        m = len(kernels)
+        d = kernels.f.shape[1] if kernels.f.ndim == 2 else 0
+        rows = np.ascontiguousarray(np.column_stack([kernels.f.reshape(m, d), kernels.t]))
+        # runs of equal consecutive rows first (stores are appended object by object), then
+        # the distinct values among the runs' first rows
+        heads = np.flatnonzero(np.concatenate([[True], (rows[1:] != rows[:-1]).any(1)])) \
+            if m else np.zeros(0, dtype=np.int64)
+        key = rows[heads].view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1])))
+        _, first, run_group = np.unique(key.reshape(-1), return_index=True,
+                                        return_inverse=True)
+        index = np.repeat(run_group.reshape(-1), np.diff(np.append(heads, m)))
+        f = kernels.f.reshape(m, d)[heads[first]]
+        t = kernels.t[heads[first]]
+        f_mean = kernels.f.reshape(m, d).mean(axis=0) if m else np.zeros(d)
+        fc = f - f_mean
+        g = first.size
+        with np.errstate(divide='ignore'):
+            log_mass = np.log(np.bincount(index, weights=weights, minlength=g))
+        return FeatureGroups(index, f_mean, fc, np.einsum('ij,ij->i', fc, fc), 0.5 / (t * t),
+                             -0.5 * d * np.log(2.0 * np.pi * t * t), log_mass,
+                             np.bincount(index, weights=weights > 0, minlength=g))
+
+    def log_factor(self, f0: np.ndarray) -> np.ndarray:
+        """Return (G,) log Nd(f0; f_g, t_g^2); raise QueryError('no_support') if none."""
+        f0c = np.asarray(f0, dtype=np.float64) - self.f_mean
+        e = (self.fn2 - 2.0 * (self.fc @ f0c) + float(f0c @ f0c)) * self.inv2t2
+        np.maximum(e, 0.0, out=e)
+        e_min = float(e.min())
+        if not e_min <= TOL.max_exponent:
+            raise QueryError('no_support', f'no particle carries weight near these features: '
+                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
+        return np.subtract(self.log_norm, e, out=e)
+
+
 class CompoundKDE:
     """
     An immutable compound KDE (eq. 12-13) over kernels; thread-safe to query.
@@ -283,21 +350,23 @@ class CompoundKDE:
         with np.errstate(divide='ignore'):
             self._log_w = np.log(self.weights)
         self._mean_clear = np.where(k.count > 0, k.csum / np.maximum(k.count, 1e-300), 0.0)
+        self._positive = self.weights > 0
         self.particles = int(round(float(k.count.sum()))) if len(k) else 0
-        # f0-independent parts of the feature factor (features centred against cancellation)
-        d = k.f.shape[1] if k.f.ndim == 2 else 0
-        self._f_mean = k.f.mean(axis=0) if len(k) else np.zeros(d)
-        self._fc = k.f - self._f_mean
-        self._fn2 = np.einsum('ij,ij->i', self._fc, self._fc)
-        self._inv2t2 = 0.5 / (k.t * k.t)
-        with np.errstate(divide='ignore'):
-            self._log_base = self._log_w - 0.5 * d * np.log(2.0 * np.pi * k.t * k.t)
         self._s2 = k.s * k.s
         self._norm = (2.0 * np.pi * self._s2) ** -1.5
         # the smoothed-grid search needs one bandwidth s for all kernels (raw particles)
         self._plateau = bool(len(k)) and float(k.s.max()) <= float(k.s.min()) * (1 + 1e-9) \
             and float(k.s.min()) * TOL.plateau_cells * TOL.plateau_max_cells >= 1.0
         self._buckets: Optional[Tuple[np.ndarray, np.ndarray, float, int]] = None
+        self._groups: Optional[FeatureGroups] = None
+        self._modes: Dict[int, Tuple] = {}
+
+    def groups(self) -> 'FeatureGroups':
+        """Return the kernels' feature grouping, built once per density on first use."""
+        g = self._groups
+        if g is None:
+            g = self._groups = FeatureGroups.of(self.kernels, self.weights)
+        return g
 
     def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
         """
@@ -350,25 +419,28 @@ class CompoundKDE:
 
     def log_feature_factor(self, f0: np.ndarray) -> np.ndarray:
         """Return (m,) log(w_i Nd(f0; f_i, t_i^2)); raise QueryError('no_support') if none."""
-        f0c = np.asarray(f0, dtype=np.float64) - self._f_mean
-        e = (self._fn2 - 2.0 * (self._fc @ f0c) + float(f0c @ f0c)) * self._inv2t2
-        np.maximum(e, 0.0, out=e)
-        e_min = float(e.min())
-        if not e_min <= TOL.max_exponent:
-            raise QueryError('no_support', f'no particle carries weight near these features: '
-                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
-        e -= self._log_base
-        return np.negative(e, out=e)
+        groups = self.groups()
+        return self._log_w + groups.log_factor(f0)[groups.index]
 
-    def conditional(self, f0: Sequence[float]) -> Conditional:
-        """Return the density conditioned on f0, restricted to the kernels carrying weight."""
+    def _support(self, f0: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (log Nd(f0; f_g, t_g^2) (G,), active (G,) bool): the groups carrying weight."""
         f0 = self.check_features(f0)
-        loga = self.log_feature_factor(f0)
-        top = float(loga.max())
+        groups = self.groups()
+        lf = groups.log_factor(f0)
+        log_mass = groups.log_mass + lf
+        top = float(log_mass.max())
         if not math.isfinite(top):
             raise QueryError('no_support', 'no particle carries weight near these features')
+        rel = np.exp(log_mass - top)
+        return lf, rel > TOL.active_fraction * rel.sum() / rel.size
+
+    def _conditional(self, lf: np.ndarray, active_groups: np.ndarray) -> Conditional:
+        """Return the mixture over u of the weighted kernels of the active groups."""
+        groups = self.groups()
+        loga = self._log_w + lf[groups.index]
+        active = active_groups[groups.index] & self._positive
+        top = float(loga[active].max())
         rel = np.exp(loga - top, out=loga)
-        active = rel > TOL.active_fraction * rel.sum() / rel.size
         k = self.kernels
         if self._plateau and int(active.sum()) > TOL.merge_above:
             order, keys, edge, cells = self.buckets()
@@ -382,15 +454,56 @@ class CompoundKDE:
         return Conditional(k.u[idx], self._s2[idx], rel[idx] * self._norm[idx],
                            self._mean_clear[idx], k.count[idx], top)
 
+    def conditional(self, f0: Sequence[float]) -> Conditional:
+        """Return the density conditioned on f0, restricted to the kernels carrying weight."""
+        return self._conditional(*self._support(f0))
+
     def density(self, cp: np.ndarray, f0: Sequence[float]) -> np.ndarray:
         """Return d(cp, f0) at cp (k, 3) (normalised cp), over every kernel carrying weight."""
         cond = self.conditional(f0)
         dens, _ = cond.evaluate(self.config.box.standardise(np.atleast_2d(cp)))
         return dens * math.exp(cond.log_scale)
 
+    def group_mode(self, group: int) -> Tuple[np.ndarray, float, float, int, int, int]:
+        """
+        Return the maximum of one feature group's own cp mixture (searched once per group).
+
+        ``(u*, log sum_i w_i N3(u*; u_i, s_i^2), expected clearance at u*, particles, kernels,
+        iterations)`` over the group's kernels of weight > 0. Conditioned on any f0 whose
+        support is this group alone, the density is this mixture times ``Nd(f0; f_g, t_g^2)``,
+        so its argmax and clearance do not depend on f0 (see :meth:`query`).
+        """
+        mode = self._modes.get(group)
+        if mode is None:
+            only = np.zeros(len(self.groups().log_mass), dtype=bool)
+            only[group] = True
+            cond = self._conditional(np.zeros(only.size), only)
+            u, dens, csum, it = search(cond, self.config.sigma_p)
+            mode = (u, math.log(dens) + cond.log_scale if dens > 0 else -math.inf,
+                    float(csum / dens) if dens > 0 else 0.0,
+                    int(round(float(cond.count.sum()))), len(cond), it)
+            self._modes[group] = mode     # idempotent: concurrent queries may race
+        return mode
+
     def query(self, f0: Sequence[float]) -> QueryResult:
-        """Return cp* = argmax over the search box of d(cp, f0), with density and clearance."""
-        cond = self.conditional(f0)
+        """
+        Return cp* = argmax over the search box of d(cp, f0), with density and clearance.
+
+        When a single feature group carries weight (an object's particles share one feature
+        vector: the common case of a sweep) and it has more than ``TOL.merge_above`` kernels,
+        the conditional is that group's own mixture scaled by ``Nd(f0; f_g, t_g^2)``: cp* is
+        :meth:`group_mode`, searched once per group and density (exactly, not approximately)
+        scaled. Otherwise the mixture of the active groups' kernels is searched.
+        """
+        lf, active = self._support(f0)
+        if int(active.sum()) == 1:
+            g = int(np.argmax(active))
+            if int(self.groups().size[g]) > TOL.merge_above:
+                u, log_d, clearance, particles, kernels, it = self.group_mode(g)
+                return QueryResult(self.config.box.unstandardise(u), u.copy(),
+                                   math.exp(log_d + float(lf[g])), clearance, particles,
+                                   kernels, it)
+        cond = self._conditional(lf, active)
         u, dens, csum, it = search(cond, self.config.sigma_p)
         clearance = float(csum / dens) if dens > 0 else 0.0
         return QueryResult(self.config.box.unstandardise(u), u,

@@ -1,0 +1,97 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Feature groups: one feature factor per object, the per-group mode, group truncation."""
+
+import math
+
+import numpy as np
+from pegflex_learning.density import (brute_force_argmax, CompoundKDE, DensityConfig, search,
+                                      TOL)
+from pegflex_learning.synthetic import select, successes
+import pytest
+
+
+def _kde(n, seed, shuffle=False, objects=3):
+    a = successes(n, objects=objects, dimension=10, seed=seed)
+    if shuffle:
+        a = select(a, np.random.default_rng(seed).permutation(n))
+    return a, CompoundKDE.from_particles(a.object_id, a.features, a.cp, a.min_clearance,
+                                         DensityConfig())
+
+
+def test_groups_are_the_distinct_feature_vectors_in_any_order():
+    a, kde = _kde(3000, 1, shuffle=True)
+    g = kde.groups()
+    assert len(g.log_mass) == 3
+    for name in np.unique(a.object_id):
+        members = np.unique(g.index[a.object_id == name])
+        assert members.size == 1                     # one object, one group
+        assert g.size[members[0]] == int((a.object_id == name).sum())
+    # eq. 14: every object weighs 1/N, so does its group
+    np.testing.assert_allclose(np.exp(g.log_mass), np.full(3, 1.0 / 3.0))
+    # the per-kernel factor is the group factor plus the kernel's log weight
+    f0 = a.features[0] + 0.01
+    d = a.features.shape[1]
+    e = ((a.features - f0) ** 2).sum(1) / (2 * 0.05 ** 2)
+    direct = np.log(kde.weights) - 0.5 * d * math.log(2 * math.pi * 0.05 ** 2) - e
+    np.testing.assert_allclose(kde.log_feature_factor(f0), direct, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_single_group_answer_equals_a_fresh_search_and_the_brute_force_grid(seed):
+    a, kde = _kde(6000, 20 + seed, shuffle=bool(seed % 2))
+    rng = np.random.default_rng(seed)
+    f0 = a.features[rng.integers(len(a))] + rng.normal(0.0, 0.003, 10)
+    result = kde.query(f0)
+    cond = kde.conditional(f0)
+    _, active = kde._support(f0)
+    assert active.sum() == 1 and len(kde._modes) == 1    # one group: the group's mode ran
+    assert result.kernels == len(cond) > TOL.merge_above
+    u, dens, csum, _ = search(cond, kde.config.sigma_p)
+    np.testing.assert_allclose(result.u, u, atol=1e-12)
+    assert result.density == pytest.approx(dens * math.exp(cond.log_scale), rel=1e-9)
+    assert result.expected_clearance == pytest.approx(csum / dens, rel=1e-9)
+    assert result.particles == int(round(cond.count.sum()))
+    assert result.density == pytest.approx(kde.density(result.cp[None], f0)[0], rel=1e-9)
+    grid_cp, grid_density, step = brute_force_argmax(kde, f0, points=25)
+    assert result.density >= grid_density * (1.0 - 1e-9)
+    assert np.abs(kde.config.box.standardise(grid_cp) - result.u).max() <= step + 1e-9
+
+
+def test_group_mode_does_not_depend_on_f0_but_the_density_scales_with_it():
+    a, kde = _kde(2400, 5)
+    f = a.features[0]
+    near, far = kde.query(f), kde.query(f - 0.03)   # object 0, away from the others
+    np.testing.assert_array_equal(near.cp, far.cp)
+    assert near.expected_clearance == far.expected_clearance
+    ratio = math.exp(-(0.03 ** 2 * 10) / (2 * 0.05 ** 2))     # Nd(f - 0.03; f, 0.05^2)
+    assert far.density / near.density == pytest.approx(ratio, rel=1e-9)
+
+
+def test_two_groups_carrying_weight_are_searched_together():
+    # two objects whose features are 1 sigma_o apart: f0 halfway weighs both alike
+    n = 1200
+    rng = np.random.default_rng(3)
+    cp = np.vstack([rng.normal([0.3, 0.5, 0.5], 0.08, (n, 3)),
+                    rng.normal([0.9, 0.5, 0.5], 0.08, (n, 3))])
+    feats = np.repeat([[0.1, 0.1], [0.1, 0.15]], n, axis=0)
+    ids = ['a'] * n + ['b'] * n
+    kde = CompoundKDE.from_particles(ids, feats, cp, np.full(2 * n, 1e-3), DensityConfig())
+    f0 = [0.1, 0.125]
+    result = kde.query(f0)
+    assert result.particles == 2 * n
+    grid_cp, grid_density, step = brute_force_argmax(kde, f0, points=41)
+    assert result.density >= grid_density * (1.0 - 1e-9)
+    assert np.abs(kde.config.box.standardise(grid_cp) - result.u).max() <= step + 1e-9
+    # nearer one object, the other one's mass drops below the truncation bound
+    alone = kde.query([0.1, 0.1 - 1.0])
+    assert alone.particles == n
+
+
+def test_truncated_groups_carry_less_than_the_stated_fraction_of_the_mass():
+    a, kde = _kde(3000, 9)
+    f0 = a.features[0]
+    g = kde.groups()
+    mass = np.exp(g.log_mass + g.log_factor(f0))
+    _, active = kde._support(f0)
+    assert not active.all()
+    assert mass[~active].sum() < TOL.active_fraction * mass.sum()
