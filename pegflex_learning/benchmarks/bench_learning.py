@@ -7,7 +7,11 @@ Run from the workspace root after ``source install/setup.bash``::
     python pegflex_learning/benchmarks/bench_learning.py [--million] [--calls 200]
 
 For 1k, 10k, 100k (and with ``--million`` 1M, sparse on) particles it fills a store with a
-synthetic sweep (:mod:`pegflex_learning.synthetic`), starts density_server on it, and from one
+synthetic sweep (:mod:`pegflex_learning.synthetic`: the particles of an object share its
+feature vector, as in a sweep), and once more for 10k with every particle's features jittered
+by N(0, ``JITTER``) per component (no two particles share a feature vector, so no query takes
+the per-group mode of :meth:`CompoundKDE.query`: the general search path), starts
+density_server on it, and from one
 client (executor spinning in a background thread, caller waiting on the future) alternates
 get_control_point calls (a different f0 each call) with std_srvs/Trigger calls to a plain
 single-threaded rclpy node in another process. It also times sequential add_experience calls
@@ -28,6 +32,7 @@ import time
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+JITTER = 0.002   # feature jitter of the per-particle case (sigma_o is 0.05)
 
 
 def _cpu() -> str:
@@ -110,21 +115,24 @@ def main() -> int:
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
     rows, insert_rate = [], None
-    cases = [(1000, False), (10000, False), (100000, False)] + \
-        ([(1000000, True)] if args.million else [])
+    cases = [(1000, False, False), (10000, False, False), (10000, False, True),
+             (100000, False, False)] + ([(1000000, True, False)] if args.million else [])
     try:
         trig = node.create_client(Trigger, '/pegflex_bench/trigger')
         assert trig.wait_for_service(timeout_sec=30)
         rng = np.random.default_rng(7)
-        for n, sparse in cases:
+        for n, sparse, jitter in cases:
             data = successes(n, objects=3, dimension=10, seed=n)
-            store = tmp / f'store_{n}.sqlite'
+            if jitter:
+                data.features[:] += np.random.default_rng(n + 1).normal(
+                    0.0, JITTER, data.features.shape)
+            store = tmp / f'store_{n}{"_jitter" if jitter else ""}.sqlite'
             with ExperienceStore(str(store)) as s:
                 s.add_arrays(data)
             t0 = time.perf_counter()
             server = _start([server_exe, '--ros-args', '-p', f'store_path:={store}', '-p',
                              f'sparse:={str(sparse).lower()}', '-p', 'sparse_target:=2000'],
-                            'density_server ready', tmp / f'server_{n}.log')
+                            'density_server ready', tmp / f'server_{store.stem}.log')
             startup = time.perf_counter() - t0
             query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
                                        qos_profile=SERVICE_QOS)
@@ -141,11 +149,11 @@ def main() -> int:
                 tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
                 tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
             tq, tt = np.array(tq), np.array(tt)
-            rows.append((n, sparse, np.percentile(tq, 50), np.percentile(tq, 99),
+            rows.append((n, sparse, jitter, np.percentile(tq, 50), np.percentile(tq, 99),
                          np.percentile(tt, 50), np.percentile(tt, 99), startup))
-            print(f'{n} particles sparse={sparse}: get_control_point p50 {rows[-1][2]:.2f} ms '
-                  f'p99 {rows[-1][3]:.2f} ms; Trigger p50 {rows[-1][4]:.2f} ms p99 '
-                  f'{rows[-1][5]:.2f} ms', flush=True)
+            print(f'{n} particles sparse={sparse} jitter={jitter}: get_control_point p50 '
+                  f'{rows[-1][3]:.2f} ms p99 {rows[-1][4]:.2f} ms; Trigger p50 '
+                  f'{rows[-1][5]:.2f} ms p99 {rows[-1][6]:.2f} ms', flush=True)
             if n == 1000:
                 add = node.create_client(AddExperience, '/pegflex/add_experience',
                                          qos_profile=SERVICE_QOS)
@@ -179,16 +187,22 @@ def main() -> int:
         'background thread, caller waiting on the future); each get_control_point uses a '
         'different f0; synthetic sweep of 3 objects, d = 10, sigma_p = sigma_o = 0.05, '
         'clearance weights; Trigger served by a plain single-threaded rclpy node.', '',
-        '| particles | sparse | get_control_point p50 [ms] | p99 [ms] | Trigger p50 [ms] | '
-        'p99 [ms] | p50 ratio | server start [s] |',
-        '|---|---|---|---|---|---|---|---|']
-    for n, sparse, qp50, qp99, tp50, tp99, start in rows:
-        lines.append(f'| {n} | {"on (2000 kernels)" if sparse else "off"} | {qp50:.2f} | '
+        '| particles | features | sparse | get_control_point p50 [ms] | p99 [ms] | '
+        'Trigger p50 [ms] | p99 [ms] | p50 ratio | server start [s] |',
+        '|---|---|---|---|---|---|---|---|---|']
+    for n, sparse, jitter, qp50, qp99, tp50, tp99, start in rows:
+        lines.append(f'| {n} | {f"per particle (jitter {JITTER})" if jitter else "per object"} | '
+                     f'{"on (2000 kernels)" if sparse else "off"} | {qp50:.2f} | '
                      f'{qp99:.2f} | {tp50:.2f} | {tp99:.2f} | {qp50 / tp50:.1f}x | {start:.1f} |')
     if insert_rate is not None:
         lines += ['', f'add_experience, sequential calls, each answered after its SQLite commit '
                   f'(WAL, synchronous=FULL): {insert_rate:.0f} durable inserts/s (1k store).']
-    lines += ['', 'Goals (issue #4): 10k p50 <= 2x Trigger; 1M (sparse) p50 <= 20x Trigger.', '']
+    lines += ['', 'Features "per object": every particle of an object carries its feature vector '
+              '(as in a sweep), so a query whose support is one object is answered from that '
+              "object's cp mixture, searched once per density (CompoundKDE.group_mode: exact, "
+              'the argmax of a single-group conditional does not depend on f0). "per particle": '
+              'no two particles share features, every query runs the full mode search.', '',
+              'Goals (issue #4): 10k p50 <= 2x Trigger; 1M (sparse) p50 <= 20x Trigger.', '']
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text('\n'.join(lines))
     print(f'wrote {args.out}')

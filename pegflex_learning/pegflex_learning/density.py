@@ -73,6 +73,7 @@ class Tolerances:
     polish_iterations: int = 40     # polish iteration cap (Newton from a grid maximum)
     polish_tolerance: float = 1e-5  # [box units] polish converged when every step is below
     polish_drop: float = 0.005      # polish: paths this fraction below the best stop early
+    local_above: int = 20_000       # polish: larger conditionals use kernels near each point
 
 
 TOL = Tolerances()
@@ -804,30 +805,39 @@ def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
         t, i0, a = t[inside], i0[inside], cond.a[inside]
     else:
         a = cond.a
-    fr = t - i0
-    flat = np.empty((8, i0.shape[0]), dtype=np.int64)
-    wts = np.empty((8, i0.shape[0]))
-    for c in range(8):
-        off = np.array([(c >> 2) & 1, (c >> 1) & 1, c & 1])
-        w = np.where(off, fr, 1.0 - fr).prod(1)
-        j = i0 + off
-        flat[c] = (j[:, 0] * big + j[:, 1]) * big + j[:, 2]
-        wts[c] = a * w
+    lo = i0.min(0)                                  # the bins the kernels reach: a sub-box
+    sub = i0.max(0) + 2 - lo
+    fr = (t - i0).T                                 # (3, k): the 8 corners' weights, outer
+    rest = 1.0 - fr
+    wx = np.stack([rest[0] * a, fr[0] * a])         # products of per-axis (1 - fr, fr)
+    wyz = np.stack([rest[1], fr[1]])[:, None, :] * np.stack([rest[2], fr[2]])[None, :, :]
+    wts = wx[:, None, None, :] * wyz[None, :, :, :]  # (2, 2, 2, k)
+    corner = (np.arange(2)[:, None, None] * sub[1] + np.arange(2)[None, :, None]) * sub[2] \
+        + np.arange(2)[None, None, :]
+    j = i0 - lo
+    flat = ((j[:, 0] * sub[1] + j[:, 1]) * sub[2] + j[:, 2])[None, None, None, :] \
+        + corner[:, :, :, None]
     g = np.bincount(flat.reshape(-1), weights=wts.reshape(-1),
-                    minlength=big ** 3).reshape(big, big, big)
+                    minlength=int(sub.prod())).reshape(tuple(sub))
+    # in-box nodes one beyond the reached bins: farther nodes only fall away from the kernels
+    # (every grid value is a Gaussian mixture centred on these bins), so none of them is a
+    # local maximum and the best node is among these
+    first = np.clip(lo - pad - 1, 0, n)
+    last = np.clip(lo + sub - 1 - pad + 1, 0, n)
     var = (s * n) ** 2 - 1.0 / 6.0                  # [cells^2], > 0 as s * n >= 1.5
-    taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
-                  / var)                            # (n + 1, big): in-box nodes from all
-    g = np.matmul(g, taps.T)                        # axis 2 (batched: no BLAS threads)
-    g = np.matmul(taps, g)                          # axis 1
-    g = np.ascontiguousarray(np.matmul(taps, g.transpose(1, 0, 2)).transpose(1, 0, 2))
+    taps = [np.exp(-0.5 * (np.arange(first[k], last[k] + 1)[:, None] + pad
+                           - np.arange(lo[k], lo[k] + sub[k])[None, :]) ** 2 / var)
+            for k in range(3)]                      # (nodes, bins) per axis
+    g = np.matmul(g, taps[2].T)                     # axis 2 (batched: no BLAS threads)
+    g = np.matmul(taps[1], g)                       # axis 1
+    g = np.ascontiguousarray(np.matmul(taps[0], g.transpose(1, 0, 2)).transpose(1, 0, 2))
     top = float(g.max())
     if not top > 0:
         return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
     flat_g = g.reshape(-1)
     cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= TOL.plateau_ratio * top))
     cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.plateau_candidates]
-    return np.stack(np.unravel_index(cand, g.shape), axis=1) * h
+    return (np.stack(np.unravel_index(cand, g.shape), axis=1) + first) * h
 
 
 class _LocalSets:
@@ -891,17 +901,29 @@ class _LocalSets:
         if far.any():
             self.centres[rows[far]] = x[far]
             self._gather(rows[far])
-        d = self.u[rows] - x[:, None, :]                # (r, L, 3)
-        inv = 1.0 / self.s2[rows]
-        kk = self.a[rows] * np.exp(-0.5 * np.einsum('rlj,rlj->rl', d, d) * inv)
-        kw = kk * inv
-        sw = kw.sum(1)
-        grad = np.einsum('rl,rlj->rj', kw, d)
-        hess = np.matmul(d.transpose(0, 2, 1) * (kw * inv)[:, None, :], d)
-        hess -= sw[:, None, None] * np.eye(3)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            target = x + np.where(sw[:, None] > 0, grad / sw[:, None], 0.0)
-        return kk.sum(1), (kk * self.clear[rows]).sum(1), grad, hess, target
+        return _mixture_derivatives(self.u[rows], self.a[rows], self.s2[rows],
+                                    self.clear[rows], x)
+
+
+def _mixture_derivatives(u: np.ndarray, a: np.ndarray, s2: np.ndarray, clear: np.ndarray,
+                         x: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return :func:`_derivatives`' tuple at x (r, 3), vectorised over the r candidates.
+
+    Kernels per candidate ``u (r, L, 3)``, ``a``, ``s2``, ``clear (r, L)``, or one set for all
+    (``u (L, 3)``, the others ``(L,)``).
+    """
+    d = u - x[:, None, :]                           # (r, L, 3)
+    inv = 1.0 / s2
+    kk = a * np.exp(-0.5 * np.einsum('rlj,rlj->rl', d, d) * inv)
+    kw = kk * inv
+    sw = kw.sum(1)
+    grad = np.einsum('rl,rlj->rj', kw, d)
+    hess = np.matmul(d.transpose(0, 2, 1) * (kw * inv)[:, None, :], d)
+    hess -= sw[:, None, None] * np.eye(3)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        target = x + np.where(sw[:, None] > 0, grad / sw[:, None], 0.0)
+    return kk.sum(1), (kk * clear).sum(1), grad, hess, target
 
 
 def plateau_search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float, int]:
@@ -911,15 +933,20 @@ def plateau_search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float
     The path for many kernels of one bandwidth (raw particles), e.g. an exhaustive sweep whose
     successes fill the box on a lattice (a broad plateau with shallow maxima, where the binned
     copy does not compress and mean-shift crawls): starts from :func:`smoothed_grid_starts`,
-    polished together (vectorised over candidates) by :func:`find_mode` on
-    :class:`_LocalSets` (only the kernels near each candidate, at most
-    ``TOL.polish_iterations``); the polished points are then evaluated over every kernel and
-    the best one is the answer, so density and clearance are exact.
+    polished together (vectorised over candidates) by :func:`find_mode` (at most
+    ``TOL.polish_iterations``) on every kernel, or, above ``TOL.local_above`` kernels, on
+    :class:`_LocalSets` (only the kernels near each candidate); the polished points are then
+    evaluated over every kernel and the best one is the answer, so density and clearance are
+    exact.
     """
     starts = smoothed_grid_starts(cond)
-    local = _LocalSets(cond, starts)
+    if len(cond) > TOL.local_above:
+        derivatives = _LocalSets(cond, starts).derivatives
+    else:
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return _mixture_derivatives(cond.u, cond.a, cond.s2, cond.clear, x)
     modes, _, it = find_mode(cond, sigma_p, starts, all_modes=True,
-                             derivatives=local.derivatives,
+                             derivatives=derivatives,
                              max_iterations=TOL.polish_iterations, accelerate=True,
                              tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
     dens, csum = cond.evaluate(modes)

@@ -95,3 +95,20 @@ def test_truncated_groups_carry_less_than_the_stated_fraction_of_the_mass():
     _, active = kde._support(f0)
     assert not active.all()
     assert mass[~active].sum() < TOL.active_fraction * mass.sum()
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_per_particle_features_take_the_full_search_and_agree_with_brute_force(seed):
+    a = successes(5000, objects=3, dimension=10, seed=40 + seed)
+    rng = np.random.default_rng(seed)
+    a.features[:] += rng.normal(0.0, 0.002, a.features.shape)   # no two particles share f
+    kde = CompoundKDE.from_particles(a.object_id, a.features, a.cp, a.min_clearance,
+                                     DensityConfig())
+    f0 = a.features[rng.integers(len(a))] + rng.normal(0.0, 0.003, 10)
+    result = kde.query(f0)
+    assert len(kde.groups().log_mass) == len(a) and not kde._modes
+    assert result.kernels > TOL.merge_above                    # the smoothed-grid path ran
+    grid_cp, grid_density, step = brute_force_argmax(kde, f0, points=25)
+    assert result.density >= grid_density * (1.0 - 1e-9)
+    assert np.abs(kde.config.box.standardise(grid_cp) - result.u).max() <= step + 1e-9
+    assert result.density == pytest.approx(kde.density(result.cp[None], f0)[0], rel=1e-9)
