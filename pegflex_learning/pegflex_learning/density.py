@@ -491,19 +491,18 @@ class CompoundKDE:
         Return cp* = argmax over the search box of d(cp, f0), with density and clearance.
 
         When a single feature group carries weight (an object's particles share one feature
-        vector: the common case of a sweep) and it has more than ``TOL.merge_above`` kernels,
-        the conditional is that group's own mixture scaled by ``Nd(f0; f_g, t_g^2)``: cp* is
-        :meth:`group_mode`, searched once per group and density (exactly, not approximately)
-        scaled. Otherwise the mixture of the active groups' kernels is searched.
+        vector: the common case of a sweep), the conditional is that group's own mixture
+        scaled by ``Nd(f0; f_g, t_g^2)``: cp* is :meth:`group_mode`, searched once per group
+        (per density: a snapshot after an insert searches again), and the density is scaled
+        exactly (not approximated). Otherwise the mixture of the active groups' kernels is
+        searched.
         """
         lf, active = self._support(f0)
         if int(active.sum()) == 1:
             g = int(np.argmax(active))
-            if int(self.groups().size[g]) > TOL.merge_above:
-                u, log_d, clearance, particles, kernels, it = self.group_mode(g)
-                return QueryResult(self.config.box.unstandardise(u), u.copy(),
-                                   math.exp(log_d + float(lf[g])), clearance, particles,
-                                   kernels, it)
+            u, log_d, clearance, particles, kernels, it = self.group_mode(g)
+            return QueryResult(self.config.box.unstandardise(u), u.copy(),
+                               math.exp(log_d + float(lf[g])), clearance, particles, kernels, it)
         cond = self._conditional(lf, active)
         u, dens, csum, it = search(cond, self.config.sigma_p)
         clearance = float(csum / dens) if dens > 0 else 0.0
