@@ -67,6 +67,24 @@ def _stop(proc):
         os.killpg(proc.pid, signal.SIGKILL)
 
 
+def _settle(client, request, attempts=15):
+    """
+    Call until one answer arrives (not timed).
+
+    The server's response writer may match the new client's reader after the client saw the
+    service (discovery is not symmetric): the server then drops its response ("failed to send
+    response"), so the first call is retried, bounded.
+    """
+    for _ in range(attempts):
+        done = threading.Event()
+        fut = client.call_async(request)
+        fut.add_done_callback(lambda _f: done.set())
+        if done.wait(2.0):
+            return
+        client.remove_pending_request(fut)
+    raise RuntimeError(f'{client.srv_name}: no answer in {attempts} attempts of 2 s')
+
+
 def _rtt(client, request, n):
     times = []
     for i in range(n):
@@ -115,11 +133,13 @@ def main() -> int:
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
     rows, insert_rate = [], None
+    load = os.getloadavg()
     cases = [(1000, False, False), (10000, False, False), (10000, False, True),
              (100000, False, False)] + ([(1000000, True, False)] if args.million else [])
     try:
         trig = node.create_client(Trigger, '/pegflex_bench/trigger')
         assert trig.wait_for_service(timeout_sec=30)
+        _settle(trig, Trigger.Request())
         rng = np.random.default_rng(7)
         for n, sparse, jitter in cases:
             data = successes(n, objects=3, dimension=10, seed=n)
@@ -134,43 +154,47 @@ def main() -> int:
                              f'sparse:={str(sparse).lower()}', '-p', 'sparse_target:=2000'],
                             'density_server ready', tmp / f'server_{store.stem}.log')
             startup = time.perf_counter() - t0
-            query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
-                                       qos_profile=SERVICE_QOS)
-            assert query.wait_for_service(timeout_sec=30)
-            feats = data.features[rng.integers(0, n, args.calls + 10)]
-            feats = feats + rng.normal(0.0, 0.003, feats.shape)
+            try:
+                query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
+                                           qos_profile=SERVICE_QOS)
+                assert query.wait_for_service(timeout_sec=30)
+                feats = data.features[rng.integers(0, n, args.calls + 10)]
+                feats = feats + rng.normal(0.0, 0.003, feats.shape)
 
-            def q_req(i, feats=feats):
-                return GetControlPoint.Request(features=feats[i].tolist())
-            _rtt(query, q_req, 10)                           # warm-up
-            _rtt(trig, lambda i: Trigger.Request(), 10)
-            tq, tt = [], []
-            for i in range(args.calls):                      # interleaved, same client
-                tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
-                tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
-            tq, tt = np.array(tq), np.array(tt)
-            rows.append((n, sparse, jitter, np.percentile(tq, 50), np.percentile(tq, 99),
-                         np.percentile(tt, 50), np.percentile(tt, 99), startup))
-            print(f'{n} particles sparse={sparse} jitter={jitter}: get_control_point p50 '
-                  f'{rows[-1][3]:.2f} ms p99 {rows[-1][4]:.2f} ms; Trigger p50 '
-                  f'{rows[-1][5]:.2f} ms p99 {rows[-1][6]:.2f} ms', flush=True)
-            if n == 1000:
-                add = node.create_client(AddExperience, '/pegflex/add_experience',
-                                         qos_profile=SERVICE_QOS)
-                assert add.wait_for_service(timeout_sec=30)
+                def q_req(i, feats=feats):
+                    return GetControlPoint.Request(features=feats[i].tolist())
+                _settle(query, q_req(0))
+                _rtt(query, q_req, 10)                           # warm-up
+                _rtt(trig, lambda i: Trigger.Request(), 10)
+                tq, tt = [], []
+                for i in range(args.calls):                      # interleaved, same client
+                    tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
+                    tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
+                tq, tt = np.array(tq), np.array(tt)
+                rows.append((n, sparse, jitter, np.percentile(tq, 50), np.percentile(tq, 99),
+                             np.percentile(tt, 50), np.percentile(tt, 99), startup))
+                print(f'{n} particles sparse={sparse} jitter={jitter}: get_control_point p50 '
+                      f'{rows[-1][3]:.2f} ms p99 {rows[-1][4]:.2f} ms; Trigger p50 '
+                      f'{rows[-1][5]:.2f} ms p99 {rows[-1][6]:.2f} ms', flush=True)
+                if n == 1000:
+                    add = node.create_client(AddExperience, '/pegflex/add_experience',
+                                             qos_profile=SERVICE_QOS)
+                    assert add.wait_for_service(timeout_sec=30)
 
-                def a_req(i, d=data.features.shape[1]):
-                    return AddExperience.Request(
-                        object_id=f'bench-{i}', features=[0.1] * d, success=True,
-                        control_point=ControlPoint(x=0.5, z=0.5, pitch=0.5),
-                        min_clearance=0.001, source='sim')
-                ta = _rtt(add, a_req, 500)
-                insert_rate = 1e3 / ta.mean()
-                print(f'add_experience: {insert_rate:.0f} durable inserts/s sequential '
-                      f'(p50 {np.percentile(ta, 50):.2f} ms)', flush=True)
-                node.destroy_client(add)
-            node.destroy_client(query)
-            _stop(server)
+                    def a_req(i, d=data.features.shape[1]):
+                        return AddExperience.Request(
+                            object_id=f'bench-{i}', features=[0.1] * d, success=True,
+                            control_point=ControlPoint(x=0.5, z=0.5, pitch=0.5),
+                            min_clearance=0.001, source='sim')
+                    _settle(add, a_req(-1))
+                    ta = _rtt(add, a_req, 500)
+                    insert_rate = 1e3 / ta.mean()
+                    print(f'add_experience: {insert_rate:.0f} durable inserts/s sequential '
+                          f'(p50 {np.percentile(ta, 50):.2f} ms)', flush=True)
+                    node.destroy_client(add)
+                node.destroy_client(query)
+            finally:
+                _stop(server)
     finally:
         executor.shutdown()
         spin.join(10)
@@ -183,6 +207,8 @@ def main() -> int:
         f'{" --million" if args.million else ""}` on '
         f'{datetime.datetime.now().isoformat(timespec="seconds")}.', '',
         f'- machine: `{" ".join(platform.uname())}`', f'- CPU: {_cpu()}',
+        f'- load average (1, 5, 15 min) at the start: {load[0]:.1f}, {load[1]:.1f}, '
+        f'{load[2]:.1f} (other processes share the machine: figures vary between runs)',
         f'- {args.calls} calls per case, interleaved from one client (executor spinning in a '
         'background thread, caller waiting on the future); each get_control_point uses a '
         'different f0; synthetic sweep of 3 objects, d = 10, sigma_p = sigma_o = 0.05, '
@@ -201,7 +227,9 @@ def main() -> int:
               '(as in a sweep), so a query whose support is one object is answered from that '
               "object's cp mixture, searched once per density (CompoundKDE.group_mode: exact, "
               'the argmax of a single-group conditional does not depend on f0). "per particle": '
-              'no two particles share features, every query runs the full mode search.', '',
+              'no two particles share features, every query runs the full mode search. '
+              'density_server answers queries in its executor thread (QueriesInline), '
+              'inserts in a pool.', '',
               'Goals (issue #4): 10k p50 <= 2x Trigger; 1M (sparse) p50 <= 20x Trigger.', '']
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text('\n'.join(lines))
