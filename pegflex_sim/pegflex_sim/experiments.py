@@ -194,6 +194,7 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
     """
     from pegflex_learning.density import CompoundKDE
     from pegflex_learning.store import Experience, ExperienceStore
+    from pegflex_sim.evaluate import evaluate_fast
     stands = {name: standin(name, geometry, perturbation, seed, bias) for name in names}
     real: List[Any] = []
     learned: Dict[str, Rate] = {}
@@ -225,14 +226,14 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
         after = np.asarray(kde_real.query(si.features).cp, dtype=np.float64)
         draws = perturbation.sample(rng, evaluate)
         success, clearance = trials(si, np.array([before, after]), draws)
-        exact_s, exact_c = si.evaluate(np.array([before, after]), np.zeros(5))
+        sim_s, sim_c = evaluate_fast(si.nominal, np.array([before, after]))  # simulation
         results[name] = {
             'bias': si.bias, 'cp_sim': before.tolist(), 'cp_real': after.tolist(),
             'sampled': learned[name].as_dict(),
             'before': Rate.of(success[:, 0], clearance[:, 0]).as_dict(),
             'after': Rate.of(success[:, 1], clearance[:, 1]).as_dict(),
-            'sim_clearance_before_m': float(exact_c[0]) if exact_s[0] else 0.0,
-            'sim_clearance_after_m': float(exact_c[1]) if exact_s[1] else 0.0,
+            'sim_clearance_before_m': float(sim_c[0]) if sim_s[0] else 0.0,
+            'sim_clearance_after_m': float(sim_c[1]) if sim_s[1] else 0.0,
         }
     return {'objects': results, 'learn': learn, 'evaluate': evaluate,
             'perturbation': perturbation.describe(), 'seed': seed,
@@ -247,14 +248,14 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
 
     Per object, on the same ``n`` perturbations (paired): ``learned`` (argmax of the density at
     the object's features), ``straight`` (cp = 0.5, 0.5, 0.5), ``nearest`` (the argmax at the
-    features of the nearest training object: its best cp). Also the exact (unperturbed)
-    outcome of each cp. With a ``camera``, also ``camera``: the learned cp after the camera's
-    correction of the model (:func:`correct_and_insert`), on the same draws. An object is
-    *inside* the training range when its features lie within one sigma_o of the training
-    objects' per-feature range.
+    features of the nearest training object: its best cp). Also each cp's outcome in
+    simulation (``sim``: on the cell's model of the object, as the sweep judges it). With a
+    ``camera``, also ``camera``: the learned cp after the camera's correction of the model
+    (:func:`correct_and_insert`), on the same draws. An object is *inside* the training range
+    when its features lie within one sigma_o of the training objects' per-feature range.
     """
-    from pegflex_sim.evaluate import evaluate_fast
     from pegflex_learning.density import QueryError
+    from pegflex_sim.evaluate import evaluate_fast
     out = {}
     for name in names:
         si = standin(name, geometry, perturbation, seed)
@@ -286,7 +287,7 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
                 fix = correct_and_insert(si, density, truth, camera, noise)
                 success[i, -1], clearance[i, -1] = fix.success, fix.clearance
                 camera_refused += bool(fix.refused)
-        exact_s, exact_c = si.evaluate(stacked, np.zeros(5))
+        sim_s, sim_c = evaluate_fast(si.nominal, stacked)  # in simulation: the cell's model
         rated = methods + (['camera'] if corrected else [])
         out[si.obj.object_id] = {
             'source': si.obj.source, 'bias': si.bias,
@@ -297,8 +298,8 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
             'cp': {m: (None if cps[m] is None else np.asarray(cps[m]).tolist()) for m in cps},
             'rates': {m: Rate.of(success[:, j], clearance[:, j]).as_dict()
                       for j, m in enumerate(rated)},
-            'exact': {m: {'success': bool(exact_s[j]), 'clearance_m': float(exact_c[j])}
-                      for j, m in enumerate(methods)},
+            'sim': {m: {'success': bool(sim_s[j]), 'clearance_m': float(sim_c[j])}
+                    for j, m in enumerate(methods)},
         }
     return {'objects': out, 'n': n, 'perturbation': perturbation.describe(), 'seed': seed,
             'training': sorted(density.training), 'sigma_o': density.config.sigma_o}

@@ -180,6 +180,10 @@ def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tup
     """Return the report's work as (key, function, args), largest first."""
     unseen = list(sizes.unseen) + mesh_files()[:2 if sizes.quick else None]
     work: List[Tuple[str, Callable, tuple]] = []
+    for i in range(TRANSFER_PARTS):  # balanced over the workers
+        work.append((f'transfer/{i}', part_transfer,
+                     (dataset, unseen[i::TRANSFER_PARTS], sizes.trials, seed)))
+    work.append(('lengths', part_transfer, (dataset, list(sizes.lengths), sizes.trials, seed)))
     for bias in sizes.biases:
         work.append((f'closed_loop/bias{bias:+.2f}', part_closed_loop,
                      (dataset, ['strip_80'], sizes.trials, seed, bias)))
@@ -194,10 +198,6 @@ def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tup
     for bias in sizes.biases:
         work.append((f'two_step/bias{bias:+.2f}', part_two_step,
                      (dataset, ['strip_80'], sizes.learn, sizes.trials, seed, bias)))
-    for i in range(TRANSFER_PARTS):  # balanced over the workers
-        work.append((f'transfer/{i}', part_transfer,
-                     (dataset, unseen[i::TRANSFER_PARTS], sizes.trials, seed)))
-    work.append(('lengths', part_transfer, (dataset, list(sizes.lengths), sizes.trials, seed)))
     work.append(('sensitivity', part_sensitivity, (dataset, 'strip_80', sizes.trials, seed)))
     work.append(('table1', part_table1, (sizes.grid,)))
     work.append(('table2', part_table2, ()))
@@ -428,7 +428,7 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
             add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
                 f'refused | {camera} | {pct(r["straight"])} | - | - | - |')
             continue
-        sim, real = v['exact']['learned']['clearance_m'], r['learned']['clearance_m']
+        sim, real = v['sim']['learned']['clearance_m'], r['learned']['clearance_m']
         add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
             f'{pct(r["learned"])} | {camera} | {pct(r["straight"])} | {mm(sim)} | '
             f'{mm(real, r["learned"]["clearance_half_m"])} | {mm(sim - real)} |')
