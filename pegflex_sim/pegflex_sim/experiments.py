@@ -24,6 +24,11 @@ import numpy as np
 
 from pegflex_sim.standin import EXACT, object_rng, Perturbation, StandIn, trials
 
+#: Random streams per object (:func:`pegflex_sim.standin.object_rng`): 0 is the systematic E
+#: error; every comparison draws its trials from EVALUATION, so one cp meets the same draws in
+#: every table (two-step, transfer, closed loop, sensitivity) and the tables are paired.
+LEARNING, EVALUATION, CAMERA_NOISE = 1, 2, 7
+
 #: z of a two-sided 95 % interval.
 Z95 = 1.959963984540054
 #: The straight-line control point (the curve through the middle of P0 and P1).
@@ -53,6 +58,7 @@ class Rate:
     high: float
     clearance: float           # [m] mean minimal clearance over all trials (0 on contact)
     clearance_half: float      # [m] half width of its 95 % interval
+    success_clearance: float = float('nan')  # [m] mean minimal clearance of the successes
 
     @property
     def rate(self) -> float:
@@ -67,7 +73,8 @@ class Rate:
         n, k = int(success.size), int(success.sum())
         low, high = wilson(k, n)
         half = Z95 * float(clearance.std(ddof=1)) / math.sqrt(n) if n > 1 else float('nan')
-        return Rate(k, n, low, high, float(clearance.mean()) if n else float('nan'), half)
+        ok = float(clearance[success].mean()) if k else float('nan')
+        return Rate(k, n, low, high, float(clearance.mean()) if n else float('nan'), half, ok)
 
     def text(self) -> str:
         """Return e.g. '97.5 % [94.3, 98.9] (195/200), 3.12 +- 0.10 mm'."""
@@ -79,7 +86,8 @@ class Rate:
         """Return the figures as a JSON-able dict."""
         return {'successes': self.successes, 'n': self.n, 'rate': self.rate, 'low': self.low,
                 'high': self.high, 'clearance_m': self.clearance,
-                'clearance_half_m': self.clearance_half}
+                'clearance_half_m': self.clearance_half,
+                'success_clearance_m': self.success_clearance}
 
 
 @dataclass
@@ -192,14 +200,14 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
     :param bias: every object's systematic E error (default: drawn per object from the seed).
     :return: ``{'objects': {name: {...}}, 'learn': n, 'evaluate': n}``.
     """
-    from pegflex_learning.density import CompoundKDE
+    from pegflex_learning.density import CompoundKDE, QueryError
     from pegflex_learning.store import Experience, ExperienceStore
     from pegflex_sim.evaluate import evaluate_fast
     stands = {name: standin(name, geometry, perturbation, seed, bias) for name in names}
     real: List[Any] = []
     learned: Dict[str, Rate] = {}
     for name, si in stands.items():
-        rng = object_rng(seed, si.obj.object_id, 1)
+        rng = object_rng(seed, si.obj.object_id, LEARNING)
         cps = sample_cps(density.kde, si.features, learn, rng)
         draws = perturbation.sample(rng, learn)
         success = np.zeros(learn, dtype=bool)
@@ -221,9 +229,12 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
                                           density.config)
     results = {}
     for name, si in stands.items():
-        rng = object_rng(seed, si.obj.object_id, 2)
+        rng = object_rng(seed, si.obj.object_id, EVALUATION)
         before = density.best_cp(si.features)
-        after = np.asarray(kde_real.query(si.features).cp, dtype=np.float64)
+        try:
+            after = np.asarray(kde_real.query(si.features).cp, dtype=np.float64)
+        except QueryError:  # no real success near this object: keep the simulation's cp
+            after = before
         draws = perturbation.sample(rng, evaluate)
         success, clearance = trials(si, np.array([before, after]), draws)
         sim_s, sim_c = evaluate_fast(si.nominal, np.array([before, after]))  # simulation
@@ -270,14 +281,14 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
         else:
             refused = ''
         methods = [m for m in ('learned', 'straight', 'nearest') if cps[m] is not None]
-        rng = object_rng(seed, si.obj.object_id, 3)
+        rng = object_rng(seed, si.obj.object_id, EVALUATION)
         draws = perturbation.sample(rng, n)
         stacked = np.array([cps[m] for m in methods])
         corrected = camera is not None and cps['learned'] is not None
         width = len(methods) + int(corrected)
         success = np.zeros((n, width), dtype=bool)
         clearance = np.zeros((n, width))
-        noise = object_rng(seed, si.obj.object_id, 7)
+        noise = object_rng(seed, si.obj.object_id, CAMERA_NOISE)
         camera_refused = 0
         for i, draw in enumerate(draws):
             truth = si.truth(draw)
@@ -298,7 +309,8 @@ def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200
             'cp': {m: (None if cps[m] is None else np.asarray(cps[m]).tolist()) for m in cps},
             'rates': {m: Rate.of(success[:, j], clearance[:, j]).as_dict()
                       for j, m in enumerate(rated)},
-            'sim': {m: {'success': bool(sim_s[j]), 'clearance_m': float(sim_c[j])}
+            'sim': {m: {'success': bool(sim_s[j]),
+                        'clearance_m': float(sim_c[j]) if sim_s[j] else 0.0}
                     for j, m in enumerate(methods)},
         }
     return {'objects': out, 'n': n, 'perturbation': perturbation.describe(), 'seed': seed,
@@ -318,7 +330,7 @@ def sensitivity(density: Density, name: str, geometry: Any, n: int = 200,
     si = standin(name, geometry, perturbation, seed)
     bias = si.bias
     cp = density.best_cp(si.features)[None, :]
-    draws = perturbation.sample(object_rng(seed, si.obj.object_id, 4), n)
+    draws = perturbation.sample(object_rng(seed, si.obj.object_id, EVALUATION), n)
     cases = [('youngs_modulus (systematic)', bias, np.zeros_like(draws))]
     for j, component in enumerate(COMPONENTS):
         keep = np.zeros(len(COMPONENTS))
@@ -327,6 +339,8 @@ def sensitivity(density: Density, name: str, geometry: Any, n: int = 200,
     cases.append(('all', bias, draws))
     out: Dict[str, Any] = {'object': si.obj.object_id, 'bias': bias, 'n': n, 'rates': {}}
     for label, b, d in cases:
+        if label.endswith('(systematic)'):
+            d = d[:1]  # one deterministic trial: nothing varies between trials
         si.bias = b
         success, clearance = trials(si, cp, d)
         out['rates'][label] = Rate.of(success[:, 0], clearance[:, 0]).as_dict()
@@ -344,16 +358,21 @@ class Camera:
     noise: float = 0.0003       # [m] standard deviation of each coordinate
 
 
+def true_centreline(truth: Any, pitch: float, model: str = 'auto') -> Any:
+    """Return the truth's centreline (s, x, z) [m], frame gripper, the gripper at ``pitch``."""
+    from pegflex_model.beam import solve_beam
+    angle = float(truth.draw[2])
+    sol = solve_beam(truth.section, truth.material, float(pitch) + angle, model)
+    c, si = math.cos(angle), math.sin(angle)   # the object is clamped pitched by angle
+    return sol.s, c * sol.x - si * sol.z, si * sol.x + c * sol.z
+
+
 def observe(truth: Any, camera: Camera, rng: np.random.Generator, model: str = 'auto'
             ) -> np.ndarray:
     """Return the seen centreline (points, 2) (x, z) [m], frame gripper, gripper level."""
-    from pegflex_model.beam import solve_beam
-    angle = float(truth.draw[2])
-    sol = solve_beam(truth.section, truth.material, angle, model)
-    s = np.linspace(0.0, float(sol.s[-1]), camera.points + 1)[1:]
-    x, z = np.interp(s, sol.s, sol.x), np.interp(s, sol.s, sol.z)
-    c, si = math.cos(angle), math.sin(angle)   # the object is clamped pitched by angle
-    seen = np.column_stack([c * x - si * z, si * x + c * z])
+    s_true, x_true, z_true = true_centreline(truth, 0.0, model)
+    s = np.linspace(0.0, float(s_true[-1]), camera.points + 1)[1:]
+    seen = np.column_stack([np.interp(s, s_true, x_true), np.interp(s, s_true, z_true)])
     return seen + rng.normal(0.0, camera.noise, seen.shape)
 
 
@@ -431,8 +450,8 @@ def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera
     e, offset, _ = fit_model(si, seen, model)
     obj = si.obj
     try:
-        corrected = StandIn(obj, si.geometry, si.settings, obj.grasp_depth + offset,
-                            _scaled(obj.material, e), si.bias)
+        corrected = StandIn(obj, si.geometry, si.settings, si.grasp_depth + offset,
+                            _scaled(si.material, e), si.bias)
         cp = density.best_cp(corrected.features)
     except (PlanningError, QueryError) as exc:
         return Correction(False, 0.0, e, offset, None, str(exc))
@@ -449,45 +468,48 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
     Without: the learned cp of the nominal model, planned from the nominal model. With: the
     camera's centreline fitted (E, grasp offset), the object remodelled at the corrected grasp
     depth and E (features, P0 and P1), its learned cp queried and planned from that model; both
-    tried on the draw's truth. Also the error of the predicted tip position at the grasp pose
-    (gripper level) before and after the correction.
+    tried on the draw's truth. Also the error of the predicted tip position at the start pose
+    P0 each plan starts from (where it matters: the tip must be levelled in front of the hole),
+    model against truth, before and after the correction, over the trials the cell planned.
     """
     from pegflex_model.beam import solve_beam
     from pegflex_sim.evaluate import evaluate_fast
-    exact = Camera(camera.points, 0.0)
     out = {}
     for name in names:
         si = standin(name, geometry, perturbation, seed, bias)
         obj = si.obj
         cp0 = density.best_cp(si.features)
-        rng = object_rng(seed, obj.object_id, 5)
-        draws = perturbation.sample(rng, n)
+        draws = perturbation.sample(object_rng(seed, obj.object_id, EVALUATION), n)
+        rng = object_rng(seed, obj.object_id, CAMERA_NOISE)
         results = np.zeros((n, 2), dtype=bool)
         clear = np.zeros((n, 2))
         errors = np.zeros((n, 4))
         tips = np.zeros((n, 2))
         refused = 0
         model = si.nominal.beam_model
-        nominal = solve_beam(si.section, si.material, 0.0, model)
+        p0 = float(si.nominal.start[2])
+        nominal = solve_beam(si.section, si.material, p0, model)
         for i, draw in enumerate(draws):
             truth = si.truth(draw)
-            tip = observe(truth, exact, rng, model)[-1]
             s, c = evaluate_fast(truth.prepared, cp0[None, :])
             results[i, 0], clear[i, 0] = s[0], c[0]
             fix = correct_and_insert(si, density, truth, camera, rng)
             results[i, 1], clear[i, 1] = fix.success, fix.clearance
             errors[i] = [fix.e, (1.0 + si.bias) * (1.0 + draw[0]) - 1.0, fix.offset, draw[1]]
             refused += bool(fix.refused)
-            after = float('nan')
+            tips[i] = float('nan')
             if fix.model is not None:
-                fitted = solve_beam(fix.model.section, fix.model.material, 0.0, model)
-                after = math.hypot(fitted.x[-1] - tip[0], fitted.z[-1] - tip[1])
-            tips[i] = [math.hypot(nominal.x[-1] - tip[0], nominal.z[-1] - tip[1]), after]
+                _, x, z = true_centreline(truth, p0, model)
+                before = math.hypot(nominal.x[-1] - x[-1], nominal.z[-1] - z[-1])
+                p1 = float(fix.model.nominal.start[2])
+                fitted = solve_beam(fix.model.section, fix.model.material, p1, model)
+                _, x, z = true_centreline(truth, p1, model)
+                tips[i] = [before, math.hypot(fitted.x[-1] - x[-1], fitted.z[-1] - z[-1])]
         out[obj.object_id] = {
             'bias': si.bias,
             'without': Rate.of(results[:, 0], clear[:, 0]).as_dict(),
             'with': Rate.of(results[:, 1], clear[:, 1]).as_dict(),
-            'tip_error_before_m': float(np.sqrt(np.mean(tips[:, 0] ** 2))),
+            'tip_error_before_m': float(np.sqrt(np.nanmean(tips[:, 0] ** 2))),
             'tip_error_after_m': float(np.sqrt(np.nanmean(tips[:, 1] ** 2))),
             'refused': refused,
             'e_error_before': float(np.sqrt(np.mean(errors[:, 1] ** 2))),

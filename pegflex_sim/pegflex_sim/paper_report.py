@@ -242,7 +242,7 @@ def machine() -> str:
 def commit() -> str:
     """Return the workspace's git commit, or '' outside a checkout."""
     try:
-        return subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True,
+        return subprocess.run(['git', 'describe', '--always', '--dirty'], capture_output=True,
                               text=True, timeout=5, check=False).stdout.strip()
     except OSError:
         return ''
@@ -408,7 +408,8 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
     add('')
     sens = results['sensitivity']
     add(f'Which error hurts: {sens["object"]}\'s learned cp (its systematic E error here '
-        f'{100 * sens["bias"]:+.1f} %), each error alone and all together:')
+        f'{100 * sens["bias"]:+.1f} %), each error alone and all together (the systematic error '
+        'alone is one deterministic trial):')
     add('')
     add('| error | success | mean clearance [mm] |')
     add('|---|---:|---:|')
@@ -419,7 +420,8 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
     add('## Success against object length (stand-in)')
     add('')
     add('| object | free length [mm] | E error | learned | camera | straight | sim clearance '
-        'of the learned cp [mm] | stand-in clearance [mm] | sim - stand-in [mm] |')
+        'of the learned cp [mm] | stand-in clearance, all trials [mm] | stand-in clearance, '
+        'successes [mm] |')
     add('|---|---:|---:|---:|---:|---:|---:|---:|---:|')
     for name, v in sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m']):
         r = v['rates']
@@ -428,14 +430,18 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
             add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
                 f'refused | {camera} | {pct(r["straight"])} | - | - | - |')
             continue
-        sim, real = v['sim']['learned']['clearance_m'], r['learned']['clearance_m']
+        learned = r['learned']
         add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
-            f'{pct(r["learned"])} | {camera} | {pct(r["straight"])} | {mm(sim)} | '
-            f'{mm(real, r["learned"]["clearance_half_m"])} | {mm(sim - real)} |')
+            f'{pct(learned)} | {camera} | {pct(r["straight"])} | '
+            f'{mm(v["sim"]["learned"]["clearance_m"])} | '
+            f'{mm(learned["clearance_m"], learned["clearance_half_m"])} | '
+            f'{mm(learned.get("success_clearance_m", float("nan")))} |')
     add('')
-    add('The paper saw about 1 mm less clearance on its real setup than in simulation for the '
-        "80 mm strip; the last column is that difference here (the simulation's clearance of "
-        "the learned cp minus the mean over the stand-in's trials, failures counted as 0).")
+    add('The paper measured about 1 mm of clearance by hand for the 80 mm strip on its real '
+        'setup, lower than its simulation (Table 1) led it to expect, and blamed alignment '
+        "errors and the 80 mm strip's larger modelling error. Compare the simulation's "
+        "clearance of the learned cp with the stand-in's (over all trials, failures counted as "
+        '0, and over the successes only).')
     add('')
     add('![success vs length](report/success_vs_length.png)')
     add('')
@@ -507,6 +513,13 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
                 f'[{100 * lo:.1f}, {100 * hi:.1f}] of the trials succeed (goal of issue #8: '
                 '>= 95 %).')
     add('')
+    add("Every interval is conditional on the objects' drawn systematic E errors (one cell, "
+        'one seed): the pooled figure treats the trials as independent, which they are only '
+        'given those errors; the per-object rows show the spread. With three training objects '
+        'further apart in feature space than sigma_o, the learned cp of an unseen object is '
+        "that of its nearest training object (the learned and nearest's-cp columns agree), so "
+        'the baseline comparison shows what the features buy: the choice of that neighbour.')
+    add('')
     # closed loop
     loop = results['closed_loop/objects']
     add("## Closing the loop (the paper's future work, section 5)")
@@ -536,15 +549,18 @@ def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], 
     add('## The dynamic chain against the quasi-static stand-in')
     add('')
     add(f'{", ".join(dyn["objects"])}, learned cp, {len(rows)} draws in all, judged by the '
-        f'dynamic pybullet chain ({dyn["links"]} spring joints, inertia, damping and contact, '
-        'moved along the timed plan after settling at P0) and by the quasi-static stand-in: the '
+        f'dynamic pybullet chain ({dyn["links"]} spring joints integrated under gravity with '
+        'damping, the clamp set pose by pose along the timed plan after settling at P0; the '
+        "clamp's own accelerations do not load the chain and a trial ends at the first "
+        'contact, as in the sweep) and by the quasi-static stand-in: the '
         f'outcome agrees in {agree}/{len(rows)} trials; where both succeed the minimal '
         f'clearances differ by {mm(float(np.mean(diff))) if diff else "-"} mm on average '
         f'(largest {mm(float(np.max(diff))) if diff else "-"} mm). A dynamic trial took '
         f'{np.mean([r["seconds"] for r in rows]):.2f} s, a quasi-static one '
-        f'{np.mean([r["static_seconds"] for r in rows]):.3f} s; the explicit springs need a '
-        'time step that shrinks with the square of the link length, so a 20-link chain of a '
-        'short strip takes minutes per insertion: the statistics use the quasi-static stand-in.')
+        f'{np.mean([r["static_seconds"] for r in rows]):.3f} s (20 links); the explicit springs '
+        'need a time step that shrinks with the square of the link length, so the statistics '
+        'use the quasi-static stand-in. The corner distances of the dynamic box shapes read '
+        'up to 0.4 mm large (pybullet margins), which bounds what this check can resolve.')
     add('')
     # benchmarks
     add('## Benchmarks')

@@ -53,7 +53,8 @@ def test_report_figures_are_consistent(quick_report):
     rates = list(_rates(results))
     assert len(rates) > 20
     for r in rates:
-        assert r['n'] == 12 and 0 <= r['successes'] <= 12  # --quick: 12 trials each
+        # --quick: 12 trials each; the systematic error alone is one deterministic trial
+        assert r['n'] in (1, 12) and 0 <= r['successes'] <= r['n']
         assert r['low'] <= r['rate'] <= r['high']
     unseen = {}
     for key in [k for k in results if k.startswith('transfer/')]:
@@ -61,6 +62,8 @@ def test_report_figures_are_consistent(quick_report):
     assert {'strip_70', 'holed_75'} <= set(unseen)
     assert unseen['holed_75']['source'].endswith('holed_75.stl')  # from a mesh file
     assert set(unseen['strip_70']['rates']) == {'learned', 'straight', 'nearest', 'camera'}
+    sensitivity = results['sensitivity']['rates']
+    assert [k for k, r in sensitivity.items() if r['n'] == 1] == ['youngs_modulus (systematic)']
     summary = results['table1']['summary']
     assert set(summary) == {'strip_40', 'strip_60', 'strip_80'}
 

@@ -8,6 +8,7 @@ from pegflex_executor.cell_geometry import CellGeometry
 from pegflex_learning.density import CompoundKDE, DensityConfig
 from pegflex_model.beam import solve_beam
 from pegflex_sim import experiments as ex
+from pegflex_sim.chain import body_angles
 from pegflex_sim.evaluate import control_points, evaluate_fast, prepare
 from pegflex_sim.objects import resolve
 from pegflex_sim.standin import (COMPONENTS, evaluate_dynamic, EXACT, Perturbation, StandIn,
@@ -75,8 +76,12 @@ def test_truth_follows_each_error(strip_80):
     deeper = strip_80.truth([0.0, 0.002, 0.0, 0.0, 0.0])
     assert deeper.prepared.chain.free_length == pytest.approx(
         base.prepared.chain.free_length - 0.002, abs=1e-6)
-    # clamped pitched: every body turns with it, the stub included
+    # clamped pitched: the beam hangs as at pitch + angle, every body turned with the jaws
     tilted = strip_80.truth([0.0, 0.0, 0.01, 0.0, 0.0])
+    pitch = float(base.prepared.pitches[i])
+    sol = solve_beam(base.section, base.material, pitch + 0.01, strip_80.nominal.beam_model)
+    expected = body_angles(tilted.prepared.chain, sol.s, sol.x, sol.z) + 0.01
+    np.testing.assert_allclose(tilted.prepared.angles[i], expected, atol=1e-12)
     assert tilted.prepared.angles[i][0] == pytest.approx(0.01)
     # the plate moves, the plan does not
     moved = strip_80.truth([0.0, 0.0, 0.0, 0.001, -0.001])
@@ -106,6 +111,12 @@ def test_sample_cps_follow_the_conditional_density():
     # object a only (b is 20 sigma_o away); sigma_p in box units times the box span (2)
     np.testing.assert_allclose(cps.mean(axis=0), [0.3, 0.4, 0.5], atol=0.01)
     np.testing.assert_allclose(cps.std(axis=0), 0.1, rtol=0.1)
+    # two particles of one object: eq. 14 weighs them by clearance, 3 : 1
+    pair = CompoundKDE.from_particles(['a', 'a'], np.array([[0.0], [0.0]]),
+                                      np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]),
+                                      np.array([0.003, 0.001]), config)
+    split = ex.sample_cps(pair, np.array([0.0]), 4000, np.random.default_rng(3))
+    assert np.mean(split[:, 0] < 0.5) == pytest.approx(0.75, abs=0.03)
     edge = CompoundKDE.from_particles(['a'], np.array([[0.0]]), np.array([[-0.5, 0.5, 0.5]]),
                                       np.array([0.005]), config)
     inside = ex.sample_cps(edge, np.array([0.0]), 500, np.random.default_rng(2))
@@ -140,7 +151,7 @@ def test_dynamic_chain_agrees_with_the_quasi_static_stand_in():
     ok_dynamic, clearance_dynamic = evaluate_dynamic(si, cp, draw, links=4)
     ok_static, clearance_static = si.evaluate(cp[None, :], draw)
     assert ok_dynamic and ok_static[0]
-    assert clearance_dynamic == pytest.approx(clearance_static[0], abs=0.001)
+    assert clearance_dynamic == pytest.approx(clearance_static[0], abs=0.0005)
 
 
 def test_camera_correction_refuses_an_object_it_cannot_plan():
