@@ -332,37 +332,54 @@ def plot_bias(path: str, results: Dict[str, Any], biases: Sequence[float]) -> No
     plt.close(fig)
 
 
-def write(out: str, results: Dict[str, Any], sizes: Sizes, argv: Sequence[str], seed: int,
-          seconds: float, dataset: str, bench_dir: str = 'docs/benchmarks') -> str:
-    """Write report.md, the PNGs and results.json under ``out``; return the page's path."""
+def run_meta(argv: Sequence[str], seed: int, quick: bool, seconds: float, dataset: str
+             ) -> Dict[str, Any]:
+    """Return what a run was (stored in results.json, printed at the top of the page)."""
+    return {'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
+            'machine': machine(), 'commit': commit() or '-', 'seconds': seconds,
+            'argv': list(argv), 'seed': seed, 'quick': quick, 'dataset': dataset}
+
+
+def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
+          bench_dir: str = 'docs/benchmarks') -> str:
+    """
+    Write report.md, the PNGs and results.json under ``out``; return the page's path.
+
+    Results read back from results.json (``--render``) hold no Fig. 7 clouds: the PNG of the
+    run stays as it is.
+    """
     from pegflex_sim.report import markdown_table, NOTES, plot_fig7
     from pegflex_sim.standin import Perturbation
+    sizes = Sizes(bool(meta['quick']))
+    seed, dataset = int(meta['seed']), str(meta['dataset'])
     figures = os.path.join(out, 'report')
     os.makedirs(figures, exist_ok=True)
     t1 = results['table1']
-    plot_fig7(os.path.join(figures, 'fig7.png'),
-              {n: np.array(v) for n, v in t1['cps'].items()},
-              {n: np.array(v) for n, v in t1['success'].items()},
-              {n: np.array(v) for n, v in t1['clearance'].items()},
-              f'successful control points ({t1["grid"]}^3 grid)')
+    if 'cps' in t1:
+        plot_fig7(os.path.join(figures, 'fig7.png'),
+                  {n: np.array(v) for n, v in t1['cps'].items()},
+                  {n: np.array(v) for n, v in t1['success'].items()},
+                  {n: np.array(v) for n, v in t1['clearance'].items()},
+                  f'successful control points ({t1["grid"]}^3 grid)')
     lengths = results['lengths']['objects']
     plot_lengths(os.path.join(figures, 'success_vs_length.png'), lengths)
     plot_bias(os.path.join(figures, 'systematic_e.png'), results, sizes.biases)
     slim = {k: v for k, v in results.items() if k != 'table1'}
     slim['table1'] = {'grid': t1['grid'], 'summary': t1['summary']}
+    slim['meta'] = meta
     with open(os.path.join(figures, 'results.json'), 'w') as f:
         json.dump(slim, f, indent=1, default=float)
 
     lines: List[str] = []
     add = lines.append
-    now = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     add('# pegflex: the paper reproduced, and learning that transfers')
     add('')
-    add(f'Generated {now} on {machine()}, commit `{commit() or "-"}`, in {seconds:.0f} s by '
-        '(from the workspace root, after `source install/setup.bash`):')
+    add(f'Generated {meta["date"]} on {meta["machine"]}, commit `{meta["commit"]}`, in '
+        f'{meta["seconds"]:.0f} s by (from the workspace root, after '
+        '`source install/setup.bash`):')
     add('')
     add('```bash')
-    add('ros2run pegflex_sim report ' + ' '.join(argv))
+    add('ros2run pegflex_sim report ' + ' '.join(meta['argv']))
     add('```')
     add('')
     quick = 'QUICK run (small grid, few trials): not for conclusions; ' if sizes.quick else ''
@@ -596,6 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--quick', action='store_true',
                         help='small grid and few trials: checks the code paths (CI)')
     parser.add_argument('--jobs', type=int, default=0, help='worker processes (0 = all cores)')
+    parser.add_argument('--render', action='store_true',
+                        help='rewrite the page from <out>/report/results.json (no experiments): '
+                        'e.g. after a benchmark table changed')
     parser.add_argument('--benchmarks', default='docs/benchmarks',
                         help='folder of the benchmark tables to collect (default '
                         'docs/benchmarks)')
@@ -606,6 +626,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``report``: exit 0 with the page written, 2 on bad arguments."""
     args = build_parser().parse_args(argv)
     argv = list(sys.argv[1:] if argv is None else argv)
+    if args.render:
+        stored = os.path.join(args.out, 'report', 'results.json')
+        if not os.path.exists(stored):
+            print(f'report: --render needs {stored} (written by a run)', file=sys.stderr)
+            return 2
+        with open(stored) as f:
+            results = json.load(f)
+        page = write(args.out, results, results.pop('meta'), args.benchmarks)
+        print(f'report: rewrote {page} from {stored}')
+        return 0
     dataset = args.dataset or default_dataset()
     if not os.path.exists(dataset):
         print(f'report: dataset {dataset} does not exist (an npz/CSV export or a store)',
@@ -618,8 +648,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     start = time.monotonic()
     results = run(jobs(sizes, dataset, args.seed), args.jobs or os.cpu_count() or 1,
                   log=lambda m: print(m, file=sys.stderr))
-    page = write(args.out, results, sizes, argv, args.seed, time.monotonic() - start, dataset,
-                 args.benchmarks)
+    meta = run_meta(argv, args.seed, args.quick, time.monotonic() - start, dataset)
+    page = write(args.out, results, meta, args.benchmarks)
     print(f'report: wrote {page} and {os.path.join(args.out, "report")}/ '
           f'({time.monotonic() - start:.0f} s)')
     return 0

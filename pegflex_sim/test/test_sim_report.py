@@ -77,3 +77,22 @@ def test_two_step_and_camera_recover_a_systematic_error(quick_report):
     assert two['after']['successes'] > two['before']['successes']
     assert loop['with']['successes'] > loop['without']['successes']
     assert loop['tip_error_after_m'] < 0.5 * loop['tip_error_before_m']
+
+
+def test_render_rewrites_the_page_from_stored_results(quick_report):
+    from conftest import ros_executable
+    out, results = quick_report
+    bench = out / 'bench2'
+    bench.mkdir()
+    (bench / 'y.md').write_text('# Y benchmark\n\nDate: later\n')
+    before = (out / 'report.md').read_text()
+    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--render', '--out', str(out),
+                          '--benchmarks', str(bench)], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    after = (out / 'report.md').read_text()
+    assert '### Y benchmark' in after and '### X benchmark' not in after
+    assert before.split('## Benchmarks')[0] == after.split('## Benchmarks')[0]  # same run
+    missing = subprocess.run([ros_executable('pegflex_sim', 'report'), '--render', '--out',
+                              str(out / 'nowhere')], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and 'results.json' in missing.stderr
