@@ -5,6 +5,7 @@ cell:
     store_path: ''           # experience store to serve; '' = the shipped dataset below
     dataset: ''              # '' = share/pegflex_executor/data/paper_strips.npz
     record: false            # also run the recorder
+    shutdown_timeout: 5.0    # [s] on SIGINT, longest wait for the callbacks in flight
 scanner:
   ros__parameters:
     objects: [strip_40, strip_60, strip_80]   # catalogue names or mesh files (STL, OBJ, PLY)

@@ -12,10 +12,12 @@ The density: the node ``cell`` has ``store_path`` (an experience store to serve;
 and hold successful experiences, or the cell refuses to start and says why) and ``dataset``
 (default: the shipped sweep of the paper's strips, ``data/paper_strips.npz``), imported into a
 fresh store under ``~/.cache/pegflex`` when ``store_path`` is empty. When the queue is done the
-cell keeps serving until SIGINT, then shuts down cleanly.
+cell keeps serving until SIGINT, then shuts down in order and bounded (see :func:`shut_down`):
+callbacks in flight are waited for (``shutdown_timeout``), then the nodes are closed.
 
-``pegflex_sim`` (scanner, arm_sim) is imported at run time: it depends on this package, so this
-package cannot declare it back; build the whole workspace.
+One :class:`CellExecutor` (8 threads) spins every node. ``pegflex_sim`` (scanner, arm_sim) is
+imported at run time: it depends on this package, so this package cannot declare it back; build
+the whole workspace.
 """
 
 import hashlib
@@ -25,9 +27,10 @@ import sys
 import traceback
 from typing import List, Optional, Tuple
 
-from rcl_interfaces.msg import ParameterDescriptor
+from pegflex_executor.cell_executor import CellExecutor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -108,6 +111,10 @@ class CellConfig(Node):
         self.declare_parameter('record', False, ParameterDescriptor(
             description='also run the recorder (its output parameter names the bag)',
             read_only=True))
+        self.declare_parameter('shutdown_timeout', 5.0, ParameterDescriptor(
+            description='[s] on SIGINT, longest wait for the callbacks in flight before the '
+                        'nodes are closed', floating_point_range=[FloatingPointRange(
+                            from_value=0.0, to_value=600.0)]))
 
     def store(self) -> str:
         """Return the resolved experience store, as prepare_store does."""
@@ -142,11 +149,12 @@ def build_nodes(config: CellConfig) -> List[Node]:
     return nodes
 
 
-def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
+def spin_through_errors(executor: CellExecutor, logger) -> None:
     """
-    Spin until shutdown; a callback that raises is logged and the cell goes on.
+    Spin until shutdown; an error of the executor itself is logged and spinning goes on.
 
-    In one process an exception escaping one node's callback would otherwise end every node.
+    Callbacks that raise are logged by the executor. Once the context is shut down (SIGINT)
+    the executor's complaints about it end the spin quietly.
     """
     while rclpy.ok(context=executor.context):
         try:
@@ -155,14 +163,49 @@ def spin_through_errors(executor: MultiThreadedExecutor, logger) -> None:
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
         except Exception:  # noqa: B902 - any node's bug must not stop the others
-            logger.error('a callback raised; the cell goes on:\n' + traceback.format_exc())
+            if not rclpy.ok(context=executor.context):
+                return
+            logger.error('the executor raised; the cell goes on:\n' + traceback.format_exc())
+
+
+def shut_down(executor: CellExecutor, nodes: List[Node], config: CellConfig,
+              timeout: float) -> bool:
+    """
+    Stop the cell in order, bounded; return True when every callback had finished.
+
+    1. The executor stops dispatching and waits up to ``timeout`` seconds for the callbacks in
+       flight (an insertion under way stops at its next step: arm_sim sees the context down).
+    2. Every node is closed (the recorder writes its summary) and destroyed, scanner first,
+       each on its own, so one failure does not keep the bag open.
+    3. The context is shut down.
+    Each step is logged. A callback still running after ``timeout`` is named with its stack.
+    """
+    log = config.get_logger()
+    busy = executor.in_flight()
+    log.info(f'cell stopping: waiting up to {timeout:g} s for {len(busy)} callback(s) '
+             f'in flight {busy}')
+    finished = executor.shutdown(timeout_sec=timeout)
+    if not finished:
+        log.error(f'callbacks still running after {timeout:g} s: {executor.in_flight()}\n'
+                  + executor.stacks())
+    for node in reversed(nodes):
+        try:
+            if hasattr(node, 'close'):
+                node.close()
+            node.destroy_node()
+        except Exception as err:  # noqa: B902 - the other nodes must still be closed
+            log.error(f'closing {node.get_name()} failed: {err!r}')
+    log.info(f'cell stopped: {len(nodes)} nodes closed')
+    config.destroy_node()
+    rclpy.try_shutdown()
+    return finished
 
 
 def main(args=None) -> int:
     rclpy.init(args=with_default_params(args))
     config = CellConfig()
     nodes: List[Node] = []
-    executor = MultiThreadedExecutor(num_threads=8)
+    executor = CellExecutor(num_threads=8, report=config.get_logger().error)
     code = 0
     try:
         nodes = build_nodes(config)
@@ -176,13 +219,14 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
-        for node in reversed(nodes):
-            if hasattr(node, 'close'):
-                node.close()
-            node.destroy_node()
-        config.destroy_node()
-        rclpy.try_shutdown()
+        finished = shut_down(executor, nodes, config,
+                             config.get_parameter('shutdown_timeout').value)
+    if not finished:
+        # A stuck callback holds a pool thread, which interpreter exit would wait for forever:
+        # everything is closed, so leave now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 

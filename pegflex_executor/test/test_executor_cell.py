@@ -142,6 +142,7 @@ def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, 
     _check_inserted(outcomes, statuses, ['strip_80-0001'])
     time.sleep(1.5)  # the cell keeps serving; the recorder flushes
     assert cell.stop(signal.SIGINT) == 0, cell.output()
+    assert f'cell stopped: {len(COMPONENTS) + 1} nodes closed' in cell.output()
     from pegflex_executor.bag import read_bag
     recorded = read_bag(str(bag))
     assert not recorded.truncated
@@ -149,6 +150,27 @@ def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, 
     for topic in ('/pegflex/scan', '/pegflex/deformation', '/pegflex/features',
                   '/pegflex/trajectory', '/pegflex/outcome', '/pegflex/cell_status'):
         assert topic in topics, sorted(topics)
+
+
+def test_one_process_cell_stops_cleanly_in_the_middle_of_an_insertion(
+        spawn, ros_exe, ros_client, tmp_path):
+    outcomes, statuses = _listen(ros_client)
+    bag = tmp_path / 'cell.mcap'
+    cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+                 '-p', "objects:=['strip_80']", '-p', 'record:=true', '-p', f'output:={bag}',
+                 '-p', 'period:=3.0', '-p', 'real_time_factor:=0.5',  # a 7 s insertion
+                 '-p', f'store_path:={_store(tmp_path)}')
+    cell.wait_for_output('cell ready', timeout=60)
+    assert _wait_until(lambda: any(s.stage == 'insert' for s in statuses)), cell.output()
+    time.sleep(0.5)  # the arm is moving: execute_insertion runs on an executor thread
+    assert cell.stop(signal.SIGINT) == 0, cell.output()
+    assert not outcomes  # stopped before the insertion ended
+    assert f'cell stopped: {len(COMPONENTS) + 1} nodes closed' in cell.output(), cell.output()
+    assert 'still running' not in cell.output(), cell.output()
+    from pegflex_executor.bag import read_bag
+    recorded = read_bag(str(bag))
+    assert not recorded.truncated
+    assert '/pegflex/trajectory' in recorded.topics()
 
 
 def test_cell_refuses_an_empty_or_missing_store(spawn, ros_exe, tmp_path):

@@ -113,9 +113,11 @@ class ArmSim(Node):
                     goal_handle.publish_feedback(ExecuteInsertion.Feedback(
                         progress=float(progress), clearance=float(clearance)))
 
+                # A shut-down context (SIGINT) stops the motion at its next step, as a cancel.
                 out = self._cell.execute(poses, times,
                                          self.get_parameter('real_time_factor').value,
-                                         lambda: goal_handle.is_cancel_requested, feedback)
+                                         lambda: goal_handle.is_cancel_requested
+                                         or not self.context.ok(), feedback)
             except Exception as exc:  # the goal must always end with a result
                 out = None
                 result.error_code = ExecuteInsertion.Result.INVALID_GOAL
@@ -126,6 +128,8 @@ class ArmSim(Node):
         if out is not None:
             result.success, result.min_clearance = out.success, out.min_clearance
             result.error_code, result.message = out.error_code, out.message
+        if not self.context.ok():
+            return result  # shutting down: nothing can be published any more
         if result.error_code == ExecuteInsertion.Result.CANCELED:
             goal_handle.canceled()
         elif result.success:

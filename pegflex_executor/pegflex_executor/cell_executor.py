@@ -1,0 +1,118 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+CellExecutor: a multi-threaded executor whose shutdown waits for the callbacks in flight.
+
+rclpy's MultiThreadedExecutor (Jazzy) has two gaps that matter when one process holds every
+node of the cell: ``shutdown()`` does not wait for running callbacks (its wait is skipped), so
+nodes get destroyed under callbacks still using them, and its thread pool is never shut down, so
+its non-daemon workers, with whatever they still run or have queued, are joined at interpreter
+exit, after the nodes and the context are gone. This executor drives the public
+``wait_for_ready_callbacks`` API with a pool it owns: ``shutdown(timeout)`` stops dispatching,
+drops queued work and waits, bounded, for the callbacks in flight; ``in_flight()`` and
+``stacks()`` say which ones are still running. A callback that raises is logged with its node
+and the executor goes on (in one process, one node's bug must not stop the others).
+"""
+
+import concurrent.futures
+import sys
+import threading
+import traceback
+from typing import Callable, Dict, List, Optional
+
+from rclpy.context import Context
+from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
+                             ShutdownException, TimeoutException)
+
+
+class _Work:
+    """One callback step handed to the pool: what it is and the thread running it."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.thread: Optional[int] = None
+
+
+class CellExecutor(Executor):
+    """
+    Run callbacks in a pool of ``num_threads`` threads, with a bounded, waiting shutdown.
+
+    :param num_threads: worker threads.
+    :param report: called with the text of a callback's exception (default: stderr).
+    """
+
+    def __init__(self, num_threads: int = 8, report: Optional[Callable[[str], None]] = None,
+                 *, context: Optional[Context] = None) -> None:
+        super().__init__(context=context)
+        self._pool = concurrent.futures.ThreadPoolExecutor(num_threads,
+                                                           thread_name_prefix='cell')
+        self._report = report or (lambda text: print(text, file=sys.stderr))
+        self._lock = threading.Lock()
+        self._in_flight: Dict[concurrent.futures.Future, _Work] = {}
+        self._stopping = False
+
+    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
+        """Wait for one ready callback and hand it to the pool."""
+        try:
+            handler, entity, node = self.wait_for_ready_callbacks(timeout_sec)
+        except (ShutdownException, ExternalShutdownException, TimeoutException,
+                ConditionReachedException):
+            return
+        work = _Work(f'{node.get_name() if node is not None else "executor"} '
+                     f'{type(entity).__name__ if entity is not None else "task"}')
+        with self._lock:
+            if self._stopping:
+                return
+            future = self._pool.submit(self._run, handler, work)
+            self._in_flight[future] = work
+        future.add_done_callback(self._done)
+
+    def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
+        """Spin once, returning early when ``future`` is done."""
+        future.add_done_callback(lambda _: self.wake())
+        if not future.done():
+            self.spin_once(timeout_sec)
+
+    def _run(self, handler, work: _Work) -> None:
+        work.thread = threading.get_ident()
+        handler()  # an rclpy Task: it keeps the callback's exception rather than raising it
+        if not handler.done() or handler.cancelled() or handler.exception() is None:
+            return
+        error = handler.exception()
+        if self._context.ok():
+            self._report(f'a callback of {work.what} raised; the cell goes on:\n'
+                         + ''.join(traceback.format_exception(error)))
+        else:  # entities used while the context shuts down: expected, one line
+            self._report(f'a callback of {work.what} raised during shutdown: {error}')
+
+    def _done(self, future: concurrent.futures.Future) -> None:
+        with self._lock:
+            self._in_flight.pop(future, None)
+
+    def in_flight(self) -> List[str]:
+        """Return the callbacks running or queued in the pool, as 'node EntityType'."""
+        with self._lock:
+            return [work.what for work in self._in_flight.values()]
+
+    def stacks(self) -> str:
+        """Return the Python stacks of the pool threads still running a callback."""
+        frames = sys._current_frames()
+        with self._lock:
+            running = [w for w in self._in_flight.values() if w.thread in frames]
+        return '\n'.join(f'{w.what} (thread {w.thread}):\n'
+                         + ''.join(traceback.format_stack(frames[w.thread])) for w in running)
+
+    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
+        """
+        Stop dispatching, drop queued callbacks and wait for the running ones.
+
+        :param timeout_sec: longest wait [s] for the callbacks in flight; None waits for ever.
+        :return: True when no callback is running any more.
+        """
+        with self._lock:
+            self._stopping = True
+            pending = list(self._in_flight)
+        # rclpy's part: the spin loop ends, the nodes are forgotten (its own wait is a no-op).
+        super().shutdown(timeout_sec=0)
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        _, still = concurrent.futures.wait(pending, timeout=timeout_sec)
+        return not still

@@ -1,0 +1,107 @@
+# SPDX-License-Identifier: Apache-2.0
+"""CellExecutor in one process over real rclpy: raising callbacks, bounded waiting shutdown."""
+
+import threading
+import time
+
+from pegflex_executor.cell_executor import CellExecutor
+import pytest
+import rclpy
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()
+
+
+def _wait_until(predicate, timeout=10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def _spin(executor):
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_a_raising_callback_is_reported_and_the_others_go_on(context):
+    reports, ticks = [], []
+    node = Node('raiser', context=context)
+
+    def bad() -> None:
+        raise RuntimeError('boom')
+
+    node.create_timer(0.01, bad)
+    node.create_timer(0.01, lambda: ticks.append(1))
+    executor = CellExecutor(2, report=reports.append, context=context)
+    executor.add_node(node)
+    spinner = _spin(executor)
+    try:
+        assert _wait_until(lambda: len(reports) >= 3 and len(ticks) >= 3)
+        assert 'raiser' in reports[0] and 'RuntimeError: boom' in reports[0]
+    finally:
+        assert executor.shutdown(timeout_sec=5.0)
+        spinner.join(5.0)
+        node.destroy_node()
+    assert not spinner.is_alive()
+
+
+def test_shutdown_waits_for_the_callback_in_flight(context):
+    started, finished = threading.Event(), []
+    node = Node('slow', context=context)
+    timer = None
+
+    def slow() -> None:
+        timer.cancel()
+        started.set()
+        time.sleep(0.5)
+        finished.append(node.get_name())  # the node is still whole here
+
+    timer = node.create_timer(0.01, slow)
+    executor = CellExecutor(2, context=context)
+    executor.add_node(node)
+    spinner = _spin(executor)
+    assert started.wait(10.0)
+    assert executor.in_flight() == ['slow Timer']
+    assert executor.shutdown(timeout_sec=10.0)
+    assert finished == ['slow']  # shutdown returned after the callback, not before
+    assert executor.in_flight() == []
+    spinner.join(5.0)
+    assert not spinner.is_alive()
+    node.destroy_node()
+
+
+def test_shutdown_is_bounded_and_names_a_stuck_callback(context):
+    release, started = threading.Event(), threading.Event()
+    node = Node('stuck', context=context)
+    group = ReentrantCallbackGroup()
+
+    def stuck_callback() -> None:
+        started.set()
+        release.wait(30.0)
+
+    timer = node.create_timer(0.01, lambda: (timer.cancel(), stuck_callback()),
+                              callback_group=group)
+    executor = CellExecutor(2, context=context)
+    executor.add_node(node)
+    spinner = _spin(executor)
+    try:
+        assert started.wait(10.0)
+        assert not executor.shutdown(timeout_sec=0.2)
+        assert executor.in_flight() == ['stuck Timer']
+        assert 'stuck_callback' in executor.stacks()
+    finally:
+        release.set()
+    assert _wait_until(lambda: executor.in_flight() == [])
+    spinner.join(5.0)
+    node.destroy_node()
