@@ -17,7 +17,7 @@ import concurrent.futures
 import sys
 import threading
 import traceback
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Set
 
 from rclpy.context import Context
 from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
@@ -27,8 +27,9 @@ from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdo
 class _Work:
     """One callback step handed to the pool: what it is and the thread running it."""
 
-    def __init__(self, what: str) -> None:
+    def __init__(self, what: str, handler) -> None:
         self.what = what
+        self.handler = handler
         self.thread: Optional[int] = None
 
 
@@ -48,6 +49,7 @@ class CellExecutor(Executor):
         self._report = report or (lambda text: print(text, file=sys.stderr))
         self._lock = threading.Lock()
         self._in_flight: Dict[concurrent.futures.Future, _Work] = {}
+        self._submitted: Set[object] = set()  # the rclpy tasks in _in_flight
         self._stopping = False
 
     def spin_once(self, timeout_sec: Optional[float] = None) -> None:
@@ -58,12 +60,15 @@ class CellExecutor(Executor):
                 ConditionReachedException):
             return
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
-                     f'{type(entity).__name__ if entity is not None else "task"}')
+                     f'{type(entity).__name__ if entity is not None else "task"}', handler)
         with self._lock:
-            if self._stopping:
+            # rclpy yields a task again while it waits in the pool (neither executing nor done):
+            # one submission per step is enough (the second would be a no-op costing a wake-up).
+            if self._stopping or handler in self._submitted:
                 return
             future = self._pool.submit(self._run, handler, work)
             self._in_flight[future] = work
+            self._submitted.add(handler)
         future.add_done_callback(self._done)
 
     def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
@@ -86,7 +91,9 @@ class CellExecutor(Executor):
 
     def _done(self, future: concurrent.futures.Future) -> None:
         with self._lock:
-            self._in_flight.pop(future, None)
+            work = self._in_flight.pop(future, None)
+            if work is not None:
+                self._submitted.discard(work.handler)
 
     def in_flight(self) -> List[str]:
         """Return the callbacks running or queued in the pool, as 'node EntityType'."""

@@ -94,9 +94,11 @@ class Coordinator(Node):
             lambda m: self._keep(self._models, m), 100)
         self._features_sub = self.create_subscription(
             ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m), 100)
-        # One object at a time: the worker's group stays held while its coroutine awaits.
-        self._worker = self.create_timer(0.02, self._work,
-                                         callback_group=MutuallyExclusiveCallbackGroup())
+        # One object at a time: the worker's group stays held while its coroutine awaits. It
+        # runs when a scan is queued (a guard condition, not a polling timer: an idle cell
+        # wakes its executor for nothing).
+        self._worker = self.create_guard_condition(
+            self._work, callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info('coordinator ready')
 
     def _on_scan(self, msg: ScannedObject) -> None:
@@ -108,6 +110,7 @@ class Coordinator(Node):
         self._arrived[msg.object_id] = time.perf_counter()
         self._queue.append(msg)
         self._status(msg.object_id, CellStatus.STAGE_SCAN, f'queued ({len(self._queue)} waiting)')
+        self._worker.trigger()
 
     def _keep(self, cache: Dict, msg) -> None:
         with self._lock:

@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: Apache-2.0
 """trajectory_node: serve /pegflex/plan_insertion and publish the planned curve."""
 
+from collections import deque
 from dataclasses import fields, replace
-from typing import List, Optional
+from typing import Deque, List, Optional
 
 from nav_msgs.msg import Path
 from pegflex_executor import cell_geometry
@@ -79,6 +80,12 @@ class TrajectoryNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, '/pegflex/markers', LATCHED_QOS)
         self._service = self.create_service(PlanInsertion, '/pegflex/plan_insertion',
                                             self._plan)
+        # The topics (trajectory, path, markers) go out after the response: building and
+        # serialising them costs about half of a plan, which the caller need not wait for. The
+        # guard's callback shares the service's (default, mutually exclusive) group, so it runs
+        # once the response has been sent, in planning order.
+        self._planned: Deque[tuple] = deque()
+        self._publish_guard = self.create_guard_condition(self._publish_planned)
         # import the beam solver now, so that the first request does not pay for it
         import pegflex_model.beam  # noqa: F401
         import scipy.optimize  # noqa: F401
@@ -121,12 +128,19 @@ class TrajectoryNode(Node):
         response.message = (f'{len(traj.poses)} poses over {traj.duration:.3f} s, start pitch '
                             f'{traj.start_pitch:.4f} rad ({traj.beam_model})'
                             + (', insertion depth clamped' if traj.depth_clamped else ''))
-        self._trajectory_pub.publish(response.trajectory)
-        self._path_pub.publish(path_msg(traj, stamp, self._frame, self._geometry.hole_y))
-        self._markers_pub.publish(markers_msg(traj, self._geometry, stamp,
-                                              request.model.thickness, self._frame))
+        self._planned.append((traj, response.trajectory, stamp, request.model.thickness))
+        self._publish_guard.trigger()
         self.get_logger().info(f'planned {object_id!r}: {response.message}')
         return response
+
+    def _publish_planned(self) -> None:
+        """Publish /pegflex/trajectory, /pegflex/trajectory_path and /pegflex/markers."""
+        while self._planned:
+            traj, msg, stamp, thickness = self._planned.popleft()
+            self._trajectory_pub.publish(msg)
+            self._path_pub.publish(path_msg(traj, stamp, self._frame, self._geometry.hole_y))
+            self._markers_pub.publish(markers_msg(traj, self._geometry, stamp, thickness,
+                                                  self._frame))
 
 
 def main(args=None) -> None:

@@ -39,10 +39,15 @@ class ArmSim(Node):
         d('camera_rate', 1.0, ParameterDescriptor(description='[Hz] camera images', read_only=True,
                                                   floating_point_range=[FloatingPointRange(
                                                       from_value=0.1, to_value=30.0)]))
-        d('state_rate', 20.0, ParameterDescriptor(description='[Hz] /joint_states and markers',
+        d('state_rate', 20.0, ParameterDescriptor(description='[Hz] /joint_states and markers '
+                                                              'while the arm or the object moves',
                                                   read_only=True,
                                                   floating_point_range=[FloatingPointRange(
                                                       from_value=1.0, to_value=200.0)]))
+        d('idle_state_rate', 1.0, ParameterDescriptor(
+            description='[Hz] /joint_states and markers while nothing moves (an idle arm costs '
+                        'the executor little)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=200.0)]))
         d('geometry_file', '', ParameterDescriptor(
             description="cell geometry YAML ('' = pegflex_executor's); also places the arm base",
             read_only=True))
@@ -50,7 +55,7 @@ class ArmSim(Node):
                                             read_only=True))
         p = {n: self.get_parameter(n).value for n in
              ('mode', 'links', 'real_time_factor', 'camera', 'camera_rate', 'state_rate',
-              'geometry_file', 'gui')}
+              'idle_state_rate', 'geometry_file', 'gui')}
         if p['mode'] not in ('kinematic', 'dynamic'):
             raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
         from pegflex_executor.cell_geometry import load
@@ -68,7 +73,12 @@ class ArmSim(Node):
                                     self._execute, goal_callback=self._accept,
                                     cancel_callback=lambda _: CancelResponse.ACCEPT,
                                     callback_group=group)
-        self.create_timer(1.0 / p['state_rate'], self._publish_state, callback_group=group)
+        self._moving_period = int(1e9 / p['state_rate'])
+        self._idle_period = int(1e9 / p['idle_state_rate'])
+        self._state_lock = threading.Lock()
+        self._moved = True  # publish at state_rate until the state has been published once
+        self._state_timer = self.create_timer(1.0 / p['state_rate'], self._publish_state,
+                                              callback_group=group)
         self.create_timer(1.0 / p['camera_rate'], self._publish_image, callback_group=group)
         self.get_logger().info(f'parameters: {p}')
         self.get_logger().info('arm_sim ready')
@@ -92,6 +102,7 @@ class ArmSim(Node):
             self.get_logger().error(response.message)
             return response
         response.success = True
+        self._moving()
         self.get_logger().info(response.message)
         return response
 
@@ -101,6 +112,7 @@ class ArmSim(Node):
                 self.get_logger().warning('goal rejected: an insertion is already running')
                 return GoalResponse.REJECT
             self._cell.busy = True  # cleared when _execute ends
+        self._moving()
         return GoalResponse.ACCEPT
 
     def _execute(self, goal_handle) -> ExecuteInsertion.Result:
@@ -125,6 +137,8 @@ class ArmSim(Node):
                 result.min_clearance = float('nan')
             finally:
                 self._cell.busy = False
+                with self._state_lock:
+                    self._moved = True  # the final state goes out at state_rate too
         if out is not None:
             result.success, result.min_clearance = out.success, out.min_clearance
             result.error_code, result.message = out.error_code, out.message
@@ -139,8 +153,21 @@ class ArmSim(Node):
         self.get_logger().info(f'execute_insertion: {result.message}')
         return result
 
+    def _moving(self) -> None:
+        """Publish the state at state_rate from now on, until the cell is idle again."""
+        with self._state_lock:
+            self._moved = True
+            if self._state_timer.timer_period_ns != self._moving_period:
+                self._state_timer.timer_period_ns = self._moving_period
+                self._state_timer.reset()  # the new period starts now, not after the idle one
+
     def _publish_state(self) -> None:
         from pegflex_sim.arm import ARM_JOINTS, GRIPPER_JOINT
+        with self._state_lock:  # after this state, idle_state_rate unless something moves
+            moving, self._moved = self._cell.busy or self._moved, False
+            period = self._moving_period if moving else self._idle_period
+            if self._state_timer.timer_period_ns != period:
+                self._state_timer.timer_period_ns = period
         stamp = self.get_clock().now().to_msg()
         with self._cell.lock:
             q = list(self._cell.arm.joints()) + [0.5 * self._cell.arm.gripper()]
