@@ -8,6 +8,10 @@ The file layout is the one rosbag2's MCAP storage plugin writes, so ``ros2 bag i
 - header profile ``ros2``; one schema per message type, named ``pkg/msg/Type``, encoding
   ``ros2msg``, whose data is the type's ``.msg`` text followed, for every type it depends on
   (recursively), by a line of 80 ``=``, a line ``MSG: pkg/Type`` and that type's ``.msg`` text;
+  the messages of an action (``pkg/action/A_FeedbackMessage`` on ``<action>/_action/feedback``,
+  ``A_Goal``, ``A_Result``, ``A_Feedback``) have no ``.msg`` file: their text is their section
+  of ``A.action``, and the FeedbackMessage's is rosidl's (``unique_identifier_msgs/UUID goal_id``,
+  ``pkg/A_Feedback feedback``), so readers can decode the action's feedback too;
 - one channel per topic, message encoding ``cdr``, with the rosbag2 metadata keys
   ``offered_qos_profiles`` (YAML) left empty by default;
 - messages as CDR bytes exactly as rclpy serialises them (``raw=True`` subscriptions hand them
@@ -40,20 +44,75 @@ def split_type(type_name: str) -> Tuple[str, str, str]:
     return parts[0], parts[1], parts[2]
 
 
+# The messages an action ``pkg/action/A`` defines, as the graph names them (``A_<part>``):
+# goal, result and feedback are sections of A.action; the feedback topic
+# ``<action>/_action/feedback`` carries ``A_FeedbackMessage`` (goal id + feedback).
+ACTION_PARTS = ('Goal', 'Result', 'Feedback', 'FeedbackMessage')
+_ACTION_SECTIONS = {'Goal': 0, 'Result': 1, 'Feedback': 2}
+
+
+def _action_part(name: str) -> Optional[Tuple[str, str]]:
+    """Split ``A_FeedbackMessage`` (or ``A_Goal``, ...) into (``A``, part); None otherwise."""
+    for part in sorted(ACTION_PARTS, key=len, reverse=True):
+        if name.endswith('_' + part) and len(name) > len(part) + 1:
+            return name[:-len(part) - 1], part
+    return None
+
+
 def message_class(type_name: str) -> type:
-    """Import the Python class of a message type named ``pkg/msg/Type``."""
+    """
+    Import the Python class of a message type named ``pkg/msg/Type`` (or ``pkg/Type``).
+
+    Also the messages of an action, ``pkg/action/A_Goal``, ``_Result``, ``_Feedback`` and
+    ``_FeedbackMessage`` (the type of the hidden topic ``<action>/_action/feedback``).
+    """
     package, kind, name = split_type(type_name)
     try:
-        return getattr(importlib.import_module(f'{package}.{kind}'), name)
-    except (ImportError, AttributeError) as err:
+        module = importlib.import_module(f'{package}.{kind}')
+    except ImportError as err:
         raise ValueError(f'message type {type_name!r} is not installed: {err}') from err
+    if hasattr(module, name):
+        return getattr(module, name)
+    split = _action_part(name) if kind == 'action' else None
+    if split is not None and hasattr(module, split[0]):
+        action = getattr(module, split[0])
+        return action.Impl.FeedbackMessage if split[1] == 'FeedbackMessage' \
+            else getattr(action, split[1])
+    raise ValueError(f'message type {type_name!r} is not installed: module {module.__name__!r} '
+                     f'has no {name!r}')
+
+
+def _share_text(package: str, kind: str, filename: str) -> Optional[str]:
+    from ament_index_python.packages import get_package_share_directory
+    path = os.path.join(get_package_share_directory(package), kind, filename)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return f.read()
 
 
 def _msg_text(package: str, name: str) -> str:
-    from ament_index_python.packages import get_package_share_directory
-    path = os.path.join(get_package_share_directory(package), 'msg', f'{name}.msg')
-    with open(path) as f:
-        return f.read()
+    """
+    Return the ``.msg`` text of ``package/name``: a message, or a message of an action.
+
+    An action's goal, result and feedback are the sections of its ``.action`` file; its
+    FeedbackMessage has no file anywhere: it is written as rosidl defines it (the goal's UUID
+    and the feedback).
+    """
+    text = _share_text(package, 'msg', f'{name}.msg')
+    if text is not None:
+        return text
+    split = _action_part(name)
+    action = _share_text(package, 'action', f'{split[0]}.action') if split else None
+    if action is None:
+        raise ValueError(f'no definition of {package}/{name}: neither msg/{name}.msg nor an '
+                         f'action of package {package} (expected pkg/msg/Type or '
+                         f'pkg/action/Action_{{{",".join(ACTION_PARTS)}}})')
+    if split[1] == 'FeedbackMessage':
+        return (f'unique_identifier_msgs/UUID goal_id\n'
+                f'{package}/{split[0]}_Feedback feedback\n')
+    sections = re.split(r'^---[ \t]*$', action, flags=re.MULTILINE)
+    return sections[_ACTION_SECTIONS[split[1]]].strip('\n') + '\n'
 
 
 def _dependencies(cls: type) -> List[str]:
@@ -63,6 +122,17 @@ def _dependencies(cls: type) -> List[str]:
         if match:
             found.append(match.group(0))
     return found
+
+
+def _dependency_class(dep: str) -> type:
+    """Return the class of a field type ``pkg/Type`` (a message, or a message of an action)."""
+    package, name = dep.split('/')
+    try:
+        return message_class(f'{package}/msg/{name}')
+    except ValueError:
+        if _action_part(name) is None:
+            raise
+        return message_class(f'{package}/action/{name}')
 
 
 def schema_text(type_name: str) -> str:
@@ -78,7 +148,7 @@ def schema_text(type_name: str) -> str:
         seen.add(dep)
         dep_package, dep_name = dep.split('/')
         parts.append(f'{SEPARATOR}\nMSG: {dep}\n{_msg_text(dep_package, dep_name)}')
-        pending.extend(_dependencies(message_class(f'{dep_package}/msg/{dep_name}')))
+        pending.extend(_dependencies(_dependency_class(dep)))
     return '\n'.join(p.rstrip('\n') for p in parts) + '\n'
 
 

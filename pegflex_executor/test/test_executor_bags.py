@@ -171,3 +171,79 @@ def test_replays_a_bag_written_by_rosbags(spawn, ros_exe, ros_client, tmp_path):
                    '--wait-subscribers', '30', '--quiet')
     assert _wait_until(lambda: len(received) >= 15), replay.output()
     assert [m.data for m in received] == [f'm{i}' for i in range(15)]
+
+
+FEEDBACK_TOPIC = '/pegflex/execute_insertion/_action/feedback'
+FEEDBACK_TYPE = 'pegflex_msgs/action/ExecuteInsertion_FeedbackMessage'
+
+
+def test_action_messages_resolve_and_their_schema_is_parsed_by_an_independent_reader():
+    from pegflex_msgs.action import ExecuteInsertion
+    from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+    assert bag.message_class(FEEDBACK_TYPE) is ExecuteInsertion.Impl.FeedbackMessage
+    assert bag.message_class('pegflex_msgs/action/ExecuteInsertion_Goal') is \
+        ExecuteInsertion.Goal
+    with pytest.raises(ValueError, match='not installed'):
+        bag.message_class('pegflex_msgs/action/NoSuchAction_FeedbackMessage')
+    text = bag.schema_text(FEEDBACK_TYPE)
+    assert text.startswith('unique_identifier_msgs/UUID goal_id\n'
+                           'pegflex_msgs/ExecuteInsertion_Feedback feedback\n')
+    assert text.count('MSG: ') == 2
+    assert f'{bag.SEPARATOR}\nMSG: pegflex_msgs/ExecuteInsertion_Feedback\nfloat32 progress' \
+        in text
+    # the goal's section of the .action file, with every message it uses
+    goal = bag.schema_text('pegflex_msgs/action/ExecuteInsertion_Goal')
+    assert 'InsertionTrajectory trajectory' in goal and '---' not in goal
+    assert 'MSG: pegflex_msgs/InsertionTrajectory\n' in goal
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(text, FEEDBACK_TYPE))
+    sent = ExecuteInsertion.Impl.FeedbackMessage()
+    sent.goal_id.uuid = list(range(16))
+    sent.feedback.progress, sent.feedback.clearance = 0.25, 0.003
+    decoded = store.deserialize_cdr(serialize_message(sent), FEEDBACK_TYPE)
+    assert list(decoded.goal_id.uuid) == list(range(16))
+    assert (decoded.feedback.progress, decoded.feedback.clearance) == (0.25, 0.003)
+
+
+def test_action_feedback_is_recorded_read_back_and_replayed(spawn, ros_exe, ros_client,
+                                                            tmp_path):
+    from pegflex_msgs.action import ExecuteInsertion
+    from rclpy.action import ActionClient, ActionServer
+    progress = [0.2, 0.4, 0.6, 0.8, 1.0]
+
+    def execute(handle):
+        for p in progress:
+            handle.publish_feedback(ExecuteInsertion.Feedback(progress=p, clearance=p * 1e-3))
+            time.sleep(0.02)
+        handle.succeed()
+        return ExecuteInsertion.Result(success=True)
+
+    node = ros_client.node
+    server = ActionServer(node, ExecuteInsertion, '/pegflex/execute_insertion', execute)
+    path = tmp_path / 'action.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', 'discovery_period:=0.1')
+    recorder.wait_for_output(f'recording {FEEDBACK_TOPIC} [{FEEDBACK_TYPE}]', timeout=30)
+    assert _wait_until(lambda: node.count_subscribers(FEEDBACK_TOPIC) > 0), recorder.output()
+    client = ActionClient(node, ExecuteInsertion, '/pegflex/execute_insertion')
+    assert client.wait_for_server(timeout_sec=30)
+    handle = ros_client.wait(client.send_goal_async(ExecuteInsertion.Goal()), 30)
+    assert ros_client.wait(handle.get_result_async(), 30).result.success
+    time.sleep(0.5)
+    assert recorder.stop(signal.SIGINT) == 0, recorder.output()
+    assert 'not recording' not in recorder.output(), recorder.output()
+    recorded = bag.read_bag(str(path), topics=[FEEDBACK_TOPIC])
+    assert recorded.topics() == {FEEDBACK_TOPIC: FEEDBACK_TYPE}
+    messages = [deserialize_message(m.data, ExecuteInsertion.Impl.FeedbackMessage)
+                for m in recorded.messages]
+    assert [m.feedback.progress for m in messages] == pytest.approx(progress)
+    assert all(bytes(m.goal_id.uuid) == bytes(handle.goal_id.uuid) for m in messages)
+
+    server.destroy()
+    received = _collect(ros_client, ExecuteInsertion.Impl.FeedbackMessage, FEEDBACK_TOPIC)
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(path), '--topics', FEEDBACK_TOPIC,
+                   '--delay', '0.2', '--wait-subscribers', '30', '--quiet')
+    assert _wait_until(lambda: len(received) >= len(progress)), replay.output()
+    assert received == messages
+    replay.popen.wait(30)
+    assert replay.popen.returncode == 0, replay.output()
