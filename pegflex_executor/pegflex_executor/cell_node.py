@@ -20,6 +20,7 @@ imported at run time: it depends on this package, so this package cannot declare
 the whole workspace.
 """
 
+import faulthandler
 import hashlib
 import importlib
 import os
@@ -44,6 +45,11 @@ COMPONENTS: List[Tuple[str, str]] = [
     ('pegflex_executor.coordinator_node', 'Coordinator'),
     ('pegflex_sim.scanner_node', 'Scanner'),
 ]
+
+
+# [s] after shutdown_timeout, the longest the rest of the shutdown may take before the watchdog
+# dumps the stacks and ends the process.
+WATCHDOG_MARGIN = 5.0
 
 
 class CellRefused(RuntimeError):
@@ -219,8 +225,11 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        finished = shut_down(executor, nodes, config,
-                             config.get_parameter('shutdown_timeout').value)
+        timeout = config.get_parameter('shutdown_timeout').value
+        # Last resort, should a teardown step or the interpreter's exit ever hang: print every
+        # thread's stack and exit (code 1) rather than wait for a SIGKILL without a trace.
+        faulthandler.dump_traceback_later(timeout + WATCHDOG_MARGIN, exit=True)
+        finished = shut_down(executor, nodes, config, timeout)
     if not finished:
         # A stuck callback holds a pool thread, which interpreter exit would wait for forever:
         # everything is closed, so leave now.

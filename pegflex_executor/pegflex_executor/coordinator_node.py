@@ -52,6 +52,40 @@ class StageFailed(Exception):
     """A stage of the pipeline failed; the message says which and why."""
 
 
+class SerialisedActionClient(ActionClient):
+    """
+    rclpy's ActionClient, safe when its answers are handled on another executor thread.
+
+    Jazzy's ActionClient sends a goal (result, cancel) request first and registers the
+    request's sequence number after; under a multi-threaded executor a fast answer can be
+    handled in between, is then dropped as 'unexpected' and the goal never gets an answer
+    (the insertion times out). Here sending and registering is one step, and an answer is
+    handled only after any send in progress has registered. (rclpy's service Client does this
+    with its own lock.)
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._send_lock = threading.Lock()
+
+    def send_goal_async(self, *args, **kwargs):
+        with self._send_lock:
+            return super().send_goal_async(*args, **kwargs)
+
+    def _get_result_async(self, *args, **kwargs):
+        with self._send_lock:
+            return super()._get_result_async(*args, **kwargs)
+
+    def _cancel_goal_async(self, *args, **kwargs):
+        with self._send_lock:
+            return super()._cancel_goal_async(*args, **kwargs)
+
+    async def execute(self, taken_data) -> None:
+        with self._send_lock:
+            pass  # a request being sent right now is registered before its answer is handled
+        await super().execute(taken_data)
+
+
 class Coordinator(Node):
 
     def __init__(self, **kwargs) -> None:
@@ -73,8 +107,9 @@ class Coordinator(Node):
         self._stage_clients = {
             stage: self.create_client(srv, name, callback_group=self._clients_group)
             for stage, (srv, name) in STAGE_SERVICES.items()}
-        self._insert = ActionClient(self, ExecuteInsertion, '/pegflex/execute_insertion',
-                                    callback_group=self._clients_group)
+        self._insert = SerialisedActionClient(self, ExecuteInsertion,
+                                              '/pegflex/execute_insertion',
+                                              callback_group=self._clients_group)
         self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status', 10)
         self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome', 10)
         self._queue: Deque[ScannedObject] = deque()

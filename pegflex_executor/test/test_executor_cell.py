@@ -81,7 +81,8 @@ def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros
                    ('pegflex_executor', 'coordinator'))
     _start(spawn, ros_exe, ('pegflex_sim', 'scanner', '-p', f'objects:={STRIPS}',
                             '-p', 'period:=0.3'))
-    assert _wait_until(lambda: len(outcomes) >= 3), procs[-1].output()
+    assert _wait_until(lambda: len(outcomes) >= 3), \
+        (procs[-1].output(), [(s.object_id, s.stage) for s in statuses])
     _check_inserted(outcomes, statuses, [f'{name}-{i + 1:04d}' for i, name in enumerate(STRIPS)])
     # the coordinator reports every stage's latency per object (logged after the outcome)
     assert _wait_until(lambda: procs[-1].output().count('scan_to_plan=') == 3, 10), \
