@@ -17,7 +17,7 @@ import concurrent.futures
 import sys
 import threading
 import traceback
-from typing import Callable, Dict, List, Optional, Set
+from typing import Callable, Dict, List, Optional
 
 from rclpy.context import Context
 from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
@@ -27,9 +27,8 @@ from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdo
 class _Work:
     """One callback step handed to the pool: what it is and the thread running it."""
 
-    def __init__(self, what: str, handler) -> None:
+    def __init__(self, what: str) -> None:
         self.what = what
-        self.handler = handler
         self.thread: Optional[int] = None
 
 
@@ -49,7 +48,6 @@ class CellExecutor(Executor):
         self._report = report or (lambda text: print(text, file=sys.stderr))
         self._lock = threading.Lock()
         self._in_flight: Dict[concurrent.futures.Future, _Work] = {}
-        self._submitted: Set[object] = set()  # the rclpy tasks in _in_flight
         self._stopping = False
 
     def spin_once(self, timeout_sec: Optional[float] = None) -> None:
@@ -60,15 +58,15 @@ class CellExecutor(Executor):
                 ConditionReachedException):
             return
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
-                     f'{type(entity).__name__ if entity is not None else "task"}', handler)
+                     f'{type(entity).__name__ if entity is not None else "task"}')
         with self._lock:
-            # rclpy yields a task again while it waits in the pool (neither executing nor done):
-            # one submission per step is enough (the second would be a no-op costing a wake-up).
-            if self._stopping or handler in self._submitted:
+            if self._stopping:
                 return
+            # As in rclpy's MultiThreadedExecutor, a task yielded again while its step is still
+            # in the pool is submitted again (that call returns at once); suspended coroutines
+            # are polled this way, each time the executor wakes.
             future = self._pool.submit(self._run, handler, work)
             self._in_flight[future] = work
-            self._submitted.add(handler)
         future.add_done_callback(self._done)
 
     def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
@@ -79,6 +77,8 @@ class CellExecutor(Executor):
 
     def _run(self, handler, work: _Work) -> None:
         work.thread = threading.get_ident()
+        if handler.done():
+            return  # a second submission of a finished step
         handler()  # an rclpy Task: it keeps the callback's exception rather than raising it
         if not handler.done() or handler.cancelled() or handler.exception() is None:
             return
@@ -91,9 +91,7 @@ class CellExecutor(Executor):
 
     def _done(self, future: concurrent.futures.Future) -> None:
         with self._lock:
-            work = self._in_flight.pop(future, None)
-            if work is not None:
-                self._submitted.discard(work.handler)
+            self._in_flight.pop(future, None)
 
     def in_flight(self) -> List[str]:
         """Return the callbacks running or queued in the pool, as 'node EntityType'."""

@@ -72,7 +72,7 @@ def test_shutdown_waits_for_the_callback_in_flight(context):
     executor.add_node(node)
     spinner = _spin(executor)
     assert started.wait(10.0)
-    assert executor.in_flight() == ['slow Timer']
+    assert set(executor.in_flight()) == {'slow Timer'}
     assert executor.shutdown(timeout_sec=10.0)
     assert finished == ['slow']  # shutdown returned after the callback, not before
     assert executor.in_flight() == []
@@ -98,7 +98,7 @@ def test_shutdown_is_bounded_and_names_a_stuck_callback(context):
     try:
         assert started.wait(10.0)
         assert not executor.shutdown(timeout_sec=0.2)
-        assert executor.in_flight() == ['stuck Timer']
+        assert set(executor.in_flight()) == {'stuck Timer'}
         assert 'stuck_callback' in executor.stacks()
     finally:
         release.set()
