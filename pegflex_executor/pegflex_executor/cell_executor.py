@@ -57,6 +57,10 @@ class CellExecutor(Executor):
         except (ShutdownException, ExternalShutdownException, TimeoutException,
                 ConditionReachedException):
             return
+        except Exception:  # noqa: B902 - rclpy's wait set meeting guards freed by shutdown()
+            if self._stopping:
+                return
+            raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
                      f'{type(entity).__name__ if entity is not None else "task"}')
         with self._lock:

@@ -13,7 +13,6 @@ from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
 from pegflex_msgs.srv import GraspObject
 import pytest
 from rclpy.action import ActionServer, GoalResponse
-from std_srvs.srv import Trigger
 from test_executor_coordinator import scan_msg
 
 pytestmark = pytest.mark.dds
@@ -80,18 +79,9 @@ def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros
                    ('pegflex_executor', 'trajectory_node'),
                    ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.0'),
                    ('pegflex_executor', 'coordinator'))
-    # Scans on request, once the graph shows both scan subscribers (deformation_node and the
-    # coordinator) and the scanner: a periodic scanner publishes as soon as one subscriber has
-    # matched, which may be before the coordinator has.
+    # deformation_node and the coordinator both subscribe: the scanner waits for both matches
     _start(spawn, ros_exe, ('pegflex_sim', 'scanner', '-p', f'objects:={STRIPS}',
-                            '-p', 'period:=0.0'))
-    node = ros_client.node
-    assert _wait_until(lambda: node.count_subscribers('/pegflex/scan') >= 2
-                       and node.count_publishers('/pegflex/scan') >= 1, 30)
-    scan_next = node.create_client(Trigger, '/pegflex/scan_next')
-    for _ in STRIPS:
-        assert ros_client.call(scan_next, Trigger.Request()).success
-        time.sleep(0.3)
+                            '-p', 'period:=0.3', '-p', 'min_subscribers:=2'))
     assert _wait_until(lambda: len(outcomes) >= 3), \
         (procs[-1].output(), [(s.object_id, s.stage) for s in statuses])
     _check_inserted(outcomes, statuses, [f'{name}-{i + 1:04d}' for i, name in enumerate(STRIPS)])

@@ -2,9 +2,10 @@
 """
 ``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request.
 
-Periodic scans start once /pegflex/scan has a subscriber (``wait_for_subscriber``, default
-true). When the queue is done (loop false) the node says so once at INFO, stops its timer and keeps
-serving /pegflex/scan_next, which then answers success=false with that message.
+Periodic scans start once /pegflex/scan has matched ``min_subscribers`` (1) subscriptions
+(``wait_for_subscriber``, default true). When the queue is done (loop false) the node says so
+once at INFO, stops its timer and keeps serving /pegflex/scan_next, which then answers
+success=false with that message.
 """
 
 from typing import Optional
@@ -13,7 +14,7 @@ from pegflex_msgs.msg import ScannedObject
 from pegflex_sim.conversions import scanned_object_msg
 from pegflex_sim.objects import ObjectError
 from pegflex_sim.scanner import ScanQueue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -47,10 +48,16 @@ class Scanner(Node):
         d('wait_for_subscriber', True, ParameterDescriptor(
             description='periodic scans wait until /pegflex/scan has a subscriber, so the '
                         'first objects are not published into the void', read_only=True))
+        d('min_subscribers', 1, ParameterDescriptor(
+            description='with wait_for_subscriber: periodic scans wait until /pegflex/scan has '
+                        'matched this many subscriptions (e.g. 2: deformation_node and the '
+                        'coordinator in separate processes)', read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100)]))
         p = {n: self.get_parameter(n).value for n in
              ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id',
-              'wait_for_subscriber')}
+              'wait_for_subscriber', 'min_subscribers')}
         self._wait = p['wait_for_subscriber']
+        self._min_subscribers = p['min_subscribers']
         self._frame = p['frame_id']
         self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
                                 p['seed'])
@@ -99,7 +106,7 @@ class Scanner(Node):
         return response
 
     def _on_timer(self) -> None:
-        if self._wait and self._pub.get_subscription_count() == 0:
+        if self._wait and self._pub.get_subscription_count() < self._min_subscribers:
             return  # the conveyor holds the objects until someone listens
         try:
             scanned = self._scan()
