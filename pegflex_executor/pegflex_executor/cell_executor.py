@@ -123,5 +123,8 @@ class CellExecutor(Executor):
         # rclpy's part: the spin loop ends, the nodes are forgotten (its own wait is a no-op).
         super().shutdown(timeout_sec=0)
         self._pool.shutdown(wait=False, cancel_futures=True)
-        _, still = concurrent.futures.wait(pending, timeout=timeout_sec)
+        # the queued ones are cancelled now; concurrent.futures.wait() would never count a future
+        # cancelled that way as done (no worker notifies its waiters), so wait for the others only
+        running = [f for f in pending if not f.cancelled()]
+        _, still = concurrent.futures.wait(running, timeout=timeout_sec)
         return not still

@@ -105,3 +105,27 @@ def test_shutdown_is_bounded_and_names_a_stuck_callback(context):
     assert _wait_until(lambda: executor.in_flight() == [])
     spinner.join(5.0)
     node.destroy_node()
+
+
+def test_shutdown_drops_queued_callbacks_without_waiting_for_them(context):
+    started = threading.Event()
+    node = Node('busy', context=context)
+    group = ReentrantCallbackGroup()
+
+    def slow() -> None:
+        started.set()
+        time.sleep(0.5)
+
+    node.create_timer(0.01, slow, callback_group=group)
+    node.create_timer(0.01, lambda: None, callback_group=group)
+    executor = CellExecutor(1, context=context)  # one thread: the others queue behind slow()
+    executor.add_node(node)
+    spinner = _spin(executor)
+    assert started.wait(10.0)
+    assert _wait_until(lambda: len(executor.in_flight()) >= 2)  # one running, one queued
+    # the queued callbacks are dropped, the running one is waited for: all done in time
+    assert executor.shutdown(timeout_sec=5.0)
+    assert executor.in_flight() == []
+    spinner.join(5.0)
+    assert not spinner.is_alive()
+    node.destroy_node()
