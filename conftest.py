@@ -103,6 +103,17 @@ def spawn(tmp_path: Path) -> Iterator[Callable[..., Process]]:
         proc.stop()
 
 
+def wait_until(predicate: Callable[[], bool], timeout: float = 30.0,
+               interval: float = 0.05) -> bool:
+    """Poll ``predicate`` every ``interval`` s; return whether it held within ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return False
+
+
 def ros_executable(package: str, executable: str) -> str:
     """Return ``<prefix>/lib/<package>/<executable>`` from the ament index, as ros2 run does."""
     from ament_index_python.packages import get_package_prefix

@@ -1,9 +1,11 @@
 # SPDX-License-Identifier: Apache-2.0
 """MCAP bags: schemas, write/read, an independent reader and writer (rosbags), record/replay."""
 
+import functools
 import signal
 import time
 
+from conftest import wait_until
 from pegflex_executor import bag
 from pegflex_msgs.msg import CellStatus, ScannedObject
 import pytest
@@ -95,13 +97,7 @@ def _collect(ros_client, msg_type, topic):
     return received
 
 
-def _wait_until(predicate, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
+_wait_until = functools.partial(wait_until, timeout=30.0)
 
 
 def test_record_then_replay_message_by_message(spawn, ros_exe, ros_client, tmp_path):

@@ -1,11 +1,13 @@
 # SPDX-License-Identifier: Apache-2.0
 """The whole cell over real DDS: separate processes, the one-process `cell`, failure paths."""
 
+import functools
 import math
 import os
 import signal
 import time
 
+from conftest import wait_until
 from pegflex_executor.cell_node import COMPONENTS, share_file
 from pegflex_learning.store import ExperienceStore
 from pegflex_msgs.action import ExecuteInsertion
@@ -20,13 +22,7 @@ DATASET = share_file('data', 'paper_strips.npz')
 STRIPS = ['strip_40', 'strip_60', 'strip_80']
 
 
-def _wait_until(predicate, timeout=90.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
+_wait_until = functools.partial(wait_until, timeout=90.0)
 
 
 def _store(tmp_path) -> str:
@@ -86,7 +82,7 @@ def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros
         (procs[-1].output(), [(s.object_id, s.stage) for s in statuses])
     _check_inserted(outcomes, statuses, [f'{name}-{i + 1:04d}' for i, name in enumerate(STRIPS)])
     # the coordinator reports every stage's latency per object (logged after the outcome)
-    assert _wait_until(lambda: procs[-1].output().count('scan_to_plan=') == 3, 10), \
+    assert _wait_until(lambda: procs[-1].output().count('scan_to_plan=') == 3, timeout=10), \
         procs[-1].output()
     assert procs[-1].output().count('insert=') == 3
 

@@ -1,9 +1,11 @@
 # SPDX-License-Identifier: Apache-2.0
 """CellExecutor in one process over real rclpy: raising callbacks, bounded waiting shutdown."""
 
+import functools
 import threading
 import time
 
+from conftest import wait_until
 from pegflex_executor.cell_executor import CellExecutor
 import pytest
 import rclpy
@@ -19,13 +21,7 @@ def context():
     ctx.try_shutdown()
 
 
-def _wait_until(predicate, timeout=10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
+_wait_until = functools.partial(wait_until, timeout=10.0, interval=0.01)
 
 
 def _spin(executor):

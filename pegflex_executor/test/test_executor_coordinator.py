@@ -1,8 +1,10 @@
 # SPDX-License-Identifier: Apache-2.0
 """The coordinator against real nodes over DDS: queueing, failure paths, no double handling."""
 
+import functools
 import time
 
+from conftest import wait_until
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.conversions import material_to_msg, mesh_to_msg
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
@@ -21,13 +23,7 @@ def scan_msg(name: str, object_id: str) -> ScannedObject:
     return msg
 
 
-def _wait_until(predicate, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
+_wait_until = functools.partial(wait_until, timeout=60.0)
 
 
 @pytest.fixture

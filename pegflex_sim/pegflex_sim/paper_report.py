@@ -278,6 +278,19 @@ def _bars(rates: Sequence[Dict[str, float]]) -> Tuple[np.ndarray, np.ndarray, np
     return r, lo, hi
 
 
+def _save_rates(fig: Any, ax: Any, path: str, xlabel: str, ylabel: str) -> None:
+    """Label a success-rate plot (0..100 %), write it as PNG and close it."""
+    import matplotlib.pyplot as plt
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-5, 105)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def plot_lengths(path: str, lengths: Dict[str, Any]) -> None:
     """Write success rate (Wilson interval) against free length: learned, camera, straight."""
     import matplotlib
@@ -295,14 +308,7 @@ def plot_lengths(path: str, lengths: Dict[str, Any]) -> None:
         ax.errorbar(xs, r, yerr=[lo, hi], fmt=style, capsize=3, label=method)
     for xv, (name, v) in zip(x, items):
         ax.annotate(name.replace('strip_', ''), (xv, 2), fontsize=7, ha='center')
-    ax.set_xlabel('free length [mm]')
-    ax.set_ylabel('success on the stand-in [%] (95 % Wilson)')
-    ax.set_ylim(-5, 105)
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _save_rates(fig, ax, path, 'free length [mm]', 'success on the stand-in [%] (95 % Wilson)')
 
 
 def plot_bias(path: str, results: Dict[str, Any], biases: Sequence[float]) -> None:
@@ -322,14 +328,8 @@ def plot_bias(path: str, results: Dict[str, Any], biases: Sequence[float]) -> No
         r, lo, hi = _bars(rates)
         ax.errorbar(np.array(biases) * 100, r, yerr=[lo, hi], fmt=style, capsize=3,
                     label=label)
-    ax.set_xlabel("systematic error of the strip's E in the cell [%]")
-    ax.set_ylabel('strip_80 success on the stand-in [%]')
-    ax.set_ylim(-5, 105)
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _save_rates(fig, ax, path, "systematic error of the strip's E in the cell [%]",
+                'strip_80 success on the stand-in [%]')
 
 
 def run_meta(argv: Sequence[str], seed: int, quick: bool, seconds: float, dataset: str
