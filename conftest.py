@@ -114,6 +114,18 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 30.0,
     return False
 
 
+def subscribed(node, publisher, *node_names: str) -> bool:
+    """
+    Whether every named node subscribes to ``publisher``'s topic and the publisher matched them.
+
+    A publisher's match count alone can be reached by some other subscriber of the topic first;
+    a message published before the intended node's reader is matched is lost for it.
+    """
+    infos = node.get_subscriptions_info_by_topic(publisher.topic_name)
+    found = {info.node_name for info in infos}
+    return set(node_names) <= found and publisher.get_subscription_count() >= len(infos)
+
+
 def ros_executable(package: str, executable: str) -> str:
     """Return ``<prefix>/lib/<package>/<executable>`` from the ament index, as ros2 run does."""
     from ament_index_python.packages import get_package_prefix

@@ -7,7 +7,7 @@ import os
 import signal
 import time
 
-from conftest import wait_until
+from conftest import subscribed, wait_until
 from pegflex_executor.cell_node import COMPONENTS, share_file
 from pegflex_learning.store import ExperienceStore
 from pegflex_msgs.action import ExecuteInsertion
@@ -113,8 +113,8 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
                    ('pegflex_executor', 'trajectory_node'),
                    ('pegflex_executor', 'coordinator'))
     scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
-    # deformation_node and the coordinator both listen
-    assert _wait_until(lambda: scans.get_subscription_count() >= 2)
+    assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
+                                          'deformation_node'))
     for name in ('strip_60', 'strip_80'):
         scans.publish(scan_msg(name, name))
     assert _wait_until(lambda: len(outcomes) >= 2), procs[-1].output()

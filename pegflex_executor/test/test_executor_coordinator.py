@@ -4,7 +4,7 @@
 import functools
 import time
 
-from conftest import wait_until
+from conftest import subscribed, wait_until
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.conversions import material_to_msg, mesh_to_msg
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
@@ -43,7 +43,8 @@ def test_missing_density_server_fails_each_object_and_goes_on(cell_without_densi
                                         10)
     ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
     pub = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
-    assert _wait_until(lambda: pub.get_subscription_count() > 0)
+    # the deformation node listens too: wait for the coordinator's own subscription
+    assert _wait_until(lambda: subscribed(ros_client.node, pub, 'coordinator', 'deformation_node'))
     # wait until the coordinator sees the model services, then send three objects at once
     client = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
     assert client.wait_for_service(timeout_sec=30)
