@@ -14,6 +14,7 @@ and the executor goes on (in one process, one node's bug must not stop the other
 """
 
 import concurrent.futures
+import functools
 import sys
 import threading
 import traceback
@@ -22,6 +23,11 @@ from typing import Callable, Dict, List, Optional
 from rclpy.context import Context
 from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
                              ShutdownException, TimeoutException)
+
+
+# [s] longest wait of the dispatch loop for a step to start or end, when the task it was handed
+# is still in the pool
+PROGRESS_WAIT = 0.005
 
 
 class _Work:
@@ -48,6 +54,8 @@ class CellExecutor(Executor):
         self._report = report or (lambda text: print(text, file=sys.stderr))
         self._lock = threading.Lock()
         self._in_flight: Dict[concurrent.futures.Future, _Work] = {}
+        self._handlers: Dict[int, object] = {}  # the tasks queued or running, by id
+        self._progress = threading.Event()  # a step started or ended in the pool
         self._stopping = False
 
     def spin_once(self, timeout_sec: Optional[float] = None) -> None:
@@ -63,15 +71,23 @@ class CellExecutor(Executor):
             raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
                      f'{type(entity).__name__ if entity is not None else "task"}')
+        self._progress.clear()
         with self._lock:
             if self._stopping:
                 return
-            # As in rclpy's MultiThreadedExecutor, a task yielded again while its step is still
-            # in the pool is submitted again (that call returns at once); suspended coroutines
-            # are polled this way, each time the executor wakes.
-            future = self._pool.submit(self._run, handler, work)
-            self._in_flight[future] = work
-        future.add_done_callback(self._done)
+            queued = id(handler) in self._handlers
+            if not queued:
+                future = self._pool.submit(self._run, handler, work)
+                self._in_flight[future] = work
+                self._handlers[id(handler)] = handler
+        if queued:
+            # rclpy yields a task again as long as its step has not started: submitting it
+            # again (as rclpy's MultiThreadedExecutor does) floods the pool with no-op copies
+            # and turns this loop into a busy one that holds the GIL away from the callbacks
+            # doing the work. Wait instead until a step starts or ends.
+            self._progress.wait(PROGRESS_WAIT)
+            return
+        future.add_done_callback(functools.partial(self._done, handler))
 
     def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
         """Spin once, returning early when ``future`` is done."""
@@ -81,6 +97,7 @@ class CellExecutor(Executor):
 
     def _run(self, handler, work: _Work) -> None:
         work.thread = threading.get_ident()
+        self._progress.set()
         if handler.done():
             return  # a second submission of a finished step
         handler()  # an rclpy Task: it keeps the callback's exception rather than raising it
@@ -93,9 +110,11 @@ class CellExecutor(Executor):
         else:  # entities used while the context shuts down: expected, one line
             self._report(f'a callback of {work.what} raised during shutdown: {error}')
 
-    def _done(self, future: concurrent.futures.Future) -> None:
+    def _done(self, handler, future: concurrent.futures.Future) -> None:
         with self._lock:
             self._in_flight.pop(future, None)
+            self._handlers.pop(id(handler), None)
+        self._progress.set()
 
     def in_flight(self) -> List[str]:
         """Return the callbacks running or queued in the pool, as 'node EntityType'."""

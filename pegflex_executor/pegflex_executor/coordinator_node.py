@@ -16,14 +16,17 @@ Objects queue up in arrival order while one is being handled; an object id alrea
 handled is ignored (logged), so none is dropped or handled twice. Every call has a timeout;
 a missing service, a failed stage or a rejected goal marks the object failed with the reason
 and the cell goes on with the next one; a service not yet discovered is waited for up to
-``service_timeout``. The pipeline is a coroutine: it awaits its clients
-(own reentrant callback group) and never blocks the executor.
+``service_timeout``. The pipeline runs on the coordinator's own worker thread, which blocks on
+its calls' futures; the executor's threads answer them (the clients have their own reentrant
+callback group), so the executor is never blocked. ``close()`` (or destroying the node) ends
+a wait in progress at once and stops the worker.
 """
 
-from collections import deque
+import queue
 import threading
 import time
-from typing import Deque, Dict, List, Optional, Set
+import traceback
+from typing import Dict, List, Optional, Set
 
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
@@ -33,7 +36,7 @@ from pegflex_msgs.srv import (AddExperience, ComputeDeformation, ExtractFeatures
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.action import ActionClient
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
@@ -112,12 +115,14 @@ class Coordinator(Node):
                                               callback_group=self._clients_group)
         self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status', 10)
         self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome', 10)
-        self._queue: Deque[ScannedObject] = deque()
+        self._queue: 'queue.Queue[Optional[ScannedObject]]' = queue.Queue()
         self._arrived: Dict[str, float] = {}  # perf_counter at each scan's arrival
         self._seen: Set[str] = set()
         self._handled: Set[str] = set()
-        self._waiters: Dict[tuple, Future] = {}
-        self._lock = threading.Lock()  # the caches are filled and read on different threads
+        # The caches below are filled on executor threads and read by the worker.
+        self._cache = threading.Condition()
+        self._stop = threading.Event()
+        self._pending: Set[threading.Event] = set()  # waits of the worker, woken by close()
         self.outcomes: List[InsertionOutcome] = []
         self._scan_sub = self.create_subscription(ScannedObject, '/pegflex/scan', self._on_scan,
                                                   100)
@@ -129,92 +134,129 @@ class Coordinator(Node):
             lambda m: self._keep(self._models, m), 100)
         self._features_sub = self.create_subscription(
             ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m), 100)
-        # One object at a time: the worker's group stays held while its coroutine awaits. It
-        # runs when a scan is queued (a guard condition, not a polling timer: an idle cell
-        # wakes its executor for nothing).
-        self._worker = self.create_guard_condition(
-            self._work, callback_group=MutuallyExclusiveCallbackGroup())
+        # One object at a time, on a thread of its own that blocks on its calls' futures while
+        # the executor's threads answer them. (A coroutine awaiting a future would be resumed
+        # by rclpy's executor polling it on every wake-up, which costs the process's other
+        # nodes far more than a blocked thread.)
+        self._worker = threading.Thread(target=self._work, name='coordinator', daemon=True)
+        self._worker.start()
         self.get_logger().info('coordinator ready')
 
     def _on_scan(self, msg: ScannedObject) -> None:
-        if msg.object_id in self._seen:
+        with self._cache:
+            if msg.object_id in self._seen:
+                repeated = True
+            else:
+                repeated = False
+                self._seen.add(msg.object_id)
+                self._arrived[msg.object_id] = time.perf_counter()
+        if repeated:
             self.get_logger().warning(f'object {msg.object_id!r} already queued or handled; '
                                       'ignoring the repeated scan')
             return
-        self._seen.add(msg.object_id)
-        self._arrived[msg.object_id] = time.perf_counter()
-        self._queue.append(msg)
-        self._status(msg.object_id, CellStatus.STAGE_SCAN, f'queued ({len(self._queue)} waiting)')
-        self._worker.trigger()
+        self._queue.put(msg)
+        self._status(msg.object_id, CellStatus.STAGE_SCAN,
+                     f'queued ({self._queue.qsize()} waiting)')
 
     def _keep(self, cache: Dict, msg) -> None:
-        with self._lock:
+        with self._cache:
             if msg.object_id not in self._seen or msg.object_id in self._handled:
                 return
             cache[msg.object_id] = msg
-            waiter = self._waiters.pop((id(cache), msg.object_id), None)
-        if waiter is not None and not waiter.done():
-            waiter.set_result(msg)
+            self._cache.notify_all()
 
-    async def _sleep(self, seconds: float) -> None:
-        """Let the executor run other callbacks for ``seconds`` (a coroutine's sleep)."""
-        await self._bounded(Future(), seconds)
-
-    async def _from_topic(self, cache: Dict, object_id: str, deadline: float):
-        """Return the object's message from a topic cache, awaited (no polling) until deadline."""
-        with self._lock:
-            waiter = None
-            if object_id not in cache and time.monotonic() < deadline:
-                waiter = self._waiters[(id(cache), object_id)] = Future()
-        if waiter is not None:
-            await self._bounded(waiter, deadline - time.monotonic())
-        with self._lock:
-            self._waiters.pop((id(cache), object_id), None)
+    def _from_topic(self, cache: Dict, object_id: str, deadline: float):
+        """Return the object's message from a topic cache, waited for until ``deadline``."""
+        with self._cache:
+            self._cache.wait_for(lambda: object_id in cache or self._stop.is_set(),
+                                 max(0.0, deadline - time.monotonic()))
+            self._check_stop()
             return cache.pop(object_id, None)
+
+    def _check_stop(self) -> None:
+        if self._stop.is_set():
+            raise StageFailed('the coordinator is shutting down')
 
     def _status(self, object_id: str, stage: str, message: str = '') -> None:
         status = CellStatus(object_id=object_id, stage=stage, message=message)
         status.header.stamp = self.get_clock().now().to_msg()
         self._status_pub.publish(status)
 
-    async def _work(self) -> None:
-        if not self._queue:
-            return
-        while self._queue:
-            await self._handle(self._queue.popleft())
-        self._status('', CellStatus.STAGE_IDLE, 'queue empty')
+    def _work(self) -> None:
+        while True:
+            scan = self._queue.get()
+            if scan is None or self._stop.is_set():
+                return
+            try:
+                self._handle(scan)
+            except Exception:  # noqa: B902 - one object's bug must not stop the cell
+                self.get_logger().error(f'{scan.object_id}: the coordinator failed:\n'
+                                        + traceback.format_exc())
+            if self._queue.empty() and not self._stop.is_set():
+                self._status('', CellStatus.STAGE_IDLE, 'queue empty')
 
-    async def _call(self, stage: str, request, timeout: Optional[float] = None):
+    def close(self) -> None:
+        """Stop the worker: a wait in progress ends at once, the object in hand is failed."""
+        self._stop.set()
+        self._queue.put(None)
+        with self._cache:
+            self._cache.notify_all()
+            pending = list(self._pending)
+        for event in pending:
+            event.set()
+        self._worker.join(timeout=5.0)
+        if self._worker.is_alive():
+            self.get_logger().error('the coordinator worker did not stop within 5 s')
+
+    def destroy_node(self) -> None:
+        """Stop the worker, then destroy the node."""
+        if self._worker.is_alive():
+            self.close()
+        super().destroy_node()
+
+    def _call(self, stage: str, request, timeout: Optional[float] = None):
         client = self._stage_clients[stage]
         deadline = time.monotonic() + self._param('service_timeout')
         while not client.service_is_ready() and time.monotonic() < deadline:
-            await self._sleep(0.05)  # not discovered yet: wait, bounded
+            self._check_stop()
+            time.sleep(0.02)  # not discovered yet: wait, bounded
         if not client.service_is_ready():
             raise StageFailed(f'{stage}: service {client.srv_name} is not available')
+        limit = timeout or self._param('service_timeout')
         future = client.call_async(request)
-        response = await self._bounded(future, timeout or self._param('service_timeout'))
+        response = self._wait(future, limit)
         if response is None:
             client.remove_pending_request(future)
-            raise StageFailed(f'{stage}: no answer from {client.srv_name} within '
-                              f"{timeout or self._param('service_timeout')} s")
+            raise StageFailed(f'{stage}: no answer from {client.srv_name} within {limit} s')
         ok = response.accepted if stage == 'learn' else response.success
         if not ok:
             raise StageFailed(f'{stage}: {response.message or "failed"} '
                               f'(error_code {response.error_code})')
         return response
 
-    async def _bounded(self, future: Future, timeout: float):
-        """Await ``future``; None when it did not finish within ``timeout`` seconds."""
-        timer = self.create_timer(timeout, future.cancel, callback_group=self._clients_group)
-        try:
-            return await future
+    def _wait(self, future: Future, timeout: float):
+        """Block the worker on ``future``; its result, or None after ``timeout`` seconds."""
+        event = threading.Event()
+        with self._cache:
+            self._pending.add(event)
+        future.add_done_callback(lambda _: event.set())  # run by the executor, when it is
+        deadline = time.monotonic() + timeout
+        try:  # the slices only guard against a done callback the executor never ran
+            while not future.done() and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                event.wait(min(remaining, 0.5))
         finally:
-            self.destroy_timer(timer)  # also cancels; a no-op once the node is destroyed
+            with self._cache:
+                self._pending.discard(event)
+        self._check_stop()
+        return future.result() if future.done() and not future.cancelled() else None
 
     def _param(self, name: str):
         return self.get_parameter(name).value
 
-    async def _handle(self, scan: ScannedObject) -> None:
+    def _handle(self, scan: ScannedObject) -> None:
         oid = scan.object_id
         outcome = InsertionOutcome(object_id=oid, success=False, min_clearance=float('nan'))
         latency: Dict[str, float] = {}
@@ -222,40 +264,39 @@ class Coordinator(Node):
         arrived = self._arrived.pop(oid, started)  # scan_to_plan counts from the arrival
         executed = False  # the arm moved: the outcome is an experience worth learning from
 
-        async def stage(name: str, status: str, request):
+        def stage(name: str, status: str, request):
             self._status(oid, status)
             t0 = time.perf_counter()
-            response = await self._call(name, request)
+            response = self._call(name, request)
             latency[name] = (time.perf_counter() - t0) * 1e3
             return response
 
         try:
             deadline = time.monotonic() + self._param('topic_wait')
             self._status(oid, CellStatus.STAGE_MODEL)
-            model = await self._from_topic(self._models, oid, deadline)
+            model = self._from_topic(self._models, oid, deadline)
             latency['model'] = (time.perf_counter() - started) * 1e3
             if model is None:
-                model = (await stage('model', CellStatus.STAGE_MODEL,
-                                     ComputeDeformation.Request(object=scan, pitch=0.0))).model
+                model = stage('model', CellStatus.STAGE_MODEL,
+                              ComputeDeformation.Request(object=scan, pitch=0.0)).model
             self._status(oid, CellStatus.STAGE_FEATURES)
             t0 = time.perf_counter()
-            features = await self._from_topic(self._features, oid, deadline)
+            features = self._from_topic(self._features, oid, deadline)
             latency['features'] = (time.perf_counter() - t0) * 1e3
             if features is None or features.length <= 0.0:
-                features = (await stage('features', CellStatus.STAGE_FEATURES,
-                                        ExtractFeatures.Request(model=model))).features
+                features = stage('features', CellStatus.STAGE_FEATURES,
+                                 ExtractFeatures.Request(model=model)).features
             outcome.features = list(features.values)
-            cp = (await stage('control_point', CellStatus.STAGE_PLAN,
-                              GetControlPoint.Request(features=features.values))).control_point
+            cp = stage('control_point', CellStatus.STAGE_PLAN,
+                       GetControlPoint.Request(features=features.values)).control_point
             outcome.control_point = cp
-            trajectory = (await stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
-                model=model, control_point=cp))).trajectory
+            trajectory = stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
+                model=model, control_point=cp)).trajectory
             latency['scan_to_plan'] = (time.perf_counter() - arrived) * 1e3
-            await stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan,
-                                                                             model=model))
+            stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan, model=model))
             self._status(oid, CellStatus.STAGE_INSERT)
             t0 = time.perf_counter()
-            result = await self._execute(trajectory, model)
+            result = self._execute(trajectory, model)
             executed = True
             latency['insert'] = (time.perf_counter() - t0) * 1e3
             outcome.success = result.success
@@ -263,9 +304,10 @@ class Coordinator(Node):
             outcome.failure_reason = '' if result.success else f'insert: {result.message}'
         except StageFailed as err:
             outcome.failure_reason = str(err)
-        self._handled.add(oid)
-        self._models.pop(oid, None)
-        self._features.pop(oid, None)
+        with self._cache:
+            self._handled.add(oid)
+            self._models.pop(oid, None)
+            self._features.pop(oid, None)
         outcome.header.stamp = self.get_clock().now().to_msg()
         self._outcome_pub.publish(outcome)
         self.outcomes.append(outcome)
@@ -276,13 +318,13 @@ class Coordinator(Node):
         self.get_logger().info(f'{oid}: {"success" if outcome.success else "FAILED"} '
                                f'{outcome.failure_reason} | {stages}')
         if self._param('online_learning') and executed:
-            await self._learn(outcome)
+            self._learn(outcome)
 
-    async def _execute(self, trajectory, model):
+    def _execute(self, trajectory, model):
         if not self._insert.server_is_ready():
             raise StageFailed('insert: action /pegflex/execute_insertion is not available')
         goal = ExecuteInsertion.Goal(trajectory=trajectory, model=model)
-        handle = await self._bounded(self._insert.send_goal_async(
+        handle = self._wait(self._insert.send_goal_async(
             goal, feedback_callback=self._on_feedback), self._param('service_timeout'))
         if handle is None:
             raise StageFailed('insert: no answer to the goal within the service timeout')
@@ -290,10 +332,10 @@ class Coordinator(Node):
             raise StageFailed('insert: goal rejected by /pegflex/execute_insertion')
         last = trajectory.time_from_start[-1] if trajectory.time_from_start else None
         duration = (last.sec + last.nanosec * 1e-9) if last else 0.0
-        wrapped = await self._bounded(handle.get_result_async(),
-                                      duration + self._param('insert_timeout_margin'))
+        wrapped = self._wait(handle.get_result_async(),
+                             duration + self._param('insert_timeout_margin'))
         if wrapped is None:
-            await self._bounded(handle.cancel_goal_async(), self._param('service_timeout'))
+            self._wait(handle.cancel_goal_async(), self._param('service_timeout'))
             raise StageFailed('insert: the insertion did not finish in time (canceled)')
         return wrapped.result
 
@@ -302,14 +344,14 @@ class Coordinator(Node):
         self.get_logger().debug(f'insert progress {fb.progress:.2f}, '
                                 f'clearance {fb.clearance * 1e3:.2f} mm')
 
-    async def _learn(self, outcome: InsertionOutcome) -> None:
+    def _learn(self, outcome: InsertionOutcome) -> None:
         request = AddExperience.Request(
             object_id=outcome.object_id, features=outcome.features,
             control_point=outcome.control_point, success=outcome.success,
             min_clearance=max(outcome.min_clearance, 0.0) if outcome.success else 0.0,
             source=self._param('experience_source'))
         try:
-            response = await self._call('learn', request)
+            response = self._call('learn', request)
             self.get_logger().info(f'{outcome.object_id}: experience stored '
                                    f'({response.particles} particles)')
         except StageFailed as err:
