@@ -28,6 +28,7 @@ import time
 import traceback
 from typing import Dict, List, Optional, Set
 
+from pegflex_executor.cell_executor import CellExecutor
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
                               ScannedObject)
@@ -37,7 +38,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -361,14 +362,14 @@ class Coordinator(Node):
 def main(args=None) -> None:
     rclpy.init(args=args)
     node = Coordinator()
-    executor = MultiThreadedExecutor()
+    executor = CellExecutor(num_threads=4, report=node.get_logger().error)
     executor.add_node(node)
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        executor.shutdown(timeout_sec=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
 

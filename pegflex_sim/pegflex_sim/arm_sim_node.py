@@ -3,6 +3,7 @@
 
 import threading
 
+from pegflex_executor.cell_executor import CellExecutor
 from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.srv import GraspObject
@@ -12,7 +13,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
@@ -187,17 +188,17 @@ class ArmSim(Node):
 
 
 def main(args=None) -> None:
-    """Run arm_sim under a MultiThreadedExecutor."""
+    """Run arm_sim under the cell's multi-threaded executor (pegflex_executor.cell_executor)."""
     rclpy.init(args=args)
     node = ArmSim()
-    executor = MultiThreadedExecutor(num_threads=4)
+    executor = CellExecutor(num_threads=4, report=node.get_logger().error)
     executor.add_node(node)
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        executor.shutdown(timeout_sec=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
 
