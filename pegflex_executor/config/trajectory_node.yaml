@@ -19,5 +19,5 @@ trajectory_node:
     insertion_depth: 0.5            # [free lengths] tip behind the plate front face at P1
     gripper_clearance: 0.005        # [m] gripper in front of the plate front face
     max_pitch: 1.3962634015954636   # [rad] 80 degrees
-    max_reach: 1.5                  # [m] from the arm base
+    max_reach: 0.855                # [m] from the arm base, in 3-D (the Franka Panda's reach)
     min_z: 0.0                      # [m] table top

@@ -115,7 +115,8 @@ class TrajectoryLimits:
     insertion_depth: float = 0.5              # [free lengths] tip behind the front face at P1
     gripper_clearance: float = 0.005          # [m] gripper in front of the front face, always
     max_pitch: float = math.radians(80.0)     # [rad] |pitch| the start pose may need at most
-    max_reach: float = 1.5                    # [m] gripper distance from the arm base, every pose
+    max_reach: float = 0.855                  # [m] gripper distance from the arm base (3-D),
+    #                                           every pose; 0.855 m is the Franka Panda's reach
     min_z: float = 0.0                        # [m] lowest gripper z (table top), every pose
 
     def __post_init__(self) -> None:
@@ -472,10 +473,14 @@ def check_workspace(poses: np.ndarray, geometry: CellGeometry = CellGeometry(),
     """
     Raise Unreachable when a pose leaves the workspace.
 
-    The workspace: gripper z >= ``min_z``, distance from the arm base <= ``max_reach``,
+    The workspace: gripper z >= ``min_z``, distance (3-D, the base stands ``arm_base_y`` beside
+    the insertion plane) from the arm base <= ``max_reach``,
     |pitch| <= ``max_pitch``.
     """
-    reach = np.hypot(poses[:, 0] - geometry.arm_base_x, poses[:, 1] - geometry.arm_base_z)
+    # in 3-D: the arm stands beside the insertion plane (y = hole_y), at arm_base_y
+    reach = np.sqrt((poses[:, 0] - geometry.arm_base_x) ** 2
+                    + (geometry.hole_y - geometry.arm_base_y) ** 2
+                    + (poses[:, 1] - geometry.arm_base_z) ** 2)
     if np.max(reach) > limits.max_reach:
         i = int(np.argmax(reach))
         raise Unreachable(f'pose {i} {poses[i].tolist()} is {reach[i]:.3f} m from the arm base, '

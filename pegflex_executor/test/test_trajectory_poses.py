@@ -150,6 +150,11 @@ def test_start_outside_the_workspace_is_unreachable():
     section, material = OBJECTS['40mm']
     with pytest.raises(Unreachable, match='max_reach'):
         plan_insertion(section, material, (0.5,) * 3, far, LIMITS)
+    # the base beside the insertion plane counts: the same plane, the arm 0.9 m to the side
+    aside = CellGeometry(arm_base_y=-0.9)
+    with pytest.raises(Unreachable, match='max_reach'):
+        plan_insertion(section, material, (0.5,) * 3, aside, LIMITS)
+    plan_insertion(section, material, (0.5,) * 3, CellGeometry(), LIMITS)  # the cell's own
     low = CellGeometry(hole_z=0.001)
     with pytest.raises(Unreachable, match='min_z'):
         plan_insertion(*OBJECTS['80mm'], (0.5,) * 3, low, LIMITS)
