@@ -56,6 +56,8 @@ class CellExecutor(Executor):
         self._in_flight: Dict[concurrent.futures.Future, _Work] = {}
         self._handlers: Dict[int, object] = {}  # the tasks queued or running, by id
         self._progress = threading.Event()  # a step started or ended in the pool
+        self._submitted = 0  # steps handed to the pool
+        self._held_back = 0  # times a task still in the pool was yielded again
         self._stopping = False
 
     def spin_once(self, timeout_sec: Optional[float] = None) -> None:
@@ -76,10 +78,13 @@ class CellExecutor(Executor):
             if self._stopping:
                 return
             queued = id(handler) in self._handlers
-            if not queued:
+            if queued:
+                self._held_back += 1
+            else:
                 future = self._pool.submit(self._run, handler, work)
                 self._in_flight[future] = work
                 self._handlers[id(handler)] = handler
+                self._submitted += 1
         if queued:
             # rclpy yields a task again as long as its step has not started: submitting it
             # again (as rclpy's MultiThreadedExecutor does) floods the pool with no-op copies
@@ -115,6 +120,11 @@ class CellExecutor(Executor):
             self._in_flight.pop(future, None)
             self._handlers.pop(id(handler), None)
         self._progress.set()
+
+    def stats(self) -> Dict[str, int]:
+        """Return how many steps went to the pool and how often a queued one was held back."""
+        with self._lock:
+            return {'submitted': self._submitted, 'held_back': self._held_back}
 
     def in_flight(self) -> List[str]:
         """Return the callbacks running or queued in the pool, as 'node EntityType'."""

@@ -125,3 +125,42 @@ def test_shutdown_drops_queued_callbacks_without_waiting_for_them(context):
     spinner.join(5.0)
     assert not spinner.is_alive()
     node.destroy_node()
+
+
+def test_a_task_waiting_for_a_pool_thread_is_submitted_once(context):
+    # One pool thread, held by a blocking callback: the next message's task waits in the pool's
+    # queue, and rclpy yields it again on every pass of the dispatch loop until it starts.
+    release, received = threading.Event(), []
+    node = Node('blocked', context=context)
+    group = ReentrantCallbackGroup()
+    from std_msgs.msg import String
+
+    def on_message(msg) -> None:
+        received.append(msg.data)
+        if msg.data == 'first':
+            release.wait(10.0)
+
+    node.create_subscription(String, '/pegflex/test_blocked', on_message, 10,
+                             callback_group=group)
+    publisher = node.create_publisher(String, '/pegflex/test_blocked', 10)
+    executor = CellExecutor(1, context=context)
+    executor.add_node(node)
+    spinner = _spin(executor)
+    try:
+        assert _wait_until(lambda: publisher.get_subscription_count() > 0)
+        publisher.publish(String(data='first'))
+        assert _wait_until(lambda: received == ['first'])
+        before = executor.stats()['submitted']
+        publisher.publish(String(data='second'))
+        assert _wait_until(lambda: executor.stats()['held_back'] > 0)
+        time.sleep(0.3)  # many passes of the dispatch loop while the pool thread is held
+        queued = executor.stats()['submitted'] - before
+        release.set()
+        assert _wait_until(lambda: received == ['first', 'second'])
+        # the second message's task went to the pool once, not once per pass
+        assert queued == 1, executor.stats()
+    finally:
+        release.set()
+        assert executor.shutdown(timeout_sec=5.0)
+        spinner.join(5.0)
+        node.destroy_node()
