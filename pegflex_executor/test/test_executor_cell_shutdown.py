@@ -11,6 +11,7 @@ import pytest
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from std_msgs.msg import String
 
 
 @pytest.fixture
@@ -133,7 +134,6 @@ def test_a_task_waiting_for_a_pool_thread_is_submitted_once(context):
     release, received = threading.Event(), []
     node = Node('blocked', context=context)
     group = ReentrantCallbackGroup()
-    from std_msgs.msg import String
 
     def on_message(msg) -> None:
         received.append(msg.data)
