@@ -2,6 +2,8 @@
 """The linters ROS packages run (ament_flake8, ament_pep257), a licence check, package.xml."""
 
 from pathlib import Path
+import subprocess
+import sys
 
 import pytest
 
@@ -15,9 +17,14 @@ LICENSED = ('*.py', 'CMakeLists.txt', 'Makefile', '*.launch.py', 'ros2run', 'run
 
 @pytest.mark.linter
 def test_flake8():
-    from ament_flake8.main import main_with_errors
-    rc, errors = main_with_errors(argv=[str(p) for p in PYTHON_TREES])
-    assert rc == 0, f'{len(errors)} flake8 errors:\n' + '\n'.join(errors)
+    # In a process of its own: flake8 forks its workers, and a fork of this process, whose
+    # earlier tests started DDS threads, can deadlock in a lock one of those threads held.
+    code = ('import sys; from ament_flake8.main import main_with_errors; '
+            "rc, errors = main_with_errors(argv=sys.argv[1:]); print('\\n'.join(errors)); "
+            'sys.exit(rc)')
+    run = subprocess.run([sys.executable, '-c', code, *[str(p) for p in PYTHON_TREES]],
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, f'flake8 errors:\n{run.stdout[-8000:]}{run.stderr[-2000:]}'
 
 
 @pytest.mark.linter

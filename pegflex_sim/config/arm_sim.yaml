@@ -5,8 +5,10 @@ arm_sim:
     links: 20                # revolute joints of the object chain
     real_time_factor: 1.0    # 1 = real time, 0 = as fast as possible
     camera: false            # publish /pegflex/camera/image_raw (sensor_msgs/Image, rgb8, 160x120)
-    camera_rate: 1.0         # [Hz]
-    state_rate: 20.0         # [Hz] /joint_states and /pegflex/markers
+    camera_rate: 1.0         # [Hz] while the arm or the object moves; one image when it stops
+    state_rate: 20.0         # [Hz] /joint_states and /pegflex/markers while something moves
+    idle_state_rate: 1.0     # [Hz] the same while nothing moves
+    feedback_rate: 20.0      # [Hz] most action feedback messages a second (and the last pose)
     geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml (plate, hole
                              # and the arm base: arm_base_x, arm_base_y, arm_base_z)
     gui: false               # pybullet GUI instead of DIRECT

@@ -1,7 +1,9 @@
 # SPDX-License-Identifier: Apache-2.0
 """``arm_sim``: the simulated arm, gripper and object (action execute_insertion, grasp)."""
 
+import math
 import threading
+import time
 
 from pegflex_executor.cell_executor import CellExecutor
 from pegflex_executor.conversions import trajectory_from_msg
@@ -36,7 +38,9 @@ class ArmSim(Node):
         d('real_time_factor', 1.0, ParameterDescriptor(
             description='pace of the execution against the wall clock (0 = as fast as possible)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
-        d('camera', False, ParameterDescriptor(description='publish /pegflex/camera/image_raw'))
+        d('camera', False, ParameterDescriptor(
+            description='publish /pegflex/camera/image_raw (at camera_rate while the arm or the '
+                        'object moves, one image when it stops; none while nothing changes)'))
         d('camera_rate', 1.0, ParameterDescriptor(description='[Hz] camera images', read_only=True,
                                                   floating_point_range=[FloatingPointRange(
                                                       from_value=0.1, to_value=30.0)]))
@@ -45,6 +49,10 @@ class ArmSim(Node):
                                                   read_only=True,
                                                   floating_point_range=[FloatingPointRange(
                                                       from_value=1.0, to_value=200.0)]))
+        d('feedback_rate', 20.0, ParameterDescriptor(
+            description='[Hz] most action feedback messages per second (wall clock); the last '
+                        'pose executed always gets one', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=10000.0)]))
         d('idle_state_rate', 1.0, ParameterDescriptor(
             description='[Hz] /joint_states and markers while nothing moves (an idle arm costs '
                         'the executor little)', read_only=True,
@@ -78,6 +86,7 @@ class ArmSim(Node):
         self._idle_period = int(1e9 / p['idle_state_rate'])
         self._state_lock = threading.Lock()
         self._moved = True  # publish at state_rate until the state has been published once
+        self._scene_changed = True  # render one camera image, then only while things move
         self._state_timer = self.create_timer(1.0 / p['state_rate'], self._publish_state,
                                               callback_group=group)
         self.create_timer(1.0 / p['camera_rate'], self._publish_image, callback_group=group)
@@ -122,15 +131,24 @@ class ArmSim(Node):
             try:
                 poses, times = trajectory_from_msg(goal_handle.request.trajectory)
 
+                period = 1.0 / self.get_parameter('feedback_rate').value
+                last, held = [-math.inf], []  # held: the latest pose not reported yet
+
                 def feedback(progress: float, clearance: float) -> None:
-                    goal_handle.publish_feedback(ExecuteInsertion.Feedback(
-                        progress=float(progress), clearance=float(clearance)))
+                    held[:] = [ExecuteInsertion.Feedback(progress=float(progress),
+                                                         clearance=float(clearance))]
+                    now = time.monotonic()
+                    if now - last[0] >= period:  # at most feedback_rate messages a second
+                        last[0] = now
+                        goal_handle.publish_feedback(held.pop())
 
                 # A shut-down context (SIGINT) stops the motion at its next step, as a cancel.
                 out = self._cell.execute(poses, times,
                                          self.get_parameter('real_time_factor').value,
                                          lambda: goal_handle.is_cancel_requested
                                          or not self.context.ok(), feedback)
+                if held and self.context.ok():
+                    goal_handle.publish_feedback(held.pop())  # the last pose executed
             except Exception as exc:  # the goal must always end with a result
                 out = None
                 result.error_code = ExecuteInsertion.Result.INVALID_GOAL
@@ -140,6 +158,7 @@ class ArmSim(Node):
                 self._cell.busy = False
                 with self._state_lock:
                     self._moved = True  # the final state goes out at state_rate too
+                    self._scene_changed = True  # and one image of it
         if out is not None:
             result.success, result.min_clearance = out.success, out.min_clearance
             result.error_code, result.message = out.error_code, out.message
@@ -158,6 +177,7 @@ class ArmSim(Node):
         """Publish the state at state_rate from now on, until the cell is idle again."""
         with self._state_lock:
             self._moved = True
+            self._scene_changed = True
             if self._state_timer.timer_period_ns != self._moving_period:
                 self._state_timer.timer_period_ns = self._moving_period
                 self._state_timer.reset()  # the new period starts now, not after the idle one
@@ -177,7 +197,11 @@ class ArmSim(Node):
                                           stamp))
 
     def _publish_image(self) -> None:
-        if self.get_parameter('camera').value:
+        if not self.get_parameter('camera').value:
+            return
+        with self._state_lock:  # an unchanged scene is not rendered again (a render holds the
+            fresh, self._scene_changed = self._cell.busy or self._scene_changed, False  # GIL)
+        if fresh:
             self._images.publish(image_msg(self._cell.camera_image(),
                                            self.get_clock().now().to_msg(), 'camera'))
 

@@ -58,8 +58,11 @@ def send(ros_client, action, goal, feedback=None, timeout=90.0):
 
 
 def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros_client):
+    # feedback for every pose (a pose every 10 ms at 0.05 m/s), so that its clearances are
+    # the motion's own
     node = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'links:=10',
-                 '-p', 'real_time_factor:=1.0', '-p', 'camera:=true', '-p', 'camera_rate:=2.0')
+                 '-p', 'real_time_factor:=1.0', '-p', 'camera:=true', '-p', 'camera_rate:=2.0',
+                 '-p', 'feedback_rate:=10000.0')
     node.wait_for_output('arm_sim ready', timeout=60)
     n = ros_client.node
     joints = Inbox(n, JointState, '/joint_states')
@@ -127,12 +130,17 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     img = images.wait()[-1]
     assert (img.width, img.height, img.encoding) == (160, 120, 'rgb8')
     assert len(img.data) == 160 * 120 * 3
+    # an idle cell renders no more images (at 2 Hz, four would come in 2 s): at most the one
+    # of the final state, if it is still on its way
+    idle = len(images.items)
+    time.sleep(2.0)
+    assert len(images.items) - idle <= 1
     action.destroy()
 
 
 def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     node = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'mode:=dynamic',
-                 '-p', 'links:=6', '-p', 'real_time_factor:=0.0')
+                 '-p', 'links:=6', '-p', 'real_time_factor:=0.0', '-p', 'feedback_rate:=5.0')
     node.wait_for_output('arm_sim ready', timeout=60)
     n = ros_client.node
     grasp = n.create_client(GraspObject, '/pegflex/grasp')
@@ -143,10 +151,18 @@ def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'strip_60',
                                                               n.get_clock().now().to_msg()),
                                  model=model)
-    _, result = send(ros_client, action, goal)
+    feedback = []
+    started = time.monotonic()
+    _, result = send(ros_client, action, goal, lambda m: feedback.append(m.feedback))
     res = ros_client.wait(result, 120.0).result
+    elapsed = time.monotonic() - started
     assert res.success, res.message
     assert 0.0 < res.min_clearance < 0.007
+    # at most feedback_rate (5 Hz) messages a second, and one for the last pose executed
+    time.sleep(0.5)
+    assert 1 <= len(feedback) <= 5.0 * elapsed + 2, (len(feedback), elapsed)
+    assert len(feedback) < len(traj.poses)
+    assert feedback[-1].progress >= 0.9
     action.destroy()
 
 
