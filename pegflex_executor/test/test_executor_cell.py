@@ -5,6 +5,7 @@ import functools
 import math
 import os
 import signal
+import threading
 import time
 
 from conftest import subscribed, wait_until
@@ -15,6 +16,7 @@ from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
 from pegflex_msgs.srv import GraspObject
 import pytest
 from rclpy.action import ActionServer, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
 from test_executor_coordinator import scan_msg
 
 pytestmark = pytest.mark.dds
@@ -125,6 +127,53 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
         assert outcome.failure_reason == 'insert: goal rejected by /pegflex/execute_insertion'
         assert math.isnan(outcome.min_clearance)
     server.destroy()
+
+
+def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, ros_client,
+                                                               tmp_path):
+    """A test peer accepts the goal and never finishes it; SIGINT ends the coordinator's wait."""
+    accepted, release = [], threading.Event()
+
+    def on_goal(goal):
+        accepted.append(goal.trajectory.object_id)
+        return GoalResponse.ACCEPT
+
+    def execute(handle):
+        release.wait(60.0)
+        handle.abort()
+        return ExecuteInsertion.Result(message='released by the test')
+
+    def on_grasp(request, response):
+        response.success = True
+        return response
+
+    group = ReentrantCallbackGroup()
+    server = ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
+                          execute_callback=execute, goal_callback=on_goal,
+                          callback_group=group)
+    ros_client.node.create_service(GraspObject, '/pegflex/grasp', on_grasp, callback_group=group)
+    try:
+        procs = _start(spawn, ros_exe,
+                       ('pegflex_model', 'deformation_node'),
+                       ('pegflex_model', 'feature_node'),
+                       ('pegflex_learning', 'density_server', '-p',
+                        f'store_path:={_store(tmp_path)}'),
+                       ('pegflex_executor', 'trajectory_node'),
+                       ('pegflex_executor', 'coordinator', '-p',
+                        'insert_timeout_margin:=300.0'))
+        scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+        assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
+                                              'deformation_node'))
+        scans.publish(scan_msg('strip_60', 'strip_60'))
+        assert _wait_until(lambda: accepted == ['strip_60']), procs[-1].output()
+        time.sleep(0.5)  # the coordinator now waits for the result
+        code = procs[-1].stop(signal.SIGINT, timeout=30.0)
+        # the worker's wait for the result (up to 300 s more) ended with the node
+        assert code == 0, procs[-1].output()
+        assert 'did not stop' not in procs[-1].output()
+    finally:
+        release.set()
+        server.destroy()
 
 
 def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, tmp_path):
