@@ -4,16 +4,17 @@ CellExecutor: a multi-threaded executor whose shutdown waits for the callbacks i
 
 rclpy's MultiThreadedExecutor (Jazzy) has three gaps that matter when one process holds every
 node of the cell: ``shutdown()`` does not wait for running callbacks (its wait is skipped), so
-nodes get destroyed under callbacks still using them; its thread pool is never shut down, so
-its non-daemon workers, with whatever they still run or have queued, are joined at interpreter
-exit, after the nodes and the context are gone; and it submits a task again each time
+nodes get destroyed under callbacks still using them; its thread pool is never shut down, so its
+non-daemon workers, with whatever they still run or have queued, are joined at interpreter exit,
+after the nodes and the context are gone; and it submits a task again each time
 ``wait_for_ready_callbacks`` yields it until a pool thread has started it, so a busy pool fills
 with no-op copies while the dispatch loop spins and holds the GIL (measured: the one-process
-cell's scan-to-plan p50 went from 155 to 65 ms once each task was submitted once). This executor drives the public
-``wait_for_ready_callbacks`` API with a pool it owns: ``shutdown(timeout)`` stops dispatching,
-drops queued work and waits, bounded, for the callbacks in flight; ``in_flight()`` and
-``stacks()`` say which ones are still running. A callback that raises is logged with its node
-and the executor goes on (in one process, one node's bug must not stop the others).
+cell's scan-to-plan p50 went from 155 to 65 ms once each task was submitted once). This executor
+drives the public ``wait_for_ready_callbacks`` API with a pool it owns: ``shutdown(timeout)``
+stops dispatching, drops queued work and waits, bounded, for the callbacks in flight;
+``in_flight()`` and ``stacks()`` say which ones are still running. A callback that raises is
+logged with its node and the executor goes on (in one process, one node's bug must not stop the
+others).
 """
 
 import concurrent.futures
