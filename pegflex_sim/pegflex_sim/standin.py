@@ -26,14 +26,15 @@ face without touching the plate before; the minimal clearance up to then):
   gravity at every pose (the beam solved with the true section, E and clamp angle), placed along
   the planned poses against the true plate; batched numpy, thousands of trials a minute.
 - :func:`evaluate_dynamic` (``dynamic``): the pybullet spring-damper chain of
-  :mod:`pegflex_sim.world`, moved along the timed plan (inertia, vibration, contact); about a
-  second to minutes per trial (the explicit springs need time steps of micro-seconds for short
-  links), so it serves to check the quasi-static stand-in on a sample, not for statistics.
+  :mod:`pegflex_sim.world`, its clamp driven along the timed plan by a constraint (inertia,
+  the clamp's accelerations, vibration, contact); about a second per trial at 6 links (the
+  explicit springs need time steps that shrink with the square of the link length), so it
+  judges a few dozen draws per object beside the quasi-static stand-in's hundreds.
 """
 
 from dataclasses import dataclass, replace
 import math
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Iterator, Optional, Sequence, Tuple
 import zlib
 
 import numpy as np
@@ -190,15 +191,44 @@ def trials(standin: StandIn, cps: Any, draws: np.ndarray) -> Tuple[np.ndarray, n
     return success, clearance
 
 
+def follow(world: Any, times: Any, poses: Any, velocities: Any) -> Iterator[int]:
+    """
+    Drive a world's clamp (a chain set with ``driven=True``) along a timed plan.
+
+    The commanded pose is the plan's cubic Hermite interpolation (its poses and analytic
+    velocities, so the command's accelerations are those of the plan) at every time step;
+    the chain is integrated in between. Yields the index of each plan pose once the
+    integration has reached its time (0 first, before any step).
+
+    :param times: (m,) float, [s], strictly increasing.
+    :param poses: (m, 3) float, (x [m], z [m], pitch [rad]), frame cell.
+    :param velocities: (m, 3) float, [m/s, m/s, rad/s].
+    """
+    from scipy.interpolate import CubicHermiteSpline
+    times = np.asarray(times, dtype=np.float64)
+    path = CubicHermiteSpline(times, np.asarray(poses, dtype=np.float64),
+                              np.asarray(velocities, dtype=np.float64))
+    clock = float(times[0])
+    yield 0
+    for i in range(1, len(times)):
+        steps = int(math.ceil((times[i] - clock) / world.step - 1e-9))
+        if steps > 0:
+            t = clock + world.step * np.arange(1, steps + 1)
+            world.step_dynamic(steps, path(np.minimum(t, times[-1])))
+            clock = float(t[-1])
+        yield i
+
+
 def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float],
                      links: int = 8, settle: float = 0.3) -> Tuple[bool, float]:
     """
     Judge one control point on the dynamic pybullet chain of the truth of one draw.
 
-    The timed plan of the nominal model (``pegflex_executor.trajectory.plan_insertion``) moves
+    The timed plan of the nominal model (``pegflex_executor.trajectory.plan_insertion``) drives
     the clamp; the chain (``links`` spring joints, the true section, E and clamp angle) hangs
-    at the start pose, settles for up to ``settle`` s, then follows the plan pose by pose, the
-    time between poses integrated.
+    at the start pose, settles for up to ``settle`` s with the clamp held there, then the
+    clamp's constraint follows the plan (:func:`follow`), so its accelerations load the chain.
+    Distances and the tip are checked at every plan pose.
 
     :return: (success, minimal clearance [m]) under the sweep's rule.
     """
@@ -210,24 +240,22 @@ def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float
     angle = float(truth.draw[2])
     traj = plan_insertion(standin.section, standin.material, cp, standin.geometry,
                           model=standin.nominal.beam_model)
-    poses, times = np.asarray(traj.poses), np.asarray(traj.times)
+    tilt = np.array([0.0, 0.0, angle])
+    poses = np.asarray(traj.poses) + tilt
     section, material = truth.section, truth.material
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width, links)
     world = World(truth.geometry)
     try:
         world.set_chain(chain, material.density, material.youngs_modulus,
-                        np.interp(chain.joint_s, section.s, section.inertia), exact=False)
-        tilt = np.array([0.0, 0.0, angle])
-        sol = solve_beam(section, material, float(poses[0][2]) + angle, standin.nominal.beam_model)
-        world.set_chain_pose(poses[0] + tilt, body_angles(chain, sol.s, sol.x, sol.z))
+                        np.interp(chain.joint_s, section.s, section.inertia), exact=False,
+                        driven=True)
+        sol = solve_beam(section, material, float(poses[0][2]), standin.nominal.beam_model)
+        world.set_chain_pose(poses[0], body_angles(chain, sol.s, sol.x, sol.z))
         world.settle(settle, 1e-6)
         target = truth.geometry.plate_back_x + standin.settings.target_depth
         cap = standin.settings.clearance_cap
         min_d = cap
-        for i, pose in enumerate(poses):
-            world.set_chain_pose(pose + tilt, None)
-            if i:
-                world.step_dynamic(int(math.ceil((times[i] - times[i - 1]) / world.step)))
+        for _ in follow(world, traj.times, poses, traj.velocities):
             min_d = min(min_d, world.distance(cap))
             if min_d < TOLERANCES.contact:
                 return False, 0.0

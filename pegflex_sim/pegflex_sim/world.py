@@ -14,7 +14,12 @@ comes from the one cell geometry (``pegflex_executor.cell_geometry``); the chain
   for the stiffest spring (``STABILITY / omega``), plus mass-proportional damping
   ``-beta M(q) dq`` (beta = 2 damping_ratio omega_1 of the first cantilever mode) that settles
   the slow bending modes, so the chain sags by itself
-  and bends on contact. The base (the clamp) is moved kinematically.
+  and bends on contact. The base (the clamp) is either set pose by pose (``driven=False``: a
+  fixed base teleported, its accelerations never load the chain) or *driven*
+  (``driven=True``): the root stub is a floating base with its own mass, held by a fixed
+  constraint (``CLAMP_FORCE``) whose pivot and orientation follow the commanded pose every
+  time step (:meth:`World.step_dynamic` ``drive``), so the clamp's accelerations load the
+  chain as a gripper's do.
 
 The plate's collision margins are 0; the chain's bodies are convex hulls of their boxes whose
 pybullet margin (fixed at 1 mm on multibody links) is added back, so distances are those of
@@ -33,6 +38,9 @@ from pegflex_sim.clearance import TOLERANCES
 STABILITY = 0.2
 #: steps between updates of the chain's mass matrix (mass-proportional damping)
 MASS_MATRIX_EVERY = 10
+#: [N] the largest force (and, in pybullet's units, torque) the driven clamp's constraint
+#: applies: far above an object's weight and inertial loads, so the root follows the command
+CLAMP_FORCE = 1000.0
 
 
 def pitch_quaternion(pitch: float) -> tuple:
@@ -59,6 +67,7 @@ class World:
         self.step = self.time_step
         self.mass_damping = 0.0
         self.y = float(geometry.hole_y)
+        self.clamp: Optional[int] = None
 
     def close(self) -> None:
         """Disconnect the pybullet client."""
@@ -93,7 +102,7 @@ class World:
 
     def set_chain(self, chain: Chain, density: float = 1150.0, youngs_modulus: float = 3.6e6,
                   inertia: Optional[Sequence[float]] = None, damping_ratio: float = 0.7,
-                  exact: bool = True) -> int:
+                  exact: bool = True, driven: bool = False) -> int:
         """
         Replace the object chain; return its pybullet body id.
 
@@ -108,8 +117,14 @@ class World:
             distances, but contacts act 1 mm early: for kinematic use); False: box shapes,
             whose margin lies inside (exact faces, corners rounded by 1 mm: for dynamic use,
             distances at corners read up to 0.4 mm large).
+        :param driven: the root stub is a floating base (its own mass) held at the commanded
+            pose by a fixed constraint (dynamic mode, :meth:`step_dynamic` ``drive``); False:
+            a fixed base that :meth:`set_chain_pose` teleports.
         """
         p = self._p
+        if self.clamp is not None:
+            p.removeConstraint(self.clamp, physicsClientId=self.client)
+            self.clamp = None
         if self.chain_body is not None:
             p.removeBody(self.chain_body, physicsClientId=self.client)
         lengths = chain.body_length
@@ -133,7 +148,7 @@ class World:
             masses.append(density * lengths[i] * chain.width[i] * chain.thickness[i])
         n = chain.links
         body = p.createMultiBody(
-            0.0, shapes[0], visuals[0], [0.0, self.y, 0.0],
+            masses[0] if driven else 0.0, shapes[0], visuals[0], [0.0, self.y, 0.0],
             linkMasses=masses[1:], linkCollisionShapeIndices=shapes[1:],
             linkVisualShapeIndices=visuals[1:],
             linkPositions=[[lengths[i], 0.0, 0.0] for i in range(n)],
@@ -166,6 +181,11 @@ class World:
         self.mass_damping = min(2.0 * damping_ratio * omega_1, 0.5 / self.step)
         p.setTimeStep(self.step, physicsClientId=self.client)
         self.chain, self.chain_body = chain, body
+        if driven:  # the clamp line (the base frame's origin) pinned to the commanded pose
+            self.clamp = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0.0, 0.0, 0.0],
+                                            [0.0, 0.0, 0.0], [0.0, self.y, 0.0],
+                                            physicsClientId=self.client)
+            self.drive([0.0, 0.0, 0.0])
         return body
 
     def _calibrate_margins(self, body: int, chain: Chain) -> dict:
@@ -210,9 +230,32 @@ class World:
         x, z, pitch = (float(v) for v in pose)
         p.resetBasePositionAndOrientation(self.chain_body, [x, self.y, z],
                                           pitch_quaternion(pitch), physicsClientId=self.client)
+        if self.clamp is not None:  # at rest at the new pose
+            p.resetBaseVelocity(self.chain_body, [0.0] * 3, [0.0] * 3,
+                                physicsClientId=self.client)
+            self.drive(pose)
         if angles is not None:
             for j, q in enumerate(joint_angles(angles)):
                 p.resetJointState(self.chain_body, j, float(q), 0.0, physicsClientId=self.client)
+
+    def drive(self, pose: Sequence[float]) -> None:
+        """
+        Command the driven clamp to a gripper pose (the constraint pulls the root there).
+
+        :param pose: (3,) float, (x [m], z [m], pitch [rad]), frame cell.
+        """
+        if self.clamp is None:
+            raise ValueError('drive needs a chain set with driven=True')
+        x, z, pitch = (float(v) for v in pose)
+        self._p.changeConstraint(self.clamp, [x, self.y, z], pitch_quaternion(pitch),
+                                 maxForce=CLAMP_FORCE, physicsClientId=self.client)
+
+    def root(self) -> np.ndarray:
+        """Return the clamp's actual pose (x [m], z [m], pitch [rad]), frame cell."""
+        pos, orn = self._p.getBasePositionAndOrientation(self.chain_body,
+                                                         physicsClientId=self.client)
+        axis = np.array(self._p.getMatrixFromQuaternion(orn)).reshape(3, 3)[:, 0]
+        return np.array([pos[0], pos[2], float(np.arctan2(axis[2], axis[0]))])
 
     def joint_positions(self) -> np.ndarray:
         """Return the chain's joint angles (links,) [rad]."""
@@ -220,19 +263,33 @@ class World:
                                         physicsClientId=self.client)
         return np.array([s[0] for s in states])
 
-    def step_dynamic(self, steps: int = 1) -> None:
-        """Integrate the spring-damper chain for ``steps`` time steps (dynamic mode)."""
+    def step_dynamic(self, steps: int = 1, drive: Optional[Any] = None) -> None:
+        """
+        Integrate the spring-damper chain for ``steps`` time steps (dynamic mode).
+
+        :param drive: (steps, 3) float, the driven clamp's commanded pose (x [m], z [m],
+            pitch [rad]) at the end of each step, or None to keep the command.
+        """
         p = self._p
         n = self.chain.links
         joints = list(range(n))
         mass = None
+        base = 6 if self.clamp is not None else 0  # a floating base's dofs lead M(q)
+        if drive is not None:
+            drive = np.asarray(drive, dtype=np.float64).reshape(-1, 3)
+            if len(drive) != int(steps):
+                raise ValueError(f'drive needs one pose per step ({int(steps)}), got '
+                                 f'{len(drive)}')
         for k in range(int(steps)):
+            if drive is not None:
+                self.drive(drive[k])
             states = p.getJointStates(self.chain_body, joints, physicsClientId=self.client)
             q = np.array([s[0] for s in states])
             dq = np.array([s[1] for s in states])
             if k % MASS_MATRIX_EVERY == 0:  # M(q) changes slowly against the time step
                 mass = np.asarray(p.calculateMassMatrix(self.chain_body, q.tolist(),
-                                                        physicsClientId=self.client))
+                                                        physicsClientId=self.client)
+                                  )[base:, base:]
             torque = -self.stiffness * q - self.damping * dq - self.mass_damping * (mass @ dq)
             p.setJointMotorControlArray(self.chain_body, joints, p.TORQUE_CONTROL,
                                         forces=torque.tolist(), physicsClientId=self.client)
