@@ -102,6 +102,28 @@ class Chain:
         return (np.arange(self.links) + 0.5) * self.segment
 
 
+def joint_inertia(chain: Chain, s: Any, inertia: Any, samples: int = 64) -> np.ndarray:
+    """
+    Return the second moment of area each joint's spring stands for, (links,) [m^4].
+
+    Joint j lumps the bending of its segment ``[j l, (j + 1) l]``: the segment's rotation
+    under a moment M is ``M * integral(ds / (E I))``, so the spring ``k = E I_j / l`` needs
+    the harmonic mean of I over the segment (a notch or hole inside a segment weakens its
+    joint by what it removes, wherever the joint sits; equal to I for a constant section).
+
+    :param s: (k,) float, [m], arc length of the section samples, increasing.
+    :param inertia: (k,) float, [m^4], I at those samples, > 0.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    inertia = np.asarray(inertia, dtype=np.float64)
+    if s.ndim != 1 or s.size < 2 or inertia.shape != s.shape or np.any(inertia <= 0.0):
+        raise ValueError('section s and inertia must be 1-D arrays of one length >= 2 with '
+                         'inertia > 0')
+    u = (np.arange(samples) + 0.5) / samples  # midpoint rule inside each segment
+    points = (np.arange(chain.links)[:, None] + u[None, :]) * chain.segment
+    return 1.0 / np.mean(1.0 / np.interp(points, s, inertia), axis=1)
+
+
 def body_angles(chain: Chain, s: Any, x: Any, z: Any) -> np.ndarray:
     """
     Return the absolute body angles that lay the chain on a deformed centreline.

@@ -39,7 +39,7 @@ import zlib
 
 import numpy as np
 
-from pegflex_sim.chain import body_angles, Chain
+from pegflex_sim.chain import body_angles, Chain, joint_inertia
 from pegflex_sim.evaluate import evaluate_fast, prepare, PreparedObject, SweepSettings
 
 #: A per-trial draw's columns (:meth:`Perturbation.sample`): E's per-trial part [-], grasp
@@ -247,7 +247,7 @@ def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float
     world = World(truth.geometry)
     try:
         world.set_chain(chain, material.density, material.youngs_modulus,
-                        np.interp(chain.joint_s, section.s, section.inertia), exact=False,
+                        joint_inertia(chain, section.s, section.inertia), exact=False,
                         driven=True)
         sol = solve_beam(section, material, float(poses[0][2]), standin.nominal.beam_model)
         world.set_chain_pose(poses[0], body_angles(chain, sol.s, sol.x, sol.z))

@@ -8,7 +8,7 @@ from pegflex_executor.cell_geometry import CellGeometry
 from pegflex_model.beam import solve_beam
 from pegflex_model.material import Material
 from pegflex_model.section import Section
-from pegflex_sim.chain import body_angles, Chain, joint_angles, place
+from pegflex_sim.chain import body_angles, Chain, joint_angles, joint_inertia, place
 from pegflex_sim.world import World
 import pytest
 
@@ -82,3 +82,18 @@ def test_pitch_table_matches_the_beam_at_any_pitch():
         sol = solve_beam(d.section, obj.material, pitch=pitch, model=prepared.beam_model)
         exact = body_angles(prepared.chain, sol.s, sol.x, sol.z)
         np.testing.assert_allclose(prepared.angles_at(np.array([pitch]))[0], exact, atol=2e-3)
+
+
+def test_joint_inertia_is_the_harmonic_mean_over_each_segment():
+    chain = Chain.uniform(0.06, 0.02, 0.002, 6)
+    s = np.linspace(0.0, 0.06, 601)
+    inertia = np.full(s.shape, 2e-12)
+    assert np.allclose(joint_inertia(chain, s, inertia), 2e-12)
+    # a notch (I / 4) over the first half of segment 2 ([20, 25] mm of [20, 30] mm): the
+    # segment's compliance is 1/2 + 4/2 = 2.5 times the plain one, the others keep theirs
+    inertia[(s >= 0.02) & (s <= 0.025)] = 0.5e-12
+    lumped = joint_inertia(chain, s, inertia, samples=400)
+    assert lumped[2] == pytest.approx(2e-12 / 2.5, rel=0.02)
+    assert np.allclose(np.delete(lumped, 2), 2e-12, rtol=0.02)
+    with pytest.raises(ValueError, match='inertia > 0'):
+        joint_inertia(chain, s, -inertia)

@@ -8,7 +8,7 @@ from pegflex_executor.cell_geometry import load
 from pegflex_executor.trajectory import time_parametrise, TrajectoryLimits
 from pegflex_model.beam import solve_beam
 from pegflex_sim import objects
-from pegflex_sim.chain import Chain
+from pegflex_sim.chain import Chain, joint_inertia
 from pegflex_sim.standin import follow
 from pegflex_sim.world import World
 import pytest
@@ -53,6 +53,30 @@ def test_dynamic_chain_pitched_tip_matches_the_beam_model():
     tip_gripper = np.array([c * dx + s * dz, -s * dx + c * dz])  # back into frame gripper
     assert -tip_gripper[1] == pytest.approx(reference.tip_deflection, rel=0.05)
     assert tip_gripper[0] == pytest.approx(reference.x[-1], rel=0.01)
+
+
+@pytest.mark.parametrize('name', ['notched_60.stl', 'strip_80_notched'])
+def test_dynamic_chain_with_a_notch_sags_like_the_beam_model(name):
+    # 6 links, the notch inside one segment: its joint's spring carries the segment's harmonic
+    # mean of I (the joint's own I(s_j) is 28 % off for notched_60)
+    from pegflex_sim.paper_report import mesh_files
+    if name.endswith('.stl'):
+        name = next(path for path in mesh_files() if path.endswith(name))
+    obj = objects.resolve(name)
+    section = objects.model(obj).section
+    reference = solve_beam(section, obj.material, pitch=0.0, model='elastica')
+    chain = Chain.from_section(section.s, section.area, section.inertia, section.width, 6)
+    world = World(load())
+    try:
+        world.set_chain(chain, obj.material.density, obj.material.youngs_modulus,
+                        joint_inertia(chain, section.s, section.inertia), exact=False,
+                        driven=True)
+        world.set_chain_pose([0.2, 0.35, 0.0], np.zeros(chain.links + 1))
+        world.settle(2.0)
+        sag = 0.35 - world.tip()[1]
+    finally:
+        world.close()
+    assert sag == pytest.approx(reference.tip_deflection, rel=0.05)
 
 
 # a straight move of the clamp 100 mm along x and 20 mm down, pitch kept: the static shape in
