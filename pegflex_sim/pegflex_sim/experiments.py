@@ -10,6 +10,13 @@ The transfer experiments of the paper's sections 3.3.3, 4.2 and 5 on the stand-i
 - :func:`closed_loop`: a camera observes the grasped object's true sag (ground truth plus
   noise); the cell fits the effective Young's modulus and the grasp offset to it, remodels the
   object (features, P0) and inserts; against the uncorrected model on the same trials.
+- :func:`dynamic_transfer`: the transfer's learned and camera-corrected cps of the objects
+  inside the training range judged by the dynamic pybullet chain (its clamp driven along the
+  plan) on the first draws of the same EVALUATION stream, beside the quasi-static outcome of
+  those draws.
+
+Every table is judged by the quasi-static stand-in (:meth:`StandIn.evaluate`) except
+:func:`dynamic_transfer`'s, which is judged by :func:`pegflex_sim.standin.evaluate_dynamic`.
 
 Every result carries its trial count and 95 % confidence intervals (Wilson for rates, normal
 for mean clearances). Randomness comes from ``numpy.random.default_rng((seed, crc32(name)))``
@@ -18,6 +25,7 @@ per object, so a run is repeatable and an object's trials do not depend on the o
 
 from dataclasses import dataclass, field
 import math
+import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -430,6 +438,7 @@ class Correction:
     offset: float           # [m] fitted grasp offset
     model: Optional[StandIn]  # the remodelled object the cell planned with (None: refused)
     refused: str = ''       # why the cell could not plan the remodelled object ('' = it could)
+    cp: Optional[np.ndarray] = None  # (3,) the cp queried for the remodelled object
 
 
 def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera,
@@ -456,7 +465,7 @@ def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera
     except (PlanningError, QueryError) as exc:
         return Correction(False, 0.0, e, offset, None, str(exc))
     s, c = evaluate_fast(corrected.truth(truth.draw).prepared, cp[None, :])
-    return Correction(bool(s[0]), float(c[0]), e, offset, corrected)
+    return Correction(bool(s[0]), float(c[0]), e, offset, corrected, cp=cp)
 
 
 def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
@@ -521,6 +530,87 @@ def closed_loop(density: Density, names: Sequence[str], geometry: Any, n: int = 
             'camera': {'points': camera.points, 'noise_m': camera.noise}, 'seed': seed}
 
 
-__all__ = ['Camera', 'closed_loop', 'correct_and_insert', 'Correction', 'Density', 'EXACT',
-           'fit_model', 'observe', 'Rate', 'sample_cps', 'sensitivity', 'transfer', 'two_step',
-           'wilson']
+def dynamic_transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 20,
+                     links: int = 6, perturbation: Perturbation = Perturbation(), seed: int = 0,
+                     camera: Camera = Camera()) -> Dict[str, Any]:
+    """
+    Judge the transfer's cps on the dynamic stand-in, paired with the quasi-static one.
+
+    Per object inside the training range (:meth:`Density.inside`; the others are listed with
+    ``inside`` False and no trials): the first ``n`` draws of the EVALUATION stream and the
+    first ``n`` camera views of the CAMERA_NOISE stream, i.e. exactly the first ``n`` trials of
+    :func:`transfer`. Each draw is judged for ``learned`` (the density's argmax, planned from
+    the nominal model) and ``camera`` (the cp and plan of the camera-corrected model; a refused
+    correction fails in both fidelities) by :func:`pegflex_sim.standin.evaluate_dynamic`
+    (``links`` spring joints, the clamp driven along the plan) and by the quasi-static
+    :meth:`StandIn.evaluate`.
+
+    :return: ``{'objects': {id: {'inside', 'rates': {m: dynamic Rate}, 'static': {m:
+        quasi-static Rate of the same draws}, 'agree': {m: outcomes equal}, 'trials': {m:
+        per-draw lists}, 'seconds': mean s per dynamic trial}}, 'n', 'links', ...}``.
+    """
+    from pegflex_executor.trajectory import PlanningError
+    from pegflex_learning.density import QueryError
+    from pegflex_sim.evaluate import evaluate_fast
+    from pegflex_sim.standin import evaluate_dynamic
+    out = {}
+    for name in names:
+        si = standin(name, geometry, perturbation, seed)
+        entry: Dict[str, Any] = {'inside': density.inside(si.features)}
+        out[si.obj.object_id] = entry
+        if not entry['inside']:
+            continue
+        try:
+            learned: Optional[np.ndarray] = density.best_cp(si.features)
+        except QueryError:
+            learned = None
+        draws = perturbation.sample(object_rng(seed, si.obj.object_id, EVALUATION), n)
+        noise = object_rng(seed, si.obj.object_id, CAMERA_NOISE)
+        methods = ('learned', 'camera')
+        rows: Dict[str, Dict[str, list]] = {m: {'dynamic_success': [], 'dynamic_clearance_m': [],
+                                                'static_success': [], 'static_clearance_m': []}
+                                            for m in methods}
+        seconds: List[float] = []
+        for draw in draws:
+            truth = si.truth(draw)
+            fix = correct_and_insert(si, density, truth, camera, noise)
+            plans = {'learned': (si, learned), 'camera': (fix.model, fix.cp)}
+            for m in methods:
+                model, cp = plans[m]
+                if model is None or cp is None:  # the cell refused: no insertion
+                    outcome = (False, 0.0, False, 0.0)
+                else:
+                    if m == 'camera':  # judged quasi-statically as transfer() judges it
+                        static = (bool(fix.success), float(fix.clearance))
+                    else:
+                        ok_q, c_q = evaluate_fast(truth.prepared, cp[None, :])
+                        static = (bool(ok_q[0]), float(c_q[0]))
+                    start = time.monotonic()
+                    try:
+                        ok_d, c_d = evaluate_dynamic(model, cp, draw, links=links)
+                    except PlanningError:  # no plan for this cp: the cell cannot insert
+                        ok_d, c_d = False, 0.0
+                    seconds.append(time.monotonic() - start)
+                    outcome = (bool(ok_d), float(c_d)) + static
+                for key, value in zip(('dynamic_success', 'dynamic_clearance_m',
+                                       'static_success', 'static_clearance_m'), outcome):
+                    rows[m][key].append(value)
+        entry.update({
+            'free_length_m': float(si.nominal.chain.free_length), 'bias': si.bias,
+            'rates': {m: Rate.of(np.array(r['dynamic_success']),
+                                 np.array(r['dynamic_clearance_m'])).as_dict()
+                      for m, r in rows.items()},
+            'static': {m: Rate.of(np.array(r['static_success']),
+                                  np.array(r['static_clearance_m'])).as_dict()
+                       for m, r in rows.items()},
+            'agree': {m: int(np.sum(np.array(r['dynamic_success']) ==
+                                    np.array(r['static_success']))) for m, r in rows.items()},
+            'trials': rows, 'seconds': float(np.mean(seconds)) if seconds else float('nan'),
+            'dynamic_trials': len(seconds)})
+    return {'objects': out, 'n': n, 'links': links, 'perturbation': perturbation.describe(),
+            'seed': seed}
+
+
+__all__ = ['Camera', 'closed_loop', 'correct_and_insert', 'Correction', 'Density',
+           'dynamic_transfer', 'EXACT', 'fit_model', 'observe', 'Rate', 'sample_cps',
+           'sensitivity', 'transfer', 'two_step', 'wilson']

@@ -14,11 +14,15 @@ number in ``<out>/report/results.json``, from data, never by hand:
 - transfer to objects the density never saw (catalogue objects and mesh files with a varying
   section), against the straight line and the nearest training object's best cp;
 - closing the loop: a camera's view of the sag corrects E and the grasp offset before inserting;
-- the dynamic pybullet chain against the quasi-static stand-in on a sample of trials;
+- the transfer headline (inside the training range: learned and camera-corrected cp) judged
+  by the dynamic pybullet chain, its clamp driven along the plan, on the first draws of the
+  same stream, beside the quasi-static outcome of those draws;
 - the benchmark tables of ``docs/benchmarks/`` (each written by its own script, with its date).
 
 ``report --quick --out /tmp/r`` runs every part on a small grid and few trials (CI does); the
-default sizes give at least 200 trials per compared condition. ``--seed`` fixes every draw.
+default sizes give at least 200 trials per compared condition (quasi-static) and
+``--dynamic-trials`` (default :data:`DYNAMIC_TRIALS`) dynamic draws per object and cp.
+``--seed`` fixes every draw.
 """
 
 import argparse
@@ -46,6 +50,9 @@ LENGTHS = ('strip_40', 'strip_50', 'strip_60', 'strip_70', 'strip_80', 'strip_10
 TRANSFER_PARTS = 4
 #: Systematic E errors of the cell for the two-step and closed-loop sweeps.
 BIASES = (-0.2, -0.1, 0.0, 0.1, 0.2)
+#: Dynamic draws per unseen object inside the training range and per cp (learned, camera):
+#: about 1 s each at 6 links, so the full report stays under 15 min with --jobs 2.
+DYNAMIC_TRIALS = 40
 
 
 def share_dir(*parts: str) -> str:
@@ -81,13 +88,15 @@ def mesh_files() -> List[str]:
 class Sizes:
     """How many trials and how fine a grid each part uses."""
 
-    def __init__(self, quick: bool) -> None:
+    def __init__(self, quick: bool, dynamic: Optional[int] = None) -> None:
         self.quick = quick
         self.grid = 6 if quick else 20              # Table 1 cps per axis
         self.trials = 12 if quick else 200          # paired trials per condition
         self.learn = 12 if quick else 200           # two-step: real trials per object
         self.biases = (0.2,) if quick else BIASES
-        self.dynamic = 1 if quick else 20           # dynamic cross-check trials per object
+        if dynamic is None:                          # dynamic draws per object and cp
+            dynamic = 2 if quick else DYNAMIC_TRIALS
+        self.dynamic = int(dynamic)
         self.dynamic_links = 4 if quick else 6
         self.lengths = ('strip_40', 'strip_80') if quick else LENGTHS
         self.unseen = ('strip_70',) if quick else UNSEEN_CATALOGUE
@@ -153,25 +162,10 @@ def part_sensitivity(dataset: str, name: str, n: int, seed: int) -> Dict[str, An
 
 def part_dynamic(dataset: str, names: Sequence[str], n: int, links: int, seed: int
                  ) -> Dict[str, Any]:
-    """Judge the learned cp on the dynamic chain and the quasi-static stand-in, same draws."""
-    from pegflex_sim.experiments import standin
-    from pegflex_sim.standin import evaluate_dynamic, object_rng, Perturbation
-    density = _density(dataset)
-    perturbation = Perturbation()
-    rows = []
-    for name in names:
-        si = standin(name, _geometry(), perturbation, seed)
-        cp = density.best_cp(si.features)
-        for draw in perturbation.sample(object_rng(seed, si.obj.object_id, 6), n):
-            start = time.monotonic()
-            ok_d, c_d = evaluate_dynamic(si, cp, draw, links=links)
-            middle = time.monotonic()
-            ok_q, c_q = si.evaluate(cp[None, :], draw)
-            rows.append({'object': si.obj.object_id, 'dynamic_success': bool(ok_d),
-                         'dynamic_clearance_m': float(c_d), 'static_success': bool(ok_q[0]),
-                         'static_clearance_m': float(c_q[0]), 'seconds': middle - start,
-                         'static_seconds': time.monotonic() - middle})
-    return {'objects': list(names), 'links': links, 'trials': rows}
+    """Judge the transfer's learned and camera cps on the dynamic stand-in (inside objects)."""
+    from pegflex_sim.experiments import Camera, dynamic_transfer
+    return dynamic_transfer(_density(dataset), names, _geometry(), n=n, links=links, seed=seed,
+                            camera=Camera())
 
 
 # --- running -------------------------------------------------------------------------------
@@ -180,6 +174,9 @@ def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tup
     """Return the report's work as (key, function, args), largest first."""
     unseen = list(sizes.unseen) + mesh_files()[:2 if sizes.quick else None]
     work: List[Tuple[str, Callable, tuple]] = []
+    for name in unseen:  # one object each: the objects outside the range return at once
+        work.append((f'dynamic/{os.path.splitext(os.path.basename(name))[0]}', part_dynamic,
+                     (dataset, [name], sizes.dynamic, sizes.dynamic_links, seed)))
     for i in range(TRANSFER_PARTS):  # balanced over the workers
         work.append((f'transfer/{i}', part_transfer,
                      (dataset, unseen[i::TRANSFER_PARTS], sizes.trials, seed)))
@@ -190,9 +187,6 @@ def jobs(sizes: Sizes, dataset: str, seed: int) -> List[Tuple[str, Callable, tup
     work.append(('closed_loop/objects', part_closed_loop,
                  (dataset, ['strip_60', 'strip_70'] if not sizes.quick else ['strip_60'],
                   sizes.trials, seed, None)))
-    work.append(('dynamic', part_dynamic, (dataset, ['strip_60'] if sizes.quick else
-                                           ['strip_60', 'strip_80'], sizes.dynamic,
-                                           sizes.dynamic_links, seed)))
     work.append(('two_step/objects', part_two_step,
                  (dataset, list(TRAINING), sizes.learn, sizes.trials, seed, None)))
     for bias in sizes.biases:
@@ -268,6 +262,26 @@ def merged_transfer(results: Dict[str, Any], keys: Sequence[str]) -> Dict[str, A
     for key in keys:
         out.update(results[key]['objects'])
     return out
+
+
+def merged_dynamic(results: Dict[str, Any]) -> Dict[str, Any]:
+    """Return the objects of every dynamic part as one dict."""
+    out: Dict[str, Any] = {}
+    for key in sorted(k for k in results if k.startswith('dynamic/')):
+        out.update(results[key]['objects'])
+    return out
+
+
+def dynamic_n(results: Dict[str, Any]) -> int:
+    """Return the dynamic draws per object of a run (0 without dynamic parts)."""
+    return next((int(results[k]['n']) for k in results if k.startswith('dynamic/')), 0)
+
+
+def pool(objects: Sequence[Dict[str, Any]], method: str) -> Tuple[int, int, int]:
+    """Return (dynamic successes, trials, quasi-static successes) of a method, pooled."""
+    k = sum(v['rates'][method]['successes'] for v in objects)
+    n = sum(v['rates'][method]['n'] for v in objects)
+    return k, n, sum(v['static'][method]['successes'] for v in objects)
 
 
 def _bars(rates: Sequence[Dict[str, float]]) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -419,9 +433,11 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     add('`pegflex_sim.standin`: the cell plans with its model of the object (the scanned mesh at '
         'the nominal grasp, the catalogue material, the nominal plate) and executes on a truth '
         f"that differs: {p.describe()}. E's systematic part is drawn once per object and seed "
-        "(the cell's batch of silicone); the rest per trial. Trials are judged quasi-statically "
-        "(the true static shape at every pose, the sweep's success rule); the dynamic pybullet "
-        'chain checks that on a sample (below).')
+        "(the cell's batch of silicone); the rest per trial. Every table is judged "
+        "quasi-statically (the true static shape at every pose, the sweep's success rule) "
+        'except the transfer headline, which is given twice: quasi-static over all draws and '
+        'dynamic (the pybullet spring chain, its clamp driven along the plan) over the first '
+        'draws of the same stream (marked *dynamic*; details in the last section).')
     add('')
     sens = results['sensitivity']
     add(f'Which error hurts: {sens["object"]}\'s learned cp (its systematic E error here '
@@ -523,12 +539,21 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
             f'{learned} | {pct(r["straight"])} | {pct(r["nearest"])} | {camera} |')
     add('')
     from pegflex_sim.experiments import wilson
+    dynamic = merged_dynamic(results)
+    inside = [v for v in dynamic.values() if v['inside'] and 'rates' in v]
     for method, (k, n) in pooled.items():
         if n:
             lo, hi = wilson(k, n)
-            add(f'- Inside the training range, {method}: {k}/{n} = {100 * k / n:.1f} % '
+            add(f'- Inside the training range, {method}, quasi-static ({tr["n"]} draws per '
+                f'object): {k}/{n} = {100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] of the '
+                'trials succeed (goal of issue #8: >= 95 %).')
+        dk, dn, sk = pool(inside, method)
+        if dn:
+            lo, hi = wilson(dk, dn)
+            add(f'- Inside the training range, {method}, *dynamic* ({dynamic_n(results)} draws '
+                f'per object, the first of the same stream): {dk}/{dn} = {100 * dk / dn:.1f} % '
                 f'[{100 * lo:.1f}, {100 * hi:.1f}] of the trials succeed (goal of issue #8: '
-                '>= 95 %).')
+                f'>= 95 %); the same draws quasi-statically: {sk}/{dn} = {100 * sk / dn:.1f} %.')
     add('')
     add("Every interval is conditional on the objects' drawn systematic E errors (one cell, "
         'one seed): the pooled figure treats the trials as independent, which they are only '
@@ -558,26 +583,48 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
             f'{mm(v["tip_error_before_m"])} | {mm(v["tip_error_after_m"])} |')
     add('')
     # dynamic
-    dyn = results['dynamic']
-    rows = dyn['trials']
-    agree = sum(r['dynamic_success'] == r['static_success'] for r in rows)
-    both = [r for r in rows if r['dynamic_success'] and r['static_success']]
-    diff = [abs(r['dynamic_clearance_m'] - r['static_clearance_m']) for r in both]
-    add('## The dynamic chain against the quasi-static stand-in')
+    add('## The dynamic chain: the transfer headline on the dynamic stand-in')
     add('')
-    add(f'{", ".join(dyn["objects"])}, learned cp, {len(rows)} draws in all, judged by the '
-        f'dynamic pybullet chain ({dyn["links"]} spring joints integrated under gravity with '
-        'damping, the clamp set pose by pose along the timed plan after settling at P0; the '
-        "clamp's own accelerations do not load the chain and a trial ends at the first "
-        'contact, as in the sweep) and by the quasi-static stand-in: the '
-        f'outcome agrees in {agree}/{len(rows)} trials; where both succeed the minimal '
-        f'clearances differ by {mm(float(np.mean(diff))) if diff else "-"} mm on average '
-        f'(largest {mm(float(np.max(diff))) if diff else "-"} mm). A dynamic trial took '
-        f'{np.mean([r["seconds"] for r in rows]):.2f} s, a quasi-static one '
-        f'{np.mean([r["static_seconds"] for r in rows]):.3f} s (20 links); the explicit springs '
-        'need a time step that shrinks with the square of the link length, so the statistics '
-        'use the quasi-static stand-in. The corner distances of the dynamic box shapes read '
-        'up to 0.4 mm large (pybullet margins), which bounds what this check can resolve.')
+    seconds = [v['seconds'] for v in inside if math.isfinite(v['seconds'])]
+    links = next((results[k]['links'] for k in results if k.startswith('dynamic/')), 0)
+    add(f'The objects inside the training range, {dynamic_n(results)} draws each (the first '
+        'draws of the EVALUATION stream and the first camera views: the first trials of the '
+        'transfer table, so every dynamic trial has its quasi-static twin), judged by the '
+        f'dynamic pybullet chain: {links} spring joints with the true section, E and clamp '
+        'angle, integrated under gravity with damping; the root stub is a floating body held '
+        'by a fixed constraint whose pivot and orientation follow the timed plan (its cubic '
+        "Hermite interpolation, every time step), so the clamp's accelerations load the "
+        'chain; it settles at P0, then follows the plan, and a trial ends at the first '
+        'contact, as in the sweep. Learned = planned from the nominal model; camera = the cp '
+        'and plan of the camera-corrected model.')
+    add('')
+    add('| object | learned, dynamic | learned, quasi-static (same draws) | agree | '
+        'camera, dynamic | camera, quasi-static (same draws) | agree |')
+    add('|---|---:|---:|---:|---:|---:|---:|')
+    for name, v in dynamic.items():
+        if not v['inside'] or 'rates' not in v:
+            continue
+        r, q, a = v['rates'], v['static'], v['agree']
+        n = r['learned']['n']
+        add(f'| {name} | {pct(r["learned"])} | {pct(q["learned"])} | {a["learned"]}/{n} | '
+            f'{pct(r["camera"])} | {pct(q["camera"])} | {a["camera"]}/{n} |')
+    add('')
+    agree = sum(v['agree'][m] for v in inside for m in ('learned', 'camera'))
+    total = sum(v['rates'][m]['n'] for v in inside for m in ('learned', 'camera'))
+    diff = [abs(d - c) for v in inside for t in v['trials'].values()
+            for ok_d, d, ok_q, c in zip(t['dynamic_success'], t['dynamic_clearance_m'],
+                                        t['static_success'], t['static_clearance_m'])
+            if ok_d and ok_q]
+    if total:
+        add(f'The outcome agrees in {agree}/{total} trials; where both succeed the minimal '
+            f'clearances differ by {mm(float(np.mean(diff))) if diff else "-"} mm on average '
+            f'(largest {mm(float(np.max(diff))) if diff else "-"} mm). A dynamic trial took '
+            f'{np.mean(seconds):.2f} s on average in this run (its own plan, settling and '
+            'integration; the explicit springs need a time step that shrinks with the square '
+            'of the link length), against milliseconds quasi-statically: hence hundreds of '
+            'quasi-static draws per object and a few dozen dynamic ones. The corner distances '
+            'of the dynamic box shapes read up to 0.4 mm large (pybullet margins), which bounds '
+            'the clearances this comparison can resolve.')
     add('')
     # benchmarks
     add('## Benchmarks')
@@ -613,6 +660,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--quick', action='store_true',
                         help='small grid and few trials: checks the code paths (CI)')
     parser.add_argument('--jobs', type=int, default=0, help='worker processes (0 = all cores)')
+    parser.add_argument('--dynamic-trials', type=int, default=None, metavar='N',
+                        help='dynamic draws per unseen object inside the training range and per '
+                        f'cp (default {DYNAMIC_TRIALS}, --quick 2)')
     parser.add_argument('--render', action='store_true',
                         help='rewrite the page from <out>/report/results.json (no experiments): '
                         'e.g. after a benchmark table changed')
@@ -644,7 +694,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.jobs < 0:
         print('report: --jobs must be >= 0', file=sys.stderr)
         return 2
-    sizes = Sizes(args.quick)
+    if args.dynamic_trials is not None and args.dynamic_trials < 1:
+        print(f'report: --dynamic-trials must be an integer >= 1, got {args.dynamic_trials}',
+              file=sys.stderr)
+        return 2
+    sizes = Sizes(args.quick, args.dynamic_trials)
     start = time.monotonic()
     results = run(jobs(sizes, dataset, args.seed), args.jobs or os.cpu_count() or 1,
                   log=lambda m: print(m, file=sys.stderr))

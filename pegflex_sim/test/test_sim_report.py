@@ -50,7 +50,7 @@ def _rates(node):
 
 def test_report_figures_are_consistent(quick_report):
     _, results = quick_report
-    rates = list(_rates(results))
+    rates = list(_rates({k: v for k, v in results.items() if not k.startswith('dynamic/')}))
     assert len(rates) > 20
     for r in rates:
         # --quick: 12 trials each; the systematic error alone is one deterministic trial
@@ -66,6 +66,46 @@ def test_report_figures_are_consistent(quick_report):
     assert [k for k, r in sensitivity.items() if r['n'] == 1] == ['youngs_modulus (systematic)']
     summary = results['table1']['summary']
     assert set(summary) == {'strip_40', 'strip_60', 'strip_80'}
+
+
+def test_dynamic_headline_is_paired_with_the_quasi_static_trials(quick_report):
+    out, results = quick_report
+    dynamic = {}
+    for key in [k for k in results if k.startswith('dynamic/')]:
+        dynamic.update(results[key]['objects'])
+    unseen = {}
+    for key in [k for k in results if k.startswith('transfer/')]:
+        unseen.update(results[key]['objects'])
+    assert set(dynamic) == set(unseen)
+    inside = [name for name, v in unseen.items() if v['inside']]
+    assert 'strip_70' in inside
+    for name, v in dynamic.items():
+        assert v['inside'] == unseen[name]['inside']
+        if not v['inside']:
+            assert 'rates' not in v
+            continue
+        for method in ('learned', 'camera'):
+            trials = v['trials'][method]
+            assert [len(t) for t in trials.values()] == [2] * 4  # --quick: 2 draws
+            rate, static = v['rates'][method], v['static'][method]
+            assert rate['n'] == static['n'] == 2
+            assert rate['successes'] == sum(trials['dynamic_success'])
+            assert static['successes'] == sum(trials['static_success'])
+            assert v['agree'][method] == sum(
+                a == b for a, b in zip(trials['dynamic_success'], trials['static_success']))
+            # the first draws of the transfer's stream: its quasi-static outcomes, paired
+            assert static['successes'] <= unseen[name]['rates'][method]['successes']
+    page = (out / 'report.md').read_text()
+    assert 'learned, *dynamic* (2 draws per object' in page
+    assert 'camera, *dynamic* (2 draws per object' in page
+
+
+def test_report_refuses_bad_dynamic_trials(tmp_path):
+    from conftest import ros_executable
+    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--quick', '--out',
+                          str(tmp_path), '--dynamic-trials', '0'], capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 2 and '--dynamic-trials must be an integer >= 1' in run.stderr
 
 
 def test_two_step_and_camera_recover_a_systematic_error(quick_report):
