@@ -51,8 +51,9 @@ TRANSFER_PARTS = 4
 #: Systematic E errors of the cell for the two-step and closed-loop sweeps.
 BIASES = (-0.2, -0.1, 0.0, 0.1, 0.2)
 #: Dynamic draws per unseen object inside the training range and per cp (learned, camera):
-#: about 1 s each at 6 links, so the full report stays under 15 min with --jobs 2.
-DYNAMIC_TRIALS = 40
+#: about 1 s each at 6 links (10 objects: 600 trials, ~5 min of the full report with --jobs 2
+#: on 2 cores, which stays under 15 min).
+DYNAMIC_TRIALS = 30
 
 
 def share_dir(*parts: str) -> str:
