@@ -51,8 +51,8 @@ TRANSFER_PARTS = 4
 #: Systematic E errors of the cell for the two-step and closed-loop sweeps.
 BIASES = (-0.2, -0.1, 0.0, 0.1, 0.2)
 #: Dynamic draws per unseen object inside the training range and per cp (learned, camera):
-#: about 1 s each at 6 links (10 objects: 600 trials, ~5 min of the full report with --jobs 2
-#: on 2 cores, which stays under 15 min).
+#: 1 to 1.5 s each at 6 links (10 objects: 600 trials, ~6 min of the full report with
+#: --jobs 2 on 2 cores, which took 12.5 min in all).
 DYNAMIC_TRIALS = 30
 
 
@@ -626,6 +626,21 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
             'quasi-static draws per object and a few dozen dynamic ones. The corner distances '
             'of the dynamic box shapes read up to 0.4 mm large (pybullet margins), which bounds '
             'the clearances this comparison can resolve.')
+        split = [(ok_d, d if ok_d else c) for v in inside for t in v['trials'].values()
+                 for ok_d, d, ok_q, c in zip(t['dynamic_success'], t['dynamic_clearance_m'],
+                                             t['static_success'], t['static_clearance_m'])
+                 if ok_d != ok_q]
+        only = [c for ok_d, c in split if ok_d]
+        if split:
+            add('')
+            add(f'Of the {len(split)} disagreements, the dynamic chain succeeds where the '
+                f'quasi-static stand-in touches the plate in {len(only)}, with a minimal '
+                f'clearance of {mm(float(np.median(only))) if only else "-"} mm in the median '
+                f'(largest {mm(float(np.max(only))) if only else "-"} mm): near-grazing '
+                f'passes, which the {links}-link box chain (its corner margins, a hole or notch '
+                'smeared over one link) resolves less finely than the 20-link quasi-static '
+                'chain; they are no evidence that the dynamics help (the cause is not '
+                'established).')
     add('')
     # benchmarks
     add('## Benchmarks')
