@@ -487,7 +487,13 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
         'once on the stand-in (its own draw) and stored as a `real` experience; the real density '
         f'is built from those ({two["real_particles"]} successes of {two["real_experiences"]}). '
         f"Before = the simulation density's argmax, after = the real density's, on the same "
-        f'{two["evaluate"]} fresh draws.')
+        f'{two["evaluate"]} fresh draws. The real particles are the sampled cps that succeeded, '
+        'weighted by their clearance as in eq. 14, with no importance weight: they were drawn '
+        'from the simulation density q, so the real density is q times the clearance-weighted '
+        "success on the stand-in, and the simulation's knowledge acts as a prior. A 1/q weight "
+        "would estimate the stand-in's success alone. It would also give the few samples far "
+        "from q's mode most of the weight, and with this many trials that adds more noise than "
+        'it removes bias.')
     add('')
     add('| object | E error | sampled cps on the stand-in | before | after | sim clearance '
         'before [mm] | stand-in clearance before [mm] | after [mm] |')
