@@ -491,9 +491,9 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
         'weighted by their clearance as in eq. 14, with no importance weight: they were drawn '
         'from the simulation density q, so the real density is q times the clearance-weighted '
         "success on the stand-in, and the simulation's knowledge acts as a prior. A 1/q weight "
-        "would estimate the stand-in's success alone. It would also give the few samples far "
-        "from q's mode most of the weight, and with this many trials that adds more noise than "
-        'it removes bias.')
+        "would estimate the stand-in's success alone, at the price of putting most of the "
+        "weight on the few samples far from q's mode (a high-variance estimate from "
+        f'{two["learn"]} samples per object); not tried here.')
     add('')
     add('| object | E error | sampled cps on the stand-in | before | after | sim clearance '
         'before [mm] | stand-in clearance before [mm] | after [mm] |')
