@@ -22,16 +22,21 @@ def test_dynamic_chain_sags_like_the_beam_model(name, driven):
     # the chain is geometrically exact (large rotations): compare with the elastica
     reference = solve_beam(section, obj.material, pitch=0.0, model='elastica')
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width, 10)
+    tip = _settled_tip(chain, obj.material, np.interp(chain.joint_s, section.s, section.inertia),
+                       [0.2, 0.35, 0.0], driven=driven)
+    assert 0.35 - tip[1] == pytest.approx(reference.tip_deflection, rel=0.05)
+
+
+def _settled_tip(chain, material, inertia, pose, **options):
+    """Return the tip (x, z) of the chain hung straight at ``pose`` and settled for 2 s."""
     world = World(load())
     try:
-        world.set_chain(chain, obj.material.density, obj.material.youngs_modulus,
-                        np.interp(chain.joint_s, section.s, section.inertia), driven=driven)
-        world.set_chain_pose([0.2, 0.35, 0.0], np.zeros(chain.links + 1))
+        world.set_chain(chain, material.density, material.youngs_modulus, inertia, **options)
+        world.set_chain_pose(pose, np.zeros(chain.links + 1))
         world.settle(2.0)
-        sag = 0.35 - world.tip()[1]
+        return world.tip()
     finally:
         world.close()
-    assert sag == pytest.approx(reference.tip_deflection, rel=0.05)
 
 
 def test_dynamic_chain_pitched_tip_matches_the_beam_model():
@@ -40,15 +45,9 @@ def test_dynamic_chain_pitched_tip_matches_the_beam_model():
     pitch = 0.4
     reference = solve_beam(section, obj.material, pitch=pitch, model='elastica')
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width, 10)
-    world = World(load())
-    try:
-        world.set_chain(chain, obj.material.density, obj.material.youngs_modulus,
-                        np.interp(chain.joint_s, section.s, section.inertia))
-        world.set_chain_pose([0.2, 0.35, pitch], np.zeros(chain.links + 1))
-        world.settle(2.0)
-        dx, dz = world.tip() - np.array([0.2, 0.35])
-    finally:
-        world.close()
+    dx, dz = _settled_tip(chain, obj.material,
+                          np.interp(chain.joint_s, section.s, section.inertia),
+                          [0.2, 0.35, pitch]) - np.array([0.2, 0.35])
     c, s = np.cos(pitch), np.sin(pitch)
     tip_gripper = np.array([c * dx + s * dz, -s * dx + c * dz])  # back into frame gripper
     assert -tip_gripper[1] == pytest.approx(reference.tip_deflection, rel=0.05)
@@ -66,16 +65,9 @@ def test_dynamic_chain_with_a_notch_sags_like_the_beam_model(name):
     section = objects.model(obj).section
     reference = solve_beam(section, obj.material, pitch=0.0, model='elastica')
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width, 6)
-    world = World(load())
-    try:
-        world.set_chain(chain, obj.material.density, obj.material.youngs_modulus,
-                        joint_inertia(chain, section.s, section.inertia), exact=False,
-                        driven=True)
-        world.set_chain_pose([0.2, 0.35, 0.0], np.zeros(chain.links + 1))
-        world.settle(2.0)
-        sag = 0.35 - world.tip()[1]
-    finally:
-        world.close()
+    tip = _settled_tip(chain, obj.material, joint_inertia(chain, section.s, section.inertia),
+                       [0.2, 0.35, 0.0], exact=False, driven=True)
+    sag = 0.35 - tip[1]
     assert sag == pytest.approx(reference.tip_deflection, rel=0.05)
 
 
