@@ -486,6 +486,20 @@ class CompoundKDE:
             self._modes[group] = mode     # idempotent: concurrent queries may race
         return mode
 
+    def warm(self, max_groups: int = 100) -> int:
+        """
+        Search every feature group's mode now, so that no query pays for it.
+
+        :return: the groups searched; 0 (nothing done) when there are more than ``max_groups``
+            (a store whose every particle has its own features: queries search anyway).
+        """
+        count = len(self.groups().log_mass)
+        if count > max_groups:
+            return 0
+        for group in range(count):
+            self.group_mode(group)
+        return count
+
     def query(self, f0: Sequence[float]) -> QueryResult:
         """
         Return cp* = argmax over the search box of d(cp, f0), with density and clearance.

@@ -14,6 +14,7 @@ queries are answered (queries and inserts still run concurrently; a snapshot is 
 
 from concurrent.futures import ThreadPoolExecutor
 import os
+import time
 from typing import Collection, Optional
 
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
@@ -71,11 +72,16 @@ class DensityServer(Node):
         self._live = LiveDensity(self._store, config, p['sparse_target'] if p['sparse'] else 0)
         self._live.recompress()
         self._config = config
+        started = time.perf_counter()
+        # the first query of each object is not slower than the next ones
+        warmed = self._live.snapshot().warm() if self._live.particles else 0
+        warm_ms = (time.perf_counter() - started) * 1e3
         self.get_logger().info(
             f'store {self._store_path}: {self._live.experiences} experiences, '
             f'{self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
             f'{config.sigma_o}, weighting {config.weighting}, box {config.box.lower}..'
-            f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]})')
+            f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]}); '
+            f'modes of {warmed} feature group(s) searched in {warm_ms:.0f} ms')
         queries = ReentrantCallbackGroup()
         self._insert_group = MutuallyExclusiveCallbackGroup()
         self._srv_query = self.create_service(

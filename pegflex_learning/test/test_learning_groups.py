@@ -112,3 +112,19 @@ def test_per_particle_features_take_the_full_search_and_agree_with_brute_force(s
     assert result.density >= grid_density * (1.0 - 1e-9)
     assert np.abs(kde.config.box.standardise(grid_cp) - result.u).max() <= step + 1e-9
     assert result.density == pytest.approx(kde.density(result.cp[None], f0)[0], rel=1e-9)
+
+
+def test_warm_searches_every_group_once_and_changes_no_answer():
+    a, cold = _kde(3000, 7)
+    _, warm = _kde(3000, 7)
+    assert warm.warm() == 3 and len(warm._modes) == 3
+    assert warm.warm(max_groups=2) == 0                 # too many groups: nothing done
+    for i in (0, 1500, 2999):
+        f0 = a.features[i] + 0.002
+        got, expected = warm.query(f0), cold.query(f0)
+        np.testing.assert_array_equal(got.cp, expected.cp)
+        assert got.density == expected.density
+    features = np.random.default_rng(0).random((50, 10))  # every particle its own group
+    many = CompoundKDE.from_particles(np.arange(50).astype(str), features, a.cp[:50],
+                                      a.min_clearance[:50], DensityConfig())
+    assert many.warm(max_groups=10) == 0 and not many._modes
