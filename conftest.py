@@ -190,3 +190,13 @@ def ros_client(request) -> Iterator[RosClient]:
         yield client
     finally:
         client.close()
+
+
+@pytest.fixture
+def context():
+    """Yield an rclpy Context of its own, initialised, for tests that spin executors in-process."""
+    import rclpy
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    ctx.try_shutdown()

@@ -15,8 +15,6 @@ import time
 from pegflex_executor.cell_executor import CellExecutor
 from pegflex_executor.coordinator_node import SerialisedActionClient
 from pegflex_msgs.action import ExecuteInsertion
-import pytest
-import rclpy
 from rclpy.action import ActionServer
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -44,14 +42,6 @@ def gil_contention():
         for thread in burners:
             thread.join()
         sys.setswitchinterval(interval)
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
 
 
 def _wait(future, timeout: float = 10.0) -> bool:

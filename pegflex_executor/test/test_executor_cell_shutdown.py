@@ -7,19 +7,9 @@ import time
 
 from conftest import wait_until
 from pegflex_executor.cell_executor import CellExecutor
-import pytest
-import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
 
 
 _wait_until = functools.partial(wait_until, timeout=10.0, interval=0.01)
