@@ -26,6 +26,8 @@ import tempfile
 import time
 from typing import Dict, List, Tuple
 
+from demo import ros_executable  # tools/ is on sys.path when this script runs
+
 BAGS: List[Tuple[str, List[str], str]] = [
     ('paper_strips', ['strip_40', 'strip_60', 'strip_80'],
      "the paper's strips, the density was learned on them"),
@@ -35,11 +37,6 @@ BAGS: List[Tuple[str, List[str], str]] = [
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 DONE = re.compile(r'\[coordinator\]: (\S+): (success|FAILED)')
-
-
-def ros_executable(package: str, executable: str) -> str:
-    from ament_index_python.packages import get_package_prefix
-    return os.path.join(get_package_prefix(package), 'lib', package, executable)
 
 
 def record(name: str, objects: List[str]) -> None:
