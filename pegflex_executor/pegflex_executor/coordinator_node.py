@@ -40,7 +40,6 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.task import Future
 
 STAGE_SERVICES = {
     'model': (ComputeDeformation, '/pegflex/compute_deformation'),
@@ -103,6 +102,13 @@ class Coordinator(Node):
         self.declare_parameter('topic_wait', 2.0, ParameterDescriptor(
             description="[s] wait for an object's /pegflex/deformation and /pegflex/features "
                         'before asking the services', floating_point_range=[positive]))
+        self.declare_parameter('resend_after', 2.0, ParameterDescriptor(
+            description='[s] a request (or goal) unanswered this long is sent once more, and '
+                        'again after each further period, within service_timeout; the first '
+                        'answer to any copy counts (a request lost in discovery after a '
+                        "server's restart is answered by its copy, a slow server's first "
+                        'answer is still taken); add_experience is never sent twice',
+            floating_point_range=[positive]))
         self.declare_parameter('online_learning', False, ParameterDescriptor(
             description='send every outcome to /pegflex/add_experience'))
         self.declare_parameter('experience_source', 'sim', ParameterDescriptor(
@@ -224,35 +230,76 @@ class Coordinator(Node):
         if not client.service_is_ready():
             raise StageFailed(f'{stage}: service {client.srv_name} is not available')
         limit = timeout or self._param('service_timeout')
-        future = client.call_async(request)
-        response = self._wait(future, limit)
+        response = self._send(lambda: client.call_async(request), limit,
+                              resend=stage != 'learn', drop=client.remove_pending_request)
         if response is None:
-            client.remove_pending_request(future)
-            raise StageFailed(f'{stage}: no answer from {client.srv_name} within {limit} s')
+            if not client.service_is_ready():
+                raise StageFailed(f'{stage}: service {client.srv_name} went away (no server) '
+                                  f'and did not answer within {limit} s')
+            raise StageFailed(f'{stage}: no answer from {client.srv_name} within {limit} s '
+                              '(the server is there but slow or stuck)')
         ok = response.accepted if stage == 'learn' else response.success
         if not ok:
             raise StageFailed(f'{stage}: {response.message or "failed"} '
                               f'(error_code {response.error_code})')
         return response
 
-    def _wait(self, future: Future, timeout: float):
-        """Block the worker on ``future``; its result, or None after ``timeout`` seconds."""
+    def _send(self, send, timeout: float, resend: bool = True, drop=None):
+        """
+        Send a request with ``send()`` and wait for the first answer, resending if unanswered.
+
+        A copy goes out every ``resend_after`` seconds while nothing has answered, until
+        ``timeout``; every copy stays pending, so whichever answers first counts. (DDS can
+        lose a request or its response while a restarted server's endpoints are still being
+        matched; an idempotent request sent again is answered.) ``drop(future)`` forgets the
+        unanswered copies at the end. Returns the answer, or None after ``timeout``.
+        """
+        deadline = time.monotonic() + timeout
+        every = self._param('resend_after') if resend else timeout
+        futures = [send()]
+        try:
+            while True:
+                now = time.monotonic()
+                answer = self._wait(futures, min(every, deadline - now))
+                if answer is not None or time.monotonic() >= deadline:
+                    return answer
+                self.get_logger().warning(f'no answer after {len(futures) * every:.1f} s: '
+                                          'sending the request again')
+                futures.append(send())
+        finally:
+            for future in futures:
+                if not future.done() and drop is not None:
+                    drop(future)
+
+    def _wait(self, futures, timeout: float, alive=None):
+        """
+        Block the worker on futures; the first one's result, or None after ``timeout`` s.
+
+        ``alive()``, when given, is asked every 0.5 s; the wait ends (None) once it is False.
+        """
+        futures = futures if isinstance(futures, list) else [futures]
         event = threading.Event()
         with self._cache:
             self._pending.add(event)
-        future.add_done_callback(lambda _: event.set())  # run by the executor, when it is
+        for future in futures:
+            future.add_done_callback(lambda _: event.set())  # run by the executor
         deadline = time.monotonic() + timeout
+
+        def answered():
+            return next((f for f in futures if f.done() and not f.cancelled()), None)
+
         try:  # the slices only guard against a done callback the executor never ran
-            while not future.done() and not self._stop.is_set():
+            while answered() is None and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
+                if remaining <= 0.0 or (alive is not None and not alive()):
                     break
                 event.wait(min(remaining, 0.5))
         finally:
             with self._cache:
                 self._pending.discard(event)
         self._check_stop()
-        return future.result() if future.done() and not future.cancelled() else None
+        done = answered()
+        return done.result() if done is not None else None
 
     def _param(self, name: str):
         return self.get_parameter(name).value
@@ -325,17 +372,29 @@ class Coordinator(Node):
         if not self._insert.server_is_ready():
             raise StageFailed('insert: action /pegflex/execute_insertion is not available')
         goal = ExecuteInsertion.Goal(trajectory=trajectory, model=model)
-        handle = self._wait(self._insert.send_goal_async(
-            goal, feedback_callback=self._on_feedback), self._param('service_timeout'))
+        # A goal is not sent twice: a lost answer to an accepted goal would leave a second
+        # copy rejected as 'busy' or, worse, run the insertion twice.
+        handle = self._send(lambda: self._insert.send_goal_async(
+            goal, feedback_callback=self._on_feedback), self._param('service_timeout'),
+            resend=False)
         if handle is None:
+            if not self._insert.server_is_ready():
+                raise StageFailed('insert: no action server /pegflex/execute_insertion any '
+                                  'more (it went away before answering the goal)')
             raise StageFailed('insert: no answer to the goal within the service timeout')
         if not handle.accepted:
             raise StageFailed('insert: goal rejected by /pegflex/execute_insertion')
         last = trajectory.time_from_start[-1] if trajectory.time_from_start else None
         duration = (last.sec + last.nanosec * 1e-9) if last else 0.0
+        # The wait ends early when the server leaves the graph (a killed arm_sim is dropped by
+        # DDS once its participant's lease expires, Fast DDS: 20 s).
         wrapped = self._wait(handle.get_result_async(),
-                             duration + self._param('insert_timeout_margin'))
+                             duration + self._param('insert_timeout_margin'),
+                             alive=self._insert.server_is_ready)
         if wrapped is None:
+            if not self._insert.server_is_ready():
+                raise StageFailed('insert: no action server /pegflex/execute_insertion any '
+                                  'more (it went away during the insertion)')
             self._wait(handle.cancel_goal_async(), self._param('service_timeout'))
             raise StageFailed('insert: the insertion did not finish in time (canceled)')
         return wrapped.result

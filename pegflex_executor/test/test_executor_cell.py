@@ -54,6 +54,14 @@ def _start(spawn, ros_exe, *nodes):
 
 def _check_inserted(outcomes, statuses, ids):
     assert sorted(o.object_id for o in outcomes) == sorted(ids)
+    # The final status is published after the outcome, on another topic: DDS orders messages
+    # per topic only, so wait (bounded) for each object's last status before reading them.
+
+    def finished(object_id):
+        return any(s.object_id == object_id and s.stage in ('done', 'failed') for s in statuses)
+
+    assert _wait_until(lambda: all(finished(i) for i in ids), timeout=30.0), \
+        [(s.object_id, s.stage) for s in statuses]
     for outcome in outcomes:
         assert outcome.success, outcome.failure_reason
         assert outcome.failure_reason == ''
@@ -127,6 +135,39 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
         assert outcome.failure_reason == 'insert: goal rejected by /pegflex/execute_insertion'
         assert math.isnan(outcome.min_clearance)
     server.destroy()
+
+
+def test_an_unanswered_grasp_is_sent_again_and_a_vanished_arm_is_named(spawn, ros_exe,
+                                                                       ros_client, tmp_path):
+    """
+    A peer arm answers a grasp's copy and is SIGKILLed mid-insertion.
+
+    The peer (its own process) leaves the first grasp request unanswered, as if it were lost.
+    """
+    outcomes, statuses = _listen(ros_client)
+    peer = spawn(os.path.join(os.path.dirname(__file__), 'arm_peer.py'))
+    peer.wait_for_output('peer ready', timeout=60)
+    procs = _start(spawn, ros_exe,
+                   ('pegflex_model', 'deformation_node'),
+                   ('pegflex_model', 'feature_node'),
+                   ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
+                   ('pegflex_executor', 'trajectory_node'),
+                   ('pegflex_executor', 'coordinator', '-p', 'resend_after:=1.0',
+                    '-p', 'insert_timeout_margin:=600.0'))
+    scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
+                                          'deformation_node'))
+    scans.publish(scan_msg('strip_60', 'strip_60'))
+    peer.wait_for_output('goal accepted strip_60', timeout=90)
+    # the copy was answered and the cell went on
+    assert peer.output().count('grasp strip_60') == 2, peer.output()
+    assert 'sending the request again' in procs[-1].output()
+    peer.stop(signal.SIGKILL)  # the arm goes away while the insertion runs
+    # found when DDS drops the peer (its lease, 20 s), long before the 600 s margin
+    assert _wait_until(lambda: len(outcomes) >= 1, timeout=120.0), procs[-1].output()
+    assert outcomes[0].failure_reason == ('insert: no action server /pegflex/execute_insertion '
+                                          'any more (it went away during the insertion)'), \
+        procs[-1].output()
 
 
 def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, ros_client,

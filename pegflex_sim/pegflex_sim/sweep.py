@@ -92,11 +92,20 @@ class Progress:
         self.stream.flush()
 
 
+class Unfinished(Exception):
+    """A sweep stopped at its ``max_chunks`` limit; its chunks so far are saved (resumable)."""
+
+    def __init__(self, done: int, remaining: int) -> None:
+        super().__init__(f'{done} chunk(s) done, {remaining} left: run again to continue')
+        self.done, self.remaining = done, remaining
+
+
 def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
           store: Optional[str] = None, state: Optional[str] = None, jobs: int = 0,
           scheduler: Optional[str] = None, settings: SweepSettings = SweepSettings(),
           chunk: int = 500, geometry: Any = None, progress: bool = True,
-          log: Callable[[str], None] = print) -> Dict[str, Dict[str, Any]]:
+          log: Callable[[str], None] = print,
+          max_chunks: int = 0) -> Dict[str, Dict[str, Any]]:
     """
     Run the sweep; return ``{object_id: {'cps', 'success', 'clearance', 'summary'}}``.
 
@@ -107,6 +116,9 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     :param state: resume directory (default ``<store>.sweep`` or ``.pegflex_sweep``).
     :param jobs: local worker processes (0 = all cores, 1 = in this process).
     :param scheduler: Dask scheduler address ``tcp://HOST:PORT`` (overrides ``jobs``).
+    :param max_chunks: run at most this many of the chunks still to do (0 = all), e.g. to
+        time-box a sweep on a shared machine; the rest is left for the next run.
+    :raises Unfinished: ``max_chunks`` left chunks to do (nothing is stored then).
     :raises pegflex_sim.objects.ObjectError: an unknown name or unreadable mesh.
     :raises ValueError: bad grid or collision path.
     """
@@ -153,7 +165,10 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
         log(f'sweep: {len(prepared)} object(s) x {len(cps)} cps, {len(todo)} chunk(s) to run '
             f'({collision} path, ' + (f'Dask {scheduler})' if scheduler else
                                       f'{jobs or os.cpu_count()} local process(es))'))
-    _run(todo, collision, jobs, scheduler, results, bar)
+    left = todo[max_chunks:] if max_chunks > 0 else []
+    _run(todo[:len(todo) - len(left)], collision, jobs, scheduler, results, bar)
+    if left:
+        raise Unfinished(len(todo) - len(left), len(left))
     if store:
         _store(store, results)
     for name, r in results.items():
@@ -167,8 +182,9 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
 
 
 def _save(path: str, success: np.ndarray, clearance: np.ndarray) -> None:
-    tmp = path + '.tmp.npz'
-    np.savez(tmp, success=success, clearance=clearance)
+    tmp = path + '.partial'  # not *.npz: an interrupted write is never taken for a chunk
+    with open(tmp, 'wb') as f:
+        np.savez(f, success=success, clearance=clearance)
     os.replace(tmp, path)
 
 
@@ -250,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='poses judged per trajectory')
     parser.add_argument('--chunk', type=int, default=500, help='cps per work unit')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--max-chunks', type=int, default=0, metavar='N',
+                        help='run at most N of the chunks still to do, then stop (resumable; '
+                        'the table and the store are written by the run that finishes)')
     return parser
 
 
@@ -257,8 +276,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``sweep`` (exit 0 on success, 2 on bad arguments or objects)."""
     from pegflex_sim.objects import ObjectError
     args = build_parser().parse_args(argv)
-    if args.grid < 1 or args.links < 1 or args.samples < 2 or args.chunk < 1:
-        print('sweep: --grid, --links, --chunk must be >= 1 and --samples >= 2',
+    if args.grid < 1 or args.links < 1 or args.samples < 2 or args.chunk < 1 or \
+            args.max_chunks < 0:
+        print('sweep: --grid, --links, --chunk must be >= 1, --samples >= 2 and '
+              '--max-chunks >= 0',
               file=sys.stderr)
         return 2
     if args.scheduler and not args.scheduler.startswith('tcp://'):
@@ -270,7 +291,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         results = sweep(args.objects, args.grid, args.collision, args.store, args.state,
                         args.jobs, args.scheduler, settings, args.chunk,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, max_chunks=args.max_chunks)
+    except Unfinished as stopped:
+        print(f'sweep: stopped at --max-chunks: {stopped}')
+        return 0
     except (ObjectError, ValueError) as exc:
         print(f'sweep: {exc}', file=sys.stderr)
         return 2

@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 
+import numpy as np
 from pegflex_learning.store import ExperienceStore
 import pytest
 
@@ -73,14 +74,27 @@ def test_sweep_interrupted_continues_where_it_stopped(ros_exe, spawn, tmp_path):
     state = tmp_path / 'state'
     args = ['--objects', 'strip_60', '--grid', 8, '--collision', 'pybullet', '--jobs', 1,
             '--chunk', 8, '--state', state, '--json', tmp_path / 'a.json']
+    # a time-boxed run stops after its chunks, stores nothing and says what is left
+    boxed = run(exe, *args, '--max-chunks', 5)
+    assert boxed.returncode == 0, boxed.stderr
+    assert '5 chunk(s) done, 59 left' in boxed.stdout
+    assert len(list(state.glob('*/chunk_*.npz'))) == 5
+    assert not (tmp_path / 'a.json').exists()
+    # SIGINT at whatever point the run has reached (the machine's load decides how far): the
+    # chunks saved so far are whole and the next run does exactly the others
     proc = spawn(exe, *args)
-    proc.wait_for_output(' s strip_60', timeout=120)  # a progress line: chunks are done
+    proc.wait_for_output('chunk(s) to run', timeout=120)
     proc.stop()
-    done = len(list(state.glob('*/chunk_*.npz')))
-    assert 0 < done < 64
+    saved = sorted(state.glob('*/chunk_*.npz'))
+    for chunk in saved:
+        with np.load(chunk) as data:
+            assert data['success'].shape == (8,)
+    done = len(saved)
+    assert 5 <= done <= 64
     rest = run(exe, *args)
     assert rest.returncode == 0, rest.stderr
-    assert f'{64 - done} chunk(s) to run' in rest.stdout
+    assert (f'{64 - done} chunk(s) to run' in rest.stdout if done < 64 else
+            'all chunks already done' in rest.stderr)
     fast = run(exe, '--objects', 'strip_60', '--grid', 8, '--state', tmp_path / 'fast',
                '--json', tmp_path / 'b.json')
     assert fast.returncode == 0, fast.stderr
