@@ -12,3 +12,7 @@ arm_sim:
     geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml (plate, hole
                              # and the arm base: arm_base_x, arm_base_y, arm_base_z)
     gui: false               # pybullet GUI instead of DIRECT
+    # Speeds a goal may ask for, checked per step as finite differences before the arm moves
+    # (faster goals end INVALID_GOAL): 1.5 x the planner's defaults (trajectory_node.yaml).
+    max_linear_speed: 0.075  # [m/s] norm of (dx, dz) / dt; the planner's max_linear_speed 0.05
+    max_angular_speed: 0.75  # [rad/s] |dpitch| / dt; the planner's max_angular_speed 0.5

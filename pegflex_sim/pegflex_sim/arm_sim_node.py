@@ -4,16 +4,18 @@
 import math
 import threading
 import time
+from typing import Dict
 
 from pegflex_executor.cell_executor import CellExecutor
 from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.srv import GraspObject
-from pegflex_sim.cell import SimCell
+from pegflex_sim.cell import ArmLimits, SimCell
 from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_msgs
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -62,16 +64,34 @@ class ArmSim(Node):
             read_only=True))
         d('gui', False, ParameterDescriptor(description='pybullet GUI instead of DIRECT',
                                             read_only=True))
+        d('max_linear_speed', ArmLimits.max_linear_speed, ParameterDescriptor(
+            description='[m/s] fastest gripper speed in x-z a goal may ask for (finite '
+                        'difference per step; default 1.5 x the planner default 0.05)',
+            read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]))
+        d('max_angular_speed', ArmLimits.max_angular_speed, ParameterDescriptor(
+            description='[rad/s] fastest pitch rate a goal may ask for (finite difference per '
+                        'step; default 1.5 x the planner default 0.5)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=100.0)]))
         p = {n: self.get_parameter(n).value for n in
              ('mode', 'links', 'real_time_factor', 'camera', 'camera_rate', 'state_rate',
-              'idle_state_rate', 'geometry_file', 'gui')}
+              'idle_state_rate', 'geometry_file', 'gui', 'max_linear_speed',
+              'max_angular_speed')}
         if p['mode'] not in ('kinematic', 'dynamic'):
             raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
         from pegflex_executor.cell_geometry import load
         self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
-                             gui=p['gui'])
+                             gui=p['gui'], limits=ArmLimits(p['max_linear_speed'],
+                                                            p['max_angular_speed']))
         self._goal_lock = threading.Lock()
         self._accept_lock = threading.Lock()
+        # per accepted goal: the event that stops its motion (set on cancel and on shutdown)
+        # and the monotonic time a cancel was accepted
+        self._stops: Dict[bytes, threading.Event] = {}
+        self._cancel_times: Dict[bytes, float] = {}
+        self._stops_lock = threading.Lock()
+        self._stopping = False
+        self.context.on_shutdown(self.stop_motion)
         group = ReentrantCallbackGroup()
         self._joints = self.create_publisher(JointState, '/joint_states', 10)
         self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', 10)
@@ -80,8 +100,8 @@ class ArmSim(Node):
         self.create_service(GraspObject, '/pegflex/grasp', self._grasp, callback_group=group)
         self._action = ActionServer(self, ExecuteInsertion, '/pegflex/execute_insertion',
                                     self._execute, goal_callback=self._accept,
-                                    cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                    callback_group=group)
+                                    handle_accepted_callback=self._accepted,
+                                    cancel_callback=self._cancel, callback_group=group)
         self._moving_period = int(1e9 / p['state_rate'])
         self._idle_period = int(1e9 / p['idle_state_rate'])
         self._state_lock = threading.Lock()
@@ -125,28 +145,55 @@ class ArmSim(Node):
         self._moving()
         return GoalResponse.ACCEPT
 
-    def _execute(self, goal_handle) -> ExecuteInsertion.Result:
+    def _accepted(self, goal_handle: ServerGoalHandle) -> None:
+        with self._stops_lock:
+            self._stops[_uuid(goal_handle)] = stop = threading.Event()
+            if self._stopping:
+                stop.set()
+        goal_handle.execute()
+
+    def _cancel(self, goal_handle: ServerGoalHandle) -> CancelResponse:
+        """Accept every cancel and wake the goal's motion at once (it ends CANCELED)."""
+        with self._stops_lock:
+            stop = self._stops.get(_uuid(goal_handle))
+            if stop is not None and not stop.is_set():
+                self._cancel_times[_uuid(goal_handle)] = time.monotonic()
+                stop.set()
+        return CancelResponse.ACCEPT
+
+    def stop_motion(self) -> None:
+        """Stop every motion under way and every goal still to come (shutdown)."""
+        with self._stops_lock:
+            self._stopping = True
+            for stop in self._stops.values():
+                stop.set()
+
+    def _execute(self, goal_handle: ServerGoalHandle) -> ExecuteInsertion.Result:
+        uuid = _uuid(goal_handle)
+        with self._stops_lock:
+            stop = self._stops.setdefault(uuid, threading.Event())
         result = ExecuteInsertion.Result()
+        request = goal_handle.request
         with self._goal_lock:
             try:
-                poses, times = trajectory_from_msg(goal_handle.request.trajectory)
+                poses, times = trajectory_from_msg(request.trajectory)
 
                 period = 1.0 / self.get_parameter('feedback_rate').value
                 last, held = [-math.inf], []  # held: the latest pose not reported yet
 
-                def feedback(progress: float, clearance: float) -> None:
+                def feedback(progress: float, clearance: float, least: float) -> None:
                     held[:] = [ExecuteInsertion.Feedback(progress=float(progress),
-                                                         clearance=float(clearance))]
+                                                         clearance=float(clearance),
+                                                         min_clearance=float(least))]
                     now = time.monotonic()
                     if now - last[0] >= period:  # at most feedback_rate messages a second
                         last[0] = now
                         goal_handle.publish_feedback(held.pop())
 
-                # A shut-down context (SIGINT) stops the motion at its next step, as a cancel.
-                out = self._cell.execute(poses, times,
-                                         self.get_parameter('real_time_factor').value,
-                                         lambda: goal_handle.is_cancel_requested
-                                         or not self.context.ok(), feedback)
+                out = self._cell.execute(
+                    poses, times, self.get_parameter('real_time_factor').value, stop, feedback,
+                    {'the trajectory': request.trajectory.object_id,
+                     'the model': request.model.object_id})
                 if held and self.context.ok():
                     goal_handle.publish_feedback(held.pop())  # the last pose executed
             except Exception as exc:  # the goal must always end with a result
@@ -159,17 +206,28 @@ class ArmSim(Node):
                 with self._state_lock:
                     self._moved = True  # the final state goes out at state_rate too
                     self._scene_changed = True  # and one image of it
+                with self._stops_lock:
+                    self._stops.pop(uuid, None)
+                    canceled_at = self._cancel_times.pop(uuid, None)
         if out is not None:
             result.success, result.min_clearance = out.success, out.min_clearance
             result.error_code, result.message = out.error_code, out.message
         if not self.context.ok():
             return result  # shutting down: nothing can be published any more
         if result.error_code == ExecuteInsertion.Result.CANCELED:
+            if canceled_at is None:
+                result.message += ' (arm_sim is shutting down)'
+            else:
+                result.message += (f', {(time.monotonic() - canceled_at) * 1e3:.1f} ms after '
+                                   'the cancel request')
+                _wait_canceling(goal_handle)
+        if result.error_code == ExecuteInsertion.Result.CANCELED and \
+                goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif result.success:
             goal_handle.succeed()
         else:
-            goal_handle.abort()
+            goal_handle.abort()  # also a motion stopped by shutdown
         self.get_logger().info(f'execute_insertion: {result.message}')
         return result
 
@@ -206,9 +264,26 @@ class ArmSim(Node):
                                            self.get_clock().now().to_msg(), 'camera'))
 
     def destroy_node(self) -> None:
-        """Disconnect pybullet, then destroy the node."""
+        """Stop any motion, disconnect pybullet, then destroy the node."""
+        self.stop_motion()
         self._cell.close()
         super().destroy_node()
+
+
+def _uuid(goal_handle: ServerGoalHandle) -> bytes:
+    return bytes(goal_handle.goal_id.uuid)
+
+
+def _wait_canceling(goal_handle: ServerGoalHandle, timeout: float = 1.0) -> None:
+    """
+    Wait, bounded, until the goal's state is CANCELING.
+
+    The cancel callback wakes the motion before rclpy moves the goal to CANCELING (right after
+    the callback returns); ``canceled()`` is only valid from there.
+    """
+    deadline = time.monotonic() + timeout
+    while not goal_handle.is_cancel_requested and time.monotonic() < deadline:
+        time.sleep(0.0005)
 
 
 def main(args=None) -> None:
@@ -222,6 +297,7 @@ def main(args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        node.stop_motion()  # SIGINT leaves the context up: stop the goal before waiting for it
         executor.shutdown(timeout_sec=5.0)
         node.destroy_node()
         rclpy.try_shutdown()

@@ -8,16 +8,23 @@ the coupled fingers on it; :meth:`SimCell.execute` follows a planar trajectory p
 IK for the arm, the chain at the clamp line (kinematic: beam angles for the current pitch;
 dynamic: spring chain integrated over each time step), the object-rim distance, and the same
 success rule as the sweep (the tip at the target depth without touching the plate before).
+
+A goal is checked before the arm moves (:meth:`SimCell.check_goal`): finite poses, time from
+start 0 and strictly increasing, the finite-difference speed of every step within
+:class:`ArmLimits`, and the object ids of the request equal to the grasped object's. Between
+poses the motion waits on a ``threading.Event`` (cancel, shutdown), never in a plain sleep, so
+a stop takes effect at once however far away the next pose is.
 """
 
 from dataclasses import dataclass
 import math
 import threading
 import time
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Mapping, Optional
 
 import numpy as np
 
+from pegflex_executor.trajectory import TrajectoryLimits
 from pegflex_sim.arm import Arm, IkError
 from pegflex_sim.chain import body_angles, Chain
 from pegflex_sim.clearance import TOLERANCES
@@ -27,8 +34,38 @@ MODES = ('kinematic', 'dynamic')
 #: [s] sim time at most to let the dynamic chain settle at the start pose
 SETTLE_TIME = 0.3
 
+#: [-] dynamic time steps integrated between two looks at the stop event
+DYNAMIC_CHUNK = 50
+#: [-] the arm's speed limits over the planner's (pegflex_executor TrajectoryLimits defaults,
+#: the values of trajectory_node.yaml): room for the planner's rounding and a faster planner
+#: configuration, while a jump (0.3 m in 1 ms) stays far outside
+LIMIT_MARGIN = 1.5
+#: [-] relative slack of the speed check (time_from_start is rounded to whole nanoseconds)
+SPEED_SLACK = 1e-6
+
 # result codes, the same numbers as pegflex_msgs/action/ExecuteInsertion
 NONE, COLLISION, NOT_INSERTED, IK_FAILED, NOT_GRASPED, INVALID_GOAL, CANCELED = range(7)
+
+
+@dataclass(frozen=True)
+class ArmLimits:
+    """
+    Speeds the simulated arm follows at most; faster steps are refused before moving.
+
+    Checked per step between consecutive poses, as finite differences: the norm of (dx, dz) / dt
+    and |dpitch| / dt. Accelerations are not checked.
+    """
+
+    #: [m/s] norm of (dx, dz) / dt; 0.075 = 1.5 x the planner's 0.05
+    max_linear_speed: float = round(LIMIT_MARGIN * TrajectoryLimits.max_linear_speed, 9)
+    #: [rad/s] |dpitch| / dt; 0.75 = 1.5 x the planner's 0.5
+    max_angular_speed: float = round(LIMIT_MARGIN * TrajectoryLimits.max_angular_speed, 9)
+
+    def __post_init__(self) -> None:
+        for name in ('max_linear_speed', 'max_angular_speed'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f'arm limit {name} must be a finite number > 0, got {value!r}')
 
 
 @dataclass
@@ -51,13 +88,16 @@ class SimCell:
     :param links: revolute joints of the object chain.
     :param gui: open the pybullet GUI instead of DIRECT.
     :param target_depth: [m] behind the plate's rear face the tip must reach.
+    :param limits: the speeds a trajectory may ask for.
     """
 
     def __init__(self, geometry: Any, mode: str = 'kinematic', links: int = 20,
-                 gui: bool = False, target_depth: float = 0.0) -> None:
+                 gui: bool = False, target_depth: float = 0.0,
+                 limits: ArmLimits = ArmLimits()) -> None:
         if mode not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
         self.geometry = geometry
+        self.limits = limits
         self.mode = mode
         self.links = int(links)
         self.target_x = float(geometry.plate_back_x + target_depth)
@@ -125,8 +165,14 @@ class SimCell:
         return np.array([pos[0], pos[2], math.atan2(axis[2], axis[0])])
 
     @staticmethod
-    def check_trajectory(poses: Any, times: Any) -> str:
-        """Return '' for a usable trajectory, else what is wrong with it."""
+    def check_trajectory(poses: Any, times: Any, limits: ArmLimits = ArmLimits()) -> str:
+        """
+        Return '' for a trajectory the arm can follow, else what is wrong and what was expected.
+
+        :param poses: (n, 3) float, gripper poses (x [m], z [m], pitch [rad]), frame cell.
+        :param times: (n,) float, [s] time from start.
+        :param limits: the speeds checked on every step (finite differences).
+        """
         poses = np.asarray(poses, dtype=np.float64)
         times = np.asarray(times, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) < 2:
@@ -137,28 +183,70 @@ class SimCell:
         if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(times))):
             bad = int(np.argmax(~np.all(np.isfinite(poses), axis=1)))
             return f'the trajectory holds NaN or inf (first at pose {bad}); expected finite'
-        if times[0] < 0.0 or np.any(np.diff(times) <= 0.0):
-            return 'time_from_start must start at >= 0 and increase strictly'
+        if times[0] != 0.0:
+            return f'time_from_start must start at 0 s, got {times[0]:g} s at pose 0'
+        dt = np.diff(times)
+        if np.any(dt <= 0.0):
+            i = int(np.argmax(dt <= 0.0))
+            return (f'time_from_start must increase strictly, got {times[i]:.9f} s at pose {i} '
+                    f'and {times[i + 1]:.9f} s at pose {i + 1}')
+        steps = np.diff(poses, axis=0)
+        checks = (('linear', 'm/s', np.hypot(steps[:, 0], steps[:, 1]) / dt,
+                   limits.max_linear_speed),
+                  ('angular', 'rad/s', np.abs(steps[:, 2]) / dt, limits.max_angular_speed))
+        for what, unit, speed, limit in checks:
+            if np.any(speed > limit * (1.0 + SPEED_SLACK)):
+                i = int(np.argmax(speed))
+                return (f'the step from pose {i} to {i + 1} needs a {what} speed of '
+                        f'{speed[i]:.4g} {unit} ({dt[i]:.3g} s); expected at most the arm limit '
+                        f'max_{what}_speed {limit:g} {unit}')
         return ''
 
-    def execute(self, poses: Any, times: Any, real_time_factor: float = 1.0,
-                cancelled: Callable[[], bool] = lambda: False,
-                feedback: Callable[[float, float], None] = lambda p, c: None) -> Outcome:
+    def check_goal(self, poses: Any, times: Any,
+                   object_ids: Optional[Mapping[str, str]] = None) -> Optional[Outcome]:
         """
-        Follow a trajectory with the grasped object; always return an Outcome.
+        Return the Outcome that refuses a goal (NOT_GRASPED, INVALID_GOAL), or None to run it.
 
-        :param poses: (n, 3) float, gripper poses (x [m], z [m], pitch [rad]), frame cell.
-        :param times: (n,) float, [s] time from start.
-        :param real_time_factor: pace against the wall clock (1 = real time, 0 = flat out).
-        :param cancelled: polled once per pose.
-        :param feedback: called with (progress 0..1, current clearance [m]) per pose.
+        :param object_ids: where each id of the request comes from -> the id, e.g.
+            ``{'the trajectory': 'strip_40', 'the model': 'strip_40'}``; each must name the
+            grasped object.
         """
         if not self.grasped:
             return Outcome(False, float('nan'), NOT_GRASPED,
                            'no object in the gripper: call /pegflex/grasp first')
-        problem = self.check_trajectory(poses, times)
+        for source, object_id in (object_ids or {}).items():
+            if object_id != self.object_id:
+                return Outcome(False, float('nan'), INVALID_GOAL,
+                               f'{source} is for object_id {object_id!r}, but the gripper holds '
+                               f'{self.object_id!r}; expected the id of the grasped object')
+        problem = self.check_trajectory(poses, times, self.limits)
         if problem:
             return Outcome(False, float('nan'), INVALID_GOAL, problem)
+        return None
+
+    def execute(self, poses: Any, times: Any, real_time_factor: float = 1.0,
+                stop: Optional[threading.Event] = None,
+                feedback: Callable[[float, float, float], None] = lambda p, c, m: None,
+                object_ids: Optional[Mapping[str, str]] = None) -> Outcome:
+        """
+        Follow a trajectory with the grasped object; always return an Outcome.
+
+        Pose i is set when times[i] / real_time_factor has passed since the start; until then
+        the motion waits on ``stop``. Once ``stop`` is set (cancel, shutdown) the motion ends
+        with CANCELED before the next pose.
+
+        :param poses: (n, 3) float, gripper poses (x [m], z [m], pitch [rad]), frame cell.
+        :param times: (n,) float, [s] time from start.
+        :param real_time_factor: pace against the wall clock (1 = real time, 0 = flat out).
+        :param stop: set to stop the motion; checked before every pose and waited on between.
+        :param feedback: called per pose with (progress 0..1, current clearance [m], the
+            running minimal clearance [m] the Outcome will report).
+        :param object_ids: the request's object ids, see :meth:`check_goal`.
+        """
+        refused = self.check_goal(poses, times, object_ids)
+        if refused is not None:
+            return refused
+        stop = stop if stop is not None else threading.Event()
         poses = np.asarray(poses, dtype=np.float64)
         times = np.asarray(times, dtype=np.float64)
         if self.mode == 'dynamic':  # hang the chain at the start and let it settle
@@ -172,7 +260,11 @@ class SimCell:
         start = time.monotonic()
         min_d, reached = float('inf'), False
         for i, pose in enumerate(poses):
-            if cancelled():
+            if real_time_factor > 0.0:  # pose i is due at times[i] (scaled)
+                ahead = times[i] / real_time_factor - (time.monotonic() - start)
+                if ahead > 0.0:
+                    stop.wait(ahead)
+            if stop.is_set():
                 return Outcome(False, _finite(min_d), CANCELED,
                                f'canceled at pose {i} of {len(poses)}')
             with self.lock:
@@ -185,22 +277,24 @@ class SimCell:
                 else:
                     self.world.set_chain_pose(pose, None)
                     dt = times[i] - times[i - 1] if i else 0.0
-                    self.world.step_dynamic(int(math.ceil(dt / self.world.step)))
+                    steps = int(math.ceil(dt / self.world.step))
+                    while steps > 0 and not stop.is_set():  # a long step stops too
+                        self.world.step_dynamic(min(steps, DYNAMIC_CHUNK))
+                        steps -= DYNAMIC_CHUNK
+                    if stop.is_set():
+                        return Outcome(False, _finite(min_d), CANCELED,
+                                       f'canceled at pose {i} of {len(poses)}')
                 distance = self.world.distance()
                 tip = self.world.tip()
             if not reached:
                 min_d = min(min_d, distance)
                 if distance < TOLERANCES.contact:
-                    feedback((i + 1) / len(poses), 0.0)
+                    feedback((i + 1) / len(poses), 0.0, 0.0)
                     return Outcome(False, 0.0, COLLISION,
                                    f'collision with the rim at pose {i} of {len(poses)} '
                                    f'(t = {times[i]:.3f} s, tip at x = {tip[0]:.4f} m)')
                 reached = tip[0] >= self.target_x
-            feedback((i + 1) / len(poses), max(distance, 0.0))
-            if real_time_factor > 0.0:
-                ahead = times[i] / real_time_factor - (time.monotonic() - start)
-                if ahead > 0.0:
-                    time.sleep(ahead)
+            feedback((i + 1) / len(poses), max(distance, 0.0), _finite(min_d))
         if not reached:
             return Outcome(False, _finite(min_d), NOT_INSERTED,
                            f'the tip stopped at x = {tip[0]:.4f} m, short of the target depth '

@@ -1,7 +1,17 @@
 # SPDX-License-Identifier: Apache-2.0
-"""arm_sim and scanner over real DDS: action with feedback, grasp, joint_states, scans."""
+"""
+arm_sim and scanner over real DDS: action with feedback, grasp, joint_states, scans.
 
+arm_sim: cancel and SIGINT within a bound during an hour-long wait, refused goals, and the
+planner's trajectories followed.
+"""
+
+import copy
 import math
+import os
+import re
+import signal
+import subprocess
 import threading
 import time
 
@@ -40,6 +50,48 @@ class Inbox:
             assert time.monotonic() < deadline, f'only {len(self.items)} messages in {timeout} s'
             time.sleep(0.02)
         return self.items
+
+
+class Feedback:
+    """
+    The action's feedback topic, read directly; messages in arrival order, per goal.
+
+    rclpy's ActionClient stops calling a goal's feedback callback once it has its result, but
+    the last feedback may land after the result (topic vs service): this subscription keeps it.
+    """
+
+    TOPIC = '/pegflex/execute_insertion/_action/feedback'
+
+    def __init__(self, node):
+        self._items, self._cond = [], threading.Condition()
+        self.sub = node.create_subscription(ExecuteInsertion.Impl.FeedbackMessage, self.TOPIC,
+                                            self._on, 100)
+
+    def _on(self, msg):
+        with self._cond:
+            self._items.append(msg)
+            self._cond.notify_all()
+
+    def matched(self, timeout=30.0):
+        """Wait until the subscription is matched with arm_sim's feedback publisher."""
+        deadline = time.monotonic() + timeout
+        while self.sub.get_publisher_count() < 1:
+            assert time.monotonic() < deadline, f'{self.TOPIC} not matched in {timeout} s'
+            time.sleep(0.01)
+
+    def of(self, handle):
+        """Return the feedback of one goal (ClientGoalHandle), in arrival order."""
+        with self._cond:
+            return [m.feedback for m in self._items
+                    if bytes(m.goal_id.uuid) == bytes(handle.goal_id.uuid)]
+
+    def wait_final(self, handle, timeout=30.0):
+        """Wait for the goal's feedback of its last pose (progress 1) and return it."""
+        with self._cond:
+            assert self._cond.wait_for(lambda: any(f.progress >= 1.0 for f in self.of(handle)),
+                                       timeout), \
+                f'no feedback with progress 1 in {timeout} s: {self.of(handle)[-3:]}'
+            return self.of(handle)[-1]
 
 
 def strip(name='strip_60'):
@@ -88,20 +140,25 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     ok = ros_client.call(grasp, GraspObject.Request(object=scan, model=model))
     assert ok.success, ok.message
     # the straight-line cp inserts the 60 mm strip; feedback carries progress and clearance
-    feedback = []
-    _, result = send(ros_client, action, goal, lambda m: feedback.append(m.feedback))
+    feedback = Feedback(n)
+    feedback.matched()
+    handle, result = send(ros_client, action, goal)
     res = ros_client.wait(result, 90.0).result
     assert res.success, res.message
     assert res.error_code == ExecuteInsertion.Result.NONE
     assert 0.0 < res.min_clearance < 0.5 * 0.014
-    time.sleep(0.5)  # feedback travels on a topic, the result on a service: let it land
-    progress = [f.progress for f in feedback]
-    assert len(progress) > 10 and progress == sorted(progress) and progress[-1] >= 0.9
-    # feedback is the current clearance, also after the tip is at depth (not judged there)
-    assert any(abs(f.clearance - res.min_clearance) < 1e-9 for f in feedback)
+    # feedback travels on a topic (keep last 10: some may be dropped), the result on a
+    # service: the last pose's feedback (progress 1) comes, but maybe after the result
+    final = feedback.wait_final(handle, 30.0)
+    assert final.min_clearance == pytest.approx(res.min_clearance, rel=0.0, abs=1e-12)
+    progress = [f.progress for f in feedback.of(handle)]
+    assert progress == sorted(progress)
+    least = [f.min_clearance for f in feedback.of(handle)]
+    assert least == sorted(least, reverse=True)  # a running minimum
     # a trajectory with NaN: INVALID_GOAL with a reason, and the node stays up
-    nan_goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 's', goal.trajectory
-                                                                  .header.stamp), model=model)
+    nan_goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'strip_60', goal
+                                                                  .trajectory.header.stamp),
+                                     model=model)
     nan_goal.trajectory.poses[3].z = math.nan
     _, result = send(ros_client, action, nan_goal)
     res = ros_client.wait(result, 60.0).result
@@ -110,7 +167,8 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     # a cp that drives the 60 mm strip into the rim: collision
     low = plan_insertion(deformation.section, obj.material, (-0.5, -0.5, 1.5), load())
     _, result = send(ros_client, action, ExecuteInsertion.Goal(
-        trajectory=trajectory_to_msg(low, 's', goal.trajectory.header.stamp), model=model))
+        trajectory=trajectory_to_msg(low, 'strip_60', goal.trajectory.header.stamp),
+        model=model))
     res = ros_client.wait(result, 90.0).result
     assert not res.success and res.error_code == ExecuteInsertion.Result.COLLISION, res.message
     # cancel after the first feedback
@@ -138,6 +196,148 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     action.destroy()
 
 
+# [s] the cancel takes effect in the node within 0.1 s (measured there, from the cancel
+# callback to the result, and reported in the result's message); seen from the test, the
+# cancel response and the result each cross DDS on a 2-core machine that runs other builds
+# and tests, where a round trip has been seen to take some 100 ms: 1 s still tells a stop at
+# once from a motion that waits for its next pose, an hour away
+CANCEL_BOUND = 1.0
+# [s] SIGINT to process exit: stop the motion, join the executor, disconnect pybullet, exit
+SIGINT_BOUND = 1.0
+
+
+def arm_with(spawn, ros_exe, ros_client, name, *params, cp=(0.5, 0.5, 0.5)):
+    """Start arm_sim, grasp the catalogue object ``name``; return (node, action, planned)."""
+    node = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'links:=6', *params)
+    node.wait_for_output('arm_sim ready', timeout=60)
+    n = ros_client.node
+    grasp = n.create_client(GraspObject, '/pegflex/grasp')
+    obj, deformation, scan, model = strip(name)
+    reply = ros_client.call(grasp, GraspObject.Request(object=scan, model=model))
+    assert reply.success, reply.message
+    action = ActionClient(n, ExecuteInsertion, '/pegflex/execute_insertion')
+    return node, action, planned_goal(ros_client, name, cp)
+
+
+def planned_goal(ros_client, name, cp=(0.5, 0.5, 0.5)):
+    """Return the goal the cell sends for ``name``: the planner's trajectory and the model."""
+    obj, deformation, _, model = strip(name)
+    traj = plan_insertion(deformation.section, obj.material, cp, load())
+    stamp = ros_client.node.get_clock().now().to_msg()
+    return ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, name, stamp), model=model)
+
+
+def hour_goal(goal):
+    """Return the goal's first two poses, the second due 3600 s after the first."""
+    from builtin_interfaces.msg import Duration
+    slow = copy.deepcopy(goal)
+    slow.trajectory.poses = slow.trajectory.poses[:2]
+    slow.trajectory.time_from_start = [Duration(), Duration(sec=3600)]
+    return slow
+
+
+def test_arm_sim_cancels_a_goal_whose_next_pose_is_an_hour_away(spawn, ros_exe, ros_client):
+    from action_msgs.msg import GoalStatus
+    from action_msgs.srv import CancelGoal
+    _, action, goal = arm_with(spawn, ros_exe, ros_client, 'strip_60')
+    first = threading.Event()
+    handle, result = send(ros_client, action, hour_goal(goal), lambda m: first.set())
+    assert first.wait(30.0), 'no feedback for pose 0'  # pose 0 is done; pose 1 is an hour off
+    stamps = {}
+    result.add_done_callback(lambda _: stamps.setdefault('result', time.monotonic()))
+    sent = time.monotonic()
+    cancel = handle.cancel_goal_async()
+    cancel.add_done_callback(lambda _: stamps.setdefault('accepted', time.monotonic()))
+    reply = ros_client.wait(cancel, 30.0)
+    assert reply.return_code == CancelGoal.Response.ERROR_NONE and reply.goals_canceling
+    wrapped = ros_client.wait(result, 30.0)
+    assert wrapped.status == GoalStatus.STATUS_CANCELED
+    res = wrapped.result
+    assert res.error_code == ExecuteInsertion.Result.CANCELED and not res.success
+    assert 'canceled at pose 1 of 2' in res.message, res.message
+    in_node = float(re.search(r'([\d.]+) ms after the cancel request', res.message).group(1))
+    seen = {k: t - sent for k, t in stamps.items()}
+    print(f'cancel: {in_node:.1f} ms in the node; from the request, the response after '
+          f'{seen["accepted"] * 1e3:.1f} ms, the result after {seen["result"] * 1e3:.1f} ms')
+    assert in_node < 100.0, res.message
+    assert stamps['result'] - stamps['accepted'] < CANCEL_BOUND, seen
+    assert seen['result'] < CANCEL_BOUND, seen
+    assert res.min_clearance > 0.0  # the distance at pose 0
+    # the cell is free again: the planned trajectory is accepted and inserts
+    _, result = send(ros_client, action, goal)
+    res = ros_client.wait(result, 90.0).result
+    assert res.success and res.error_code == ExecuteInsertion.Result.NONE, res.message
+    action.destroy()
+
+
+def test_arm_sim_exits_cleanly_on_sigint_during_a_goal(spawn, ros_exe, ros_client):
+    node, action, goal = arm_with(spawn, ros_exe, ros_client, 'strip_60')
+    first = threading.Event()
+    send(ros_client, action, hour_goal(goal), lambda m: first.set())
+    assert first.wait(30.0), 'no feedback for pose 0'
+    sent = time.monotonic()
+    os.killpg(node.popen.pid, signal.SIGINT)
+    try:
+        code = node.popen.wait(10.0)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f'arm_sim still running 10 s after SIGINT:\n{node.output()}')
+    elapsed = time.monotonic() - sent
+    print(f'SIGINT to exit: {elapsed * 1e3:.0f} ms')
+    assert code == 0, node.output()
+    assert elapsed < SIGINT_BOUND, (elapsed, node.output())
+    assert 'Traceback' not in node.output(), node.output()
+    action.destroy()
+
+
+def test_arm_sim_refuses_goals_it_must_not_follow_and_says_why(spawn, ros_exe, ros_client):
+    from builtin_interfaces.msg import Duration
+    # (1, 1, 0) is a control point that inserts the 80 mm strip (the straight line collides)
+    _, action, goal = arm_with(spawn, ros_exe, ros_client, 'strip_80',
+                               '-p', 'real_time_factor:=0.0', cp=(1.0, 1.0, 0.0))
+
+    def refused(bad, *words):
+        feedback = []
+        _, result = send(ros_client, action, bad, feedback.append)
+        res = ros_client.wait(result, 60.0).result
+        assert not res.success and res.error_code == ExecuteInsertion.Result.INVALID_GOAL, \
+            res.message
+        assert math.isnan(res.min_clearance), res  # refused before the arm moved
+        for word in words:
+            assert word in res.message, (word, res.message)
+        return res.message
+
+    # another object's trajectory and model: the message names both objects
+    refused(planned_goal(ros_client, 'strip_40'), "'strip_40'", "'strip_80'", 'trajectory')
+    wrong_model = copy.deepcopy(goal)
+    wrong_model.model.object_id = 'strip_40'
+    refused(wrong_model, 'model', "'strip_40'", "'strip_80'")
+    # time_from_start must start at 0 and increase strictly
+    late = copy.deepcopy(goal)
+    late.trajectory.time_from_start[0] = Duration(nanosec=1000)
+    refused(late, 'start at 0', 'pose 0')
+    flat = copy.deepcopy(goal)
+    flat.trajectory.time_from_start[2] = flat.trajectory.time_from_start[1]
+    refused(flat, 'increase strictly', 'pose 1', 'pose 2')
+    # a 0.3 m step within 1 ms (300 m/s) and a 0.1 rad turn within 1 ms (100 rad/s)
+    jump = copy.deepcopy(goal)
+    jump.trajectory.poses[1].x += 0.3
+    jump.trajectory.time_from_start[1] = Duration(nanosec=1_000_000)
+    refused(jump, 'pose 0 to 1', 'linear speed', '300 m/s', 'max_linear_speed 0.075 m/s')
+    turn = copy.deepcopy(goal)
+    turn.trajectory.poses[1].pitch += 0.1
+    turn.trajectory.time_from_start[1] = Duration(nanosec=1_000_000)
+    refused(turn, 'pose 0 to 1', 'angular speed', 'max_angular_speed 0.75 rad/s')
+    # NaN stays refused as before
+    nan = copy.deepcopy(goal)
+    nan.trajectory.poses[3].z = math.nan
+    refused(nan, 'NaN', 'pose 3')
+    # the planner's own trajectory, as the cell sends it, is followed
+    _, result = send(ros_client, action, goal)
+    res = ros_client.wait(result, 90.0).result
+    assert res.success and res.error_code == ExecuteInsertion.Result.NONE, res.message
+    action.destroy()
+
+
 def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     node = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'mode:=dynamic',
                  '-p', 'links:=6', '-p', 'real_time_factor:=0.0', '-p', 'feedback_rate:=5.0')
@@ -151,18 +351,19 @@ def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'strip_60',
                                                               n.get_clock().now().to_msg()),
                                  model=model)
-    feedback = []
+    feedback = Feedback(n)
+    feedback.matched()
     started = time.monotonic()
-    _, result = send(ros_client, action, goal, lambda m: feedback.append(m.feedback))
+    handle, result = send(ros_client, action, goal)
     res = ros_client.wait(result, 120.0).result
     elapsed = time.monotonic() - started
     assert res.success, res.message
     assert 0.0 < res.min_clearance < 0.007
     # at most feedback_rate (5 Hz) messages a second, and one for the last pose executed
-    time.sleep(0.5)
-    assert 1 <= len(feedback) <= 5.0 * elapsed + 2, (len(feedback), elapsed)
-    assert len(feedback) < len(traj.poses)
-    assert feedback[-1].progress >= 0.9
+    assert feedback.wait_final(handle).min_clearance == res.min_clearance
+    received = feedback.of(handle)
+    assert 1 <= len(received) <= 5.0 * elapsed + 2, (len(received), elapsed)
+    assert len(received) < len(traj.poses)
     action.destroy()
 
 
