@@ -244,7 +244,7 @@ class Coordinator(Node):
                               f'(error_code {response.error_code})')
         return response
 
-    def _send(self, send, timeout: float, resend: bool = True, drop=None):
+    def _send(self, send, timeout: float, resend: bool = True, drop=None, alive=None):
         """
         Send a request with ``send()`` and wait for the first answer, resending if unanswered.
 
@@ -252,7 +252,8 @@ class Coordinator(Node):
         ``timeout``; every copy stays pending, so whichever answers first counts. (DDS can
         lose a request or its response while a restarted server's endpoints are still being
         matched; an idempotent request sent again is answered.) ``drop(future)`` forgets the
-        unanswered copies at the end. Returns the answer, or None after ``timeout``.
+        unanswered copies at the end; ``alive`` is passed to :meth:`_wait`. Returns the
+        answer, or None after ``timeout`` (or once ``alive()`` is False).
         """
         deadline = time.monotonic() + timeout
         every = self._param('resend_after') if resend else timeout
@@ -260,8 +261,9 @@ class Coordinator(Node):
         try:
             while True:
                 now = time.monotonic()
-                answer = self._wait(futures, min(every, deadline - now))
-                if answer is not None or time.monotonic() >= deadline:
+                answer = self._wait(futures, min(every, deadline - now), alive)
+                if answer is not None or time.monotonic() >= deadline or \
+                        (alive is not None and not alive()):
                     return answer
                 self.get_logger().warning(f'no answer after {len(futures) * every:.1f} s: '
                                           'sending the request again')
@@ -376,7 +378,7 @@ class Coordinator(Node):
         # copy rejected as 'busy' or, worse, run the insertion twice.
         handle = self._send(lambda: self._insert.send_goal_async(
             goal, feedback_callback=self._on_feedback), self._param('service_timeout'),
-            resend=False)
+            resend=False, alive=self._insert.server_is_ready)
         if handle is None:
             if not self._insert.server_is_ready():
                 raise StageFailed('insert: no action server /pegflex/execute_insertion any '

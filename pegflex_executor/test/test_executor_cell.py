@@ -153,7 +153,7 @@ def test_an_unanswered_grasp_is_sent_again_and_a_vanished_arm_is_named(spawn, ro
                    ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
                    ('pegflex_executor', 'trajectory_node'),
                    ('pegflex_executor', 'coordinator', '-p', 'resend_after:=1.0',
-                    '-p', 'insert_timeout_margin:=600.0'))
+                    '-p', 'service_timeout:=600.0', '-p', 'insert_timeout_margin:=600.0'))
     scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
     assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
                                           'deformation_node'))
@@ -162,11 +162,14 @@ def test_an_unanswered_grasp_is_sent_again_and_a_vanished_arm_is_named(spawn, ro
     # the copy was answered and the cell went on
     assert peer.output().count('grasp strip_60') == 2, peer.output()
     assert 'sending the request again' in procs[-1].output()
-    peer.stop(signal.SIGKILL)  # the arm goes away while the insertion runs
-    # found when DDS drops the peer (its lease, 20 s), long before the 600 s margin
+    # The arm goes away once it has accepted the goal: before or after its answer reached the
+    # coordinator (the transport does not say which), so before the goal's answer or during
+    # the insertion. Either way it is found when DDS drops the peer (its lease, 20 s), long
+    # before the 600 s timeouts, and named as a lost server.
+    peer.stop(signal.SIGKILL)
     assert _wait_until(lambda: len(outcomes) >= 1, timeout=120.0), procs[-1].output()
-    assert outcomes[0].failure_reason == ('insert: no action server /pegflex/execute_insertion '
-                                          'any more (it went away during the insertion)'), \
+    assert outcomes[0].failure_reason.startswith(
+        'insert: no action server /pegflex/execute_insertion any more (it went away'), \
         procs[-1].output()
 
 
