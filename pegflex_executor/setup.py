@@ -30,6 +30,7 @@ setup(
             'coordinator = pegflex_executor.coordinator_node:main',
             'recorder = pegflex_executor.recorder_node:main',
             'replay = pegflex_executor.replay_node:main',
+            'recover = pegflex_executor.recover:main',
             'redrive = pegflex_executor.redrive:main',
         ],
     },

@@ -46,8 +46,8 @@ def qos_from_bag(qos_yaml: str) -> QoSProfile:
 
 class Replayer(Node):
 
-    def __init__(self, bag: Bag) -> None:
-        super().__init__('replay')
+    def __init__(self, bag: Bag, **kwargs) -> None:
+        super().__init__('replay', **kwargs)
         self._topic_publishers: Dict[str, object] = {}
         for message in bag.messages:
             if message.topic not in self._topic_publishers:
@@ -75,6 +75,21 @@ class Replayer(Node):
         self._topic_publishers[message.topic].publish(message.data)
 
 
+def _wait_until(due: float, stop: threading.Event) -> bool:
+    """
+    Wait until the monotonic time ``due`` [s]; return True when ``stop`` was set first.
+
+    The time left is read once per decision and that same value is waited: a second reading
+    of the clock for the wait could already be past ``due`` and make the wait negative.
+    """
+    while not stop.is_set():
+        left = due - time.monotonic()
+        if left <= 0.0:
+            return False
+        stop.wait(min(0.05, left))
+    return True
+
+
 def play(node: Replayer, messages: List[BagMessage], rate: float, loop: bool,
          start_offset: float, quiet: bool, stop: threading.Event) -> int:
     """Publish the messages with their recorded timing; return how many were published."""
@@ -90,9 +105,7 @@ def play(node: Replayer, messages: List[BagMessage], rate: float, loop: bool,
         started = time.monotonic()
         for i, message in enumerate(selected):
             due = started + (message.log_time - first) / 1e9 / rate
-            while not stop.is_set() and time.monotonic() < due:
-                time.sleep(min(0.05, due - time.monotonic()))
-            if stop.is_set():
+            if _wait_until(due, stop):
                 break
             node.publish(message)
             published += 1

@@ -1,8 +1,18 @@
 # SPDX-License-Identifier: Apache-2.0
-"""MCAP bags: schemas, write/read, an independent reader and writer (rosbags), record/replay."""
+"""
+MCAP bags: schemas, write/read, independent readers and writers, record/replay, recover.
+
+The independent readers are rosbags and mcap's own indexed reader; replay's timing is played
+a hundred times under CPU load.
+"""
 
 import functools
+import hashlib
+from pathlib import Path
 import signal
+import subprocess
+import sys
+import threading
 import time
 
 from conftest import wait_until
@@ -243,3 +253,144 @@ def test_action_feedback_is_recorded_read_back_and_replayed(spawn, ros_exe, ros_
     assert received == messages
     replay.popen.wait(30)
     assert replay.popen.returncode == 0, replay.output()
+
+
+def test_replay_timing_survives_a_hundred_runs_under_cpu_load(spawn, context, tmp_path):
+    """The play loop never computes a negative sleep, however late the process is woken."""
+    from pegflex_executor.replay_node import play, Replayer
+    path = str(tmp_path / 'short.mcap')
+    writer = bag.BagWriter(path)
+    writer.add_topic('/pegflex/test_timing', 'std_msgs/msg/String')
+    for i in range(40):  # 0.1 .. 1.9 ms apart: waits of 1 .. 19 us at --rate 100
+        writer.write('/pegflex/test_timing', serialize_message(String(data=str(i))),
+                     1_000_000_000 + i * 1_000_000 + (i % 19) * 100_000)
+    writer.close()
+    recorded = bag.read_bag(path)
+    load = [spawn(sys.executable, '-c', 'while True: pass') for _ in range(2)]
+    node = Replayer(recorded, context=context)
+    try:
+        for run in range(100):
+            assert play(node, recorded.messages, 100.0, False, 0.0, True,
+                        threading.Event()) == 40, f'run {run}'
+        assert all(p.popen.poll() is None for p in load)  # the load ran beside every run
+    finally:
+        node.destroy_node()
+
+
+def _indexed_messages(path):
+    """(topic, log time, CDR bytes) of a bag as mcap's indexed reader and rosbags see it."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    with open(path, 'rb') as f:
+        theirs = [(channel.topic, message.log_time, bytes(message.data))
+                  for _, channel, message in make_reader(f).iter_messages()]
+    with Reader(Path(path)) as reader:
+        rosbags = [(connection.topic, timestamp, bytes(data))
+                   for connection, timestamp, data in reader.messages()]
+    return theirs, rosbags
+
+
+def _refused_by_indexed_readers(path):
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    with pytest.raises(Exception):
+        with open(path, 'rb') as f:
+            list(make_reader(f).iter_messages())
+    with pytest.raises(Exception):
+        with Reader(Path(path)) as reader:
+            list(reader.messages())
+
+
+def _run_recover(ros_exe, *args):
+    return subprocess.run([ros_exe('pegflex_executor', 'recover'), *map(str, args)],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_recover_keeps_every_readable_message_of_a_killed_recorder(spawn, ros_exe, ros_client,
+                                                                   tmp_path):
+    path = tmp_path / 'killed.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', 'discovery_period:=0.1',
+                     '-p', 'flush_period:=0.3')
+    recorder.wait_for_output('recorder ready')
+    chatter = ros_client.node.create_publisher(String, '/pegflex/test_chatter', 100)
+    status = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status', 100)
+    assert _wait_until(lambda: chatter.get_subscription_count() > 0 and
+                       status.get_subscription_count() > 0), recorder.output()
+    for i in range(80):  # 1.6 s: several closed chunks, then an open one when it is killed
+        chatter.publish(String(data=str(i)))
+        status.publish(CellStatus(object_id=f'obj-{i}', stage='plan'))
+        time.sleep(0.02)
+    recorder.stop(signal.SIGKILL)
+    _refused_by_indexed_readers(path)
+    readable = bag.read_bag(str(path))
+    assert readable.truncated and readable.messages
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+
+    run = _run_recover(ros_exe, path)
+    assert run.returncode == 0, run.stdout + run.stderr
+    print(run.stdout)
+    fixed = tmp_path / 'killed.recovered.mcap'
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before  # the input untouched
+    expected = sorted((m.topic, m.log_time, m.data) for m in readable.messages)
+    theirs, rosbags = _indexed_messages(fixed)
+    assert sorted(theirs) == expected and sorted(rosbags) == expected
+    per_topic = {t: sum(1 for m in readable.messages if m.topic == t) for t in readable.topics()}
+    for topic, count in per_topic.items():
+        assert f'  {topic}: {count}\n' in run.stdout + '\n', run.stdout
+    print(f'kept {len(theirs)} of {len(readable.messages)} readable messages ({per_topic}); '
+          f'80 + 80 were published')
+    again = bag.read_bag(str(fixed))
+    assert not again.truncated and again.topics() == readable.topics()
+    from rosbags.highlevel import AnyReader
+    with AnyReader([fixed]) as reader:
+        connections = [c for c in reader.connections if c.topic == '/pegflex/test_chatter']
+        texts = [reader.deserialize(data, c.msgtype).data
+                 for c, _, data in reader.messages(connections=connections)]
+    assert texts == [str(i) for i in range(len(texts))] and texts
+
+
+def test_recover_a_file_cut_inside_a_chunk(tmp_path):
+    from pegflex_executor.recover import recover_bag
+    path = str(tmp_path / 'cut.mcap')
+    writer = bag.BagWriter(path, flush_period=3600.0)
+    writer.add_topic('/chatter', 'std_msgs/msg/String')
+    for i in range(10):
+        writer.write('/chatter', serialize_message(String(data=f'a{i}')), 10 + i)
+    writer.flush()
+    size = len(open(path, 'rb').read())
+    for i in range(10):
+        writer.write('/chatter', serialize_message(String(data=f'b{i}')), 100 + i)
+    writer.flush()
+    data = open(path, 'rb').read()
+    cut = tmp_path / 'cut2.mcap'
+    cut.write_bytes(data[:size + (len(data) - size) // 2])
+    result = recover_bag(str(cut), str(tmp_path / 'fixed.mcap'))
+    assert result.messages == {'/chatter': 10} and not result.complete
+    assert result.cut_record == 'chunk record' and result.readable_end == size
+    assert 'inside a chunk record' in result.summary()
+    theirs, rosbags = _indexed_messages(tmp_path / 'fixed.mcap')
+    assert [deserialize_message(d, String).data for _, _, d in theirs] == \
+        [f'a{i}' for i in range(10)]
+    assert theirs == rosbags
+    assert not (tmp_path / 'fixed.mcap.partial').exists()
+
+
+def test_recover_exit_codes(ros_exe, tmp_path):
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'not an mcap file at all')
+    run = _run_recover(ros_exe, junk)
+    assert run.returncode == 1 and 'nothing readable' in run.stderr, run.stderr
+    assert not (tmp_path / 'junk.recovered.mcap').exists()
+    assert _run_recover(ros_exe, tmp_path / 'missing.mcap').returncode == 2
+    assert _run_recover(ros_exe, junk, '-o', junk).returncode == 2
+    assert _run_recover(ros_exe, junk, '--in-place', '-o', 'x.mcap').returncode == 2
+    # a complete bag is rewritten as it is; --in-place replaces it
+    path = str(tmp_path / 'whole.mcap')
+    writer = bag.BagWriter(path)
+    writer.add_topic('/chatter', 'std_msgs/msg/String')
+    writer.write('/chatter', serialize_message(String(data='x')), 5)
+    writer.close()
+    run = _run_recover(ros_exe, path, '--in-place')
+    assert run.returncode == 0 and 'is complete' in run.stdout, run.stdout + run.stderr
+    assert [m.data for m in bag.read_bag(path).messages] == [serialize_message(String(data='x'))]

@@ -16,8 +16,15 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 Codes = ComputeDeformation.Response
+
+#: /pegflex/scan and /pegflex/deformation: reliable, keep last 100. Scans are modelled one
+#: at a time, more slowly than a burst of them (a conveyor that stalled, a replayed bag)
+#: arrives, so the burst waits in this queue; 100 is what the coordinator keeps on these
+#: topics too. A publisher must keep as many for a burst to survive a slow subscriber.
+BURST_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class DeformationNode(Node):
@@ -43,9 +50,10 @@ class DeformationNode(Node):
             floating_point_range=[FloatingPointRange(from_value=-math.pi / 2,
                                                      to_value=math.pi / 2)]))
         self.add_on_set_parameters_callback(self._validate_parameters)
-        self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation', 10)
+        self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
+                                                BURST_QOS)
         self._subscription = self.create_subscription(ScannedObject, '/pegflex/scan',
-                                                      self._on_scan, 10)
+                                                      self._on_scan, BURST_QOS)
         self._service = self.create_service(ComputeDeformation, '/pegflex/compute_deformation',
                                             self._on_compute)
         self.get_logger().info('parameters: ' + ', '.join(

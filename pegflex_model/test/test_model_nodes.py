@@ -130,3 +130,45 @@ def test_topic_path_skips_bad_scans(nodes, ros_client):
     assert got_features[0].object_id == 'good' and len(got_features[0].values) == 8
     assert abs(got_models[0].tip_deflection - 0.01025) < 1.5e-3
     deformation.wait_for_output('not modelled')
+
+
+def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
+    """Every scan of a 100 Hz burst is modelled: the queues on the way keep them all."""
+    from conftest import subscribed, wait_until
+    from pegflex_model.deformation_node import BURST_QOS
+    node = ros_client.node
+    arrived = {'models': [], 'features': []}
+    lock = threading.Lock()
+
+    def keep(kind):
+        def on(msg):
+            with lock:
+                arrived[kind].append((time.monotonic(), msg.object_id))
+        return on
+    models = node.create_subscription(DeformationModel, '/pegflex/deformation', keep('models'),
+                                      BURST_QOS)
+    features = node.create_subscription(ObjectFeatures, '/pegflex/features', keep('features'),
+                                        BURST_QOS)
+    publisher = node.create_publisher(ScannedObject, '/pegflex/scan', BURST_QOS)
+    deformation, _ = nodes
+    assert wait_until(lambda: subscribed(node, publisher, 'deformation_node') and
+                      models.get_publisher_count() >= 1 and
+                      features.get_publisher_count() >= 1, 30.0), deformation.output()
+    count = 50
+    scans = [scanned('strip_60' if i % 2 else 'strip_80', f'burst-{i}') for i in range(count)]
+    started = time.monotonic()
+    for i, scan in enumerate(scans):  # 10 ms apart, each on its own deadline
+        publisher.publish(scan)
+        time.sleep(max(0.0, started + (i + 1) * 0.01 - time.monotonic()))
+    sent = time.monotonic() - started
+    assert wait_until(lambda: len(arrived['features']) >= count, 120.0), \
+        (f"{len(arrived['models'])} models, {len(arrived['features'])} features of {count}\n"
+         + deformation.output()[-3000:])
+    with lock:
+        ids = [object_id for _, object_id in arrived['models']]
+        last = arrived['models'][-1][0]
+    assert sorted(ids) == sorted(s.object_id for s in scans)
+    assert sorted(f for _, f in arrived['features']) == sorted(ids)
+    print(f'burst: {count} scans published in {sent:.3f} s, all {count} modelled '
+          f'{last - started:.2f} s after the first ({(last - started) / count * 1e3:.0f} ms '
+          'per scan)')

@@ -19,9 +19,15 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 from visualization_msgs.msg import MarkerArray
+
+#: /pegflex/markers: reliable + transient local, depth 1 (latched), as trajectory_node
+#: publishes it, so one latched subscriber (RViz, a recorder) matches both publishers and a
+#: late joiner gets the arm's latest scene at once.
+MARKERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ArmSim(Node):
@@ -94,7 +100,7 @@ class ArmSim(Node):
         self.context.on_shutdown(self.stop_motion)
         group = ReentrantCallbackGroup()
         self._joints = self.create_publisher(JointState, '/joint_states', 10)
-        self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', 10)
+        self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', MARKERS_QOS)
         self._images = self.create_publisher(Image, '/pegflex/camera/image_raw',
                                              qos_profile_sensor_data)
         self.create_service(GraspObject, '/pegflex/grasp', self._grasp, callback_group=group)

@@ -425,3 +425,56 @@ def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_c
     assert len(lines) == 1, node.output()
     assert '[INFO]' in lines[0] and 'ERROR' not in node.output(), node.output()
     assert 'scanned strip_40-0001' in node.output()
+
+
+def test_markers_are_latched_for_late_joiners_and_a_recorder(spawn, ros_exe, ros_client,
+                                                             tmp_path):
+    """arm_sim and trajectory_node offer /pegflex/markers alike: reliable, transient local."""
+    from conftest import wait_until
+    from pegflex_executor import bag
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    # one state (joints + markers) at start, then one every 10 s: a late joiner that gets
+    # markers before then got the latched sample
+    arm = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'links:=5',
+                '-p', 'idle_state_rate:=0.1')
+    planner = spawn(ros_exe('pegflex_executor', 'trajectory_node'))
+    arm.wait_for_output('arm_sim ready', timeout=60)
+    planner.wait_for_output('trajectory_node ready', timeout=60)
+    n = ros_client.node
+    topic = '/pegflex/markers'
+
+    def offered():
+        return {i.node_name: i.qos_profile for i in n.get_publishers_info_by_topic(topic)}
+    assert wait_until(lambda: {'arm_sim', 'trajectory_node'} <= set(offered()), 30.0)
+    for name, qos in offered().items():
+        assert qos.durability == DurabilityPolicy.TRANSIENT_LOCAL, name
+        assert qos.reliability == ReliabilityPolicy.RELIABLE, name
+    early = Inbox(n, MarkerArray, topic)
+    first = early.wait(1, timeout=30.0)[-1]
+    assert any(m.ns == 'sim_object' for m in first.markers)
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    late = Inbox(n, MarkerArray, topic, latched)
+    got = late.wait(1, timeout=30.0)[-1]
+    assert got.markers[0].header.stamp == early.items[-1].markers[0].header.stamp
+    assert got == early.items[-1]  # the latest arm_sim published, not a new one
+
+    path = tmp_path / 'markers.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', f"topics:=['{topic}']",
+                     '-p', 'discovery_period:=0.1', '-p', 'flush_period:=0.1')
+    recorder.wait_for_output(f'recording {topic}', timeout=30)
+
+    def recorded():
+        if not path.exists():
+            return []
+        try:
+            return [deserialize_message(m.data, MarkerArray)
+                    for m in bag.read_bag(str(path), [topic]).messages]
+        except ValueError:  # the header is not on disk yet
+            return []
+    assert wait_until(lambda: any(any(k.ns == 'sim_object' for k in m.markers)
+                                  for m in recorded()), 30.0), recorder.output()
+    assert recorder.stop(signal.SIGINT) == 0, recorder.output()
