@@ -135,7 +135,8 @@ def test_topic_path_skips_bad_scans(nodes, ros_client):
 def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
     """Every scan of a 100 Hz burst is modelled: the queues on the way keep them all."""
     from conftest import subscribed, wait_until
-    from pegflex_model.deformation_node import BURST_QOS
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    burst = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)  # the test's queues
     node = ros_client.node
     arrived = {'models': [], 'features': []}
     lock = threading.Lock()
@@ -146,10 +147,10 @@ def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
                 arrived[kind].append((time.monotonic(), msg.object_id))
         return on
     models = node.create_subscription(DeformationModel, '/pegflex/deformation', keep('models'),
-                                      BURST_QOS)
+                                      burst)
     features = node.create_subscription(ObjectFeatures, '/pegflex/features', keep('features'),
-                                        BURST_QOS)
-    publisher = node.create_publisher(ScannedObject, '/pegflex/scan', BURST_QOS)
+                                        burst)
+    publisher = node.create_publisher(ScannedObject, '/pegflex/scan', burst)
     deformation, _ = nodes
     assert wait_until(lambda: subscribed(node, publisher, 'deformation_node') and
                       models.get_publisher_count() >= 1 and
@@ -161,7 +162,7 @@ def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
         publisher.publish(scan)
         time.sleep(max(0.0, started + (i + 1) * 0.01 - time.monotonic()))
     sent = time.monotonic() - started
-    assert wait_until(lambda: len(arrived['features']) >= count, 120.0), \
+    assert wait_until(lambda: len(arrived['features']) >= count, 60.0), \
         (f"{len(arrived['models'])} models, {len(arrived['features'])} features of {count}\n"
          + deformation.output()[-3000:])
     with lock:

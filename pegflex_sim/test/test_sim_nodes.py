@@ -452,7 +452,7 @@ def test_markers_are_latched_for_late_joiners_and_a_recorder(spawn, ros_exe, ros
         assert qos.reliability == ReliabilityPolicy.RELIABLE, name
     early = Inbox(n, MarkerArray, topic)
     first = early.wait(1, timeout=30.0)[-1]
-    assert any(m.ns == 'sim_object' for m in first.markers)
+    assert any(m.ns == 'plate' for m in first.markers)  # no object grasped: the plate
 
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -475,6 +475,7 @@ def test_markers_are_latched_for_late_joiners_and_a_recorder(spawn, ros_exe, ros
                     for m in bag.read_bag(str(path), [topic]).messages]
         except ValueError:  # the header is not on disk yet
             return []
-    assert wait_until(lambda: any(any(k.ns == 'sim_object' for k in m.markers)
+    # trajectory_node publishes markers only after a plan: these are arm_sim's
+    assert wait_until(lambda: any(any(k.ns == 'plate' for k in m.markers)
                                   for m in recorded()), 30.0), recorder.output()
     assert recorder.stop(signal.SIGINT) == 0, recorder.output()
