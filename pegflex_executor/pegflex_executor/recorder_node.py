@@ -5,9 +5,12 @@ recorder: write the cell's topics to an MCAP bag that rosbag2 reads (see bag.py)
 Topics are discovered on the graph every ``discovery_period`` and recorded when their name
 matches one of the ``topics`` regular expressions. Subscriptions are raw: the CDR bytes go to
 the file untouched. The bag is closed with its summary on SIGINT; a killed recorder leaves a
-file readable up to the last chunk (closed at least every ``flush_period``).
+file readable up to the last chunk (closed at least every ``flush_period``), which ``recover``
+completes. A truncated bag found at ``output`` when the recorder starts is recovered to
+``<output>.recovered.mcap`` (see recover.py) before the output is written afresh.
 """
 
+import os
 import re
 import time
 from typing import Dict, List, Optional
@@ -43,6 +46,8 @@ class Recorder(Node):
             self._patterns = [re.compile(p) for p in patterns]
         except re.error as err:
             raise ValueError(f'bad topic pattern in {patterns}: {err}') from err
+        if os.path.exists(output):
+            self._keep_previous(output)
         self._writer = BagWriter(output, flush_period=self.get_parameter('flush_period').value)
         self._recorded: Dict[str, object] = {}
         self._timer = self.create_timer(self.get_parameter('discovery_period').value,
@@ -51,6 +56,19 @@ class Recorder(Node):
                                               self._writer.flush_if_due)
         self._discover()
         self.get_logger().info(f'recorder ready: writing {output}, topics {patterns}')
+
+    def _keep_previous(self, path: str) -> None:
+        """Recover a truncated bag left at ``path`` (a killed run) before it is overwritten."""
+        from pegflex_executor.recover import free_output, is_complete, recover_bag
+        if is_complete(path):
+            self.get_logger().warning(f'overwriting the complete bag {path}')
+            return
+        result = recover_bag(path, free_output(path))
+        if result.output is None:
+            self.get_logger().warning(f'overwriting {path}: nothing readable ({result.error})')
+        else:
+            self.get_logger().warning(f'{path} was a truncated bag: recovered {result.total} '
+                                      f'messages to {result.output} before overwriting it')
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():

@@ -206,10 +206,31 @@ def recover_bag(source: str, output: str) -> Recovery:
     return result
 
 
+def is_complete(path: str) -> bool:
+    """Whether ``path`` is an MCAP file that ends with its footer and end magic."""
+    size = os.path.getsize(path)
+    with open(path, 'rb') as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            return False
+        end, cut = _complete_records_end(f, size)
+        return cut is None and end + len(MAGIC) == size and f.read(len(MAGIC)) == MAGIC
+
+
 def default_output(source: str) -> str:
     """``run.mcap`` -> ``run.recovered.mcap`` (next to it)."""
     root, ext = os.path.splitext(source)
     return f'{root}.recovered{ext or ".mcap"}'
+
+
+def free_output(source: str) -> str:
+    """Return :func:`default_output`, or ``run.recovered-2.mcap`` etc. when it exists."""
+    candidate = default_output(source)
+    root, ext = os.path.splitext(candidate)
+    index = 2
+    while os.path.exists(candidate):
+        candidate = f'{root}-{index}{ext}'
+        index += 1
+    return candidate
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -349,6 +349,16 @@ def test_recover_keeps_every_readable_message_of_a_killed_recorder(spawn, ros_ex
                  for c, _, data in reader.messages(connections=connections)]
     assert texts == [str(i) for i in range(len(texts))] and texts
 
+    # a recorder started on the killed file's name recovers it first (next to the first copy)
+    second = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                   '-p', f'output:={path}')
+    second.wait_for_output('recorder ready')
+    copy = tmp_path / 'killed.recovered-2.mcap'
+    assert f'recovered {len(expected)} messages to {copy}' in second.output(), second.output()
+    assert sorted(_indexed_messages(copy)[0]) == expected
+    assert second.stop(signal.SIGINT) == 0, second.output()
+    assert not bag.read_bag(str(path)).truncated
+
 
 def test_recover_a_file_cut_inside_a_chunk(tmp_path):
     from pegflex_executor.recover import recover_bag
