@@ -11,7 +11,9 @@ length, so the last complete record is found by walking the frames alone, and mc
 sequential :class:`~mcap.stream_reader.StreamReader` reads everything before it. Those
 records (header, schemas, channels, the messages of every complete chunk or unchunked
 message, attachments and metadata) are written again with mcap's ``Writer``, which adds the
-message indexes, the summary section and the end magic.
+message indexes, the summary section and the end magic. A complete chunk whose data is
+corrupted (its CRC or its compression fails) is skipped and named; the chunks after it are
+kept.
 
 The output is written to ``<output>.partial`` and renamed when complete, so an interrupted
 recover never leaves a half-written file under the output name; the input is never
@@ -132,8 +134,8 @@ def recover_bag(source: str, output: str) -> Recovery:
     not one message could be read. Raises OSError when a file cannot be read or written.
     """
     from mcap.exceptions import EndOfFile, McapError
-    from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+    from mcap.stream_reader import breakup_chunk, StreamReader
     from mcap.writer import CompressionType, Writer
     import zstandard
 
@@ -143,18 +145,26 @@ def recover_bag(source: str, output: str) -> Recovery:
         if f.read(len(MAGIC)) != MAGIC:
             result.error = 'no MCAP magic at the start: not an MCAP file'
             return result
-        result.readable_end, result.cut_record = _complete_records_end(f, size)
-        result.complete = result.cut_record is None and result.readable_end + len(MAGIC) == \
-            size and f.read(len(MAGIC)) == MAGIC
+        result.readable_end, result.cut_record, result.complete = _layout(f, size)
         f.seek(0)
         limit = size if result.complete else result.readable_end
-        records = StreamReader(io.BufferedReader(_Prefix(f, limit))).records
+        records = StreamReader(io.BufferedReader(_Prefix(f, limit)), emit_chunks=True).records
         header: Optional[Header] = None
         schemas: Dict[int, Schema] = {}
         channels: Dict[int, Channel] = {}
         kept: List[object] = []  # messages, attachments and metadata in file order
+        bad_chunks = []
+
+        def unchunked(record):
+            if not isinstance(record, Chunk):
+                return [record]
+            try:
+                return breakup_chunk(record, validate_crc=True)
+            except (McapError, EOFError, struct.error, zstandard.ZstdError, ValueError) as err:
+                bad_chunks.append(f'{type(err).__name__}: {err}')  # complete but corrupted
+                return []
         try:
-            for record in records:
+            for record in (r for chunk in records for r in unchunked(chunk)):
                 if isinstance(record, Header):
                     header = record
                 elif isinstance(record, Schema):
@@ -170,6 +180,9 @@ def recover_bag(source: str, output: str) -> Recovery:
             pass  # the readable end of a truncated file: the expected way out
         except (McapError, EOFError, struct.error, zstandard.ZstdError, ValueError) as err:
             result.error = f'{type(err).__name__}: {err}'  # a complete but unreadable record
+        if bad_chunks:
+            result.error = '; '.join(filter(None, [result.error, f'{len(bad_chunks)} corrupted '
+                                                   f'chunk(s) skipped ({bad_chunks[0]})']))
     if header is None or not any(isinstance(r, Message) for r in kept):
         result.error = result.error or 'not one complete message before the cut'
         return result
@@ -206,14 +219,17 @@ def recover_bag(source: str, output: str) -> Recovery:
     return result
 
 
+def _layout(f: BinaryIO, size: int) -> Tuple[int, Optional[str], bool]:
+    """Return (end of the last complete record, cut kind, complete) of an MCAP after its magic."""
+    end, cut = _complete_records_end(f, size)
+    return end, cut, cut is None and end + len(MAGIC) == size and f.read(len(MAGIC)) == MAGIC
+
+
 def is_complete(path: str) -> bool:
     """Whether ``path`` is an MCAP file that ends with its footer and end magic."""
     size = os.path.getsize(path)
     with open(path, 'rb') as f:
-        if f.read(len(MAGIC)) != MAGIC:
-            return False
-        end, cut = _complete_records_end(f, size)
-        return cut is None and end + len(MAGIC) == size and f.read(len(MAGIC)) == MAGIC
+        return f.read(len(MAGIC)) == MAGIC and _layout(f, size)[2]
 
 
 def default_output(source: str) -> str:

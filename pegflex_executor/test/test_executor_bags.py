@@ -386,6 +386,32 @@ def test_recover_a_file_cut_inside_a_chunk(tmp_path):
     assert not (tmp_path / 'fixed.mcap.partial').exists()
 
 
+def test_recover_skips_a_corrupted_chunk_and_keeps_the_next(tmp_path):
+    from mcap.reader import make_reader
+    from pegflex_executor.recover import recover_bag
+    path = tmp_path / 'three.mcap'
+    writer = bag.BagWriter(str(path), flush_period=3600.0)
+    writer.add_topic('/chatter', 'std_msgs/msg/String')
+    for k, chunk in enumerate('abc'):
+        for i in range(10):
+            writer.write('/chatter', serialize_message(String(data=f'{chunk}{i}')),
+                         10 + 100 * k + i)
+        writer.flush()
+    writer.close()
+    with open(path, 'rb') as f:
+        second = make_reader(f).get_summary().chunk_indexes[1]
+    data = bytearray(path.read_bytes())
+    data[second.chunk_start_offset + second.chunk_length - 12] ^= 0xFF  # in its zstd data
+    path.write_bytes(bytes(data))
+    result = recover_bag(str(path), str(tmp_path / 'fixed.mcap'))
+    assert result.complete and result.messages == {'/chatter': 20}
+    assert '1 corrupted chunk(s) skipped' in result.error
+    theirs, rosbags = _indexed_messages(tmp_path / 'fixed.mcap')
+    assert [deserialize_message(d, String).data for _, _, d in theirs] == \
+        [f'{c}{i}' for c in 'ac' for i in range(10)]
+    assert theirs == rosbags
+
+
 def test_recover_exit_codes(ros_exe, tmp_path):
     junk = tmp_path / 'junk.mcap'
     junk.write_bytes(b'not an mcap file at all')
