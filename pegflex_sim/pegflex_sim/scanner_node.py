@@ -63,7 +63,9 @@ class Scanner(Node):
                                 p['seed'])
         for problem in self._queue.problems:
             self.get_logger().error(problem)
-        self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', 10)
+        # reliable keep-last 100, as deformation_node's and the coordinator's subscriptions: a
+        # short period cannot overrun the queue the cell keeps
+        self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', 100)
         self.create_service(Trigger, '/pegflex/scan_next', self._on_request)
         self._done_said = False
         self._timer = None
