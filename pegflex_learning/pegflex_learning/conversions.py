@@ -2,13 +2,14 @@
 """The one module converting pegflex_msgs messages to core types and back."""
 
 import math
+from typing import Optional
 
 import numpy as np
 from pegflex_msgs.msg import ControlPoint
 from pegflex_msgs.srv import AddExperience, GetControlPoint
 
 from .density import QueryError, QueryResult
-from .store import Experience
+from .store import Experience, OutOfBounds
 
 QUERY_ERROR_CODES = {
     'no_experiences': GetControlPoint.Response.NO_EXPERIENCES,
@@ -61,3 +62,23 @@ def experience_from_request(request: AddExperience.Request) -> Experience:
                       cp=control_point_from_msg(request.control_point),
                       success=bool(request.success), min_clearance=clearance,
                       source=request.source)
+
+
+def fill_add_rejection(response: AddExperience.Response, error: ValueError, dimension: int,
+                       store_dimension: Optional[int]) -> AddExperience.Response:
+    """
+    Fill a refused AddExperience response: OUT_OF_BOUNDS, WRONG_DIMENSION or INVALID_ARGUMENT.
+
+    :param error: what validation raised (OutOfBounds for a value outside its bounds).
+    :param dimension: the request's feature count.
+    :param store_dimension: the store's feature dimension (None while it is empty).
+    """
+    if isinstance(error, OutOfBounds):
+        response.error_code = AddExperience.Response.OUT_OF_BOUNDS
+    elif store_dimension is not None and dimension != store_dimension:
+        response.error_code = AddExperience.Response.WRONG_DIMENSION
+    else:
+        response.error_code = AddExperience.Response.INVALID_ARGUMENT
+    response.accepted = False
+    response.message = f'rejected: {error}'
+    return response

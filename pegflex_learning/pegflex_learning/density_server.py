@@ -14,6 +14,7 @@ queries are answered (queries and inserts still run concurrently; a snapshot is 
 
 from concurrent.futures import ThreadPoolExecutor
 import os
+import sys
 import time
 from typing import Collection, Optional
 
@@ -26,11 +27,12 @@ from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdo
 from rclpy.node import Node
 from rclpy.task import Future
 
-from .conversions import experience_from_request, fill_query_error, fill_query_response
+from .conversions import (experience_from_request, fill_add_rejection, fill_query_error,
+                          fill_query_response)
 from .density import DensityConfig, QueryError, SearchBox, WEIGHTINGS
 from .live import LiveDensity
 from .qos import SERVICE_QOS
-from .store import ExperienceStore, validate
+from .store import Bounds, Integrity, open_store, StoreRefused, validate
 
 DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
 
@@ -42,7 +44,11 @@ class DensityServer(Node):
         super().__init__('density_server', **kwargs)
         ro = {'read_only': True}
         self.declare_parameter('store_path', DEFAULT_STORE, ParameterDescriptor(
-            description='SQLite experience store (created if missing)', **ro))
+            description='SQLite experience store; created (WARN) when missing in a directory '
+                        'that exists, refused when unreadable, unwritable or corrupt', **ro))
+        self.declare_parameter('accept_loss', False, ParameterDescriptor(
+            description='serve a store whose rows differ from its count of acknowledged '
+                        'experiences (reported at ERROR; refused otherwise)', **ro))
         self.declare_parameter('sigma_p', 0.05, ParameterDescriptor(
             description='cp bandwidth [-] in box units (cp axes standardised by the box)',
             floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=1.0)], **ro))
@@ -55,20 +61,32 @@ class DensityServer(Node):
             description='cp search box lower bounds (x, z, pitch), normalised', **ro))
         self.declare_parameter('cp_upper', [1.5, 1.5, 1.5], ParameterDescriptor(
             description='cp search box upper bounds (x, z, pitch), normalised', **ro))
+        self.declare_parameter('max_clearance', Bounds.max_clearance, ParameterDescriptor(
+            description='[m] largest min_clearance add_experience accepts',
+            floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=1.0)], **ro))
+        self.declare_parameter('max_feature', Bounds.max_feature, ParameterDescriptor(
+            description='[-] largest feature value add_experience accepts (features are '
+                        'deflection norms over the free length, about <= 2 for real objects)',
+            floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=1e3)], **ro))
         self.declare_parameter('sparse', False, ParameterDescriptor(
             description='compress the particles into fewer, wider kernels', **ro))
         self.declare_parameter('sparse_target', 2000, ParameterDescriptor(
             description='kernels of the sparse density',
             integer_range=[IntegerRange(from_value=1, to_value=10_000_000)], **ro))
         p = {n: self.get_parameter(n).value for n in (
-            'store_path', 'sigma_p', 'sigma_o', 'weighting', 'cp_lower', 'cp_upper', 'sparse',
-            'sparse_target')}
+            'store_path', 'accept_loss', 'sigma_p', 'sigma_o', 'weighting', 'cp_lower',
+            'cp_upper', 'max_clearance', 'max_feature', 'sparse', 'sparse_target')}
         if p['weighting'] not in WEIGHTINGS:
             raise ValueError(f'weighting must be one of {WEIGHTINGS}, got {p["weighting"]!r}')
         config = DensityConfig(p['sigma_p'], p['sigma_o'], p['weighting'],
                                SearchBox(tuple(p['cp_lower']), tuple(p['cp_upper'])))
-        self._store_path = os.path.expanduser(p['store_path'])
-        self._store = ExperienceStore(self._store_path)
+        bounds = Bounds(config.box.lower, config.box.upper, p['max_clearance'],
+                        p['max_feature'])
+        # the default's directory (~/.ros/pegflex) is made on a first run; a given one must exist
+        self._store, found = open_store(p['store_path'], bounds, p['accept_loss'],
+                                        create_directory=p['store_path'] == DEFAULT_STORE)
+        self._store_path = self._store.path
+        self._log_store(found)
         self._live = LiveDensity(self._store, config, p['sparse_target'] if p['sparse'] else 0)
         self._live.recompress()
         self._config = config
@@ -97,6 +115,23 @@ class DensityServer(Node):
                                         callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info('density_server ready')
 
+    def _log_store(self, found: Integrity) -> None:
+        log = self.get_logger()
+        path = self._store_path
+        if found.counter != found.rows:
+            log.error(f'store {path}: {found.counter} experiences were acknowledged, '
+                      f'{found.rows} are stored; accept_loss is true: serving the {found.rows} '
+                      'rows, the counter is reset to them')
+        if self._store.counter_initialised:
+            log.warning(f'store {path} had no count of acknowledged experiences (schema 1): '
+                        f'initialised it from the {found.rows} rows it holds')
+        text = (f'{found.rows} experiences ({found.successes} successful), integrity ok '
+                f'(quick_check {found.quick_check}, counter {found.counter})')
+        if self._store.created:
+            log.warning(f'store {path}: created new empty store (nothing was there); {text}')
+        else:
+            log.info(f'store {path}: opened existing store; {text}')
+
     def _on_query(self, request: GetControlPoint.Request,
                   response: GetControlPoint.Response) -> GetControlPoint.Response:
         try:
@@ -109,15 +144,10 @@ class DensityServer(Node):
         response.particles = self._live.particles
         try:
             exp = experience_from_request(request)
-            validate(exp, self._store.feature_dimension)
+            validate(exp, self._store.feature_dimension, self._store.bounds)
         except ValueError as e:
-            dim = self._store.feature_dimension
-            wrong_dim = dim is not None and len(request.features) != dim
-            response.error_code = (AddExperience.Response.WRONG_DIMENSION if wrong_dim
-                                   else AddExperience.Response.INVALID_ARGUMENT)
-            response.accepted = False
-            response.message = f'rejected: {e}'
-            return response
+            return fill_add_rejection(response, e, len(request.features),
+                                      self._store.feature_dimension)
         try:
             response.particles = self._live.record(exp)
         except Exception as e:  # noqa: B902 - sqlite3 errors of any kind: not committed
@@ -208,8 +238,8 @@ class QueriesInline(Executor):
         self._spin_once_impl(timeout_sec, future.done)
 
 
-def main(args: Optional[list] = None) -> None:
-    """Run the density_server node."""
+def main(args: Optional[list] = None) -> int:
+    """Run the density_server node; return 1 (one FATAL line) when it refuses the store."""
     rclpy.init(args=args)
     executor = None
     node = None
@@ -218,6 +248,9 @@ def main(args: Optional[list] = None) -> None:
         executor = QueriesInline(node.inline_services, num_threads=4)
         executor.add_node(node)
         executor.spin()
+    except StoreRefused as e:
+        rclpy.logging.get_logger('density_server').fatal(f'refused the store {e}')
+        return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -227,7 +260,8 @@ def main(args: Optional[list] = None) -> None:
             node.destroy_node()
             node.close()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -5,7 +5,9 @@ density_tool: inspect, exchange and plot an experience store; query a running de
 Subcommands::
 
     density_tool info   --store PATH                     experiences, particles, objects, d
-    density_tool import --store PATH FILE.npz|FILE.csv   add a dataset (one transaction)
+    density_tool import --store PATH FILE.npz|FILE.csv   add a dataset (one transaction; a
+                        [--cp-lower ..] [--cp-upper ..]  row outside the bounds refuses it all)
+                        [--max-clearance M] [--max-feature F]
     density_tool export --store PATH FILE.npz|FILE.csv   write the store (format: store.py)
     density_tool plot   --store PATH --features F,.. --out fig.png   Fig. 7 cloud + density slice
     density_tool sparse --store PATH --features F,.. [--targets 5000,1000,...]  compression study
@@ -15,6 +17,7 @@ Subcommands::
     density_tool status                                  call /pegflex/get_density_info (DDS)
 
 The offline subcommands read the SQLite file directly (WAL allows it while a server runs).
+``add`` is checked by the server against its own bounds (error_code OUT_OF_BOUNDS = 4).
 """
 
 import argparse
@@ -25,7 +28,7 @@ from typing import List, Optional
 import numpy as np
 
 from .density import CompoundKDE, DensityConfig, QueryError, SearchBox
-from .store import ExperienceStore
+from .store import Bounds, ExperienceStore, StoreRefused
 
 
 def _floats(text: str) -> List[float]:
@@ -68,7 +71,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_import(args: argparse.Namespace) -> int:
     """Add a dataset to the store."""
-    with ExperienceStore(args.store) as store:
+    bounds = Bounds(tuple(args.cp_lower), tuple(args.cp_upper), args.max_clearance,
+                    args.max_feature)
+    with ExperienceStore(args.store, bounds) as store:
         n = store.import_(args.file)
         print(f'imported {n} experiences from {args.file}; the store holds {store.count()}')
     return 0
@@ -201,7 +206,12 @@ def parser() -> argparse.ArgumentParser:
         s.add_argument('--cp-upper', type=_floats, default=[1.5, 1.5, 1.5])
 
     store_cmd('info', cmd_info, 'print what the store holds')
-    store_cmd('import', cmd_import, 'add a .npz/.csv dataset').add_argument('file')
+    s = store_cmd('import', cmd_import, 'add a .npz/.csv dataset')
+    s.add_argument('file')
+    s.add_argument('--cp-lower', type=_floats, default=list(Bounds.cp_lower))
+    s.add_argument('--cp-upper', type=_floats, default=list(Bounds.cp_upper))
+    s.add_argument('--max-clearance', type=float, default=Bounds.max_clearance, help='[m]')
+    s.add_argument('--max-feature', type=float, default=Bounds.max_feature)
     store_cmd('export', cmd_export, 'write the store as .npz/.csv').add_argument('file')
     s = store_cmd('plot', cmd_plot, 'PNG: Fig. 7 point cloud and a density slice at cp*')
     density_args(s)
@@ -231,7 +241,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.fn(args)
-    except (ValueError, QueryError, OSError) as e:
+    except (ValueError, QueryError, OSError, StoreRefused) as e:
         print(f'density_tool {args.command}: {e}', file=sys.stderr)
         return 1
 

@@ -7,14 +7,28 @@ only successes become particles of the density). A write is durable once :meth:`
 :meth:`add_many` has returned: each call is one transaction committed with
 ``synchronous=FULL``, so the commit has reached the disk (WAL fsync) before the call returns.
 
-Schema (``schema_version`` 1)::
+Schema (``schema_version`` 2)::
 
     meta(key TEXT PRIMARY KEY, value TEXT)
         feature_dimension   decimal integer, written by the first experience
         schema_version, created_at (unix seconds)
+        accepted_loss       the last counter/row difference accepted (see open_store)
     experiences(id INTEGER PRIMARY KEY, object_id TEXT, features BLOB (d float64, little
         endian), cp_x REAL, cp_z REAL, cp_pitch REAL, success INTEGER 0|1,
         min_clearance REAL [m], source TEXT 'sim'|'real', created_at REAL [unix s])
+    counter(name TEXT PRIMARY KEY, value INTEGER)
+        acknowledged        rows ever committed through this module, incremented in the
+                            transaction that inserts them (exactly as durable as the rows)
+
+Version 1 had no counter table; opening such a store creates it from the row count
+(:attr:`ExperienceStore.counter_initialised`). A row count that differs from ``acknowledged``
+means rows were lost or written behind the store's back (:meth:`ExperienceStore.integrity`).
+Because the counter shares the rows' transactions, it cannot see a whole transaction rolled
+back (a WAL cut at a frame boundary loses the count along with the rows).
+
+Bounds (:class:`Bounds`): an experience whose cp lies outside the density's search box, whose
+min_clearance or features exceed a physical bound, is refused (:class:`OutOfBounds`) when the
+store was opened with bounds; it never reaches the density.
 
 Exchange format (:meth:`ExperienceStore.export` / :meth:`ExperienceStore.import_`), chosen by
 the file name's ending:
@@ -41,12 +55,13 @@ from typing import Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 SOURCES = ('sim', 'real')
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 NPZ_FORMAT = 'pegflex_experiences'
+SQLITE_MAGIC = b'SQLite format 3\x00'
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS experiences (
+_TABLES = (
+    'CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)',
+    """CREATE TABLE IF NOT EXISTS experiences (
     id INTEGER PRIMARY KEY,
     object_id TEXT NOT NULL,
     features BLOB NOT NULL,
@@ -57,8 +72,99 @@ CREATE TABLE IF NOT EXISTS experiences (
     min_clearance REAL NOT NULL,
     source TEXT NOT NULL CHECK (source IN ('sim', 'real')),
     created_at REAL NOT NULL
-);
-"""
+)""",
+    'CREATE TABLE IF NOT EXISTS counter (name TEXT PRIMARY KEY, value INTEGER NOT NULL)',
+)
+_COUNT_UP = "UPDATE counter SET value = value + ? WHERE name = 'acknowledged'"
+
+
+class StoreRefused(RuntimeError):
+    """The file cannot be used as an experience store; the message names the path and why."""
+
+
+class OutOfBounds(ValueError):
+    """
+    A value outside its physical bounds; the message names the field, value and range.
+
+    :param field: the offending field (``cp.x``, ``min_clearance``, ``features[3]``, ...).
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """
+    The physical bounds of an experience, inclusive; anything outside is refused.
+
+    :param cp_lower: (3,) float, lowest normalised cp (x, z, pitch): the search box of the
+        density, since a particle outside it is never searched and distorts the weights.
+    :param cp_upper: (3,) float, highest normalised cp.
+    :param max_clearance: [m] largest min_clearance. 0.05 m: the clearance inside a hole is at
+        most half its larger opening (15 mm in the cell of cell_geometry.yaml, 30 x 14 mm),
+        so 0.05 m leaves room for larger holes and refuses values off by orders of magnitude.
+    :param max_feature: [-] largest feature value; features are displacement norms divided
+        by the free length, so they are >= 0. A point at arc length s of an inextensible
+        object clamped at one end stays within s of the clamp, so its displacement is at most
+        2 s plus the thickness: f <= 2 + thickness / free_length, about 2 for any real strip
+        (the paper's strips: under 0.5). 10 leaves a wide margin for linear beam models taken
+        beyond their range.
+    """
+
+    cp_lower: Tuple[float, float, float] = (-0.5, -0.5, -0.5)
+    cp_upper: Tuple[float, float, float] = (1.5, 1.5, 1.5)
+    max_clearance: float = 0.05
+    max_feature: float = 10.0
+
+    def __post_init__(self) -> None:
+        lo = np.asarray(self.cp_lower, dtype=np.float64)
+        hi = np.asarray(self.cp_upper, dtype=np.float64)
+        if lo.shape != (3,) or hi.shape != (3,) or not (hi > lo).all():
+            raise ValueError(f'cp bounds must be 3 values each with upper > lower, got '
+                             f'{lo.tolist()} .. {hi.tolist()}')
+        if not (self.max_clearance > 0.0 and self.max_feature > 0.0):
+            raise ValueError('max_clearance and max_feature must be > 0')
+        object.__setattr__(self, 'cp_lower', tuple(float(v) for v in lo))
+        object.__setattr__(self, 'cp_upper', tuple(float(v) for v in hi))
+
+    def check(self, features: np.ndarray, cp: np.ndarray, min_clearance: np.ndarray,
+              row: Optional[int] = None) -> None:
+        """
+        Raise OutOfBounds for the first value outside the bounds.
+
+        :param features: (n, d) or (d,) float, [-].
+        :param cp: (n, 3) or (3,) float, normalised (x, z, pitch).
+        :param min_clearance: (n,) or () float, [m].
+        :param row: index named in the message for a single experience (None: none).
+        """
+        feats = np.atleast_2d(np.asarray(features, dtype=np.float64))
+        cps = np.atleast_2d(np.asarray(cp, dtype=np.float64))
+        clear = np.atleast_1d(np.asarray(min_clearance, dtype=np.float64))
+
+        def where(i: int) -> str:
+            k = i if row is None and len(cps) > 1 else row
+            return '' if k is None else f' (row {k})'
+        lo, hi = np.asarray(self.cp_lower), np.asarray(self.cp_upper)
+        bad = (cps < lo) | (cps > hi)
+        if bad.any():
+            i, k = np.argwhere(bad)[0]
+            axis = ('x', 'z', 'pitch')[k]
+            raise OutOfBounds(f'cp.{axis}', f'cp.{axis} = {float(cps[i, k])!r} is outside the '
+                              f'search box [{float(lo[k])!r}, {float(hi[k])!r}]{where(i)}')
+        bad = clear > self.max_clearance
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise OutOfBounds('min_clearance',
+                              f'min_clearance = {float(clear[i])!r} m is outside [0, '
+                              f'{self.max_clearance!r}] m{where(i)}')
+        bad = (feats < 0.0) | (feats > self.max_feature)
+        if bad.any():
+            i, k = np.argwhere(bad)[0]
+            raise OutOfBounds(f'features[{k}]',
+                              f'features[{k}] = {float(feats[i, k])!r} is outside [0, '
+                              f'{self.max_feature!r}]{where(i)}')
 
 
 @dataclass
@@ -92,8 +198,14 @@ class Experience:
         validate(self)
 
 
-def validate(exp: Experience, feature_dimension: Optional[int] = None) -> None:
-    """Raise ValueError naming what is wrong with ``exp`` and what was expected."""
+def validate(exp: Experience, feature_dimension: Optional[int] = None,
+             bounds: Optional['Bounds'] = None) -> None:
+    """
+    Raise ValueError naming what is wrong with ``exp`` and what was expected.
+
+    Checked in this order: values (non-empty id, finite numbers, clearance >= 0, source), the
+    feature dimension (when given), then the physical ``bounds`` (OutOfBounds, when given).
+    """
     if not isinstance(exp.object_id, str) or not exp.object_id:
         raise ValueError('object_id must be a non-empty string')
     if exp.features.size == 0:
@@ -109,6 +221,8 @@ def validate(exp: Experience, feature_dimension: Optional[int] = None) -> None:
     if feature_dimension is not None and exp.features.size != feature_dimension:
         raise ValueError(f'features have dimension {exp.features.size}, the store holds '
                          f'dimension {feature_dimension}')
+    if bounds is not None:
+        bounds.check(exp.features, exp.cp, exp.min_clearance)
 
 
 @dataclass(frozen=True)
@@ -153,31 +267,105 @@ class ExperienceArrays:
             np.array([e.created_at for e in exps], dtype=np.float64))
 
 
+def _reason(error: sqlite3.Error) -> str:
+    text = str(error)
+    if 'readonly' in text or 'read-only' in text:
+        return f'cannot write ({text}); the server needs a writable file and directory'
+    if 'not a database' in text or 'malformed' in text:
+        return f'not a readable SQLite database ({text})'
+    return text
+
+
+def _check_path(path: str, create_directory: bool) -> bool:
+    """Refuse what cannot be a store before SQLite sees it; return whether it is created."""
+    directory = os.path.dirname(path)
+    if os.path.isdir(path):
+        raise StoreRefused(f'{path}: is a directory, not a store file')
+    if not os.path.isdir(directory):
+        if not create_directory:
+            raise StoreRefused(f'{path}: the directory {directory} does not exist')
+        try:
+            os.makedirs(directory, exist_ok=True)
+        except OSError as e:
+            raise StoreRefused(f'{path}: cannot create its directory ({e.strerror})') from None
+    if not os.path.exists(path):
+        if not os.access(directory, os.W_OK | os.X_OK):
+            raise StoreRefused(f'{path}: cannot create a store in {directory} (not writable)')
+        return True
+    try:
+        with open(path, 'rb') as f:
+            head = f.read(len(SQLITE_MAGIC))
+    except OSError as e:
+        raise StoreRefused(f'{path}: cannot read it ({e.strerror})') from None
+    if not head:
+        raise StoreRefused(f'{path}: 0 bytes, not a pegflex store (an empty file is what an '
+                           'interrupted copy leaves; remove it to start a new store)')
+    if head != SQLITE_MAGIC:
+        raise StoreRefused(f'{path}: not an SQLite database (the file starts with '
+                           f'{head[:8]!r}), not a pegflex store')
+    return False
+
+
 class ExperienceStore:
     """
     Experiences in one SQLite file (WAL); safe to share between threads of one process.
 
-    :param path: the database file, created (with its directory) if missing.
+    Opening refuses (:class:`StoreRefused`, one line naming the path and the reason) a path that
+    is a directory, a directory that is missing (unless ``create_directory``), a file that is
+    empty (0 bytes: what an interrupted copy leaves, never initialised over), a file that is not
+    SQLite or an SQLite database without the store's tables, and a store it cannot write.
+
+    :param path: the database file, created if missing.
+    :param bounds: physical bounds every added experience must meet (None: no bounds).
+    :param create_directory: create the file's directory when it is missing.
     """
 
-    def __init__(self, path: str) -> None:
-        self.path = str(path)
-        directory = os.path.dirname(os.path.abspath(self.path))
-        os.makedirs(directory, exist_ok=True)
+    def __init__(self, path: str, bounds: Optional[Bounds] = None,
+                 create_directory: bool = True) -> None:
+        self.path = os.path.abspath(os.path.expanduser(str(path)))
+        self.bounds = bounds
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
-                                   timeout=30.0)
-        mode = self._db.execute('PRAGMA journal_mode=WAL').fetchone()[0]
-        if mode.lower() != 'wal':
-            raise RuntimeError(f'{self.path}: SQLite refused WAL journal mode (got {mode})')
-        self._db.execute('PRAGMA synchronous=FULL')
-        self._db.executescript(_SCHEMA)
-        with self._transaction():
-            self._db.execute('INSERT OR IGNORE INTO meta VALUES (?, ?)',
-                             ('schema_version', str(SCHEMA_VERSION)))
-            self._db.execute('INSERT OR IGNORE INTO meta VALUES (?, ?)',
-                             ('created_at', repr(time.time())))
-        self._dimension = self._read_dimension()
+        self.created = _check_path(self.path, create_directory)
+        #: True when the store had no counter (schema 1) and it was made from the row count.
+        self.counter_initialised = False
+        self._db = None
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
+                                       timeout=30.0)
+            if not self.created:
+                tables = {r[0] for r in self._db.execute(
+                    "SELECT name FROM sqlite_master WHERE type='table'")}
+                if not {'meta', 'experiences'} <= tables:
+                    raise StoreRefused(f'{self.path}: an SQLite database but not a pegflex '
+                                       f'experience store (tables {sorted(tables)})')
+            mode = self._db.execute('PRAGMA journal_mode=WAL').fetchone()[0]
+            if mode.lower() != 'wal':
+                raise StoreRefused(f'{self.path}: SQLite refused WAL journal mode (got {mode})')
+            self._db.execute('PRAGMA synchronous=FULL')
+            with self._transaction():
+                for table in _TABLES:
+                    self._db.execute(table)
+                self._db.execute('INSERT OR IGNORE INTO meta VALUES (?, ?)',
+                                 ('created_at', repr(time.time())))
+                if self._db.execute("SELECT value FROM counter WHERE name='acknowledged'"
+                                    ).fetchone() is None:
+                    rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+                    self._db.execute("INSERT INTO counter VALUES ('acknowledged', ?)", (rows,))
+                    self.counter_initialised = not self.created
+                self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)',
+                                 ('schema_version', str(SCHEMA_VERSION)))
+            self._dimension = self._read_dimension()
+        except StoreRefused:
+            self._close_quietly()
+            raise
+        except sqlite3.Error as e:
+            self._close_quietly()
+            raise StoreRefused(f'{self.path}: {_reason(e)}') from None
+
+    def _close_quietly(self) -> None:
+        if self._db is not None:
+            self._db.close()
+            self._db = None
 
     # -- transactions -------------------------------------------------------------------------
 
@@ -232,7 +420,7 @@ class ExperienceStore:
             return []
         dim = self._dimension
         for exp in exps:
-            validate(exp, dim)
+            validate(exp, dim, self.bounds)
             dim = exp.features.size
         ids = []
         with self._transaction():
@@ -246,6 +434,7 @@ class ExperienceStore:
                      float(e.cp[1]), float(e.cp[2]), int(e.success), e.min_clearance, e.source,
                      e.created_at))
                 ids.append(cur.lastrowid)
+            self._db.execute(_COUNT_UP, (len(exps),))
         self._dimension = dim
         return ids
 
@@ -270,6 +459,8 @@ class ExperienceStore:
                 raise ValueError(f'source must be one of {SOURCES}, got {sorted(bad)}')
             if any(not str(o) for o in np.unique(arrays.object_id)):
                 raise ValueError('object_id must be non-empty')
+            if self.bounds is not None:
+                self.bounds.check(feats, cp, clear)
             now = time.time()
             created = np.where(np.asarray(arrays.created_at) > 0, arrays.created_at, now)
             rows = ((str(arrays.object_id[i]), feats[i].tobytes(), float(cp[i, 0]),
@@ -284,6 +475,7 @@ class ExperienceStore:
                     'INSERT INTO experiences (object_id, features, cp_x, cp_z, cp_pitch, success,'
                     ' min_clearance, source, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)',
                     rows)
+                self._db.execute(_COUNT_UP, (n,))
             self._dimension = d
         return n
 
@@ -294,6 +486,31 @@ class ExperienceStore:
                 return self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
             return self._db.execute('SELECT COUNT(*) FROM experiences WHERE success=?',
                                     (int(success),)).fetchone()[0]
+
+    def integrity(self) -> 'Integrity':
+        """Run SQLite's quick_check and compare the acknowledged counter with the rows."""
+        with self._lock:
+            try:
+                check = [r[0] for r in self._db.execute('PRAGMA quick_check')]
+                rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+                successes = self._db.execute(
+                    'SELECT COUNT(*) FROM experiences WHERE success=1').fetchone()[0]
+                counter = self._db.execute(
+                    "SELECT value FROM counter WHERE name='acknowledged'").fetchone()[0]
+            except sqlite3.Error as e:
+                raise StoreRefused(f'{self.path}: {_reason(e)}') from None
+        return Integrity('; '.join(check[:3]), int(counter), int(rows), int(successes))
+
+    def accept_rows(self) -> None:
+        """Set the counter to the rows present, noting the difference in meta accepted_loss."""
+        with self._lock, self._transaction():
+            rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+            counter = self._db.execute(
+                "SELECT value FROM counter WHERE name='acknowledged'").fetchone()[0]
+            self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)', (
+                'accepted_loss', f'counter {counter}, rows {rows} at {time.time():.0f}'))
+            self._db.execute("UPDATE counter SET value = ? WHERE name = 'acknowledged'",
+                             (rows,))
 
     def objects(self) -> List[str]:
         """Return the distinct object ids, sorted."""
@@ -330,13 +547,75 @@ class ExperienceStore:
     def close(self) -> None:
         """Close the database (every acknowledged write is already on disk)."""
         with self._lock:
-            self._db.close()
+            self._close_quietly()
 
     def __enter__(self) -> 'ExperienceStore':
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class Integrity:
+    """
+    What :meth:`ExperienceStore.integrity` found.
+
+    :param quick_check: SQLite's ``PRAGMA quick_check`` answer (``'ok'`` when sound).
+    :param counter: experiences acknowledged (the store's durable counter).
+    :param rows: experiences present.
+    :param successes: successful experiences present.
+    """
+
+    quick_check: str
+    counter: int
+    rows: int
+    successes: int
+
+    @property
+    def sound(self) -> bool:
+        """Return whether quick_check passed and the counter matches the rows."""
+        return self.quick_check == 'ok' and self.counter == self.rows
+
+
+def open_store(path: str, bounds: Optional[Bounds] = None, accept_loss: bool = False,
+               create_directory: bool = False) -> Tuple[ExperienceStore, Integrity]:
+    """
+    Open a store to serve: refuse what the server cannot read, write or trust.
+
+    Refused (StoreRefused, one line): everything :class:`ExperienceStore` refuses, a missing
+    directory, a failed quick_check (a corrupt file), and a counter that differs from the rows
+    unless ``accept_loss`` (then the counter is set to the rows and the difference noted in the
+    meta entry ``accepted_loss``; the returned Integrity still holds both numbers).
+
+    :param path: the store file (``~`` expanded); created, empty, when missing.
+    :param bounds: physical bounds for the experiences added through the store.
+    :param accept_loss: serve a store whose rows differ from its counter.
+    :param create_directory: create a missing directory instead of refusing it.
+    """
+    store = ExperienceStore(path, bounds, create_directory)
+    try:
+        found = store.integrity()
+        if found.quick_check != 'ok':
+            raise StoreRefused(f'{store.path}: corrupt (SQLite quick_check: '
+                               f'{found.quick_check})')
+        if found.counter != found.rows:
+            if not accept_loss:
+                raise StoreRefused(
+                    f'{store.path}: {found.counter} experiences were acknowledged, '
+                    f'{found.rows} are stored ({_difference(found)}); refused '
+                    '(accept_loss:=true serves the rows that remain)')
+            store.accept_rows()
+    except BaseException:
+        store.close()
+        raise
+    return store, found
+
+
+def _difference(found: Integrity) -> str:
+    if found.counter > found.rows:
+        return f'{found.counter - found.rows} lost'
+    return f'{found.rows - found.counter} written behind the store\'s back'
 
 
 def _rows_to_arrays(rows: List[Tuple], d: int) -> ExperienceArrays:

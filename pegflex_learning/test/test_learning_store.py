@@ -1,12 +1,14 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Experience store tests: WAL, persistence, failures kept, validation, import/export."""
+"""Experience store tests: WAL, persistence, validation, bounds, counter, refusals, exchange."""
 
+import re
 import sqlite3
 
 import numpy as np
 from pegflex_learning.density import DensityConfig
 from pegflex_learning.live import LiveDensity
-from pegflex_learning.store import Experience, ExperienceStore
+from pegflex_learning.store import (Bounds, Experience, ExperienceArrays, ExperienceStore,
+                                    open_store, OutOfBounds, StoreRefused)
 import pytest
 
 
@@ -91,3 +93,104 @@ def test_live_density_counts_only_successes_and_reloads(tmp_path):
     assert again.particles == 2 and again.experiences == 3
     assert again.recompress() and len(again.snapshot().kernels) <= 2
     store.close()
+
+
+def _fields(**kwargs) -> dict:
+    fields = {'object_id': 'a', 'features': [0.1] * 3, 'cp': [0.5, 0.5, 0.5], 'success': True,
+              'min_clearance': 0.002}
+    fields.update(kwargs)
+    return fields
+
+
+def test_bounds_refuse_poisoned_values_and_name_them(tmp_path):
+    with ExperienceStore(str(tmp_path / 'b.sqlite'), Bounds()) as store:
+        store.add(Experience(**_fields()))
+        for kwargs, field, text in (
+                ({'cp': [100.0, -100.0, 50.0]}, 'cp.x', 'cp.x = 100.0 is outside the search box '
+                                                        '[-0.5, 1.5]'),
+                ({'cp': [0.5, 0.5, 1.6]}, 'cp.pitch', 'cp.pitch = 1.6'),
+                ({'min_clearance': 1e9}, 'min_clearance', 'min_clearance = 1000000000.0 m is '
+                                                          'outside [0, 0.05] m'),
+                ({'min_clearance': 0.2, 'success': False}, 'min_clearance', '0.2 m'),
+                ({'features': [0.1, 0.1, 10.5]}, 'features[2]', 'features[2] = 10.5 is outside '
+                                                                '[0, 10.0]'),
+                ({'features': [-0.1, 0.1, 0.1]}, 'features[0]', '-0.1')):
+            with pytest.raises(OutOfBounds, match=re.escape(text)) as err:
+                store.add(Experience(**_fields(**kwargs)))
+            assert err.value.field == field
+        store.add(Experience(**_fields(cp=[-0.5, 1.5, 1.5], min_clearance=0.05,
+                                       features=[0.0, 10.0, 0.0])))   # bounds are inclusive
+        bad = ExperienceArrays.from_experiences([Experience(**_fields()),
+                                                 Experience(**_fields(min_clearance=1.0))])
+        with pytest.raises(OutOfBounds, match=r'row 1'):
+            store.add_arrays(bad)
+        assert store.count() == 2 and store.integrity().sound
+    with ExperienceStore(str(tmp_path / 'b.sqlite')) as store:   # no bounds: the core as before
+        store.add(Experience(**_fields(features=[0.1, 0.1, 29.0])))
+        assert store.count() == 3
+
+
+def test_counter_is_kept_with_the_rows_and_differences_are_refused(tmp_path):
+    path = tmp_path / 'c.sqlite'
+    with ExperienceStore(str(path)) as store:
+        assert store.created and not store.counter_initialised
+        store.add_many([_exp(i) for i in range(1, 41)])
+        store.add_arrays(ExperienceArrays.from_experiences([_exp(i) for i in range(41, 101)]))
+        found = store.integrity()
+        assert (found.quick_check, found.counter, found.rows) == ('ok', 100, 100)
+    db = sqlite3.connect(str(path))
+    db.execute('DELETE FROM experiences WHERE id > 44')
+    db.commit()
+    db.close()
+    with pytest.raises(StoreRefused, match='100 experiences were acknowledged, 44 are stored '
+                                           r'\(56 lost\)'):
+        open_store(str(path))
+    store, found = open_store(str(path), accept_loss=True)
+    assert (found.counter, found.rows) == (100, 44)
+    assert store.metadata()['accepted_loss'].startswith('counter 100, rows 44')
+    store.close()
+    store, found = open_store(str(path))
+    assert found.sound and not store.created
+    store.close()
+
+
+def test_a_store_without_counter_opens_and_gets_one(tmp_path):
+    path = tmp_path / 'v1.sqlite'
+    with ExperienceStore(str(path)) as store:
+        store.add_many([_exp(i) for i in range(1, 8)])
+    db = sqlite3.connect(str(path))
+    db.execute('DROP TABLE counter')
+    db.execute("UPDATE meta SET value='1' WHERE key='schema_version'")
+    db.commit()
+    db.close()
+    store, found = open_store(str(path))
+    assert store.counter_initialised and (found.counter, found.rows) == (7, 7)
+    assert store.metadata()['schema_version'] == '2'
+    store.close()
+    with ExperienceStore(str(path)) as store:
+        assert not store.counter_initialised
+
+
+def test_unusable_files_are_refused_with_the_reason(tmp_path):
+    real = tmp_path / 'real.sqlite'
+    with ExperienceStore(str(real)) as store:
+        store.add_many([_exp(i, d=15) for i in range(1, 300)])
+    data = bytearray(real.read_bytes())
+    data[8192:16384] = np.random.default_rng(1).bytes(8192)
+    real.write_bytes(bytes(data))
+    (tmp_path / 'empty.sqlite').write_bytes(b'')
+    (tmp_path / 'noise.sqlite').write_bytes(np.random.default_rng(2).bytes(4096))
+    other = sqlite3.connect(str(tmp_path / 'other.sqlite'))
+    other.execute('CREATE TABLE t (x)')
+    other.commit()
+    other.close()
+    for name, text in (('nodir/s.sqlite', 'directory .* does not exist'),
+                       ('empty.sqlite', '0 bytes, not a pegflex store'),
+                       ('noise.sqlite', 'not an SQLite database'),
+                       ('other.sqlite', 'not a pegflex experience store'),
+                       ('real.sqlite', 'malformed|corrupt'),
+                       ('.', 'is a directory')):
+        with pytest.raises(StoreRefused, match=text):
+            open_store(str(tmp_path / name))
+    assert not (tmp_path / 'nodir').exists()
+    assert (tmp_path / 'empty.sqlite').stat().st_size == 0   # never initialised over
