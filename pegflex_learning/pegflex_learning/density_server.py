@@ -95,8 +95,7 @@ class DensityServer(Node):
         warmed = self._live.snapshot().warm() if self._live.particles else 0
         warm_ms = (time.perf_counter() - started) * 1e3
         self.get_logger().info(
-            f'store {self._store_path}: {self._live.experiences} experiences, '
-            f'{self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
+            f'density of {self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
             f'{config.sigma_o}, weighting {config.weighting}, box {config.box.lower}..'
             f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]}); '
             f'modes of {warmed} feature group(s) searched in {warm_ms:.0f} ms')
@@ -125,8 +124,9 @@ class DensityServer(Node):
         if self._store.counter_initialised:
             log.warning(f'store {path} had no count of acknowledged experiences (schema 1): '
                         f'initialised it from the {found.rows} rows it holds')
-        text = (f'{found.rows} experiences ({found.successes} successful), integrity ok '
-                f'(quick_check {found.quick_check}, counter {found.counter})')
+        check = ('integrity ok' if found.counter == found.rows else
+                 f'loss accepted (counter {found.counter} reset to {found.rows})')
+        text = f'{found.rows} experiences ({found.successes} successful), {check}'
         if self._store.created:
             log.warning(f'store {path}: created new empty store (nothing was there); {text}')
         else:

@@ -615,7 +615,7 @@ def open_store(path: str, bounds: Optional[Bounds] = None, accept_loss: bool = F
 def _difference(found: Integrity) -> str:
     if found.counter > found.rows:
         return f'{found.counter - found.rows} lost'
-    return f'{found.rows - found.counter} written behind the store\'s back'
+    return f'{found.rows - found.counter} more than acknowledged'
 
 
 def _rows_to_arrays(rows: List[Tuple], d: int) -> ExperienceArrays:
