@@ -140,7 +140,11 @@ def build_nodes(config: CellConfig) -> List[Node]:
     components = list(COMPONENTS)
     if config.get_parameter('record').value:
         components.insert(0, ('pegflex_executor.recorder_node', 'Recorder'))
-    store = config.store()
+    from pegflex_learning.store import StoreRefused
+    try:
+        store = config.store()
+    except StoreRefused as err:
+        raise CellRefused(str(err)) from None
     nodes: List[Node] = []
     for module, name in components:
         try:
@@ -149,7 +153,10 @@ def build_nodes(config: CellConfig) -> List[Node]:
             raise CellRefused(f'cannot load {module}.{name} ({err}): build the whole '
                               'workspace (make build / colcon build)') from err
         if name == 'DensityServer':
-            nodes.append(cls(parameter_overrides=[Parameter('store_path', value=store)]))
+            try:
+                nodes.append(cls(parameter_overrides=[Parameter('store_path', value=store)]))
+            except StoreRefused as err:   # e.g. its rows differ from its counter
+                raise CellRefused(str(err)) from None
         else:
             nodes.append(cls())
     return nodes

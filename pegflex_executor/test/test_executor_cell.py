@@ -264,8 +264,11 @@ def test_one_process_cell_stops_cleanly_in_the_middle_of_an_insertion(
 def test_cell_refuses_an_empty_or_missing_store(spawn, ros_exe, tmp_path):
     empty = str(tmp_path / 'empty.sqlite')
     ExperienceStore(empty).close()
+    zero = tmp_path / 'zero.sqlite'
+    zero.write_bytes(b'')
     for store, reason in ((empty, 'holds no successful experience'),
-                          (str(tmp_path / 'nope.sqlite'), 'does not exist')):
+                          (str(tmp_path / 'nope.sqlite'), 'does not exist'),
+                          (str(zero), '0 bytes, not a pegflex store')):
         cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
                      '-p', f'store_path:={store}')
         assert cell.popen.wait(60) == 2, cell.output()
