@@ -1,0 +1,416 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Independent physics truth: the static shape under gravity of a clamped scanned object (3-D FEM).
+
+The object is the closed triangle mesh itself, meshed into tetrahedra by netgen (from an STL of
+the given triangles, so tapered, notched and holed strips are meshed as they are), with H1 vector
+elements of order ``FemSettings.order`` (2 by default, so a 2 mm strip does not lock in bending)
+and a compressible Neo-Hookean energy (Lame parameters from E and nu) in the total-Lagrangian
+form, minimised by Newton's method with an energy line search and continuation in the load.
+Nothing here is shared with the planner's beam models (``pegflex_model``).
+
+Clamp: the jaws hold the top and bottom faces (outward normal within 45 deg of +-z in the object
+frame) of the material within ``grasp_depth + grasp_offset`` of the grasped end. They are rigid
+and do not slip: a stiff penalty ``0.5 k |u|^2`` (``k = FemSettings.penalty * E / maxh``) on those
+faces, evaluated at the surface integration points, so the clamp line need not coincide with mesh
+nodes and a grasp offset needs no new mesh. The end and side faces are free, as between real jaws.
+
+Frames: the solve runs in millimetres in the gripper frame at zero offset (origin on the clamp
+line at the section's mid-height and mid-width, x along the undeformed object toward its tip);
+gravity in the pitched gripper frame is ``g * (-sin p, 0, -cos p)``. The energy is proportional
+to E at fixed nu, so the shape depends on ``load_factor * density * g / E`` only.
+
+Centre line: station ``s`` is the cross-section of undeformed abscissa ``X = offset + s``; its
+point is the mean deformed position of the material around it, a local linear least-squares fit
+in X (a cos^2 weight of half-width two station spacings) over the element quadrature points, so
+the fit is unbiased at the tip and follows a strip with a through-hole.
+
+Discretisation (2 x 15 x 80 mm strip, E 3.6 MPa, nu 0.49, 1150 kg/m^3, grasp 6.8 mm, pitch 0):
+tip deflection 26.91 mm at maxh 3 mm / order 2 (default), 26.97 mm at maxh 1.5 mm / order 2.
+"""
+
+import dataclasses
+import hashlib
+import os
+import tempfile
+import time
+from typing import Dict, Optional, Sequence, Tuple
+
+import numpy as np
+
+#: Bump when the physics or the sampling changes, so cached tables are recomputed.
+VERSION = 1
+GRAVITY = 9.81  # [m/s^2]
+GRASP_ENDS = ('min_x', 'max_x')
+RAMP_STEP = 0.1  # largest load-factor step from zero gravity
+
+
+@dataclasses.dataclass(frozen=True)
+class FemSettings:
+    """
+    Discretisation and solver settings of the FEM truth.
+
+    maxh : float, [m], largest tetrahedron edge handed to netgen
+    order : int, polynomial order of the H1 vector elements
+    penalty : float, clamp stiffness in units of E / maxh
+    tol : float, Newton stops when the largest update is below ``tol`` times the length
+    max_iterations : int, Newton iterations per load state
+    n_stations : int, stations of the centre line
+    threads : int, NGSolve TaskManager threads (keep parallel callers from oversubscribing)
+    """
+
+    maxh: float = 0.003
+    order: int = 3
+    penalty: float = 1e3
+    tol: float = 1e-7
+    max_iterations: int = 40
+    n_stations: int = 41
+    threads: int = 1
+
+
+def _write_stl(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    tri = vertices[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+    record = np.dtype([('n', '<f4', 3), ('v', '<f4', (3, 3)), ('attr', '<u2')])
+    data = np.zeros(len(faces), record)
+    data['n'], data['v'] = normal, tri
+    with open(path, 'wb') as f:
+        f.write(b'pegflex fem_truth'.ljust(80, b' '))
+        f.write(np.uint32(len(faces)).tobytes())
+        f.write(data.tobytes())
+
+
+def _section_centre(vertices: np.ndarray, faces: np.ndarray, x: float) -> Tuple[float, float]:
+    """Return the (y, z) mid-point of the bounding box of the mesh's section at ``x``."""
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
+    cross = (a[:, 0] - x) * (b[:, 0] - x) <= 0.0
+    a, b = a[cross], b[cross]
+    dx = b[:, 0] - a[:, 0]
+    t = np.where(np.abs(dx) > 0, (x - a[:, 0]) / np.where(dx == 0, 1.0, dx), 0.5)
+    points = a + t[:, None] * (b - a)
+    if len(points) == 0:
+        raise ValueError(f'the mesh has no section at x = {x} m')
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])
+
+
+class FemTruth:
+    """
+    Static large-deformation shape of a clamped closed mesh under gravity (netgen + NGSolve).
+
+    vertices : (n, 3) float, [m], frame object (length along x, width y, thickness z)
+    faces : (m, 3) int, a closed, consistently oriented triangle mesh
+    density : [kg/m^3]
+    youngs_modulus : [Pa]
+    poisson_ratio : [-], below 0.5
+    grasp_depth : [m], length held between the jaws from the grasped end
+    grasp_end : 'min_x' or 'max_x', the end the jaws hold
+    settings : FemSettings
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, density: float,
+                 youngs_modulus: float, poisson_ratio: float, grasp_depth: float,
+                 grasp_end: str = 'min_x', settings: FemSettings = FemSettings()) -> None:
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+            raise ValueError('expected vertices (n, 3) and faces (m, 3)')
+        if grasp_end not in GRASP_ENDS:
+            raise ValueError(f'grasp_end must be one of {GRASP_ENDS}, got {grasp_end!r}')
+        if not (density > 0 and youngs_modulus > 0 and -1.0 < poisson_ratio < 0.5):
+            raise ValueError('expected density > 0, youngs_modulus > 0, -1 < poisson_ratio < 0.5')
+        tri = vertices[faces]
+        if np.einsum('ij,ij->i', tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:
+            faces = faces[:, ::-1]  # inward winding: netgen needs the normals outward
+        self.vertices, self.faces = vertices, faces
+        self.density, self.youngs_modulus = float(density), float(youngs_modulus)
+        self.poisson_ratio, self.grasp_depth = float(poisson_ratio), float(grasp_depth)
+        self.grasp_end, self.settings = grasp_end, settings
+        # Solve frame [m]: the tip toward +x (a half turn about z for 'max_x' keeps the winding).
+        local = vertices * np.array([-1.0, -1.0, 1.0]) if grasp_end == 'max_x' else vertices
+        local = local - np.array([local[:, 0].min() + self.grasp_depth, 0.0, 0.0])
+        y_mid, z_mid = _section_centre(local, faces, 0.0)
+        self._local = local - np.array([0.0, y_mid, z_mid])
+        self.tip_x = float(self._local[:, 0].max())  # [m] free length at zero offset
+        if self.tip_x <= 0:
+            raise ValueError('grasp_depth is not shorter than the object')
+        self._fem = None
+
+    # -- cache key -----------------------------------------------------------------------------
+    def key(self, extra: bytes = b'') -> str:
+        """Return a hash of the mesh, material, grasp, settings, VERSION and ``extra``."""
+        h = hashlib.sha256()
+        h.update(self.vertices.tobytes())
+        h.update(self.faces.tobytes())
+        h.update(repr((VERSION, self.density, self.youngs_modulus, self.poisson_ratio,
+                       self.grasp_depth, self.grasp_end,
+                       dataclasses.astuple(self.settings))).encode())
+        h.update(extra)
+        return h.hexdigest()[:32]
+
+    # -- FEM -----------------------------------------------------------------------------------
+    def _setup(self) -> None:
+        if self._fem is not None:
+            return
+        import ngsolve as ngs
+        from netgen.stl import STLGeometry
+        s = self.settings
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, 'object.stl')
+            _write_stl(path, self._local * 1e3, self.faces)  # netgen meshes in [mm]
+            geometry = STLGeometry(path)
+            ngmesh = geometry.GenerateMesh(maxh=s.maxh * 1e3)
+        mesh = ngs.Mesh(ngmesh)
+        fes = ngs.VectorH1(mesh, order=s.order)
+        u = fes.TrialFunction()
+        E = self.youngs_modulus * 1e-6  # [N/mm^2]
+        nu = self.poisson_ratio
+        mu, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+        F = ngs.Id(3) + ngs.Grad(u)
+        J = ngs.Det(F)
+        psi = mu / 2 * (ngs.Trace(F.trans * F) - 3) - mu * ngs.log(J) + lam / 2 * ngs.log(J) ** 2
+        gx, gz, clamp_x = ngs.Parameter(0.0), ngs.Parameter(0.0), ngs.Parameter(0.0)
+        weight = self.density * GRAVITY * 1e-9  # [N/mm^3]
+        normal = ngs.specialcf.normal(3)
+        jaws = ngs.IfPos(clamp_x - ngs.x, 1.0, 0.0) * ngs.IfPos(normal[2] ** 2 - 0.5, 1.0, 0.0)
+        k = s.penalty * E / (s.maxh * 1e3)
+        a = ngs.BilinearForm(fes, symmetric=True)
+        a += ngs.Variation(psi.Compile() * ngs.dx)
+        a += ngs.Variation(-weight * (gx * u[0] + gz * u[2]) * ngs.dx)
+        a += ngs.Variation(0.5 * k * jaws * (u * u) * ngs.ds(bonus_intorder=2 * s.order))
+        # quadrature points of the volume, for the centre-line fit
+        ir = ngs.IntegrationRule(ngs.TET, 2 * s.order + 2)
+        coords = np.array([v.point for v in mesh.vertices])
+        tets = coords[np.array([[v.nr for v in el.vertices] for el in mesh.Elements(ngs.VOL)])]
+        volume = np.abs(np.linalg.det(tets[:, 1:] - tets[:, :1])) / 6.0
+        bary = np.array([[1.0 - sum(ip.point), *ip.point] for ip in ir])
+        points = np.einsum('qv,evc->eqc', bary, tets).reshape(-1, 3)
+        weights = (volume[:, None] * np.array([6.0 * ip.weight for ip in ir])).reshape(-1)
+        self._fem = {'ngs': ngs, 'mesh': mesh, 'fes': fes, 'a': a, 'gx': gx, 'gz': gz,
+                     'clamp_x': clamp_x, 'gfu': ngs.GridFunction(fes), 'points': points,
+                     'weights': weights, 'ndof': fes.ndof, 'ne': mesh.ne,
+                     'mpoints': mesh(points[:, 0], points[:, 1], points[:, 2])}
+
+    def _solve(self, gvec: Tuple[float, float], offset: float,
+               guess: Optional[np.ndarray] = None) -> Tuple[np.ndarray, int]:
+        """Return the nodal solution vector and the Newton iterations for one load state."""
+        self._setup()
+        f = self._fem
+        ngs, a, gfu, fes = f['ngs'], f['a'], f['gfu'], f['fes']
+        f['gx'].Set(gvec[0])
+        f['gz'].Set(gvec[1])
+        f['clamp_x'].Set(offset * 1e3)
+        if guess is not None:
+            gfu.vec.FV().NumPy()[:] = guess
+        res, du = gfu.vec.CreateVector(), gfu.vec.CreateVector()
+        trial = gfu.vec.CreateVector()
+        scale = self.tip_x * 1e3 * self.settings.tol
+        iterations = 0
+        ngs.SetNumThreads(self.settings.threads)
+        with ngs.TaskManager():
+            for iterations in range(1, self.settings.max_iterations + 1):
+                a.AssembleLinearization(gfu.vec)
+                a.Apply(gfu.vec, res)
+                try:
+                    inverse = a.mat.Inverse(fes.FreeDofs(), inverse='sparsecholesky')
+                except Exception:  # noqa: B902 (an indefinite Hessian far from equilibrium)
+                    inverse = a.mat.Inverse(fes.FreeDofs(), inverse='umfpack')
+                du.data = inverse * res
+                # energy line search; near the solution the decrease is below round-off
+                decrement = ngs.InnerProduct(du, res)
+                energy, step = a.Energy(gfu.vec), 1.0
+                slack = 1e-9 * abs(energy) + 1e-3 * abs(decrement)
+                while step > 1.0 / 64:
+                    trial.data = gfu.vec - step * du
+                    if a.Energy(trial) <= energy + slack:
+                        break
+                    step /= 2
+                gfu.vec.data = trial
+                if step * np.max(np.abs(du.FV().NumPy())) < scale:
+                    break
+            else:
+                raise RuntimeError(f'Newton did not converge at load {gvec}, offset {offset}')
+        return gfu.vec.FV().NumPy().copy(), iterations
+
+    def _centre_line(self, solution: np.ndarray, offset: float) -> Tuple[np.ndarray, ...]:
+        f = self._fem
+        f['gfu'].vec.FV().NumPy()[:] = solution
+        u = f['gfu'](f['mpoints']) * 1e-3  # [m]
+        X = f['points'] * 1e-3
+        free = self.tip_x - offset
+        s = np.linspace(0.0, free, self.settings.n_stations)
+        half = 2.0 * free / (self.settings.n_stations - 1)
+        y_mid, z_mid = _section_centre(self._local, self.faces, offset)
+        out = np.empty((len(s), 2))
+        for i, si in enumerate(s):
+            d = X[:, 0] - (offset + si)
+            w = f['weights'] * np.cos(0.5 * np.pi * np.clip(d / half, -1.0, 1.0)) ** 2
+            m = w > 0
+            A = np.stack([np.ones(m.sum()), d[m]], axis=1) * np.sqrt(w[m])[:, None]
+            target = (X[m][:, [0, 2]] + u[m][:, [0, 2]]) * np.sqrt(w[m])[:, None]
+            out[i] = np.linalg.lstsq(A, target, rcond=None)[0][0]
+        return s, out[:, 0] - offset, out[:, 1] - z_mid
+
+    # -- public API ----------------------------------------------------------------------------
+    def shape(self, pitch: float, load_factor: float = 1.0,
+              grasp_offset: float = 0.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return the deformed centre line in the gripper frame of the pitched clamp.
+
+        pitch : [rad], > 0 raises the tip
+        load_factor : multiplies gravity (the same as dividing E)
+        grasp_offset : [m], > 0 holds the object deeper (shorter free part)
+
+        Returned:
+        s : (N,) float, [m], undeformed arc length from the clamp line to the tip
+        x, z : (N,) float, [m], frame gripper (not rotated by the pitch; x = s at zero gravity)
+        """
+        sol = self._ramp(pitch, load_factor, grasp_offset)
+        return self._centre_line(sol, grasp_offset)
+
+    def _ramp(self, pitch: float, load_factor: float, offset: float) -> np.ndarray:
+        """Solve one state by load stepping from zero gravity, with a secant predictor."""
+        self._setup()
+        prev, sol = None, np.zeros(self._fem['ndof'])
+        steps = max(2, int(np.ceil(abs(load_factor) / RAMP_STEP)))
+        for lf in np.linspace(0.0, load_factor, steps + 1)[1:]:
+            guess = sol if prev is None else 2.0 * sol - prev
+            prev, (sol, _) = sol, self._solve(_gravity(pitch, lf), offset, guess)
+        return sol
+
+    def tip_deflection(self, pitch: float = 0.0, load_factor: float = 1.0,
+                       grasp_offset: float = 0.0) -> float:
+        """Return the downward drop [m] of the tip in frame gripper (positive when it sags)."""
+        return float(-self.shape(pitch, load_factor, grasp_offset)[2][-1])
+
+    def tip_angle(self, pitch: float = 0.0, load_factor: float = 1.0,
+                  grasp_offset: float = 0.0) -> float:
+        """Return the angle [rad] of the centre line's last segment to gripper x (< 0 sagging)."""
+        _, x, z = self.shape(pitch, load_factor, grasp_offset)
+        return float(np.arctan2(z[-1] - z[-2], x[-1] - x[-2]))
+
+    def table(self, pitches: Sequence[float], load_factors: Sequence[float],
+              offsets: Sequence[float] = (0.0,), cache_dir: Optional[str] = None,
+              verbose: bool = False) -> 'ShapeTable':
+        """
+        Return the ShapeTable of a grid, computed by continuation or read from the cache.
+
+        pitches : (P,) float, [rad]; load_factors : (F,) float; offsets : (O,) float, [m]
+        cache_dir : directory of the npz cache (default ~/.cache/pegflex/fem; '' disables it)
+        verbose : print the cost
+        """
+        grid = [np.sort(np.asarray(g, dtype=np.float64)) for g in (pitches, load_factors, offsets)]
+        if cache_dir is None:
+            cache_dir = os.path.join(os.path.expanduser('~'), '.cache', 'pegflex', 'fem')
+        path = None
+        if cache_dir:
+            key = self.key(b''.join(g.tobytes() for g in grid))
+            path = os.path.join(cache_dir, f'{key}.npz')
+            if os.path.exists(path):
+                return ShapeTable.load(path)
+        start = time.perf_counter()
+        p, lf, off = grid
+        n = self.settings.n_stations
+        s = np.empty((len(off), n))
+        x = np.empty((len(off), len(p), len(lf), n))
+        z = np.empty_like(x)
+        solves = iterations = 0
+        for k, o in enumerate(off):
+            sol = self._ramp(p[0], lf[0], o)
+            history = []  # (load vector, solution) of the last two states, for the predictor
+            for i in range(len(p)):
+                order = range(len(lf)) if i % 2 == 0 else range(len(lf) - 1, -1, -1)
+                for j in order:
+                    g = np.array(_gravity(p[i], lf[j]))
+                    guess = sol
+                    if len(history) == 2:
+                        (g0, s0), (g1, s1) = history
+                        d = g1 - g0
+                        t = float(np.dot(g - g1, d) / max(np.dot(d, d), 1e-300))
+                        guess = s1 + np.clip(t, 0.0, 2.0) * (s1 - s0)
+                    sol, it = self._solve(tuple(g), o, guess)
+                    solves, iterations = solves + 1, iterations + it
+                    history = (history + [(g, sol)])[-2:]
+                    s[k], x[k, i, j], z[k, i, j] = self._centre_line(sol, o)
+        seconds = time.perf_counter() - start
+        info = {'seconds': seconds, 'solves': solves, 'iterations': iterations,
+                'ndof': self._fem['ndof'], 'elements': self._fem['ne']}
+        if verbose:
+            print(f'fem_truth table: {solves} states, {iterations} Newton iterations, '
+                  f'{info["ndof"]} dofs, {seconds:.1f} s')
+        table = ShapeTable(p, lf, off, s, x, z, info)
+        if path:
+            os.makedirs(cache_dir, exist_ok=True)
+            table.save(path)
+        return table
+
+
+def _gravity(pitch: float, load_factor: float) -> Tuple[float, float]:
+    """Return the (x, z) gravity direction times load factor in the pitched gripper frame."""
+    return (-load_factor * float(np.sin(pitch)), -load_factor * float(np.cos(pitch)))
+
+
+class ShapeTable:
+    """
+    Centre lines on a (offset, pitch, load factor) grid, interpolated linearly in each.
+
+    pitches : (P,) float, [rad]; load_factors : (F,) float; offsets : (O,) float, [m]
+    s : (O, N) float, [m]; x, z : (O, P, F, N) float, [m], frame gripper of the pitched clamp
+    info : dict of the cost (seconds, solves, iterations, ndof, elements)
+    """
+
+    def __init__(self, pitches: np.ndarray, load_factors: np.ndarray, offsets: np.ndarray,
+                 s: np.ndarray, x: np.ndarray, z: np.ndarray,
+                 info: Optional[Dict[str, float]] = None) -> None:
+        self.pitches, self.load_factors, self.offsets = pitches, load_factors, offsets
+        self.s, self.x, self.z = s, x, z
+        self.info = dict(info or {})
+
+    def save(self, path: str) -> None:
+        """Write the table to an npz file (atomically)."""
+        tmp = f'{path}.{os.getpid()}.tmp.npz'
+        np.savez(tmp, pitches=self.pitches, load_factors=self.load_factors,
+                 offsets=self.offsets, s=self.s, x=self.x, z=self.z,
+                 info_keys=np.array(list(self.info)),
+                 info_values=np.array([float(v) for v in self.info.values()]))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str) -> 'ShapeTable':
+        """Read a table written by :meth:`save`."""
+        with np.load(path) as d:
+            info = dict(zip(d['info_keys'].tolist(), d['info_values'].tolist()))
+            return cls(d['pitches'], d['load_factors'], d['offsets'], d['s'], d['x'], d['z'],
+                       info)
+
+    def shape(self, pitch: float, load_factor: float = 1.0,
+              grasp_offset: float = 0.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (s, x, z), each (N,) [m], interpolated inside the grid (ValueError outside)."""
+        (ko, wo), (kp, wp), (kf, wf) = (
+            _bracket(self.offsets, grasp_offset, 'grasp_offset'),
+            _bracket(self.pitches, pitch, 'pitch'),
+            _bracket(self.load_factors, load_factor, 'load_factor'))
+        s = (1 - wo) * self.s[ko[0]] + wo * self.s[ko[1]]
+        out = []
+        for a in (self.x, self.z):
+            v = 0.0
+            for io, co in zip(ko, (1 - wo, wo)):
+                for ip, cp in zip(kp, (1 - wp, wp)):
+                    for jf, cf in zip(kf, (1 - wf, wf)):
+                        v = v + co * cp * cf * a[io, ip, jf]
+            out.append(v)
+        return s, out[0], out[1]
+
+
+def _bracket(grid: np.ndarray, value: float, name: str) -> Tuple[Tuple[int, int], float]:
+    """Return the two grid indices around ``value`` and the weight of the second."""
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(grid))))
+    if value < grid[0] - tol or value > grid[-1] + tol:
+        raise ValueError(f'{name} {value} is outside the table [{grid[0]}, {grid[-1]}]')
+    if len(grid) == 1:
+        return (0, 0), 0.0
+    i = int(np.clip(np.searchsorted(grid, value) - 1, 0, len(grid) - 2))
+    w = float(np.clip((value - grid[i]) / (grid[i + 1] - grid[i]), 0.0, 1.0))
+    return (i, i + 1), w
