@@ -40,11 +40,11 @@ def main() -> int:
     parser.add_argument('--no-table', action='store_true')
     args = parser.parse_args()
     base = FemSettings(threads=args.threads)
-    fine = dataclasses.replace(base, maxh=base.maxh / 2)
+    fine = dataclasses.replace(base, maxh=1.5 * base.maxh, order=base.order + 1)
     print(f'bench_fem_truth {datetime.datetime.now().isoformat(timespec="seconds")} on '
           f'{platform.node()} ({os.cpu_count()} cpus), threads {args.threads}, nu {args.nu}')
-    print(f'discretisation: order {base.order}, maxh {base.maxh * 1e3:.1f} mm '
-          f'(refined {fine.maxh * 1e3:.2f} mm)')
+    print(f'discretisation: order {base.order}, maxh {base.maxh * 1e3:.1f} mm; check: order '
+          f'{fine.order}, maxh {fine.maxh * 1e3:.1f} mm; clamp lines {base.clamp_h * 1e3:.1f} mm')
     try:
         from pegflex_model.validate import deflection_mm
     except ImportError:

@@ -13,7 +13,9 @@ Clamp: the jaws hold the top and bottom faces (outward normal within 45 deg of +
 frame) of the material within ``grasp_depth + grasp_offset`` of the grasped end. They are rigid
 and do not slip: a stiff penalty ``0.5 k |u|^2`` (``k = FemSettings.penalty * E / maxh``) on those
 faces, evaluated at the surface integration points, so the clamp line need not coincide with mesh
-nodes and a grasp offset needs no new mesh. The end and side faces are free, as between real jaws.
+nodes and a grasp offset needs no new mesh; the mesh is refined to ``clamp_h`` along the clamp
+lines of ``clamp_offsets``, as an element across the line blurs it by about its size. The end and
+side faces are free, as between real jaws (the jaws press only on the top and bottom).
 
 Frames: the solve runs in millimetres in the gripper frame at zero offset (origin on the clamp
 line at the section's mid-height and mid-width, x along the undeformed object toward its tip);
@@ -42,7 +44,6 @@ import numpy as np
 VERSION = 1
 GRAVITY = 9.81  # [m/s^2]
 GRASP_ENDS = ('min_x', 'max_x')
-RAMP_STEP = 0.1  # largest load-factor step from zero gravity
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,16 +56,24 @@ class FemSettings:
     penalty : float, clamp stiffness in units of E / maxh
     tol : float, Newton stops when the largest update is below ``tol`` times the length
     max_iterations : int, Newton iterations per load state
+    ramp_step : float, largest load-factor step when ramping up from zero gravity (Newton's
+        quadratic range for a thin strip is a tip rotation of about thickness / length)
     n_stations : int, stations of the centre line
+    clamp_h : float, [m], element size along the clamp lines (a straddling element blurs the
+        clamp line by about its size)
+    clamp_offsets : tuple of float, [m], grasp offsets whose clamp lines are refined
     threads : int, NGSolve TaskManager threads (keep parallel callers from oversubscribing)
     """
 
-    maxh: float = 0.003
-    order: int = 3
+    maxh: float = 0.002
+    order: int = 2
     penalty: float = 1e3
-    tol: float = 1e-7
+    tol: float = 1e-6
     max_iterations: int = 40
+    ramp_step: float = 0.1
     n_stations: int = 41
+    clamp_h: float = 0.0008
+    clamp_offsets: Tuple[float, ...] = (-0.002, 0.0, 0.002)
     threads: int = 1
 
 
@@ -154,14 +163,21 @@ class FemTruth:
     def _setup(self) -> None:
         if self._fem is not None:
             return
+        from netgen.meshing import MeshingParameters
         import ngsolve as ngs
         from netgen.stl import STLGeometry
         s = self.settings
+        parameters = MeshingParameters(maxh=s.maxh * 1e3)  # netgen meshes in [mm]
+        lo, hi = self._local.min(axis=0) * 1e3, self._local.max(axis=0) * 1e3
+        for offset in s.clamp_offsets:
+            x = offset * 1e3
+            if lo[0] < x < hi[0]:
+                for z in (lo[2], 0.5 * (lo[2] + hi[2]), hi[2]):
+                    parameters.RestrictHLine((x, lo[1], z), (x, hi[1], z), s.clamp_h * 1e3)
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, 'object.stl')
-            _write_stl(path, self._local * 1e3, self.faces)  # netgen meshes in [mm]
-            geometry = STLGeometry(path)
-            ngmesh = geometry.GenerateMesh(maxh=s.maxh * 1e3)
+            _write_stl(path, self._local * 1e3, self.faces)
+            ngmesh = STLGeometry(path).GenerateMesh(parameters)
         mesh = ngs.Mesh(ngmesh)
         fes = ngs.VectorH1(mesh, order=s.order)
         u = fes.TrialFunction()
@@ -274,7 +290,7 @@ class FemTruth:
         """Solve one state by load stepping from zero gravity, with a secant predictor."""
         self._setup()
         prev, sol = None, np.zeros(self._fem['ndof'])
-        steps = max(2, int(np.ceil(abs(load_factor) / RAMP_STEP)))
+        steps = max(2, int(np.ceil(abs(load_factor) / self.settings.ramp_step)))
         for lf in np.linspace(0.0, load_factor, steps + 1)[1:]:
             guess = sol if prev is None else 2.0 * sol - prev
             prev, (sol, _) = sol, self._solve(_gravity(pitch, lf), offset, guess)

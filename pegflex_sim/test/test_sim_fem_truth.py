@@ -7,8 +7,10 @@ import numpy as np
 from pegflex_sim.fem_truth import FemSettings, FemTruth
 import pytest
 
-COARSE = FemSettings(maxh=0.004, order=2, n_stations=21, threads=2)
-RHO, E, NU = 1150.0, 3.6e6, 0.45
+# one thread: NGSolve's workers spin, so threads beyond the free cores slow everything down
+COARSE = FemSettings(maxh=0.004, order=2, n_stations=21, clamp_offsets=(), ramp_step=0.5,
+                     threads=1)
+RHO, E, NU = 1150.0, 20e6, 0.45  # stiffer than silicone: fewer load steps, still nonlinear
 
 
 def voxel_mesh(occupied: np.ndarray, edges_x, edges_y, edges_z):
@@ -60,7 +62,7 @@ def test_zero_gravity_is_the_straight_line():
 def test_small_deflection_matches_the_euler_bernoulli_cantilever():
     length, width, thickness, depth, youngs = 0.035, 0.003, 0.002, 0.005, 60e6
     truth = FemTruth(*strip(length, width, thickness), RHO, youngs, 0.3, depth,
-                     settings=FemSettings(maxh=0.002, order=3, n_stations=11, threads=2))
+                     settings=FemSettings(maxh=0.002, order=3, n_stations=11, threads=1))
     free = length - depth
     w = RHO * 9.81 * width * thickness  # [N/m]
     inertia = width * thickness ** 3 / 12
@@ -74,7 +76,7 @@ def test_load_factor_two_equals_half_the_modulus():
     b = FemTruth(*mesh, RHO, E / 2, NU, 0.005, settings=COARSE).shape(0.2, load_factor=1.0)
     for u, v in zip(a, b):
         np.testing.assert_allclose(u, v, atol=1e-7)
-    assert -a[2][-1] > 0.002  # a real, nonlinear deflection
+    assert -a[2][-1] > 0.001  # a real, nonlinear deflection
 
 
 def test_pointing_up_has_almost_no_lateral_deflection():
