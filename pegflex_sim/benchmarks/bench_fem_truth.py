@@ -38,6 +38,10 @@ def main() -> int:
     parser.add_argument('--nu', type=float, default=0.49)
     parser.add_argument('--threads', type=int, default=2)
     parser.add_argument('--no-table', action='store_true')
+    parser.add_argument('--no-deflection', action='store_true')
+    parser.add_argument('--pitches', type=int, default=15, help='table pitches in [-0.2, 0.9]')
+    parser.add_argument('--load-factors', type=int, default=5, help='in [0.7, 1.35]')
+    parser.add_argument('--offsets', type=float, nargs='+', default=[-0.002, 0.0, 0.002])
     args = parser.parse_args()
     base = FemSettings(threads=args.threads)
     fine = dataclasses.replace(base, maxh=1.5 * base.maxh, order=base.order + 1)
@@ -53,7 +57,7 @@ def main() -> int:
             f'{"err":>7} {"planner":>8} {"solve s":>8} {"dofs":>6}')
     print('maximum (tip) deflection at pitch 0 [mm]; err = FEM - measured')
     print(head)
-    for length_mm, youngs, measured, paper in TABLE_2:
+    for length_mm, youngs, measured, paper in () if args.no_deflection else TABLE_2:
         mesh = strip(length_mm * 1e-3)
         truth = FemTruth(*mesh, DENSITY, youngs * 1e6, args.nu, GRASP, settings=base)
         start = time.perf_counter()
@@ -69,7 +73,8 @@ def main() -> int:
               f'{truth._fem["ndof"]:>6}')
     if not args.no_table:
         truth = FemTruth(*strip(0.08), DENSITY, 3.6e6, args.nu, GRASP, settings=base)
-        grid = (np.linspace(-0.2, 0.9, 15), np.linspace(0.7, 1.35, 5), [-0.002, 0.0, 0.002])
+        grid = (np.linspace(-0.2, 0.9, args.pitches), np.linspace(0.7, 1.35, args.load_factors),
+                args.offsets)
         with tempfile.TemporaryDirectory() as cache:
             start = time.perf_counter()
             table = truth.table(*grid, cache_dir=cache)
@@ -78,9 +83,10 @@ def main() -> int:
             truth.table(*grid, cache_dir=cache)
             cached = time.perf_counter() - start
         info = table.info
-        print(f'table 80 mm strip, 15 pitches x 5 load factors x 3 offsets: {seconds:.1f} s '
-              f'({info["solves"]:.0f} states, {info["iterations"]:.0f} Newton iterations, '
-              f'{info["ndof"]:.0f} dofs), cached {cached * 1e3:.0f} ms')
+        print(f'table 80 mm strip, {len(grid[0])} pitches x {len(grid[1])} load factors x '
+              f'{len(grid[2])} offsets: {seconds:.1f} s ({info["solves"]:.0f} states, '
+              f'{info["iterations"]:.0f} Newton iterations, {info["ndof"]:.0f} dofs, '
+              f'{seconds / info["solves"]:.1f} s per state), cached {cached * 1e3:.0f} ms')
     return 0
 
 

@@ -27,8 +27,10 @@ point is the mean deformed position of the material around it, a local linear le
 in X (a cos^2 weight of half-width two station spacings) over the element quadrature points, so
 the fit is unbiased at the tip and follows a strip with a through-hole.
 
-Discretisation (2 x 15 x 80 mm strip, E 3.6 MPa, nu 0.49, 1150 kg/m^3, grasp 6.8 mm, pitch 0):
-tip deflection 26.91 mm at maxh 3 mm / order 2 (default), 26.97 mm at maxh 1.5 mm / order 2.
+Discretisation (2 x 15 x 80 mm strip, E 3.6 MPa, nu 0.49, 1150 kg/m^3, grasp 6.8 mm, pitch 0,
+clamp lines at 0.8 mm): tip deflection 27.33 mm at maxh 2 mm / order 2 (default, 15105 dofs),
+27.70 mm at maxh 3 mm / order 3 (23463 dofs): the default is about 1.5 % too stiff. A textbook
+cantilever (3 x 2 mm section) is matched within 1 % at maxh 2 mm / order 3.
 """
 
 import dataclasses
@@ -149,13 +151,14 @@ class FemTruth:
 
     # -- cache key -----------------------------------------------------------------------------
     def key(self, extra: bytes = b'') -> str:
-        """Return a hash of the mesh, material, grasp, settings, VERSION and ``extra``."""
+        """Return a hash of the mesh, material, grasp, settings (not threads), VERSION, ``extra``."""
         h = hashlib.sha256()
         h.update(self.vertices.tobytes())
         h.update(self.faces.tobytes())
         h.update(repr((VERSION, self.density, self.youngs_modulus, self.poisson_ratio,
                        self.grasp_depth, self.grasp_end,
-                       dataclasses.astuple(self.settings))).encode())
+                       dataclasses.astuple(dataclasses.replace(self.settings, threads=1))
+                       )).encode())  # the thread count does not change the result
         h.update(extra)
         return h.hexdigest()[:32]
 
