@@ -151,7 +151,7 @@ class FemTruth:
 
     # -- cache key -----------------------------------------------------------------------------
     def key(self, extra: bytes = b'') -> str:
-        """Return a hash of the mesh, material, grasp, settings (not threads), VERSION, ``extra``."""
+        """Return a hash of mesh, material, grasp, settings (not threads), VERSION, ``extra``."""
         h = hashlib.sha256()
         h.update(self.vertices.tobytes())
         h.update(self.faces.tobytes())
