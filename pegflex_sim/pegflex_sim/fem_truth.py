@@ -60,6 +60,8 @@ class FemSettings:
     max_iterations : int, Newton iterations per load state
     ramp_step : float, largest load-factor step when ramping up from zero gravity (Newton's
         quadratic range for a thin strip is a tip rotation of about thickness / length)
+    continuation_step : float, largest change of the load vector (in g) between table states
+        (halved up to three times when Newton fails)
     n_stations : int, stations of the centre line
     clamp_h : float, [m], element size along the clamp lines (a straddling element blurs the
         clamp line by about its size)
@@ -73,6 +75,7 @@ class FemSettings:
     tol: float = 1e-6
     max_iterations: int = 40
     ramp_step: float = 0.1
+    continuation_step: float = 0.2
     n_stations: int = 41
     clamp_h: float = 0.0008
     clamp_offsets: Tuple[float, ...] = (-0.002, 0.0, 0.002)
@@ -299,6 +302,25 @@ class FemTruth:
             prev, (sol, _) = sol, self._solve(_gravity(pitch, lf), offset, guess)
         return sol
 
+    def _continue(self, g: np.ndarray, offset: float, sol: np.ndarray,
+                  history: list) -> Tuple[np.ndarray, int, list]:
+        """Walk from the last state to load ``g`` in steps of at most ``continuation_step``."""
+        start = history[-1][0] if history else g
+        for attempt in range(4):
+            limit = self.settings.continuation_step / 2 ** attempt
+            steps = max(1, int(np.ceil(np.linalg.norm(g - start) / limit)))
+            walk, current, total = list(history), sol, 0
+            try:
+                for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
+                    gt = start + t * (g - start)
+                    current, it = self._solve(tuple(gt), offset, _predict(gt, walk, current))
+                    walk, total = (walk + [(gt, current)])[-2:], total + it
+                return current, total, walk
+            except RuntimeError:
+                if attempt == 3:
+                    raise
+        raise AssertionError('unreachable')
+
     def tip_deflection(self, pitch: float = 0.0, load_factor: float = 1.0,
                        grasp_offset: float = 0.0) -> float:
         """Return the downward drop [m] of the tip in frame gripper (positive when it sags)."""
@@ -343,15 +365,8 @@ class FemTruth:
                 order = range(len(lf)) if i % 2 == 0 else range(len(lf) - 1, -1, -1)
                 for j in order:
                     g = np.array(_gravity(p[i], lf[j]))
-                    guess = sol
-                    if len(history) == 2:
-                        (g0, s0), (g1, s1) = history
-                        d = g1 - g0
-                        t = float(np.dot(g - g1, d) / max(np.dot(d, d), 1e-300))
-                        guess = s1 + np.clip(t, 0.0, 2.0) * (s1 - s0)
-                    sol, it = self._solve(tuple(g), o, guess)
+                    sol, it, history = self._continue(g, o, sol, history)
                     solves, iterations = solves + 1, iterations + it
-                    history = (history + [(g, sol)])[-2:]
                     s[k], x[k, i, j], z[k, i, j] = self._centre_line(sol, o)
         seconds = time.perf_counter() - start
         info = {'seconds': seconds, 'solves': solves, 'iterations': iterations,
@@ -369,6 +384,16 @@ class FemTruth:
 def _gravity(pitch: float, load_factor: float) -> Tuple[float, float]:
     """Return the (x, z) gravity direction times load factor in the pitched gripper frame."""
     return (-load_factor * float(np.sin(pitch)), -load_factor * float(np.cos(pitch)))
+
+
+def _predict(g: np.ndarray, history: list, sol: np.ndarray) -> np.ndarray:
+    """Return the secant extrapolation to load ``g`` from the last two (load, solution)."""
+    if len(history) < 2:
+        return sol
+    (g0, s0), (g1, s1) = history
+    d = g1 - g0
+    t = float(np.dot(g - g1, d) / max(float(np.dot(d, d)), 1e-300))
+    return s1 + np.clip(t, 0.0, 2.0) * (s1 - s0)
 
 
 class ShapeTable:
