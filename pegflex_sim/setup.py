@@ -9,7 +9,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={package_name: ['py.typed']},
+    package_data={package_name: ['py.typed', 'study_template.md']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -25,8 +25,10 @@ setup(
     entry_points={
         'console_scripts': [
             'arm_sim = pegflex_sim.arm_sim_node:main',
+            'evaluate = pegflex_sim.evaluation:main',
             'scanner = pegflex_sim.scanner_node:main',
             'report = pegflex_sim.paper_report:main',
+            'study = pegflex_sim.study_run:main',
             'sweep = pegflex_sim.sweep:main',
         ],
     },

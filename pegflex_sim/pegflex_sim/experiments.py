@@ -178,17 +178,19 @@ def sample_cps(kde: Any, features: np.ndarray, n: int, rng: np.random.Generator
 
 
 def standin(name: str, geometry: Any, perturbation: Perturbation, seed: int,
-            bias: Optional[float] = None) -> StandIn:
+            bias: Optional[float] = None, truth: str = 'model', fem_settings: Any = None
+            ) -> StandIn:
     """
     Return the stand-in of a catalogue name or mesh file, with its systematic E error.
 
     :param bias: the object's relative E error in this cell; None: drawn from the seed.
+    :param truth: 'model' (model-consistent) or 'independent' (finite elements).
     """
     from pegflex_sim.objects import resolve
     obj = resolve(name)
     if bias is None:
         bias = perturbation.bias(seed, obj.object_id)
-    return StandIn(obj, geometry, bias=bias)
+    return StandIn(obj, geometry, bias=bias, truth=truth, fem_settings=fem_settings)
 
 
 def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int = 200,
@@ -369,6 +371,8 @@ class Camera:
 def true_centreline(truth: Any, pitch: float, model: str = 'auto') -> Any:
     """Return the truth's centreline (s, x, z) [m], frame gripper, the gripper at ``pitch``."""
     from pegflex_model.beam import solve_beam
+    if truth.centreline is not None:  # the independent truth: its own shape, never the beam
+        return truth.centreline(pitch)
     angle = float(truth.draw[2])
     sol = solve_beam(truth.section, truth.material, float(pitch) + angle, model)
     c, si = math.cos(angle), math.sin(angle)   # the object is clamped pitched by angle
@@ -460,7 +464,8 @@ def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera
     obj = si.obj
     try:
         corrected = StandIn(obj, si.geometry, si.settings, si.grasp_depth + offset,
-                            _scaled(si.material, e), si.bias)
+                            _scaled(si.material, e), si.bias, si.truth_kind,
+                            si.fem_settings, si._fem)
         cp = density.best_cp(corrected.features)
     except (PlanningError, QueryError) as exc:
         return Correction(False, 0.0, e, offset, None, str(exc))

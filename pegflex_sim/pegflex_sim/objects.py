@@ -3,8 +3,10 @@
 Objects by name or mesh file, as the scanner and the sweep see them (ROS-free).
 
 A name is looked up in ``pegflex_model.catalogue.CATALOGUE`` (the paper's strips ``strip_40``,
-``strip_60``, ``strip_80`` and others); anything else is read as a mesh file (STL, OBJ, PLY)
-with trimesh, with the default material (silicone Shore A 60) and grasp depth unless given.
+``strip_60``, ``strip_80`` and others), then in the learning study's generated objects
+(``train_NN_*``, ``held_NN_*``, :mod:`pegflex_sim.study`); anything else is read as a mesh
+file (STL, OBJ, PLY) with trimesh, with the default material (silicone Shore A 60) and grasp
+depth unless given.
 """
 
 from dataclasses import dataclass
@@ -60,6 +62,15 @@ def resolve(name_or_path: str, material: Any = None,
                          material or item.material,
                          item.grasp_depth if grasp_depth is None else float(grasp_depth),
                          'catalogue')
+    if name_or_path.startswith(('train_', 'held_')):
+        from pegflex_sim.study import catalogue
+        study = catalogue()
+        if name_or_path in study:
+            mesh, mat, _ = study[name_or_path]
+            return SimObject(name_or_path, np.asarray(mesh.vertices, dtype=np.float64),
+                             np.asarray(mesh.faces, dtype=np.int64), material or mat,
+                             DEFAULT_GRASP_DEPTH if grasp_depth is None else float(grasp_depth),
+                             'study')
     if not name_or_path.lower().endswith(MESH_SUFFIXES):
         raise ObjectError(f'unknown object {name_or_path!r}: not a catalogue name '
                           f'({", ".join(sorted(CATALOGUE))}) and not a mesh file '

@@ -19,6 +19,19 @@ differs by a :class:`Perturbation` drawn fresh for every trial:
 - ``hole_x`` / ``hole_z``: the plate stands this far off its nominal place along x / z [m],
   per trial, uniform in ``[-bound, +bound]`` (default 1 mm each).
 
+Two truths can stand for the real object (``truth``):
+
+- ``independent`` (what a result is judged on): the object's static shape under gravity from
+  3-D finite elements of its mesh with large deformation (:mod:`pegflex_sim.fem_truth`,
+  NGSolve), a model family the planner does not use and no code shared with
+  :mod:`pegflex_model`'s solvers; its box chain takes the mesh's real section extents
+  (trimesh sections), not the planner's ``sqrt(12 I / A)``. The jaws hold the end the cell
+  grasps (the cell's placement of the mesh in frame gripper, which is a decision, not physics).
+  E's errors act as a load factor ``1 / ((1 + bias)(1 + e))`` (the shape depends on
+  ``rho g / E`` only), tabulated with the grasp offset and the pitch once per object;
+- ``model`` (the "model-consistent" condition): the planner's own beam solved with the true
+  section, E and clamp angle; truth equals model at zero perturbation.
+
 Two fidelities judge a trial, with the success rule of the sweep (the tip at the plate's rear
 face without touching the plate before; the minimal clearance up to then):
 
@@ -41,6 +54,18 @@ import numpy as np
 
 from pegflex_sim.chain import body_angles, Chain, joint_inertia
 from pegflex_sim.evaluate import evaluate_fast, prepare, PreparedObject, SweepSettings
+
+#: Truths a stand-in can use (see the module docstring).
+TRUTHS = ('model', 'independent')
+#: The independent truth's table, per object: FEM_PITCH_POINTS gripper pitches over the reach
+#: of the object's curves widened by FEM_PITCH_WIDEN of its span on each side plus
+#: FEM_PITCH_MARGIN [rad] (the clamp angle, and a camera-corrected plan's other P0), load
+#: factors [-] (E errors of +-20 % per object and +-3 % per trial: 1 / (1.2 * 1.03) .. 1 /
+#: (0.8 * 0.97)) and grasp offsets [m] (+-2 mm per trial); linear in each in between.
+FEM_PITCH_POINTS, FEM_PITCH_WIDEN, FEM_PITCH_MARGIN = 9, 0.4, 0.06
+FEM_LOAD_FACTORS = (0.8, 0.9, 1.0, 1.15, 1.3)
+FEM_OFFSETS = (-0.002, 0.0, 0.002)
+_FEM_TABLES: dict = {}  # in-process memo of the tables, by FemTruth.key()
 
 #: A per-trial draw's columns (:meth:`Perturbation.sample`): E's per-trial part [-], grasp
 #: offset [m], grasp angle [rad], hole x and z errors [m].
@@ -105,6 +130,7 @@ class Truth:
     section: Any                # pegflex_model.section.Section, the true free length
     material: Any               # pegflex_model.material.Material, the true E
     geometry: Any               # pegflex_executor.cell_geometry.CellGeometry, the true plate
+    centreline: Any = None      # pitch [rad] -> (s, x, z) [m], frame gripper: the true shape
 
 
 class StandIn:
@@ -120,16 +146,26 @@ class StandIn:
         relative to the object's.
     :param bias: the object's systematic relative E error in this cell (the truth's E is the
         object's times ``1 + bias``, times the per-trial part).
+    :param truth: 'model' or 'independent' (:data:`TRUTHS`).
+    :param fem_settings: the independent truth's discretisation
+        (:class:`pegflex_sim.fem_truth.FemSettings`; default its own).
+    :param independent: reuse this :class:`IndependentObject` (the same real object, e.g.
+        after a camera's correction of the model) instead of building one.
     """
 
     def __init__(self, obj: Any, geometry: Any,
                  settings: SweepSettings = SweepSettings(pitch_table=15),
                  grasp_depth: Optional[float] = None, material: Any = None,
-                 bias: float = 0.0) -> None:
+                 bias: float = 0.0, truth: str = 'model', fem_settings: Any = None,
+                 independent: Optional['IndependentObject'] = None) -> None:
         from pegflex_model.features import feature_vector
         from pegflex_model.geometry import analyse_mesh
         from pegflex_model.pipeline import deform
+        if truth not in TRUTHS:
+            raise ValueError(f'truth must be one of {", ".join(TRUTHS)}, got {truth!r}')
         self.obj = obj
+        self.truth_kind = truth
+        self.fem_settings = fem_settings
         self.bias = float(bias)
         self.geometry = geometry
         self.settings = settings
@@ -143,12 +179,18 @@ class StandIn:
                                features=self.features)
         self._true_geometry = analyse_mesh(obj.vertices, obj.faces, obj.grasp_depth) \
             if self.grasp_depth != obj.grasp_depth else self.mesh_geometry
+        self._fem = None
+        if truth == 'independent':
+            self._fem = independent or _independent(obj, self._true_geometry, fem_settings,
+                                                    self.nominal.pitches)
 
     def truth(self, draw: Sequence[float]) -> Truth:
         """Return the true object of one trial from a perturbation draw (5,)."""
         from pegflex_model.geometry import analyse_mesh
         from pegflex_model.beam import solve_beam
         e, offset, angle, dx, dz = (float(v) for v in draw)
+        if self._fem is not None:
+            return self._independent_truth(draw)
         if offset:
             section = analyse_mesh(self.obj.vertices, self.obj.faces,
                                    self.obj.grasp_depth + offset).section
@@ -170,9 +212,135 @@ class StandIn:
                            geometry=geometry)
         return Truth(prepared, np.asarray(draw, dtype=np.float64), section, material, geometry)
 
+    def _independent_truth(self, draw: Sequence[float]) -> Truth:
+        e, offset, angle, dx, dz = (float(v) for v in draw)
+        fem = self._fem
+        material = replace(self.obj.material, youngs_modulus=self.obj.material.youngs_modulus *
+                           (1.0 + self.bias) * (1.0 + e))
+        load = self.obj.material.youngs_modulus / material.youngs_modulus
+        geometry = replace(self.geometry, hole_x=self.geometry.hole_x + dx,
+                           hole_z=self.geometry.hole_z + dz)
+        chain = fem.chain(offset, self.settings.links)
+
+        def centreline(pitch: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+            s, x, z = fem.table.shape(float(pitch) + angle, load, offset)
+            c, si = math.cos(angle), math.sin(angle)  # the object is clamped pitched by angle
+            return s, c * x - si * z, si * x + c * z
+
+        angles = []
+        for p in self.nominal.pitches:
+            s, x, z = fem.table.shape(float(p) + angle, load, offset)
+            angles.append(body_angles(chain, s, x, z) + angle)
+        prepared = replace(self.nominal, chain=chain, angles=np.array(angles),
+                           geometry=geometry)
+        return Truth(prepared, np.asarray(draw, dtype=np.float64), None, material, geometry,
+                     centreline)
+
     def evaluate(self, cps: Any, draw: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
         """Judge control points (k, 3) on the truth of one draw: success (k,), clearance (k,)."""
         return evaluate_fast(self.truth(draw).prepared, np.asarray(cps, dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class IndependentObject:
+    """
+    The independent truth of one object: its FEM shape table and its real section extents.
+
+    ``stations`` (k,) [m] along frame gripper x from the clamp line (offset 0), ``width`` and
+    ``thickness`` (k,) [m] the extents of the mesh's real cross-section there (trimesh).
+    """
+
+    table: Any                  # pegflex_sim.fem_truth.ShapeTable
+    free_length: float          # [m] at the nominal grasp
+    stations: np.ndarray
+    width: np.ndarray
+    thickness: np.ndarray
+
+    def chain(self, offset: float, links: int) -> Chain:
+        """Return the box chain of the free part with the grasp ``offset`` [m] deeper."""
+        chain = Chain.uniform(self.free_length - offset, 1.0, 1.0, links)
+        mid = offset + chain.body_start + 0.5 * chain.body_length
+        return Chain(chain.free_length, chain.links, np.interp(mid, self.stations, self.width),
+                     np.interp(mid, self.stations, self.thickness))
+
+
+def section_extents(vertices: np.ndarray, faces: np.ndarray, stations: np.ndarray
+                    ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the width (y) and thickness (z) extents [m] of a mesh's sections x = stations.
+
+    trimesh's multi-plane section; a station that cuts no material gets the neighbours'.
+    """
+    import trimesh
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    lo = float(vertices[:, 0].min())
+    sections = mesh.section_multiplane([lo, 0.0, 0.0], [1.0, 0.0, 0.0],
+                                       np.asarray(stations) - lo)
+    width = np.full(len(stations), np.nan)
+    thickness = np.full(len(stations), np.nan)
+    for i, path in enumerate(sections):
+        if path is not None and len(path.vertices):
+            extent = np.ptp(np.asarray(path.vertices), axis=0)  # plane frame: (u, v)
+            width[i], thickness[i] = float(np.max(extent)), float(np.min(extent))
+    ok = np.isfinite(width)
+    if not np.any(ok):
+        raise ValueError('the mesh has no cross-section along its free length')
+    width = np.interp(stations, np.asarray(stations)[ok], width[ok])
+    thickness = np.interp(stations, np.asarray(stations)[ok], thickness[ok])
+    return width, thickness
+
+
+def solid(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return a mesh as one closed manifold surface, as a tetrahedral mesher needs it.
+
+    A mesh of several closed parts touching face to face (the catalogue's notched, holed and
+    stepped strips) is welded by trimesh's boolean union (engine manifold).
+
+    :raises ValueError: the mesh is no closed solid, also after the union.
+    """
+    import trimesh
+    mesh = trimesh.Trimesh(vertices, faces, process=True)
+    if not mesh.is_volume:
+        parts = mesh.split(only_watertight=False)
+        if len(parts) > 1:
+            mesh = trimesh.boolean.union(parts, engine='manifold')
+    if not mesh.is_volume:
+        raise ValueError('the mesh is not a closed manifold solid (watertight '
+                         f'{mesh.is_watertight}, {len(mesh.faces)} faces); the finite '
+                         'elements need one')
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def _independent(obj: Any, mesh_geometry: Any, fem_settings: Any, reach: np.ndarray
+                 ) -> IndependentObject:
+    """
+    Return (memoised in-process, tables cached on disk) an object's independent truth.
+
+    :param reach: (k,) [rad] the gripper pitches the object's curves reach.
+    """
+    from pegflex_sim.fem_truth import FemSettings, FemTruth
+    # The mesh placed as the cell holds it: frame gripper, grasped end at min x.
+    local = (np.asarray(obj.vertices) - mesh_geometry.origin) @ mesh_geometry.rotation.T
+    local[:, 0] += mesh_geometry.grasp_depth  # origin at the grasped end, x toward the tip
+    local, faces = solid(local, obj.faces)
+    m = obj.material
+    fem = FemTruth(local, faces, m.density, m.youngs_modulus, m.poisson_ratio,
+                   obj.grasp_depth, 'min_x', fem_settings or FemSettings())
+    lo, hi = float(np.min(reach)), float(np.max(reach))
+    widen = FEM_PITCH_WIDEN * (hi - lo) + FEM_PITCH_MARGIN
+    pitches = np.round(np.linspace(lo - widen, hi + widen, FEM_PITCH_POINTS), 6)
+    key = fem.key(repr((pitches.tolist(), FEM_LOAD_FACTORS, FEM_OFFSETS)).encode())
+    if key not in _FEM_TABLES:
+        table = fem.table(pitches, FEM_LOAD_FACTORS, FEM_OFFSETS)
+        clamp = float(local[:, 0].min()) + obj.grasp_depth
+        free = float(local[:, 0].max()) - clamp
+        stations = np.linspace(0.0, free, 201)
+        inset = 1e-6 * free
+        width, thickness = section_extents(local, faces,
+                                           clamp + np.clip(stations, inset, free - inset))
+        _FEM_TABLES[key] = IndependentObject(table, free, stations, width, thickness)
+    return _FEM_TABLES[key]
 
 
 def trials(standin: StandIn, cps: Any, draws: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -236,6 +404,9 @@ def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float
     from pegflex_model.beam import solve_beam
     from pegflex_sim.clearance import TOLERANCES
     from pegflex_sim.world import World
+    if standin.truth_kind != 'model':
+        raise ValueError('the dynamic stand-in judges the model-consistent truth only '
+                         f'(truth {standin.truth_kind!r})')
     truth = standin.truth(draw)
     angle = float(truth.draw[2])
     traj = plan_insertion(standin.section, standin.material, cp, standin.geometry,

@@ -64,8 +64,10 @@ def _safe(name: str) -> str:
 class Progress:
     """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
 
-    def __init__(self, total: int, stream: Any = None, enabled: bool = True) -> None:
+    def __init__(self, total: int, stream: Any = None, enabled: bool = True,
+                 name: str = 'sweep', unit: str = 'cps') -> None:
         self.total, self.done = max(1, int(total)), 0
+        self.name, self.unit = name, unit
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
@@ -80,7 +82,7 @@ class Progress:
         frac = min(1.0, self.done / self.total)
         elapsed = time.monotonic() - self.start
         bar = '#' * int(30 * frac) + '.' * (30 - int(30 * frac))
-        text = (f'sweep [{bar}] {self.done}/{self.total} cps {100 * frac:5.1f} % '
+        text = (f'{self.name} [{bar}] {self.done}/{self.total} {self.unit} {100 * frac:5.1f} % '
                 f'{elapsed:6.1f} s {label}')
         if self.tty:
             self.stream.write('\r' + text)

@@ -1,0 +1,253 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+``study``: does the learning matter? The dense catalogue, judged on the independent truth.
+
+One command (``ros2run pegflex_sim study --out docs --jobs 2``) runs, in order:
+
+1. the sweep of the study's training objects (:mod:`pegflex_sim.study`, the cp grid on the
+   planner's model, as the paper's simulation) into a density, and how close its objects lie in
+   feature space against sigma_o;
+2. the independent truth's validation (:mod:`pegflex_sim.fem_truth`): its maximum deflection
+   of the paper's strips against Table 2's measurements, and the model-form gap to the
+   planner's model (sag and tip angle at pitch 0) for every held-out object;
+3. :func:`pegflex_sim.evaluation.run` on the held-out objects, on the independent truth and,
+   for comparison, on the model-consistent one;
+
+and writes ``study.md`` (rendered from ``study_template.md`` beside this file) and
+``study/results.json`` into ``--out``. Every figure on the page comes from the run.
+"""
+
+import argparse
+import datetime
+import json
+import os
+import string
+import sys
+import tempfile
+import time
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+#: The paper's Table 2: (length [mm], E [MPa], measured mean [mm] or None).
+TABLE_2 = ((40, 3.6, 2.25), (60, 3.6, 10.25), (80, 3.6, 29.25), (80, 4.4, None))
+#: The goal's margin for the camera condition (issue: at least 99 %).
+CAMERA_GOAL = 0.99
+
+
+def sweep_density(names: Sequence[str], grid: int, folder: str, jobs: int) -> str:
+    """Sweep the training objects into a store in ``folder``; return the store's path."""
+    from pegflex_sim.sweep import sweep
+    store = os.path.join(folder, f'training-grid{grid}.sqlite')
+    if not os.path.exists(store):
+        partial = store + '.partial'
+        if os.path.exists(partial):
+            os.remove(partial)
+        sweep(list(names), grid, store=partial, state=store + '.sweep', jobs=jobs,
+              progress=False, log=lambda _: None)
+        os.replace(partial, store)
+    return store
+
+
+def catalogue_spacing(density: Any) -> Dict[str, Any]:
+    """Return the training objects' nearest-neighbour distances in feature space."""
+    names = sorted(density.training)
+    f = np.array([density.training[n] for n in names])
+    d = np.linalg.norm(f[:, None] - f[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    nearest = d.min(axis=1)
+    sigma = density.config.sigma_o
+    return {'objects': len(names), 'sigma_o': sigma, 'median': float(np.median(nearest)),
+            'max': float(nearest.max()), 'closer_than_sigma_o': int(np.sum(nearest < sigma))}
+
+
+def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
+    """Return the independent truth's tip deflection of the paper's strips beside Table 2."""
+    from pegflex_model.catalogue import make_strip_mesh
+    from pegflex_model.constants import DEFAULT_GRASP_DEPTH
+    from pegflex_model.validate import deflection_mm, DENSITY, THICKNESS, WIDTH
+    from pegflex_sim.fem_truth import FemSettings, FemTruth
+    rows = []
+    for length, youngs, measured in TABLE_2:
+        mesh = make_strip_mesh(length * 1e-3, WIDTH, THICKNESS)
+        fem = FemTruth(mesh.vertices, mesh.faces, DENSITY, youngs * 1e6, 0.49,
+                       DEFAULT_GRASP_DEPTH, 'min_x', settings or FemSettings())
+        start = time.perf_counter()
+        truth = 1e3 * fem.tip_deflection(0.0)
+        seconds = time.perf_counter() - start
+        planner = deflection_mm(length, youngs, 'auto')
+        rows.append({'length_mm': length, 'youngs_mpa': youngs, 'measured_mm': measured,
+                     'fem_mm': truth, 'planner_mm': planner, 'seconds': seconds,
+                     'fem_error_mm': None if measured is None else truth - measured,
+                     'planner_error_mm': None if measured is None else planner - measured})
+    return rows
+
+
+def model_form_gap(names: Sequence[str], settings: Any = None) -> List[Dict[str, Any]]:
+    """Return, per object, the planner's and the independent truth's sag and tip angle."""
+    from pegflex_executor.cell_geometry import load
+    from pegflex_sim.objects import model, resolve
+    from pegflex_sim.standin import StandIn
+    geometry = load()
+    rows = []
+    for name in names:
+        obj = resolve(name)
+        planned = model(obj).solution
+        si = StandIn(obj, geometry, truth='independent', fem_settings=settings)
+        s, x, z = si._fem.table.shape(0.0, 1.0, 0.0)
+        angle = float(np.arctan2(z[-1] - z[-2], x[-1] - x[-2]))
+        rows.append({'object': obj.object_id, 'planner_sag_mm': 1e3 * planned.tip_deflection,
+                     'fem_sag_mm': -1e3 * float(z[-1]),
+                     'planner_tip_angle_deg': float(np.degrees(planned.tip_angle)),
+                     'fem_tip_angle_deg': float(np.degrees(angle)),
+                     'fem_table_s': float(si._fem.table.info.get('seconds', float('nan')))})
+    return rows
+
+
+def _rate(r: Optional[Dict[str, Any]]) -> str:
+    if not r:
+        return '-'
+    return (f'{100 * r["rate"]:.1f} % [{100 * r["low"]:.1f}, {100 * r["high"]:.1f}] '
+            f'({r["successes"]}/{r["trials"]})')
+
+
+def _goals(pooled: Dict[str, Any]) -> List[str]:
+    """Return the goals' verdicts in words, from the pooled held-out figures."""
+    out = []
+    learned = 'two_step' if 'two_step' in pooled else 'sim'
+    for baseline in ('fixed_cp', 'nearest'):
+        a, b = pooled.get(learned), pooled.get(baseline)
+        if a and b:
+            won = a['low'] > b['high']
+            out.append(f'- `{learned}` beats `{baseline}` with non-overlapping intervals: '
+                       f'**{"met" if won else "not met"}** ({_rate(a)} against {_rate(b)}).')
+    cam = pooled.get('camera')
+    if cam:
+        out.append(f'- `camera` at least {100 * CAMERA_GOAL:.0f} %: '
+                   f'**{"met" if cam["rate"] >= CAMERA_GOAL else "not met"}** ({_rate(cam)}).')
+    if 'two_step' not in pooled:
+        out.append('- `two_step` (experiences on the independent truth, paper 3.3.3) was not '
+                   'run by this command: the goal is stated on `sim` instead.')
+    return out
+
+
+def render(results: Dict[str, Any]) -> str:
+    """Return the page (study_template.md with every figure from ``results``)."""
+    from pegflex_sim.evaluation import CONDITIONS
+    meta = results['meta']
+    ind, mod = results['independent'], results['model']
+    conditions = [m for m in CONDITIONS if m in ind['pooled']]
+    head = '| object | inside | ' + ' | '.join(conditions) + ' |\n|---|---|' + \
+        '---:|' * len(conditions)
+    rows = [head]
+    for name, r in ind['objects'].items():
+        rows.append(f'| {name} | {"yes" if r["inside"] else "no"} | ' + ' | '.join(
+            _rate(r['conditions'].get(m)) for m in conditions) + ' |')
+    pooled = [f'| pooled, independent truth | {len(ind["objects"])} | ' + ' | '.join(
+        _rate(ind['pooled'].get(m)) for m in conditions) + ' |',
+        f'| pooled inside the training range, independent truth | '
+        f'{len(ind["inside_objects"])} | ' + ' | '.join(
+            _rate(ind['pooled_inside'].get(m)) for m in conditions) + ' |',
+        f'| pooled, model-consistent truth | {len(mod["objects"])} | ' + ' | '.join(
+            _rate(mod['pooled'].get(m)) for m in conditions) + ' |']
+    t2 = ['| strip | E [MPa] | measured | independent truth (FEM) | error | planner (auto) | '
+          'error | FEM solve [s] |', '|---|---:|---:|---:|---:|---:|---:|---:|']
+    for r in results['table2']:
+        def mm(v):
+            return '-' if v is None else f'{v:.2f}'
+        t2.append(f'| {r["length_mm"]} mm | {r["youngs_mpa"]} | {mm(r["measured_mm"])} | '
+                  f'{r["fem_mm"]:.2f} | {mm(r["fem_error_mm"])} | {r["planner_mm"]:.2f} | '
+                  f'{mm(r["planner_error_mm"])} | {r["seconds"]:.1f} |')
+    gap = ['| object | planner sag [mm] | FEM sag [mm] | gap | planner tip angle [deg] | '
+           'FEM tip angle [deg] | FEM table [s] |', '|---|---:|---:|---:|---:|---:|---:|']
+    for r in results['gap']:
+        rel = (r['planner_sag_mm'] - r['fem_sag_mm']) / max(abs(r['fem_sag_mm']), 1e-9)
+        gap.append(f'| {r["object"]} | {r["planner_sag_mm"]:.2f} | {r["fem_sag_mm"]:.2f} | '
+                   f'{100 * rel:+.1f} % | {r["planner_tip_angle_deg"]:.1f} | '
+                   f'{r["fem_tip_angle_deg"]:.1f} | {r["fem_table_s"]:.0f} |')
+    sp = results['spacing']
+    fixed = next(iter(ind['objects'].values()))['conditions']['fixed_cp']['cp']
+    here = os.path.dirname(os.path.abspath(__file__))
+    with open(os.path.join(here, 'study_template.md')) as f:
+        template = string.Template(f.read())
+    return template.substitute(
+        date=meta['date'], machine=meta['machine'], commit=meta['commit'],
+        seconds=f'{meta["seconds"]:.0f}', command=meta['command'], seed=meta['seed'],
+        trials=ind['trials'], grid=meta['grid'], training=sp['objects'],
+        held_out=len(ind['objects']), sigma_o=sp['sigma_o'], nn_median=f'{sp["median"]:.3f}',
+        nn_max=f'{sp["max"]:.3f}', nn_close=sp['closer_than_sigma_o'],
+        fixed_cp=', '.join(f'{v:.3f}' for v in fixed),
+        fixed_wins=next(iter(ind['objects'].values()))['fixed_cp_training_successes'],
+        quick=' (**--quick: a coarse truth and few trials; no figure here is a result**)'
+        if meta['quick'] else '',
+        table2='\n'.join(t2), gap='\n'.join(gap), results='\n'.join(rows + pooled),
+        goals='\n'.join(_goals(ind['pooled_inside'] or ind['pooled'])))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``study``."""
+    p = argparse.ArgumentParser(prog='study', description='The learning study: the dense '
+                                'catalogue swept, the held-out set judged on the independent '
+                                'truth; writes study.md and study/results.json.')
+    p.add_argument('--out', default='docs', help='output directory (default docs)')
+    p.add_argument('--jobs', type=int, default=1, help='local processes')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--trials', type=int, default=None, help='paired trials per held-out '
+                   'object and condition (default 200; 3 with --quick)')
+    p.add_argument('--held-out', type=int, default=None, metavar='N',
+                   help='the first N held-out objects (default all; 2 with --quick)')
+    p.add_argument('--cache', default=os.path.join('~', '.cache', 'pegflex', 'study'),
+                   help='where the training sweep is kept between runs')
+    p.add_argument('--quick', action='store_true', help='a 4^3 grid, a coarse truth, few '
+                   'objects and trials: checks every path, gives no result')
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the study (exit 0, or 2 on bad arguments)."""
+    from pegflex_sim import evaluation, study
+    from pegflex_sim.experiments import Density
+    from pegflex_sim.paper_report import commit, machine
+    args = build_parser().parse_args(argv)
+    if args.jobs < 1 or (args.trials is not None and args.trials < 1):
+        print('study: --jobs and --trials must be >= 1', file=sys.stderr)
+        return 2
+    start = time.monotonic()
+    trials = args.trials or (3 if args.quick else 200)
+    grid = 4 if args.quick else 20
+    held = study.held_out_names()[:args.held_out or (2 if args.quick else None)]
+    training = study.training_names()[:8 if args.quick else None]
+    settings = evaluation._quick_fem() if args.quick else None
+    cache = tempfile.mkdtemp(prefix='pegflex-study-') if args.quick else \
+        os.path.expanduser(args.cache)
+    os.makedirs(cache, exist_ok=True)
+    log = print
+    log(f'study: sweeping {len(training)} training objects ({grid}^3 cps)')
+    store = sweep_density(training, grid, cache, args.jobs)
+    density = Density.load(store)
+    log('study: the independent truth on the paper strips and the held-out objects')
+    results: Dict[str, Any] = {'spacing': catalogue_spacing(density),
+                               'table2': fem_table2(settings),
+                               'gap': model_form_gap(held, settings)}
+    for truth in ('independent', 'model'):
+        log(f'study: {len(held)} held-out objects x {trials} trials on the {truth} truth')
+        results[truth] = evaluation.run(held, store, trials, truth, args.seed, None, args.jobs,
+                                        None, True, None, args.quick)
+    results['meta'] = {
+        'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
+        'machine': machine(), 'commit': commit() or '-', 'seed': args.seed, 'grid': grid,
+        'quick': args.quick, 'seconds': time.monotonic() - start,
+        'command': 'ros2run pegflex_sim study ' + ' '.join(
+            argv if argv is not None else sys.argv[1:])}
+    os.makedirs(os.path.join(args.out, 'study'), exist_ok=True)
+    with open(os.path.join(args.out, 'study', 'results.json'), 'w') as f:
+        json.dump(results, f, indent=1)
+    with open(os.path.join(args.out, 'study.md'), 'w') as f:
+        f.write(render(results))
+    log(f'study: wrote {os.path.join(args.out, "study.md")} in '
+        f'{results["meta"]["seconds"]:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

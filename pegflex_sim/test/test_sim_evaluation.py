@@ -1,0 +1,82 @@
+# SPDX-License-Identifier: Apache-2.0
+"""evaluate: the fixed-cp baseline, the conditions on paired trials, the command's JSON."""
+
+import json
+import subprocess
+
+import numpy as np
+from pegflex_learning.store import ExperienceArrays
+from pegflex_sim.evaluation import best_fixed_cp, CONDITIONS, pool
+import pytest
+
+
+def _arrays(rows):
+    """Experiences from rows (object, cp, success, clearance)."""
+    n = len(rows)
+    return ExperienceArrays(np.array([r[0] for r in rows]), np.zeros((n, 2)),
+                            np.array([r[1] for r in rows], dtype=np.float64),
+                            np.array([r[2] for r in rows]),
+                            np.array([r[3] for r in rows], dtype=np.float64),
+                            np.array(['sim'] * n), np.zeros(n))
+
+
+def test_fixed_cp_is_the_one_that_succeeds_on_most_objects_then_clears_most():
+    a, b, c = (0.1, 0.2, 0.3), (0.5, 0.5, 0.5), (0.9, 0.9, 0.9)
+    rows = [('o1', a, True, 0.009), ('o2', a, True, 0.009), ('o3', a, False, 0.0),
+            ('o1', b, True, 0.001), ('o2', b, True, 0.001), ('o3', b, True, 0.001),
+            ('o1', c, True, 0.002), ('o2', c, True, 0.002), ('o3', c, True, 0.002)]
+    cp, wins, objects = best_fixed_cp(_arrays(rows))
+    assert (wins, objects) == (3, 3)
+    assert cp == pytest.approx(c)  # b and c succeed everywhere; c clears more
+    # a cp not tried on every object is no fixed baseline
+    only = [('o1', a, True, 0.009), ('o2', b, True, 0.001)]
+    with pytest.raises(ValueError, match='every training object'):
+        best_fixed_cp(_arrays(only))
+
+
+def test_pool_sums_trials_and_gives_wilson_bounds():
+    objects = [{'conditions': {'sim': {'successes': 9, 'trials': 10, 'clearance_m': 0.002},
+                               'straight': {'successes': 1, 'trials': 10,
+                                            'clearance_m': 0.0}}},
+               {'conditions': {'sim': {'successes': 10, 'trials': 10, 'clearance_m': 0.004},
+                               'straight': {'successes': 0, 'trials': 10,
+                                            'clearance_m': 0.0}}}]
+    pooled = pool(objects)
+    assert pooled['sim']['successes'] == 19 and pooled['sim']['trials'] == 20
+    assert pooled['sim']['low'] < 0.95 < pooled['sim']['high'] <= 1.0
+    assert pooled['straight']['rate'] == pytest.approx(0.05)
+    assert pooled['sim']['clearance_m'] == pytest.approx(0.003)
+
+
+def test_evaluate_quick_on_the_independent_truth_writes_every_condition(ros_exe, tmp_path):
+    out = tmp_path / 'eval.json'
+    proc = subprocess.run([ros_exe('pegflex_sim', 'evaluate'), '--quick', '--trials', '3',
+                           '--objects', 'strip_70', 'strip_40', '--json', str(out),
+                           '--no-progress'], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    assert result['truth'] == 'independent' and result['quick']
+    assert list(result['objects']) == ['strip_70', 'strip_40']
+    fixed = {tuple(o['conditions']['fixed_cp']['cp']) for o in result['objects'].values()}
+    assert len(fixed) == 1  # one cp for every object: it ignores the features
+    for obj in result['objects'].values():
+        assert set(obj['conditions']) == {'sim', 'fixed_cp', 'nearest', 'straight', 'camera'}
+        for m, r in obj['conditions'].items():
+            assert r['trials'] == 3 and 0 <= r['successes'] <= 3
+            assert r['low'] <= r['rate'] <= r['high']
+    assert result['objects']['strip_40']['nearest'] == 'strip_40'
+    for m in ('sim', 'fixed_cp', 'nearest', 'straight', 'camera'):
+        assert result['pooled'][m]['trials'] == 6
+    assert set(result['pooled']) <= set(CONDITIONS)
+    assert 'pooled' in proc.stdout and 'strip_70' in proc.stdout
+
+
+def test_evaluate_refuses_bad_arguments_with_one_line(ros_exe, tmp_path):
+    exe = ros_exe('pegflex_sim', 'evaluate')
+    bad = subprocess.run([exe, '--objects', 'strip_999'], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and 'unknown object' in bad.stderr
+    missing = subprocess.run([exe, '--objects', 'strip_40', '--density',
+                              str(tmp_path / 'nope.npz')], capture_output=True, text=True,
+                             timeout=120)
+    assert missing.returncode == 2 and 'does not exist' in missing.stderr
