@@ -36,7 +36,7 @@ def strip(length: float):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--nu', type=float, default=0.49)
-    parser.add_argument('--threads', type=int, default=2)
+    parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--no-table', action='store_true')
     parser.add_argument('--no-deflection', action='store_true')
     parser.add_argument('--pitches', type=int, default=15, help='table pitches in [-0.2, 0.9]')
