@@ -43,6 +43,10 @@ CONDITIONS = ('sim', 'two_step', 'fixed_cp', 'nearest', 'straight', 'camera')
 TRUTHS = ('independent', 'model')
 #: ``--quick``'s finite-element settings (coarse: for checking the path in CI, not figures).
 QUICK_FEM = {'maxh': 0.006, 'order': 2, 'clamp_h': 0.003, 'n_stations': 21}
+#: The finite-element truth's discretisations (``--fem``): ``fine`` is FemSettings' default
+#: (order 2, maxh 2 mm: about 1.5 % stiffer than a finer mesh on the 80 mm strip), ``medium``
+#: order 2 at maxh 3 mm (about 4 % stiffer, about 4x cheaper), ``quick`` :data:`QUICK_FEM`.
+FEM_PRESETS = {'fine': {}, 'medium': {'maxh': 0.003}, 'quick': QUICK_FEM}
 
 
 def load_arrays(path: str) -> Any:
@@ -88,9 +92,16 @@ def best_fixed_cp(arrays: Any) -> Tuple[np.ndarray, int, int]:
     return keys[best], int(wins[best]), int(len(names))
 
 
-def _quick_fem() -> Any:
+def fem_settings(preset: str) -> Any:
+    """Return the FemSettings of a preset name (:data:`FEM_PRESETS`)."""
     from pegflex_sim.fem_truth import FemSettings
-    return FemSettings(**QUICK_FEM)
+    if preset not in FEM_PRESETS:
+        raise ValueError(f'fem must be one of {", ".join(FEM_PRESETS)}, got {preset!r}')
+    return FemSettings(**FEM_PRESETS[preset])
+
+
+def _quick_fem() -> Any:
+    return fem_settings('quick')
 
 
 @functools.lru_cache(maxsize=4)
@@ -117,7 +128,7 @@ def _subset(arrays: Any, keep: np.ndarray) -> Any:
 def evaluate_object(name: str, density_path: str, trials: int = 200,
                     truth: str = 'independent', seed: int = 0,
                     two_step_path: Optional[str] = None, perturbation: Any = None,
-                    camera: bool = True, quick: bool = False) -> Dict[str, Any]:
+                    camera: bool = True, fem: str = 'fine') -> Dict[str, Any]:
     """
     Judge every condition's cp for one object (catalogue name or mesh file) on paired trials.
 
@@ -125,8 +136,8 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
         ``high`` (Wilson 95 %), ``clearance_m`` (mean minimal clearance, 0 on a failure) and
         ``cp`` (None when refused, with ``refused`` saying why); and the object's features,
         nearest training object and whether it lies inside the training range.
-    :param quick: a coarse finite-element truth (:data:`QUICK_FEM`): checks the path, not
-        a figure to report.
+    :param fem: the finite-element truth's discretisation (:data:`FEM_PRESETS`; ``quick``
+        checks the path, it gives no figure to report).
     """
     from pegflex_executor.cell_geometry import load
     from pegflex_learning.density import QueryError
@@ -141,7 +152,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     density = _density(density_path)
     real = _density(two_step_path) if two_step_path else None
     si = standin(name, geometry, perturbation, seed, truth=truth,
-                 fem_settings=_quick_fem() if quick else None)
+                 fem_settings=fem_settings(fem))
     nearest, distance = density.nearest(si.features)
     fixed, fixed_wins, fixed_objects = _fixed(density_path)
     cps: Dict[str, Optional[np.ndarray]] = {}
@@ -218,9 +229,9 @@ def pool(objects: Sequence[Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
 def run(names: Sequence[str], density_path: str, trials: int = 200,
         truth: str = 'independent', seed: int = 0, two_step_path: Optional[str] = None,
         jobs: int = 1, scheduler: Optional[str] = None, camera: bool = True,
-        progress: Any = None, quick: bool = False) -> Dict[str, Any]:
+        progress: Any = None, fem: str = 'fine') -> Dict[str, Any]:
     """Evaluate every object (in parallel: ``jobs`` processes or a Dask ``scheduler``)."""
-    args = [(name, density_path, trials, truth, seed, two_step_path, None, camera, quick)
+    args = [(name, density_path, trials, truth, seed, two_step_path, None, camera, fem)
             for name in names]
     results: List[Dict[str, Any]] = []
 
@@ -246,7 +257,8 @@ def run(names: Sequence[str], density_path: str, trials: int = 200,
     order = {n: i for i, n in enumerate(names)}
     results.sort(key=lambda r: order.get(r['object'], len(order)))
     inside = [r for r in results if r['inside']]
-    return {'truth': truth, 'trials': trials, 'seed': seed, 'quick': quick,
+    return {'truth': truth, 'trials': trials, 'seed': seed, 'quick': fem == 'quick',
+            'fem': fem,
             'density': density_path,
             'two_step': two_step_path, 'objects': {r['object']: r for r in results},
             'pooled': pool(results), 'pooled_inside': pool(inside),
@@ -299,6 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='paired trials per object (default 200; 12 with --quick)')
     p.add_argument('--quick', action='store_true', help='a coarse finite-element truth and '
                    'few trials: checks the path, gives no figure to report')
+    p.add_argument('--fem', choices=sorted(FEM_PRESETS), default=None,
+                   help="the finite-element truth's discretisation (default fine; quick with "
+                   '--quick)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--no-camera', action='store_true', help='skip the camera condition')
     p.add_argument('--jobs', type=int, default=1, help='local processes')
@@ -338,7 +353,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    unit='trials')
     start = time.monotonic()
     result = run(names, density, args.trials, args.truth, args.seed, args.two_step,
-                 args.jobs, args.scheduler, not args.no_camera, bar, args.quick)
+                 args.jobs, args.scheduler, not args.no_camera, bar,
+                 args.fem or ('quick' if args.quick else 'fine'))
     result['seconds'] = time.monotonic() - start
     print(text(result))
     if args.json:

@@ -65,18 +65,22 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
     """Return the independent truth's tip deflection of the paper's strips beside Table 2."""
     from pegflex_model.catalogue import make_strip_mesh
     from pegflex_model.constants import DEFAULT_GRASP_DEPTH
+    from pegflex_model.material import Material
     from pegflex_model.validate import deflection_mm, DENSITY, THICKNESS, WIDTH
     from pegflex_sim.fem_truth import FemSettings, FemTruth
     rows = []
     for length, youngs, measured in TABLE_2:
         mesh = make_strip_mesh(length * 1e-3, WIDTH, THICKNESS)
-        fem = FemTruth(mesh.vertices, mesh.faces, DENSITY, youngs * 1e6, 0.49,
+        material = Material(density=DENSITY, youngs_modulus=youngs * 1e6)
+        fem = FemTruth(mesh.vertices, mesh.faces, DENSITY, youngs * 1e6, material.poisson_ratio,
                        DEFAULT_GRASP_DEPTH, 'min_x', settings or FemSettings())
         start = time.perf_counter()
         truth = 1e3 * fem.tip_deflection(0.0)
         seconds = time.perf_counter() - start
         planner = deflection_mm(length, youngs, 'auto')
         rows.append({'length_mm': length, 'youngs_mpa': youngs, 'measured_mm': measured,
+                     'poisson_ratio': material.poisson_ratio,
+                     'grasp_mm': 1e3 * DEFAULT_GRASP_DEPTH,
                      'fem_mm': truth, 'planner_mm': planner, 'seconds': seconds,
                      'fem_error_mm': None if measured is None else truth - measured,
                      'planner_error_mm': None if measured is None else planner - measured})
@@ -178,10 +182,19 @@ def render(results: Dict[str, Any]) -> str:
         nn_max=f'{sp["max"]:.3f}', nn_close=sp['closer_than_sigma_o'],
         fixed_cp=', '.join(f'{v:.3f}' for v in fixed),
         fixed_wins=next(iter(ind['objects'].values()))['fixed_cp_training_successes'],
+        nu=results['table2'][0]['poisson_ratio'], grasp=f'{results["table2"][0]["grasp_mm"]:.1f}',
+        fem=meta['fem'],
         quick=' (**--quick: a coarse truth and few trials; no figure here is a result**)'
         if meta['quick'] else '',
         table2='\n'.join(t2), gap='\n'.join(gap), results='\n'.join(rows + pooled),
         goals='\n'.join(_goals(ind['pooled_inside'] or ind['pooled'])))
+
+
+def _fem_text(settings: Any) -> str:
+    from pegflex_sim.fem_truth import FemSettings
+    s = settings or FemSettings()
+    return (f'order {s.order}, maxh {1e3 * s.maxh:g} mm, {1e3 * s.clamp_h:g} mm along the '
+            'clamp lines')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -198,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='the first N held-out objects (default all; 2 with --quick)')
     p.add_argument('--cache', default=os.path.join('~', '.cache', 'pegflex', 'study'),
                    help='where the training sweep is kept between runs')
+    p.add_argument('--fem', choices=('fine', 'medium', 'quick'), default=None,
+                   help="the finite-element truth's discretisation (default fine)")
     p.add_argument('--quick', action='store_true', help='a 4^3 grid, a coarse truth, few '
                    'objects and trials: checks every path, gives no result')
     return p
@@ -217,7 +232,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     grid = 4 if args.quick else 20
     held = study.held_out_names()[:args.held_out or (2 if args.quick else None)]
     training = study.training_names()[:8 if args.quick else None]
-    settings = evaluation._quick_fem() if args.quick else None
+    fem = args.fem or ('quick' if args.quick else 'fine')
+    settings = evaluation.fem_settings(fem)
     cache = tempfile.mkdtemp(prefix='pegflex-study-') if args.quick else \
         os.path.expanduser(args.cache)
     os.makedirs(cache, exist_ok=True)
@@ -232,11 +248,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for truth in ('independent', 'model'):
         log(f'study: {len(held)} held-out objects x {trials} trials on the {truth} truth')
         results[truth] = evaluation.run(held, store, trials, truth, args.seed, None, args.jobs,
-                                        None, True, None, args.quick)
+                                        None, True, None, fem)
     results['meta'] = {
         'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
         'machine': machine(), 'commit': commit() or '-', 'seed': args.seed, 'grid': grid,
         'quick': args.quick, 'seconds': time.monotonic() - start,
+        'fem': _fem_text(settings),
         'command': 'ros2run pegflex_sim study ' + ' '.join(
             argv if argv is not None else sys.argv[1:])}
     os.makedirs(os.path.join(args.out, 'study'), exist_ok=True)

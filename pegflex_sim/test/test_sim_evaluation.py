@@ -80,3 +80,20 @@ def test_evaluate_refuses_bad_arguments_with_one_line(ros_exe, tmp_path):
                               str(tmp_path / 'nope.npz')], capture_output=True, text=True,
                              timeout=120)
     assert missing.returncode == 2 and 'does not exist' in missing.stderr
+
+
+def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
+    proc = subprocess.run([ros_exe('pegflex_sim', 'study'), '--quick', '--out', str(tmp_path)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    page = (tmp_path / 'study.md').read_text()
+    assert '--quick' in page and '## Goals' in page and '${' not in page
+    results = json.loads((tmp_path / 'study' / 'results.json').read_text())
+    for truth in ('independent', 'model'):
+        pooled = results[truth]['pooled']
+        for m in ('sim', 'fixed_cp', 'nearest', 'straight', 'camera'):
+            r = pooled[m]
+            assert r['trials'] == 2 * 3 and 0 <= r['successes'] <= r['trials']
+            assert 0.0 <= r['low'] <= r['rate'] <= r['high'] <= 1.0
+    assert len(results['table2']) == 4 and results['table2'][2]['measured_mm'] == 29.25
+    assert all(r['fem_sag_mm'] > 0.0 for r in results['gap'])
