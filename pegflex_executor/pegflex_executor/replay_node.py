@@ -49,11 +49,18 @@ class Replayer(Node):
     def __init__(self, bag: Bag, **kwargs) -> None:
         super().__init__('replay', **kwargs)
         self._topic_publishers: Dict[str, object] = {}
+        #: topic -> type name of the topics skipped because their type is not installed
+        self.skipped: Dict[str, str] = {}
         for message in bag.messages:
-            if message.topic not in self._topic_publishers:
-                self._topic_publishers[message.topic] = self.create_publisher(
-                    message_class(message.type_name), message.topic,
-                    qos_from_bag(message.qos_yaml))
+            if message.topic in self._topic_publishers or message.topic in self.skipped:
+                continue
+            try:
+                cls = message_class(message.type_name)
+            except ValueError:  # as ros2 bag play: skip the topic, play the rest
+                self.skipped[message.topic] = message.type_name
+                continue
+            self._topic_publishers[message.topic] = self.create_publisher(
+                cls, message.topic, qos_from_bag(message.qos_yaml))
 
     def wait_for_subscribers(self, timeout: float) -> bool:
         """Wait until every topic has a subscriber, at most ``timeout`` seconds."""
@@ -71,8 +78,10 @@ class Replayer(Node):
                    for p in self._topic_publishers.values())
 
     def publish(self, message: BagMessage) -> None:
-        """Publish one recorded message, CDR bytes as they are."""
-        self._topic_publishers[message.topic].publish(message.data)
+        """Publish one recorded message, CDR bytes as they are (skipped topics: nothing)."""
+        publisher = self._topic_publishers.get(message.topic)
+        if publisher is not None:
+            publisher.publish(message.data)
 
 
 def _wait_until(due: float, stop: threading.Event) -> bool:
@@ -154,6 +163,10 @@ def main(args=None) -> int:
               f'playing its {len(bag.messages)} readable messages', file=sys.stderr)
     rclpy.init(args=args)
     node = Replayer(bag)
+    if node.skipped:
+        node.get_logger().warning(
+            'skipping topics whose message type is not installed: ' + ', '.join(
+                f'{topic} ({type_name})' for topic, type_name in sorted(node.skipped.items())))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -179,6 +179,33 @@ def test_replays_a_bag_written_by_rosbags(spawn, ros_exe, ros_client, tmp_path):
     assert [m.data for m in received] == [f'm{i}' for i in range(15)]
 
 
+def test_replay_skips_a_topic_whose_type_is_not_installed(spawn, ros_exe, ros_client,
+                                                          tmp_path):
+    """As ros2 bag play: one warning naming the topic and its type, the rest plays."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import get_typestore, get_types_from_msg, Stores
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg('int32 value', 'pegflex_nowhere/msg/Unknown'))
+    Text, Unknown = store.types['std_msgs/msg/String'], store.types['pegflex_nowhere/msg/Unknown']
+    out = tmp_path / 'mixed'
+    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        known = writer.add_connection('/pegflex/known', Text.__msgtype__, typestore=store)
+        other = writer.add_connection('/pegflex/unknown', Unknown.__msgtype__, typestore=store)
+        for i in range(10):
+            t = 5_000_000_000 + i * 10_000_000
+            writer.write(other, t, store.serialize_cdr(Unknown(value=i), Unknown.__msgtype__))
+            writer.write(known, t + 1, store.serialize_cdr(Text(data=f'k{i}'), Text.__msgtype__))
+    received = _collect(ros_client, String, '/pegflex/known')
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(next(out.glob('*.mcap'))),
+                   '--delay', '0.2', '--wait-subscribers', '30', '--quiet')
+    assert _wait_until(lambda: len(received) >= 10), replay.output()
+    assert [m.data for m in received] == [f'k{i}' for i in range(10)]
+    assert replay.popen.wait(60) == 0, replay.output()
+    assert ('skipping topics whose message type is not installed: /pegflex/unknown '
+            '(pegflex_nowhere/msg/Unknown)') in replay.output()
+    assert 'Traceback' not in replay.output()
+
+
 FEEDBACK_TOPIC = '/pegflex/execute_insertion/_action/feedback'
 FEEDBACK_TYPE = 'pegflex_msgs/action/ExecuteInsertion_FeedbackMessage'
 
