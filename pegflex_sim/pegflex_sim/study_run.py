@@ -87,25 +87,34 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
     return rows
 
 
-def model_form_gap(names: Sequence[str], settings: Any = None) -> List[Dict[str, Any]]:
-    """Return, per object, the planner's and the independent truth's sag and tip angle."""
+def _gap(name: str, settings: Any) -> Dict[str, Any]:
     from pegflex_executor.cell_geometry import load
     from pegflex_sim.objects import model, resolve
     from pegflex_sim.standin import StandIn
-    geometry = load()
-    rows = []
-    for name in names:
-        obj = resolve(name)
-        planned = model(obj).solution
-        si = StandIn(obj, geometry, truth='independent', fem_settings=settings)
-        s, x, z = si._fem.table.shape(0.0, 1.0, 0.0)
-        angle = float(np.arctan2(z[-1] - z[-2], x[-1] - x[-2]))
-        rows.append({'object': obj.object_id, 'planner_sag_mm': 1e3 * planned.tip_deflection,
-                     'fem_sag_mm': -1e3 * float(z[-1]),
-                     'planner_tip_angle_deg': float(np.degrees(planned.tip_angle)),
-                     'fem_tip_angle_deg': float(np.degrees(angle)),
-                     'fem_table_s': float(si._fem.table.info.get('seconds', float('nan')))})
-    return rows
+    obj = resolve(name)
+    planned = model(obj).solution
+    si = StandIn(obj, load(), truth='independent', fem_settings=settings)
+    s, x, z = si._fem.table.shape(0.0, 1.0, 0.0)
+    angle = float(np.arctan2(z[-1] - z[-2], x[-1] - x[-2]))
+    return {'object': obj.object_id, 'planner_sag_mm': 1e3 * planned.tip_deflection,
+            'fem_sag_mm': -1e3 * float(z[-1]),
+            'planner_tip_angle_deg': float(np.degrees(planned.tip_angle)),
+            'fem_tip_angle_deg': float(np.degrees(angle)),
+            'fem_table_s': float(si._fem.table.info.get('seconds', float('nan')))}
+
+
+def model_form_gap(names: Sequence[str], settings: Any = None, jobs: int = 1
+                   ) -> List[Dict[str, Any]]:
+    """
+    Return, per object, the planner's and the independent truth's sag and tip angle.
+
+    Builds (or reads from the cache) every object's FEM table, in ``jobs`` processes.
+    """
+    if jobs <= 1:
+        return [_gap(name, settings) for name in names]
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_gap, names, [settings] * len(names)))
 
 
 def _rate(r: Optional[Dict[str, Any]]) -> str:
@@ -244,7 +253,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     log('study: the independent truth on the paper strips and the held-out objects')
     results: Dict[str, Any] = {'spacing': catalogue_spacing(density),
                                'table2': fem_table2(settings),
-                               'gap': model_form_gap(held, settings)}
+                               'gap': model_form_gap(held, settings, args.jobs)}
     for truth in ('independent', 'model'):
         log(f'study: {len(held)} held-out objects x {trials} trials on the {truth} truth')
         results[truth] = evaluation.run(held, store, trials, truth, args.seed, None, args.jobs,
