@@ -280,8 +280,8 @@ def section_extents(vertices: np.ndarray, faces: np.ndarray, stations: np.ndarra
     thickness = np.full(len(stations), np.nan)
     for i, path in enumerate(sections):
         if path is not None and len(path.vertices):
-            extent = np.ptp(np.asarray(path.vertices), axis=0)  # plane frame: (u, v)
-            width[i], thickness[i] = float(np.max(extent)), float(np.min(extent))
+            lo_, hi_ = path.to_3D().bounds  # back in the mesh's frame
+            width[i], thickness[i] = float(hi_[1] - lo_[1]), float(hi_[2] - lo_[2])
     ok = np.isfinite(width)
     if not np.any(ok):
         raise ValueError('the mesh has no cross-section along its free length')
