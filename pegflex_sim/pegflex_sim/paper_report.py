@@ -363,7 +363,7 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     Results read back from results.json (``--render``) hold no Fig. 7 clouds: the PNG of the
     run stays as it is.
     """
-    from pegflex_sim.report import markdown_table, NOTES, plot_fig7
+    from pegflex_sim.report import markdown_table, notes, plot_fig7
     from pegflex_sim.standin import Perturbation
     sizes = Sizes(bool(meta['quick']))
     seed, dataset = int(meta['seed']), str(meta['dataset'])
@@ -418,12 +418,18 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
             f'{r["paper_mm"]:.2f} | {r["default_mm"]:.2f} | ' +
             ' | '.join(f'{r[m + "_mm"]:.2f}' for m in models) + ' |')
     add('')
+    from pegflex_model.constants import DEFAULT_GRASP_DEPTH
+    add(f'Calibrated: the jaws hold {1e3 * DEFAULT_GRASP_DEPTH:.1f} mm of every strip, the grasp '
+        "depth at which `auto` matches the 80 mm strip's measured mean "
+        '(`ros2run pegflex_model validate --calibrate`); the 40 and 60 mm rows are predictions '
+        'of that one calibration, the 80 mm row at 3.6 MPa is its fit.')
+    add('')
     # Table 1
     add(f'## Table 1: exhaustive sweep ({t1["grid"]}^3 control points per strip)')
     add('')
     add(markdown_table(t1['summary']))
     add('')
-    add(NOTES)
+    add(notes(t1['summary']))
     add('')
     add('![Fig. 7](report/fig7.png)')
     add('')

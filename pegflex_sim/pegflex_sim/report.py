@@ -1,6 +1,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """Table 1 style counts, their text and JSON forms, and the Fig. 7 style plot (ROS-free)."""
 
+import math
+import textwrap
 from typing import Dict, Mapping, Optional, Sequence
 
 import numpy as np
@@ -14,16 +16,39 @@ PAPER_TABLE1 = {
 
 BUCKETS = ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')
 
-#: How to read the reproduction against the paper (printed under the Markdown table).
-NOTES = """Reading it against the paper: the trend holds (shorter strips succeed more often and
-with more clearance), the counts do not match, and they cannot be expected to: the paper gives
-neither its cp box, its P0/P1, the hole size nor its success rule. Here P0 and P1 come from
-pegflex_executor's trajectory core (P0 levels the tip a quarter free length in front of the
-hole centre, P1 is level at the hole height) and cp scales P1 - P0 per component. The 40 mm
-strip sags so little that its P0 lies almost at the hole's height and pitch 0 (P1 - P0 is
-0.5 mm in z and 3 degrees in pitch), so no cp of the box moves it far off the straight line:
-every cp succeeds. A success is the tip reaching the plate's rear face without any contact
-before; the minimal clearance is taken over the poses up to then."""
+
+def notes(results: Dict[str, Dict[str, object]]) -> str:
+    """
+    Return the reading of Table 1 against the paper, its figures taken from ``results``.
+
+    ``results``: object -> summary (with the sweep's ``start`` and ``end`` poses); the figures
+    quoted are those of the object whose P1 - P0 is shortest in pitch.
+    """
+    paper = [n for n in ('strip_40', 'strip_60', 'strip_80') if n in results]
+    rates = [float(results[n]['success_rate']) for n in paper]
+    trend = ''
+    if len(paper) > 1:
+        holds = all(a >= b for a, b in zip(rates, rates[1:]))
+        trend = (f"the paper's trend (the shorter strip succeeds more often) "
+                 f"{'holds' if holds else 'does not hold'} here ("
+                 + ', '.join(f'{n} {100 * r:.1f} %' for n, r in zip(paper, rates)) + '); ')
+    text = ('Reading it against the paper: ' + trend + 'the counts do not match, and they '
+            'cannot be expected to: the paper gives neither its cp box, its P0/P1, the hole '
+            "size nor its success rule. Here P0 and P1 come from pegflex_executor's trajectory "
+            'core (P0 levels the tip a quarter free length in front of the hole centre, P1 is '
+            'level at the hole height) and cp scales P1 - P0 per component. A success is the '
+            "tip reaching the plate's rear face without any contact before; the minimal "
+            'clearance is taken over the poses up to then.')
+    posed = {n: e for n, e in results.items() if e.get('start') and e.get('end')}
+    if posed:
+        name, e = min(posed.items(), key=lambda kv: abs(kv[1]['end'][2] - kv[1]['start'][2]))
+        dz = 1e3 * abs(e['end'][1] - e['start'][1])
+        dp = math.degrees(abs(e['end'][2] - e['start'][2]))
+        failed = int(e['collision'])
+        text += (f' For {name}, P1 - P0 is {dz:.1f} mm in z and {dp:.1f} degrees in pitch; '
+                 + ('every cp of the box succeeds.' if failed == 0 else
+                    f'{failed} of {e["total"]} cps fail.'))
+    return textwrap.fill(text, 99)
 
 
 def counts(success: np.ndarray, clearance: np.ndarray) -> Dict[str, int]:
@@ -134,5 +159,5 @@ def markdown_report(results: Mapping[str, Mapping[str, object]], argv: Sequence[
     for name, e in results.items():
         lines.append(f'| {name} | {100 * float(e["success_rate"]):.1f} % | '
                      f'{1e3 * float(e["mean_clearance_success"]):.2f} |')
-    lines += ['', NOTES, '']
+    lines += ['', notes(results), '']
     return '\n'.join(lines)

@@ -136,3 +136,20 @@ def test_render_rewrites_the_page_from_stored_results(quick_report):
     missing = subprocess.run([ros_executable('pegflex_sim', 'report'), '--render', '--out',
                               str(out / 'nowhere')], capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and 'results.json' in missing.stderr
+
+
+def test_table1_notes_quote_the_run_not_typed_figures():
+    from pegflex_sim.report import notes
+
+    def entry(rate, collision, z0, pitch0):
+        return {'success_rate': rate, 'collision': collision, 'total': 100,
+                'start': [0.5, z0, pitch0], 'end': [0.6, 0.35, 0.0]}
+
+    text = notes({'strip_40': entry(0.2, 80, 0.349, 0.10), 'strip_60': entry(0.5, 50, 0.34, 0.3),
+                  'strip_80': entry(0.9, 10, 0.33, 0.6)}).replace('\n', ' ')
+    assert 'does not hold here (strip_40 20.0 %, strip_60 50.0 %, strip_80 90.0 %)' in text
+    assert 'For strip_40, P1 - P0 is 1.0 mm in z and 5.7 degrees in pitch; 80 of 100 cps fail.' \
+        in text
+    ok = notes({'strip_40': entry(1.0, 0, 0.3495, 0.05),
+                'strip_80': entry(0.2, 80, 0.33, 0.6)}).replace('\n', ' ')
+    assert 'holds here' in ok and 'every cp of the box succeeds' in ok
