@@ -10,7 +10,15 @@ plan and scan_to_plan (from the scan's arrival at the coordinator to the planned
 arm's motion excluded). Prints p50/p90 per stage and writes
 docs/benchmarks/cell.md with the date and machine.
 
+Then, unless ``--burst 0``, a burst: a deformation_node and a feature_node in processes of their
+own (the cell's parameters), and a node of this script publishing ``--burst`` scans of the
+strips at ``--burst-rate`` Hz (reliable, keep-last as deep as the burst, so this side drops
+nothing) once both nodes are matched, recording when each model and features message
+arrives. Its table (scans sent, models and features received, first publish to last
+features, time per scan) is a section of the same page.
+
     source install/setup.bash && python pegflex_executor/benchmarks/bench_cell.py [--objects 30]
+        [--burst 50 --burst-rate 100]
 """
 
 import argparse
@@ -21,7 +29,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from typing import Callable, Dict, List
 
 import numpy as np
 
@@ -38,6 +48,170 @@ def cpu() -> str:
         return platform.processor()
 
 
+def matched(node, publisher, *node_names: str) -> bool:
+    """Whether the named nodes subscribe to ``publisher``'s topic and it matched every reader."""
+    infos = node.get_subscriptions_info_by_topic(publisher.topic_name)
+    found = {info.node_name for info in infos}
+    return set(node_names) <= found and publisher.get_subscription_count() >= len(infos)
+
+
+def published_by(subscription, node, node_name: str) -> bool:
+    """Whether ``node_name`` publishes ``subscription``'s topic and the reader matched it."""
+    infos = node.get_publishers_info_by_topic(subscription.topic_name)
+    return (node_name in {info.node_name for info in infos}
+            and subscription.get_publisher_count() >= len(infos))
+
+
+def burst_scans(count: int) -> List:
+    """Return ``count`` ScannedObject messages cycling the paper's strips, ids distinct."""
+    from pegflex_model.catalogue import CATALOGUE
+    from pegflex_model.conversions import material_to_msg, mesh_to_msg
+    from pegflex_msgs.msg import ScannedObject
+    names = ['strip_40', 'strip_60', 'strip_80']
+    tag = f'burst{os.getpid()}'
+    scans = []
+    for i in range(count):
+        obj = CATALOGUE[names[i % len(names)]]
+        scans.append(ScannedObject(object_id=f'{tag}-{i:03d}-{obj.name}',
+                                   mesh=mesh_to_msg(obj.mesh.vertices, obj.mesh.faces),
+                                   material=material_to_msg(obj.material),
+                                   grasp_depth=obj.grasp_depth))
+    return scans
+
+
+def run_burst(count: int, rate: float, exe: Callable[[str, str], str],
+              params: str) -> Dict:
+    """
+    Publish ``count`` scans at ``rate`` Hz to a fresh deformation_node and feature_node.
+
+    Returns the publish times and the arrival times of the models and features by object id
+    (time.monotonic, [s]) and ``matched``, whether both nodes were matched before publishing.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from pegflex_msgs.msg import DeformationModel, ObjectFeatures, ScannedObject
+    scans = burst_scans(count)
+    log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
+    procs = [subprocess.Popen([exe('pegflex_model', name), '--ros-args', '--params-file', params],
+                              stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+             for name in ('deformation_node', 'feature_node')]
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(count, 10),
+                     reliability=ReliabilityPolicy.RELIABLE)
+    result = {'sent': {}, 'models': {}, 'features': {}, 'matched': False, 'log': log.name}
+    lock = threading.Lock()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_cell_burst', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+
+    def keep(kind: str) -> Callable:
+        def on(msg) -> None:
+            now = time.monotonic()
+            with lock:
+                result[kind].setdefault(msg.object_id, now)
+        return on
+    try:
+        models = node.create_subscription(DeformationModel, '/pegflex/deformation',
+                                          keep('models'), qos)
+        features = node.create_subscription(ObjectFeatures, '/pegflex/features',
+                                            keep('features'), qos)
+        publisher = node.create_publisher(ScannedObject, '/pegflex/scan', qos)
+        spinner.start()
+        deadline = time.monotonic() + 60.0
+
+        def ready() -> bool:  # this node matched both, and feature_node reads the models
+            readers = node.get_subscriptions_info_by_topic('/pegflex/deformation')
+            return (matched(node, publisher, 'deformation_node')
+                    and published_by(models, node, 'deformation_node')
+                    and published_by(features, node, 'feature_node')
+                    and 'feature_node' in {info.node_name for info in readers})
+        while time.monotonic() < deadline and all(p.poll() is None for p in procs):
+            if ready():
+                result['matched'] = True
+                break
+            time.sleep(0.05)
+        if not result['matched']:
+            return result
+        started = time.monotonic()
+        for i, scan in enumerate(scans):  # each on its own deadline, so the rate does not drift
+            result['sent'][scan.object_id] = time.monotonic()
+            publisher.publish(scan)
+            time.sleep(max(0.0, started + (i + 1) / rate - time.monotonic()))
+        ids = set(result['sent'])
+        deadline = time.monotonic() + 30.0 + count * 1.0
+        while time.monotonic() < deadline and all(p.poll() is None for p in procs):
+            with lock:
+                if ids <= set(result['features']) and ids <= set(result['models']):
+                    break
+            time.sleep(0.01)
+        return result
+    finally:
+        executor.shutdown()
+        spinner.join(10)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in procs:
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+
+
+def burst_section(count: int, rate: float, result: Dict) -> List[str]:
+    """Return the page's Burst section (markdown lines) from ``run_burst``'s result."""
+    from pegflex_model.deformation_node import BURST_QOS
+    head = ['## Burst', '',
+            f'{count} scans of the three strips published at {rate:g} Hz by a node of this '
+            'script to a deformation_node and a feature_node in processes of their own (the '
+            "cell's parameters), once both were matched; this script's publisher and "
+            f"subscriptions reliable, keep-last {max(count, 10)}, the nodes' reliable, depth "
+            f'{BURST_QOS.depth}. Time per scan: first publish to last features, over the '
+            "scans; publish to model and to features: per scan, the first (the nodes' first "
+            'message) apart.', '']
+    if not result['matched']:
+        return head + ['The nodes were not matched within 60 s; nothing was published '
+                       f"(see {result['log']}).", '']
+    sent = result['sent']
+    models = {k: v for k, v in result['models'].items() if k in sent}
+    features = {k: v for k, v in result['features'].items() if k in sent}
+    first = min(sent.values())
+    rows = [('scans sent', f'{len(sent)}'),
+            ('publishing took [s]', f'{max(sent.values()) - first:.3f}'),
+            ('models received', f'{len(models)} of {len(sent)}'),
+            ('features received', f'{len(features)} of {len(sent)}')]
+    if features:
+        total = max(features.values()) - first
+        rows += [('first publish to last features [s]', f'{total:.3f}'),
+                 ('time per scan [ms]', f'{total / len(features) * 1e3:.1f}'),
+                 ('throughput [scans/s]', f'{len(features) / total:.1f}')]
+        if len(features) > 1:
+            spread = max(features.values()) - min(features.values())
+            rows.append(('first to last features, per scan after the first [ms]',
+                         f'{spread / (len(features) - 1) * 1e3:.1f}'))
+    for kind, arrived in (('model', models), ('features', features)):
+        if arrived:
+            latency = np.array([arrived[k] - sent[k] for k in arrived]) * 1e3
+            earliest = min(sent, key=sent.get)
+            rows.append((f'publish to {kind}: first scan, p50 / p90 / max [ms]',
+                         (f'{(arrived[earliest] - sent[earliest]) * 1e3:.1f}, '
+                          if earliest in arrived else '-, ')
+                         + f'{np.percentile(latency, 50):.1f} / '
+                         f'{np.percentile(latency, 90):.1f} / {latency.max():.1f}'))
+    table = ['| burst | value |', '|---|---:|'] + [f'| {name} | {value} |' for name, value in rows]
+    missing = len(sent) - min(len(models), len(features))
+    verdict = (f'All {len(sent)} scans were modelled and featured.' if not missing else
+               f'NOT all scans came through: {len(sent) - len(models)} models and '
+               f'{len(sent) - len(features)} features missing (see {result["log"]}).')
+    return head + table + ['', verdict, '']
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--objects', type=int, default=30, help='scans to time')
@@ -46,6 +220,10 @@ def main() -> int:
                              'arm idle')
     parser.add_argument('--separate', action='store_true',
                         help='every node in its own process (as launch/cell.launch.py)')
+    parser.add_argument('--burst', type=int, default=50,
+                        help='scans in the burst case (0 = no burst)')
+    parser.add_argument('--burst-rate', type=float, default=100.0,
+                        help='[Hz] publish rate of the burst')
     parser.add_argument('--out', default='')
     args = parser.parse_args()
     from ament_index_python.packages import get_package_prefix
@@ -94,6 +272,12 @@ def main() -> int:
             name, _, ms = item.partition('=')
             if name in values:
                 values[name].append(float(ms.rstrip('ms')))
+    burst = []
+    if args.burst > 0:
+        from pegflex_executor.cell_node import share_file
+        burst = burst_section(args.burst, args.burst_rate,
+                              run_burst(args.burst, args.burst_rate, exe,
+                                        share_file('config', 'cell.yaml')))
     successes = sum(m.group(2) == 'success' for m in rows[:args.objects])
     table = ['| stage | p50 [ms] | p90 [ms] | n |', '|---|---:|---:|---:|']
     for stage in STAGES:
@@ -109,12 +293,14 @@ def main() -> int:
         f'{platform.python_version()}  ',
         'Command: `source install/setup.bash && python pegflex_executor/benchmarks/'
         f'bench_cell.py --objects {args.objects} --period {args.period}'
-        f"{' --separate' if args.separate else ''}`", '',
+        f"{' --separate' if args.separate else ''}"
+        f" --burst {args.burst}{f' --burst-rate {args.burst_rate:g}' if args.burst else ''}`",
+        '',
         "scan_to_plan: from the scan's arrival at the coordinator (the arm idle) to the planned "
         'trajectory: model and features (deformation_node and feature_node on the topic '
         "path), control_point and plan (service calls), the arm's motion excluded. "
         'Goal: scan_to_plan p50 <= 100 ms.', '',
-        *table, '', f'{successes} of {args.objects} objects inserted.', ''])
+        *table, '', f'{successes} of {args.objects} objects inserted.', '', *burst])
     print(text)
     out = args.out or ('docs/benchmarks/cell_separate.md' if args.separate
                        else 'docs/benchmarks/cell.md')
