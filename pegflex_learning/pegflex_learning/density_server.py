@@ -124,6 +124,10 @@ class DensityServer(Node):
         if self._store.counter_initialised:
             log.warning(f'store {path} had no count of acknowledged experiences (schema 1): '
                         f'initialised it from the {found.rows} rows it holds')
+        if self._store.acks_initialised:
+            log.warning(f'store {path} had no {os.path.basename(self._store.acks_path)} (the '
+                        'count of acknowledged experiences kept outside the WAL): made it from '
+                        f'the {found.rows} rows it holds')
         check = ('integrity ok' if found.counter == found.rows else
                  f'loss accepted (counter {found.counter} reset to {found.rows})')
         text = f'{found.rows} experiences ({found.successes} successful), {check}'

@@ -38,13 +38,23 @@ def _floats(text: str) -> List[float]:
         raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
 
 
+def _store(path: str, bounds: Optional[Bounds] = None) -> ExperienceStore:
+    """Open the store, saying once on stderr when its ``.acks`` file was made."""
+    store = ExperienceStore(path, bounds)
+    if store.acks_initialised:
+        print(f'store {store.path} had no {store.acks_path} (the count of acknowledged '
+              f'experiences kept outside the WAL): made it from the {store.count()} rows it '
+              'holds', file=sys.stderr)
+    return store
+
+
 def _config(args: argparse.Namespace) -> DensityConfig:
     return DensityConfig(args.sigma_p, args.sigma_o, args.weighting,
                          SearchBox(tuple(args.cp_lower), tuple(args.cp_upper)))
 
 
 def _density(args: argparse.Namespace) -> CompoundKDE:
-    with ExperienceStore(args.store) as store:
+    with _store(args.store) as store:
         arr = store.arrays(success_only=True)
     return CompoundKDE.from_particles(arr.object_id, arr.features, arr.cp, arr.min_clearance,
                                       _config(args))
@@ -52,7 +62,7 @@ def _density(args: argparse.Namespace) -> CompoundKDE:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """Print what the store holds."""
-    with ExperienceStore(args.store) as store:
+    with _store(args.store) as store:
         arr = store.arrays()
         meta = store.metadata()
     print(f'store {args.store}')
@@ -73,7 +83,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     """Add a dataset to the store."""
     bounds = Bounds(tuple(args.cp_lower), tuple(args.cp_upper), args.max_clearance,
                     args.max_feature)
-    with ExperienceStore(args.store, bounds) as store:
+    with _store(args.store, bounds) as store:
         n = store.import_(args.file)
         print(f'imported {n} experiences from {args.file}; the store holds {store.count()}')
     return 0
@@ -81,7 +91,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Write the store to a dataset file."""
-    with ExperienceStore(args.store) as store:
+    with _store(args.store) as store:
         n = store.export(args.file)
     print(f'exported {n} experiences to {args.file}')
     return 0
@@ -90,7 +100,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     """Write the Fig. 7 style point cloud and a density slice at cp* to a PNG."""
     from .plotting import plot_store
-    with ExperienceStore(args.store) as store:
+    with _store(args.store) as store:
         arr = store.arrays(success_only=True)
     kde = CompoundKDE.from_particles(arr.object_id, arr.features, arr.cp, arr.min_clearance,
                                      _config(args))

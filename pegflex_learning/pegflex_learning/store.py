@@ -23,8 +23,15 @@ Schema (``schema_version`` 2)::
 Version 1 had no counter table; opening such a store creates it from the row count
 (:attr:`ExperienceStore.counter_initialised`). A row count that differs from ``acknowledged``
 means rows were lost or written behind the store's back (:meth:`ExperienceStore.integrity`).
-Because the counter shares the rows' transactions, it cannot see a whole transaction rolled
-back (a WAL cut at a frame boundary loses the count along with the rows).
+
+Because the counter shares the rows' transactions, it cannot see whole commits dropped (a WAL
+damaged after a crash: recovery stops at the first bad frame and loses every later commit,
+counter updates included). So the acknowledged total is also kept outside SQLite, in the file
+``<store>.acks`` next to the store (:mod:`pegflex_learning.acks`), appended and fsynced after
+each commit before the call returns. The acknowledged count is the larger of the two; fewer
+rows than that is a loss. A file behind the counter (a crash between commit and append) is
+brought up to date at open; a store without one gets it from its row count
+(:attr:`ExperienceStore.acks_initialised`). Copy the ``.acks`` file with the store.
 
 Bounds (:class:`Bounds`): an experience whose cp lies outside the density's search box, whose
 min_clearance or features exceed a physical bound, is refused (:class:`OutOfBounds`) when the
@@ -53,6 +60,8 @@ import time
 from typing import Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
+
+from .acks import AckFile
 
 SOURCES = ('sim', 'real')
 SCHEMA_VERSION = 2
@@ -328,6 +337,11 @@ class ExperienceStore:
         self.created = _check_path(self.path, create_directory)
         #: True when the store had no counter (schema 1) and it was made from the row count.
         self.counter_initialised = False
+        #: True when an existing store had no ``.acks`` file and it was made from the row count.
+        self.acks_initialised = False
+        self._acks = AckFile(self.path)
+        #: The acknowledged total of the ``.acks`` file, brought up to the counter at open.
+        self.acks_total = 0
         self._db = None
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
@@ -355,6 +369,7 @@ class ExperienceStore:
                 self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)',
                                  ('schema_version', str(SCHEMA_VERSION)))
             self._dimension = self._read_dimension()
+            self._open_acks()
         except StoreRefused:
             self._close_quietly()
             raise
@@ -362,7 +377,32 @@ class ExperienceStore:
             self._close_quietly()
             raise StoreRefused(f'{self.path}: {_reason(e)}') from None
 
+    def _open_acks(self) -> None:
+        """Read the ``.acks`` total, never lowering it, and compact the file to one record."""
+        counter = self._counter()
+        # a new store replaces what a removed store may have left
+        found = 0 if self.created else self._acks.read()
+        if found is None:
+            found = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+            self.acks_initialised = True
+        self.acks_total = max(found, counter)
+        try:
+            self._acks.rewrite(self.acks_total)
+        except OSError as e:
+            raise StoreRefused(f'{self._acks.path}: cannot write the count of acknowledged '
+                               f'experiences ({e.strerror})') from None
+
+    def _counter(self) -> int:
+        return int(self._db.execute(
+            "SELECT value FROM counter WHERE name='acknowledged'").fetchone()[0])
+
+    def _acknowledge(self) -> None:
+        """Append the committed total to the ``.acks`` file (fsynced) before a call returns."""
+        self.acks_total = self._counter()
+        self._acks.append(self.acks_total)
+
     def _close_quietly(self) -> None:
+        self._acks.close()
         if self._db is not None:
             self._db.close()
             self._db = None
@@ -386,6 +426,11 @@ class ExperienceStore:
         return int(row[0]) if row else None
 
     # -- public API ---------------------------------------------------------------------------
+
+    @property
+    def acks_path(self) -> str:
+        """Return the path of the ``.acks`` file (the store's path + ``.acks``)."""
+        return self._acks.path
 
     @property
     def feature_dimension(self) -> Optional[int]:
@@ -436,6 +481,7 @@ class ExperienceStore:
                 ids.append(cur.lastrowid)
             self._db.execute(_COUNT_UP, (len(exps),))
         self._dimension = dim
+        self._acknowledge()
         return ids
 
     def add_arrays(self, arrays: ExperienceArrays) -> int:
@@ -477,6 +523,7 @@ class ExperienceStore:
                     rows)
                 self._db.execute(_COUNT_UP, (n,))
             self._dimension = d
+            self._acknowledge()
         return n
 
     def count(self, success: Optional[bool] = None) -> int:
@@ -488,29 +535,46 @@ class ExperienceStore:
                                     (int(success),)).fetchone()[0]
 
     def integrity(self) -> 'Integrity':
-        """Run SQLite's quick_check and compare the acknowledged counter with the rows."""
+        """
+        Run SQLite's quick_check and compare the acknowledged count with the rows.
+
+        The acknowledged count is the larger of the counter table and the ``.acks`` file: the
+        file outlives commits a damaged WAL drops, the table is ahead of the file only between a
+        commit and its append.
+        """
         with self._lock:
             try:
                 check = [r[0] for r in self._db.execute('PRAGMA quick_check')]
                 rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
                 successes = self._db.execute(
                     'SELECT COUNT(*) FROM experiences WHERE success=1').fetchone()[0]
-                counter = self._db.execute(
-                    "SELECT value FROM counter WHERE name='acknowledged'").fetchone()[0]
+                counter = self._counter()
             except sqlite3.Error as e:
                 raise StoreRefused(f'{self.path}: {_reason(e)}') from None
-        return Integrity('; '.join(check[:3]), int(counter), int(rows), int(successes))
+        return Integrity('; '.join(check[:3]), max(counter, self.acks_total), int(rows),
+                         int(successes), counter)
 
     def accept_rows(self) -> None:
-        """Set the counter to the rows present, noting the difference in meta accepted_loss."""
-        with self._lock, self._transaction():
-            rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
-            counter = self._db.execute(
-                "SELECT value FROM counter WHERE name='acknowledged'").fetchone()[0]
-            self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)', (
-                'accepted_loss', f'counter {counter}, rows {rows} at {time.time():.0f}'))
-            self._db.execute("UPDATE counter SET value = ? WHERE name = 'acknowledged'",
-                             (rows,))
+        """
+        Set both counts to the rows present, noting the difference in meta accepted_loss.
+
+        The meta entry reads ``counter <acknowledged>, rows <present> at <unix s>``, the
+        acknowledged count being the larger of the counter table and the ``.acks`` file.
+        """
+        with self._lock:
+            with self._transaction():
+                rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]
+                counter = max(self._counter(), self.acks_total)
+                self._db.execute('INSERT OR REPLACE INTO meta VALUES (?, ?)', (
+                    'accepted_loss', f'counter {counter}, rows {rows} at {time.time():.0f}'))
+                self._db.execute("UPDATE counter SET value = ? WHERE name = 'acknowledged'",
+                                 (rows,))
+            try:
+                self._acks.rewrite(rows)
+            except OSError as e:
+                raise StoreRefused(f'{self._acks.path}: cannot write the count of acknowledged '
+                                   f'experiences ({e.strerror})') from None
+            self.acks_total = rows
 
     def objects(self) -> List[str]:
         """Return the distinct object ids, sorted."""
@@ -562,15 +626,19 @@ class Integrity:
     What :meth:`ExperienceStore.integrity` found.
 
     :param quick_check: SQLite's ``PRAGMA quick_check`` answer (``'ok'`` when sound).
-    :param counter: experiences acknowledged (the store's durable counter).
+    :param counter: experiences acknowledged: the larger of the counter table and the
+        ``.acks`` file.
     :param rows: experiences present.
     :param successes: successful experiences present.
+    :param table_counter: the counter table alone (None: not read); below ``counter`` when
+        whole commits were lost with their counter updates (a damaged WAL).
     """
 
     quick_check: str
     counter: int
     rows: int
     successes: int
+    table_counter: Optional[int] = None
 
     @property
     def sound(self) -> bool:
@@ -584,9 +652,10 @@ def open_store(path: str, bounds: Optional[Bounds] = None, accept_loss: bool = F
     Open a store to serve: refuse what the server cannot read, write or trust.
 
     Refused (StoreRefused, one line): everything :class:`ExperienceStore` refuses, a missing
-    directory, a failed quick_check (a corrupt file), and a counter that differs from the rows
-    unless ``accept_loss`` (then the counter is set to the rows and the difference noted in the
-    meta entry ``accepted_loss``; the returned Integrity still holds both numbers).
+    directory, a failed quick_check (a corrupt file), and an acknowledged count (the counter
+    table or the ``.acks`` file, see :meth:`ExperienceStore.integrity`) that differs from the
+    rows unless ``accept_loss`` (then both counts are set to the rows and the difference noted
+    in the meta entry ``accepted_loss``; the returned Integrity still holds both numbers).
 
     :param path: the store file (``~`` expanded); created, empty, when missing.
     :param bounds: physical bounds for the experiences added through the store.
@@ -601,15 +670,23 @@ def open_store(path: str, bounds: Optional[Bounds] = None, accept_loss: bool = F
                                f'{found.quick_check})')
         if found.counter != found.rows:
             if not accept_loss:
+                hint = _wal_hint(found, store.acks_path)
                 raise StoreRefused(
                     f'{store.path}: {found.counter} experiences were acknowledged, '
-                    f'{found.rows} are stored ({_difference(found)}); refused '
+                    f'{found.rows} are stored ({_difference(found)}){hint}; refused '
                     '(accept_loss:=true serves the rows that remain)')
             store.accept_rows()
     except BaseException:
         store.close()
         raise
     return store, found
+
+
+def _wal_hint(found: Integrity, acks_path: str) -> str:
+    if found.table_counter is None or found.table_counter >= found.counter:
+        return ''
+    return (f'; the in-store counter ({found.table_counter}) lost them too, so whole commits '
+            f'are missing (a damaged WAL); {os.path.basename(acks_path)} kept the count')
 
 
 def _difference(found: Integrity) -> str:

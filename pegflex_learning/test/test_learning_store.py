@@ -1,10 +1,14 @@
 # SPDX-License-Identifier: Apache-2.0
-"""Experience store tests: WAL, persistence, validation, bounds, counter, refusals, exchange."""
+"""Experience store tests: WAL, persistence, validation, bounds, counters, refusals, exchange."""
 
+import os
 import re
+import signal
 import sqlite3
+import sys
 
 import numpy as np
+from pegflex_learning import acks
 from pegflex_learning.density import DensityConfig
 from pegflex_learning.live import LiveDensity
 from pegflex_learning.store import (Bounds, Experience, ExperienceArrays, ExperienceStore,
@@ -163,12 +167,83 @@ def test_a_store_without_counter_opens_and_gets_one(tmp_path):
     db.execute("UPDATE meta SET value='1' WHERE key='schema_version'")
     db.commit()
     db.close()
+    os.remove(f'{path}.acks')
     store, found = open_store(str(path))
     assert store.counter_initialised and (found.counter, found.rows) == (7, 7)
+    assert store.acks_initialised and store.acks_path == f'{path}.acks'
+    assert acks.parse(open(store.acks_path, 'rb').read()) == 7
     assert store.metadata()['schema_version'] == '2'
     store.close()
     with ExperienceStore(str(path)) as store:
-        assert not store.counter_initialised
+        assert not store.counter_initialised and not store.acks_initialised
+
+
+_ADD_AND_SLEEP = """
+import sys, time
+from pegflex_learning.store import Experience, ExperienceStore
+store = ExperienceStore(sys.argv[1])
+for i in range(100):
+    store.add(Experience('strip', [0.1, 0.2, 0.3], [0.5, 0.5, 0.01 * i], i % 2 == 0, 0.001))
+print('done', flush=True)
+time.sleep(120)
+"""
+
+
+def test_commits_a_damaged_wal_drops_are_reported_as_lost(spawn, tmp_path):
+    path = tmp_path / 'wal.sqlite'
+    writer = spawn(sys.executable, '-c', _ADD_AND_SLEEP, path)
+    writer.wait_for_output('done', 60)
+    writer.popen.send_signal(signal.SIGKILL)      # no close, so the WAL is not checkpointed
+    writer.popen.wait(10)
+    wal = tmp_path / 'wal.sqlite-wal'
+    size = wal.stat().st_size
+    assert size > 100 * 4096, size                # every commit is still in the WAL
+    with open(wal, 'r+b') as f:                   # damage one frame in the middle
+        f.seek(size // 2)
+        f.write(np.random.default_rng(3).bytes(64))
+    with pytest.raises(StoreRefused) as refused:
+        open_store(str(path))
+    message = str(refused.value)
+    m = re.search(r'100 experiences were acknowledged, (\d+) are stored \((\d+) lost\)',
+                  message)
+    assert m and 0 < int(m.group(1)) < 100 and int(m.group(2)) == 100 - int(m.group(1)), message
+    assert 'damaged WAL' in message and 'wal.sqlite.acks' in message and '\n' not in message
+    kept = int(m.group(1))
+    store, found = open_store(str(path), accept_loss=True)
+    assert (found.counter, found.rows, found.table_counter) == (100, kept, kept)
+    assert store.metadata()['accepted_loss'].startswith(f'counter 100, rows {kept}')
+    store.close()
+    assert acks.parse(open(f'{path}.acks', 'rb').read()) == kept
+    store, found = open_store(str(path))
+    assert found.sound and (found.counter, found.rows) == (kept, kept)
+    store.close()
+
+
+def test_a_crash_between_commit_and_acks_append_is_not_a_loss(tmp_path):
+    path = tmp_path / 'torn.sqlite'
+    with ExperienceStore(str(path)) as store:
+        for i in range(1, 11):
+            store.add(_exp(i))
+    sidecar = tmp_path / 'torn.sqlite.acks'
+    data = sidecar.read_bytes()
+    assert len(data) == 11 * acks.RECORD_SIZE and acks.parse(data) == 10
+    sidecar.write_bytes(data[:-acks.RECORD_SIZE] + data[-acks.RECORD_SIZE:][:17])   # torn
+    assert acks.parse(sidecar.read_bytes()) == 9
+    store, found = open_store(str(path))
+    assert found.sound and (found.counter, found.rows) == (10, 10)
+    assert not store.acks_initialised
+    store.close()
+    assert sidecar.read_bytes() == acks.record(10)      # brought up to date, one record
+    garbled = bytearray(acks.record(12))
+    garbled[10] ^= 1                                    # a record whose crc fails is ignored
+    assert acks.parse(acks.record(11) + bytes(garbled)) == 11
+    (tmp_path / 'torn.sqlite').unlink()
+    for name in ('torn.sqlite-wal', 'torn.sqlite-shm'):
+        if (tmp_path / name).exists():
+            (tmp_path / name).unlink()
+    store, found = open_store(str(path))                # a new store over a stale .acks
+    assert store.created and found.sound and found.counter == 0
+    store.close()
 
 
 def test_unusable_files_are_refused_with_the_reason(tmp_path):
