@@ -148,7 +148,7 @@ def render(results: Dict[str, Any]) -> str:
     """Return the page (study_template.md with every figure from ``results``)."""
     from pegflex_sim.evaluation import CONDITIONS
     meta = results['meta']
-    ind, mod = results['independent'], results['model']
+    ind, mod = results['independent'], results.get('model')
     conditions = [m for m in CONDITIONS if m in ind['pooled']]
     head = '| object | inside | ' + ' | '.join(conditions) + ' |\n|---|---|' + \
         '---:|' * len(conditions)
@@ -161,8 +161,8 @@ def render(results: Dict[str, Any]) -> str:
         f'| pooled inside the training range, independent truth | '
         f'{len(ind["inside_objects"])} | ' + ' | '.join(
             _rate(ind['pooled_inside'].get(m)) for m in conditions) + ' |',
-        f'| pooled, model-consistent truth | {len(mod["objects"])} | ' + ' | '.join(
-            _rate(mod['pooled'].get(m)) for m in conditions) + ' |']
+        ] + ([f'| pooled, model-consistent truth | {len(mod["objects"])} | ' + ' | '.join(
+            _rate(mod['pooled'].get(m)) for m in conditions) + ' |'] if mod else [])
     t2 = ['| strip | E [MPa] | measured | independent truth (FEM) | error | planner (auto) | '
           'error | FEM solve [s] |', '|---|---:|---:|---:|---:|---:|---:|---:|']
     for r in results['table2']:
@@ -222,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='where the training sweep is kept between runs')
     p.add_argument('--fem', choices=('fine', 'medium', 'quick'), default=None,
                    help="the finite-element truth's discretisation (default fine)")
+    p.add_argument('--truths', default='independent,model',
+                   help='the truths to evaluate on, comma-separated (default independent,model; '
+                   'the model-consistent one is a comparison)')
     p.add_argument('--quick', action='store_true', help='a 4^3 grid, a coarse truth, few '
                    'objects and trials: checks every path, gives no result')
     return p
@@ -235,6 +238,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     if args.jobs < 1 or (args.trials is not None and args.trials < 1):
         print('study: --jobs and --trials must be >= 1', file=sys.stderr)
+        return 2
+    truths = [t.strip() for t in args.truths.split(',') if t.strip()]
+    if 'independent' not in truths or not set(truths) <= set(evaluation.TRUTHS):
+        print(f'study: --truths must include independent and name only '
+              f'{", ".join(evaluation.TRUTHS)}, got {args.truths!r}', file=sys.stderr)
         return 2
     start = time.monotonic()
     trials = args.trials or (3 if args.quick else 200)
@@ -254,7 +262,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     results: Dict[str, Any] = {'spacing': catalogue_spacing(density),
                                'table2': fem_table2(settings),
                                'gap': model_form_gap(held, settings, args.jobs)}
-    for truth in ('independent', 'model'):
+    for truth in truths:
         log(f'study: {len(held)} held-out objects x {trials} trials on the {truth} truth')
         results[truth] = evaluation.run(held, store, trials, truth, args.seed, None, args.jobs,
                                         None, True, None, fem)
