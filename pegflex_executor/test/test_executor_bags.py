@@ -122,7 +122,8 @@ def test_record_then_replay_message_by_message(spawn, ros_exe, ros_client, tmp_p
     for msg in sent:
         publisher.publish(msg)
         time.sleep(0.01)
-    time.sleep(0.5)
+    from rclpy.duration import Duration
+    assert publisher.wait_for_all_acked(Duration(seconds=30))  # the recorder has them all
     assert recorder.stop(signal.SIGINT) == 0, recorder.output()
     recorded = bag.read_bag(str(path))
     assert not recorded.truncated
@@ -150,7 +151,8 @@ def test_killed_recorder_leaves_a_readable_bag(spawn, ros_exe, ros_client, tmp_p
     for i in range(20):
         publisher.publish(String(data=str(i)))
         time.sleep(0.02)
-    time.sleep(1.0)  # several flush periods: everything above is in closed chunks
+    # everything above in closed chunks on disk (the recorder's flush timer, 0.2 s)
+    assert _wait_until(lambda: len(bag.read_bag(str(path)).messages) >= 20), recorder.output()
     publisher.publish(String(data='late'))
     recorder.stop(signal.SIGKILL)
     read = bag.read_bag(str(path))

@@ -97,6 +97,12 @@ class Scanner(Node):
         return message
 
     def _on_request(self, request: Trigger.Request, response: Trigger.Response):
+        if self._wait and self._pub.get_subscription_count() < self._min_subscribers:
+            # a scan published now would reach nobody: the object stays on the conveyor
+            response.message = (f'/pegflex/scan has {self._pub.get_subscription_count()} '
+                                f'matched subscription(s), min_subscribers is '
+                                f'{self._min_subscribers}: nothing scanned, ask again')
+            return response
         try:
             scanned = self._scan()
         except ObjectError as exc:

@@ -15,6 +15,7 @@ import subprocess
 import threading
 import time
 
+from conftest import wait_until
 import numpy as np
 from pegflex_executor.cell_geometry import load
 from pegflex_executor.conversions import trajectory_to_msg
@@ -379,8 +380,16 @@ def test_scanner_on_request_with_bad_entries(spawn, ros_exe, ros_client, tmp_pat
     n = ros_client.node
     scans = Inbox(n, ScannedObject, '/pegflex/scan')
     trigger = n.create_client(Trigger, '/pegflex/scan_next')
-    time.sleep(1.0)  # discovery of the subscription
-    replies = [ros_client.call(trigger, Trigger.Request()) for _ in range(5)]
+    # the scanner refuses to scan until its publisher has matched this test's subscription
+    waiting = []
+
+    def first_reply():
+        reply = ros_client.call(trigger, Trigger.Request())
+        waiting.append(reply)
+        return 'nothing scanned, ask again' not in reply.message
+
+    assert wait_until(first_reply, timeout=60.0, interval=0.1), waiting[-1].message
+    replies = [waiting[-1]] + [ros_client.call(trigger, Trigger.Request()) for _ in range(4)]
     assert [r.success for r in replies] == [True, False, False, True, False]
     assert 'strip_999' in replies[1].message and 'strip_40' in replies[1].message
     assert 'broken.ply' in replies[2].message
@@ -415,6 +424,8 @@ def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_c
     scans = []
     ros_client.node.create_subscription(ScannedObject, '/pegflex/scan', scans.append, 10)
     node.wait_for_output('the queue is done', timeout=60)
+    # the scan was published before the queue was said done; its delivery may end after that
+    assert wait_until(lambda: len(scans) >= 1, timeout=30.0), node.output()
     assert [m.object_id for m in scans] == ['strip_40-0001']
     time.sleep(1.5)  # several more periods: the timer has stopped, nothing more is said
     trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
