@@ -167,6 +167,11 @@ class ArmSim(Node):
                 stop.set()
         return CancelResponse.ACCEPT
 
+    def goal_running(self) -> bool:
+        """Return whether a goal is executing (its motion, or its end still to be said)."""
+        with self._stops_lock:
+            return self._cell.busy or bool(self._stops)
+
     def stop_motion(self) -> None:
         """Stop every motion under way and every goal still to come (shutdown)."""
         with self._stops_lock:
@@ -304,6 +309,12 @@ def main(args=None) -> None:
         pass
     finally:
         node.stop_motion()  # SIGINT leaves the context up: stop the goal before waiting for it
+        # let the stopped goal end on the graph (its result, rclpy's status updates) before
+        # the executor drops its queued work: bounded, and only while the context is up
+        deadline = time.monotonic() + 0.5
+        while node.context.ok() and time.monotonic() < deadline and \
+                (node.goal_running() or executor.in_flight()):
+            executor.spin_once(timeout_sec=0.02)
         executor.shutdown(timeout_sec=5.0)
         node.destroy_node()
         rclpy.try_shutdown()

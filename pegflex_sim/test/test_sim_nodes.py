@@ -244,14 +244,15 @@ def test_arm_sim_cancels_a_goal_whose_next_pose_is_an_hour_away(spawn, ros_exe, 
     first = threading.Event()
     handle, result = send(ros_client, action, hour_goal(goal), lambda m: first.set())
     assert first.wait(30.0), 'no feedback for pose 0'  # pose 0 is done; pose 1 is an hour off
+    # times taken as each wait returns (a future's done callbacks run later, on the executor)
     stamps = {}
-    result.add_done_callback(lambda _: stamps.setdefault('result', time.monotonic()))
     sent = time.monotonic()
     cancel = handle.cancel_goal_async()
-    cancel.add_done_callback(lambda _: stamps.setdefault('accepted', time.monotonic()))
     reply = ros_client.wait(cancel, 30.0)
+    stamps['accepted'] = time.monotonic()
     assert reply.return_code == CancelGoal.Response.ERROR_NONE and reply.goals_canceling
     wrapped = ros_client.wait(result, 30.0)
+    stamps['result'] = time.monotonic()
     assert wrapped.status == GoalStatus.STATUS_CANCELED
     res = wrapped.result
     assert res.error_code == ExecuteInsertion.Result.CANCELED and not res.success
