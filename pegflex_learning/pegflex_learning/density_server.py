@@ -46,6 +46,10 @@ class DensityServer(Node):
         self.declare_parameter('store_path', DEFAULT_STORE, ParameterDescriptor(
             description='SQLite experience store; created (WARN) when missing in a directory '
                         'that exists, refused when unreadable, unwritable or corrupt', **ro))
+        self.declare_parameter('create_store', False, ParameterDescriptor(
+            description='start a new empty store when store_path does not exist (a given path '
+                        'that is not there is refused otherwise, as a typo would be; the '
+                        'default store_path is created on a first run)', **ro))
         self.declare_parameter('accept_loss', False, ParameterDescriptor(
             description='serve a store whose rows differ from its count of acknowledged '
                         'experiences (reported at ERROR; refused otherwise)', **ro))
@@ -74,7 +78,8 @@ class DensityServer(Node):
             description='kernels of the sparse density',
             integer_range=[IntegerRange(from_value=1, to_value=10_000_000)], **ro))
         p = {n: self.get_parameter(n).value for n in (
-            'store_path', 'accept_loss', 'sigma_p', 'sigma_o', 'weighting', 'cp_lower',
+            'store_path', 'create_store', 'accept_loss',
+            'sigma_p', 'sigma_o', 'weighting', 'cp_lower',
             'cp_upper', 'max_clearance', 'max_feature', 'sparse', 'sparse_target')}
         if p['weighting'] not in WEIGHTINGS:
             raise ValueError(f'weighting must be one of {WEIGHTINGS}, got {p["weighting"]!r}')
@@ -83,6 +88,11 @@ class DensityServer(Node):
         bounds = Bounds(config.box.lower, config.box.upper, p['max_clearance'],
                         p['max_feature'])
         # the default's directory (~/.ros/pegflex) is made on a first run; a given one must exist
+        default = p['store_path'] == DEFAULT_STORE
+        wanted = os.path.abspath(os.path.expanduser(p['store_path']))
+        if not (default or p['create_store'] or os.path.exists(wanted)):
+            raise StoreRefused(f'{wanted}: no such store; expected an existing experience '
+                               'store (or -p create_store:=true to start a new empty one)')
         self._store, found = open_store(p['store_path'], bounds, p['accept_loss'],
                                         create_directory=p['store_path'] == DEFAULT_STORE)
         self._store_path = self._store.path

@@ -21,7 +21,7 @@ D = 4
 
 
 def _server(spawn, ros_exe, store, *params):
-    args = ['-p', f'store_path:={store}']
+    args = ['-p', f'store_path:={store}', '-p', 'create_store:=true']
     for p in params:
         args += ['-p', p]
     proc = spawn(ros_exe('pegflex_learning', 'density_server'), '--ros-args', *args)

@@ -97,9 +97,13 @@ def test_poisoned_values_are_refused_and_the_density_is_unchanged(
         assert float(s.arrays().min_clearance.max()) <= 0.01
 
 
-def test_a_typo_in_a_directory_that_exists_creates_a_store_loudly(spawn, ros_exe, tmp_path):
+def test_a_typo_is_refused_and_a_new_store_is_created_only_when_asked(spawn, ros_exe,
+                                                                      tmp_path):
     store = tmp_path / 'experiencs.sqlite'
-    server = _start(spawn, ros_exe, store)
+    line = _refusal(_start(spawn, ros_exe, store), store)
+    assert 'no such store' in line and 'create_store:=true' in line, line
+    assert not store.exists()
+    server = _start(spawn, ros_exe, store, 'create_store:=true')
     server.wait_for_output('density_server ready', 30)
     line = [x for x in server.output().splitlines() if 'created new empty store' in x]
     assert len(line) == 1 and '[WARN]' in line[0] and str(store) in line[0], server.output()
@@ -115,7 +119,7 @@ def test_stores_it_cannot_use_are_refused_with_one_line(spawn, ros_exe, tmp_path
     real.write_bytes(bytes(data))
     (tmp_path / 'empty.sqlite').write_bytes(b'')
     (tmp_path / 'noise.sqlite').write_bytes(np.random.default_rng(4).bytes(4096))
-    cases = [(tmp_path / 'typo_dir' / 's.sqlite', 'does not exist'),
+    cases = [(tmp_path / 'typo_dir' / 's.sqlite', 'no such store'),
              (tmp_path / 'empty.sqlite', '0 bytes, not a pegflex store'),
              (tmp_path / 'noise.sqlite', 'not an SQLite database'),
              (real, 'malformed'),
