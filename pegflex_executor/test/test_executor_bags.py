@@ -243,7 +243,8 @@ def test_action_messages_resolve_and_their_schema_is_parsed_by_an_independent_re
 def test_action_feedback_is_recorded_read_back_and_replayed(spawn, ros_exe, ros_client,
                                                             tmp_path):
     from pegflex_msgs.action import ExecuteInsertion
-    from rclpy.action import ActionClient, ActionServer
+    from pegflex_executor.coordinator_node import SerialisedActionClient as ActionClient
+    from rclpy.action import ActionServer
     progress = [0.2, 0.4, 0.6, 0.8, 1.0]
 
     def execute(handle):

@@ -19,6 +19,9 @@ from conftest import wait_until
 import numpy as np
 from pegflex_executor.cell_geometry import load
 from pegflex_executor.conversions import trajectory_to_msg
+# rclpy's ActionClient can drop a goal's fast answer under a multi-threaded executor (see
+# pegflex_executor/test/test_executor_action_client.py); the coordinator's does not
+from pegflex_executor.coordinator_node import SerialisedActionClient as ActionClient
 from pegflex_executor.trajectory import plan_insertion
 from pegflex_model.conversions import deformation_to_msg, material_to_msg, mesh_to_msg
 from pegflex_msgs.action import ExecuteInsertion
@@ -26,7 +29,6 @@ from pegflex_msgs.msg import DeformationModel, ScannedObject
 from pegflex_msgs.srv import GraspObject
 from pegflex_sim import objects
 import pytest
-from rclpy.action import ActionClient
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
