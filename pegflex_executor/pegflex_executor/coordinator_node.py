@@ -40,6 +40,14 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+#: /pegflex/outcome and /pegflex/cell_status: reliable, transient local, the last 100 kept, so a
+#: monitor or a recorder that joins late (or whose discovery finishes late) still gets the
+#: recent ones; subscribe with the same profile to receive them (a volatile subscriber matches
+#: too, and gets what is published after it matched).
+LATCHED_EVENTS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 STAGE_SERVICES = {
     'model': (ComputeDeformation, '/pegflex/compute_deformation'),
@@ -120,8 +128,10 @@ class Coordinator(Node):
         self._insert = SerialisedActionClient(self, ExecuteInsertion,
                                               '/pegflex/execute_insertion',
                                               callback_group=self._clients_group)
-        self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status', 10)
-        self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome', 10)
+        self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status',
+                                                 LATCHED_EVENTS)
+        self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome',
+                                                  LATCHED_EVENTS)
         self._queue: 'queue.Queue[Optional[ScannedObject]]' = queue.Queue()
         self._arrived: Dict[str, float] = {}  # perf_counter at each scan's arrival
         self._seen: Set[str] = set()

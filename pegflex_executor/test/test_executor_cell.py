@@ -10,6 +10,7 @@ import time
 
 from conftest import subscribed, wait_until
 from pegflex_executor.cell_node import COMPONENTS, share_file
+from pegflex_executor.coordinator_node import LATCHED_EVENTS
 from pegflex_learning.store import ExperienceStore
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
@@ -35,10 +36,13 @@ def _store(tmp_path) -> str:
 
 
 def _listen(ros_client):
+    # latched as the coordinator publishes them: what was said before discovery finished
+    # is delivered too
     outcomes, statuses = [], []
     ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
-                                        10)
-    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
+                                        LATCHED_EVENTS)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append,
+                                        LATCHED_EVENTS)
     return outcomes, statuses
 
 
