@@ -29,8 +29,6 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-#: The paper's Table 2: (length [mm], E [MPa], measured mean [mm] or None).
-TABLE_2 = ((40, 3.6, 2.25), (60, 3.6, 10.25), (80, 3.6, 29.25), (80, 4.4, None))
 #: The goal's margin for the camera condition (issue: at least 99 %).
 CAMERA_GOAL = 0.99
 
@@ -66,10 +64,10 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
     from pegflex_model.catalogue import make_strip_mesh
     from pegflex_model.constants import DEFAULT_GRASP_DEPTH
     from pegflex_model.material import Material
-    from pegflex_model.validate import deflection_mm, DENSITY, THICKNESS, WIDTH
+    from pegflex_model.validate import deflection_mm, DENSITY, TABLE_2, THICKNESS, WIDTH
     from pegflex_sim.fem_truth import FemSettings, FemTruth
     rows = []
-    for length, youngs, measured in TABLE_2:
+    for length, youngs, measured, _ in TABLE_2:
         mesh = make_strip_mesh(length * 1e-3, WIDTH, THICKNESS)
         material = Material(density=DENSITY, youngs_modulus=youngs * 1e6)
         fem = FemTruth(mesh.vertices, mesh.faces, DENSITY, youngs * 1e6, material.poisson_ratio,
