@@ -100,10 +100,6 @@ def fem_settings(preset: str) -> Any:
     return FemSettings(**FEM_PRESETS[preset])
 
 
-def _quick_fem() -> Any:
-    return fem_settings('quick')
-
-
 @functools.lru_cache(maxsize=4)
 def _density(path: str) -> Any:
     from pegflex_sim.experiments import Density
