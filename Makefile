@@ -8,7 +8,7 @@ STAMP := $(VENV)/.pegflex-ready
 ENV := source install/setup.bash
 COLCON_FLAGS ?= --event-handlers console_cohesion- status- --executor sequential
 PYTEST_ARGS ?=
-PACKAGES := pegflex_msgs $(wildcard pegflex_model pegflex_learning pegflex_executor pegflex_sim)
+PACKAGES := pegflex_msgs $(wildcard pegflex_common pegflex_model pegflex_learning pegflex_executor pegflex_sim)
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -path '*/test/*')
 
 .PHONY: help setup build test demo report dataset lock clean

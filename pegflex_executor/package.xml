@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>pegflex_msgs</exec_depend>
+  <exec_depend>pegflex_common</exec_depend>
   <exec_depend>pegflex_model</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

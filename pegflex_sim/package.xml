@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>pegflex_msgs</exec_depend>
+  <exec_depend>pegflex_common</exec_depend>
   <exec_depend>pegflex_model</exec_depend>
   <exec_depend>pegflex_executor</exec_depend>
   <exec_depend>pegflex_learning</exec_depend>

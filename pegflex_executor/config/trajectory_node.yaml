@@ -3,7 +3,7 @@
 # Floats are written with a decimal point: [1, 2] / 1 would load as integers.
 trajectory_node:
   ros__parameters:
-    cell_geometry_file: ''          # '' = pegflex_executor's config/cell_geometry.yaml
+    cell_geometry_file: ''          # '' = pegflex_common's config/cell_geometry.yaml
     frame_id: cell
     beam_model: ''                  # '' = the request's beam_model (auto when empty)
     max_linear_speed: 0.05          # [m/s] gripper speed in x-z

@@ -28,7 +28,7 @@ import sys
 import traceback
 from typing import List, Optional, Tuple
 
-from pegflex_executor.cell_executor import CellExecutor
+from pegflex_common.executor import CellExecutor
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException

@@ -13,7 +13,7 @@ from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_executor.trajectory import InvalidControlPoint, InvalidModel, Trajectory
 from pegflex_msgs.msg import ControlPoint, DeformationModel, InsertionTrajectory, PlanarPose
 from std_msgs.msg import ColorRGBA, Header

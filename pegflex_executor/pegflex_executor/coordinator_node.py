@@ -28,7 +28,8 @@ import time
 import traceback
 from typing import Dict, List, Optional, Set
 
-from pegflex_executor.cell_executor import CellExecutor
+from pegflex_common.executor import CellExecutor
+from pegflex_common.qos import LATCHED_EVENTS, STREAM_QOS
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
                               ScannedObject)
@@ -40,14 +41,7 @@ from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-#: /pegflex/outcome and /pegflex/cell_status: reliable, transient local, the last 100 kept, so a
-#: monitor or a recorder that joins late (or whose discovery finishes late) still gets the
-#: recent ones; subscribe with the same profile to receive them (a volatile subscriber matches
-#: too, and gets what is published after it matched).
-LATCHED_EVENTS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 STAGE_SERVICES = {
     'model': (ComputeDeformation, '/pegflex/compute_deformation'),
@@ -142,15 +136,16 @@ class Coordinator(Node):
         self._pending: Set[threading.Event] = set()  # waits of the worker, woken by close()
         self.outcomes: List[InsertionOutcome] = []
         self._scan_sub = self.create_subscription(ScannedObject, '/pegflex/scan', self._on_scan,
-                                                  100)
+                                                  STREAM_QOS)
         # Outputs of the topic path, by object id, kept until the object is handled.
         self._models: Dict[str, DeformationModel] = {}
         self._features: Dict[str, ObjectFeatures] = {}
         self._model_sub = self.create_subscription(
             DeformationModel, '/pegflex/deformation',
-            lambda m: self._keep(self._models, m), 100)
+            lambda m: self._keep(self._models, m), STREAM_QOS)
         self._features_sub = self.create_subscription(
-            ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m), 100)
+            ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m),
+            STREAM_QOS)
         # One object at a time, on a thread of its own that blocks on its calls' futures while
         # the executor's threads answer them. (A coroutine awaiting a future would be resumed
         # by rclpy's executor polling it on every wake-up, which costs the process's other

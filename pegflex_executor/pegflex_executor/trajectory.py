@@ -50,7 +50,7 @@ from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 
 ArrayLike = Union[Sequence[float], np.ndarray]
 

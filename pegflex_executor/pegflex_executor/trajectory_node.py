@@ -6,7 +6,8 @@ from dataclasses import fields, replace
 from typing import Deque, List, Optional
 
 from nav_msgs.msg import Path
-from pegflex_executor import cell_geometry
+from pegflex_common import cell_geometry
+from pegflex_common.qos import EVENT_QOS, LATCHED_SCENE
 from pegflex_executor.conversions import (control_point_from_msg, markers_msg, model_from_msg,
                                           path_msg, trajectory_to_msg)
 from pegflex_executor.trajectory import (InvalidControlPoint, InvalidModel, plan_insertion,
@@ -19,14 +20,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-#: Reliable, depth 10: every plan is an event.
-EVENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-#: Reliable + transient local, depth 1: the latest path and scene, for late RViz subscribers.
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 LIMIT_DOCS = {
     'max_linear_speed': '[m/s] gripper speed in x-z',
@@ -53,7 +48,7 @@ class TrajectoryNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('trajectory_node', **kwargs)
         self.declare_parameter('cell_geometry_file', '', ParameterDescriptor(
-            description="cell geometry YAML; '' = pegflex_executor's config/cell_geometry.yaml",
+            description="cell geometry YAML; '' = pegflex_common's config/cell_geometry.yaml",
             read_only=True))
         self.declare_parameter('frame_id', 'cell', ParameterDescriptor(
             description='frame of the published trajectory, path and markers', read_only=True))
@@ -76,8 +71,8 @@ class TrajectoryNode(Node):
         self._frame = self.get_parameter('frame_id').value
         self._trajectory_pub = self.create_publisher(InsertionTrajectory, '/pegflex/trajectory',
                                                      EVENT_QOS)
-        self._path_pub = self.create_publisher(Path, '/pegflex/trajectory_path', LATCHED_QOS)
-        self._markers_pub = self.create_publisher(MarkerArray, '/pegflex/markers', LATCHED_QOS)
+        self._path_pub = self.create_publisher(Path, '/pegflex/trajectory_path', LATCHED_SCENE)
+        self._markers_pub = self.create_publisher(MarkerArray, '/pegflex/markers', LATCHED_SCENE)
         self._service = self.create_service(PlanInsertion, '/pegflex/plan_insertion',
                                             self._plan)
         # The topics (trajectory, path, markers) go out after the response: building and

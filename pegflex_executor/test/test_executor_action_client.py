@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 
-from pegflex_executor.cell_executor import CellExecutor
+from pegflex_common.executor import CellExecutor
 from pegflex_executor.coordinator_node import SerialisedActionClient
 from pegflex_msgs.action import ExecuteInsertion
 from rclpy.action import ActionServer

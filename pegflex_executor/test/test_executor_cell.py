@@ -9,8 +9,8 @@ import threading
 import time
 
 from conftest import subscribed, wait_until
+from pegflex_common.qos import LATCHED_EVENTS
 from pegflex_executor.cell_node import COMPONENTS, share_file
-from pegflex_executor.coordinator_node import LATCHED_EVENTS
 from pegflex_learning.store import ExperienceStore
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject

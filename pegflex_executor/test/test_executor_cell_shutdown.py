@@ -6,7 +6,7 @@ import threading
 import time
 
 from conftest import wait_until
-from pegflex_executor.cell_executor import CellExecutor
+from pegflex_common.executor import CellExecutor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String

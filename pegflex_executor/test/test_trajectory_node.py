@@ -6,7 +6,7 @@ import threading
 
 from nav_msgs.msg import Path
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_model.beam import solve_beam
 from pegflex_model.material import Material
 from pegflex_model.section import Section

@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_executor.trajectory import (curve, end_pose, level_pitch, plan_insertion,
                                          start_pose, TrajectoryLimits, Unreachable)
 from pegflex_model.beam import solve_beam

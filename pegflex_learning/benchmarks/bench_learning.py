@@ -112,7 +112,7 @@ def main() -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '91')
     from ament_index_python.packages import get_package_prefix
-    from pegflex_learning.qos import SERVICE_QOS
+    from pegflex_common.qos import SERVICE_QOS
     from pegflex_learning.store import ExperienceStore
     from pegflex_learning.synthetic import successes
     from pegflex_msgs.msg import ControlPoint
@@ -228,7 +228,8 @@ def main() -> int:
               "object's cp mixture, searched once per density (CompoundKDE.group_mode: exact, "
               'the argmax of a single-group conditional does not depend on f0). "per particle": '
               'no two particles share features, every query runs the full mode search. '
-              'density_server answers queries in its executor thread (QueriesInline), '
+              'density_server answers queries in its executor thread (CellExecutor, queries '
+              'inline), '
               'inserts in a pool.', '',
               'Goals (issue #4): 10k p50 <= 2x Trigger; 1M (sparse) p50 <= 20x Trigger.', '']
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

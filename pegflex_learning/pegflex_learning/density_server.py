@@ -2,36 +2,32 @@
 """
 density_server: the learned density behind get_control_point, add_experience, info.
 
-Executor (standalone process): :class:`QueriesInline`. get_control_point and get_density_info
-are answered in the executor's own thread; add_experience and the recompression timer run in a
-pool of threads. Handing a call to a pool thread costs as much as a query of a sweep's density
-itself (two thread wake-ups and the GIL passed between them: measured at 10k particles, the
-get_control_point round trip p50 was 1.9-2.3 ms through a pool, 1.5-1.6 ms inline, beside
-1.2-1.4 ms for a bare Trigger), so queries skip it; an insert that arrives while a
-query is answered waits for that one query at most, then commits in the pool while further
-queries are answered (queries and inserts still run concurrently; a snapshot is immutable).
+Executor (standalone process): pegflex_common's :class:`CellExecutor` with the query services
+``inline``: get_control_point and get_density_info are answered in the executor's own thread,
+because handing a call to a pool thread (two thread wake-ups and the GIL passed between them)
+costs about as much as a query itself; add_experience and the recompression timer run in the
+pool. An insert that arrives while a query is answered waits for that one query at most, then
+commits in the pool while further queries are answered (a snapshot is immutable).
 """
 
-from concurrent.futures import ThreadPoolExecutor
 import os
 import sys
 import time
 from typing import Collection, Optional
 
+from pegflex_common.executor import CellExecutor
+from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
-                             ShutdownException, TimeoutException)
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.task import Future
 
 from .conversions import (experience_from_request, fill_add_rejection, fill_query_error,
                           fill_query_response)
 from .density import DensityConfig, QueryError, SearchBox, WEIGHTINGS
 from .live import LiveDensity
-from .qos import SERVICE_QOS
 from .store import Bounds, Integrity, open_store, StoreRefused, validate
 
 DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
@@ -205,53 +201,6 @@ class DensityServer(Node):
         return (self._srv_query, self._srv_info)
 
 
-class QueriesInline(Executor):
-    """
-    Run the callbacks of ``inline`` entities in the spinning thread, all others in a pool.
-
-    A custom executor on rclpy's documented hook (:meth:`wait_for_ready_callbacks`), like
-    ``MultiThreadedExecutor`` but without the hand-off for the inline entities.
-
-    :param inline: the entities (services) answered in the spinning thread.
-    :param num_threads: pool threads for the other callbacks.
-    """
-
-    def __init__(self, inline: Collection, num_threads: int = 4, **kwargs) -> None:
-        super().__init__(**kwargs)
-        self._inline = set(inline)
-        self._pool = ThreadPoolExecutor(num_threads)
-        self._futures: list = []
-
-    def _spin_once_impl(self, timeout_sec: Optional[float] = None,
-                        wait_condition=lambda: False) -> None:
-        try:
-            handler, entity, _ = self.wait_for_ready_callbacks(timeout_sec, None,
-                                                               wait_condition)
-        except (ExternalShutdownException, ShutdownException, TimeoutException,
-                ConditionReachedException):
-            return
-        if entity in self._inline:
-            handler()
-            handler.result()       # raise any exception of the callback
-        else:
-            self._pool.submit(handler)
-            self._futures.append(handler)
-        for future in self._futures[:]:
-            if future.done():
-                self._futures.remove(future)
-                future.result()
-
-    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
-        """Wait for one ready callback and run it (inline) or hand it to the pool."""
-        self._spin_once_impl(timeout_sec)
-
-    def spin_once_until_future_complete(self, future: Future,
-                                        timeout_sec: Optional[float] = None) -> None:
-        """Like :meth:`spin_once`, returning early when ``future`` is done."""
-        future.add_done_callback(lambda _f: self.wake())
-        self._spin_once_impl(timeout_sec, future.done)
-
-
 def main(args: Optional[list] = None) -> int:
     """Run the density_server node; return 1 (one FATAL line) when it refuses the store."""
     rclpy.init(args=args)
@@ -259,7 +208,7 @@ def main(args: Optional[list] = None) -> int:
     node = None
     try:
         node = DensityServer()
-        executor = QueriesInline(node.inline_services, num_threads=4)
+        executor = CellExecutor(num_threads=4, inline=node.inline_services)
         executor.add_node(node)
         executor.spin()
     except StoreRefused as e:

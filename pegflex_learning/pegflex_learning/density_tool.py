@@ -127,7 +127,7 @@ def cmd_sparse(args: argparse.Namespace) -> int:
 def _call(srv_type, name: str, request, timeout: float):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from .qos import SERVICE_QOS
+    from pegflex_common.qos import SERVICE_QOS
     rclpy.init()
     node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
     executor = SingleThreadedExecutor()

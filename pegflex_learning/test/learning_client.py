@@ -10,7 +10,7 @@ D). Prints ``done <kind> ok=<answered and successful> of <N>`` at the end.
 import sys
 import time
 
-from pegflex_learning.qos import SERVICE_QOS
+from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.msg import ControlPoint
 from pegflex_msgs.srv import AddExperience, GetControlPoint
 import rclpy

@@ -7,8 +7,8 @@ import signal
 import time
 
 import numpy as np
+from pegflex_common.qos import SERVICE_QOS
 from pegflex_learning.density import CompoundKDE, DensityConfig
-from pegflex_learning.qos import SERVICE_QOS
 from pegflex_learning.store import ExperienceStore
 from pegflex_learning.synthetic import sweep
 from pegflex_msgs.msg import ControlPoint

@@ -6,7 +6,7 @@ import sqlite3
 import subprocess
 
 import numpy as np
-from pegflex_learning.qos import SERVICE_QOS
+from pegflex_common.qos import SERVICE_QOS
 from pegflex_learning.store import ExperienceStore
 from pegflex_learning.synthetic import sweep
 from pegflex_msgs.msg import ControlPoint

@@ -4,6 +4,7 @@
 import math
 from typing import Optional, Tuple
 
+from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
 from pegflex_model.conversions import deformation_to_msg, material_from_msg, mesh_from_msg
@@ -16,15 +17,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 Codes = ComputeDeformation.Response
-
-#: /pegflex/scan and /pegflex/deformation: reliable, keep last 100. Scans are modelled one
-#: at a time, more slowly than a burst of them (a conveyor that stalled, a replayed bag)
-#: arrives, so the burst waits in this queue; 100 is what the coordinator keeps on these
-#: topics too. A publisher must keep as many for a burst to survive a slow subscriber.
-BURST_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class DeformationNode(Node):
@@ -51,9 +45,9 @@ class DeformationNode(Node):
                                                      to_value=math.pi / 2)]))
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
-                                                BURST_QOS)
+                                                STREAM_QOS)
         self._subscription = self.create_subscription(ScannedObject, '/pegflex/scan',
-                                                      self._on_scan, BURST_QOS)
+                                                      self._on_scan, STREAM_QOS)
         self._service = self.create_service(ComputeDeformation, '/pegflex/compute_deformation',
                                             self._on_compute)
         self.get_logger().info('parameters: ' + ', '.join(

@@ -3,6 +3,7 @@
 
 from typing import Optional, Tuple
 
+from pegflex_common.qos import STREAM_QOS
 from pegflex_model.conversions import features_to_msg, surfaces_from_model_msg
 from pegflex_model.features import MAX_GRID, surface_features
 from pegflex_msgs.msg import DeformationModel, ObjectFeatures
@@ -11,13 +12,8 @@ from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 Codes = ExtractFeatures.Response
-
-#: /pegflex/deformation and /pegflex/features: reliable, keep last 100, as deformation_node
-#: publishes a burst of models (see deformation_node.BURST_QOS).
-BURST_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class FeatureNode(Node):
@@ -30,9 +26,9 @@ class FeatureNode(Node):
             self.declare_parameter(name, value, ParameterDescriptor(
                 description=text,
                 integer_range=[IntegerRange(from_value=1, to_value=MAX_GRID, step=1)]))
-        self._publisher = self.create_publisher(ObjectFeatures, '/pegflex/features', BURST_QOS)
+        self._publisher = self.create_publisher(ObjectFeatures, '/pegflex/features', STREAM_QOS)
         self._subscription = self.create_subscription(
-            DeformationModel, '/pegflex/deformation', self._on_deformation, BURST_QOS)
+            DeformationModel, '/pegflex/deformation', self._on_deformation, STREAM_QOS)
         self._service = self.create_service(ExtractFeatures, '/pegflex/extract_features',
                                             self._on_extract)
         self.get_logger().info(f'parameters: grid_u={self.get_parameter("grid_u").value}, '

@@ -138,13 +138,14 @@ def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     burst = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)  # the test's queues
     node = ros_client.node
-    arrived = {'models': [], 'features': []}
+    arrived = {'models': [], 'features': [], 'burst': False}
     lock = threading.Lock()
 
     def keep(kind):
         def on(msg):
             with lock:
-                arrived[kind].append((time.monotonic(), msg.object_id))
+                if not arrived['burst'] or msg.object_id.startswith('burst-'):
+                    arrived[kind].append((time.monotonic(), msg.object_id))
         return on
     models = node.create_subscription(DeformationModel, '/pegflex/deformation', keep('models'),
                                       burst)
@@ -155,6 +156,17 @@ def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
     assert wait_until(lambda: subscribed(node, publisher, 'deformation_node') and
                       models.get_publisher_count() >= 1 and
                       features.get_publisher_count() >= 1, 30.0), deformation.output()
+    # The path deformation_node -> feature_node must be matched too, which this process cannot
+    # see in the graph: a warm-up scan whose features arrive proves it (sent again until then).
+    for attempt in range(30):
+        publisher.publish(scanned('strip_60', f'warm-up-{attempt}'))
+        if wait_until(lambda: arrived['features'], 1.0):
+            break
+    assert arrived['features'], deformation.output()
+    with lock:  # from here on only the burst counts (a late warm-up is not recorded)
+        arrived['models'].clear()
+        arrived['features'].clear()
+        arrived['burst'] = True
     count = 50
     scans = [scanned('strip_60' if i % 2 else 'strip_80', f'burst-{i}') for i in range(count)]
     started = time.monotonic()

@@ -22,7 +22,7 @@ import tempfile
 import time
 
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_model.features import feature_vector
 from pegflex_sim import objects
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,

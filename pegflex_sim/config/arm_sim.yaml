@@ -9,7 +9,7 @@ arm_sim:
     state_rate: 20.0         # [Hz] /joint_states and /pegflex/markers while something moves
     idle_state_rate: 1.0     # [Hz] the same while nothing moves
     feedback_rate: 20.0      # [Hz] most action feedback messages a second (and the last pose)
-    geometry_file: ''        # '' = pegflex_executor's config/cell_geometry.yaml (plate, hole
+    geometry_file: ''        # '' = pegflex_common's config/cell_geometry.yaml (plate, hole
                              # and the arm base: arm_base_x, arm_base_y, arm_base_z)
     gui: false               # pybullet GUI instead of DIRECT
     # Speeds a goal may ask for, checked per step as finite differences before the arm moves

@@ -7,7 +7,7 @@ fingertips, 0.105 m in front of the hand): the object is held between the finger
 free part starts there. Frame gripper in the hand's axes: gripper x (along the object) = hand
 z (approach), gripper z = hand y (the fingers close along it, on the object's flat faces),
 gripper y = hand x. The arm base sits at (arm_base_x, arm_base_y, arm_base_z) of frame cell
-(pegflex_executor's cell geometry: beside the insertion plane y = hole_y).
+(pegflex_common's cell geometry: beside the insertion plane y = hole_y).
 
 Inverse kinematics: damped least squares on the 6-D pose error (pybullet's Jacobian) from the
 current posture, every step clipped to the joint limits, with a small null-space pull toward a

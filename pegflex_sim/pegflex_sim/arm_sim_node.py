@@ -6,7 +6,8 @@ import threading
 import time
 from typing import Dict
 
-from pegflex_executor.cell_executor import CellExecutor
+from pegflex_common.executor import CellExecutor
+from pegflex_common.qos import LATCHED_SCENE
 from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.srv import GraspObject
@@ -19,15 +20,9 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 from visualization_msgs.msg import MarkerArray
-
-#: /pegflex/markers: reliable + transient local, depth 1 (latched), as trajectory_node
-#: publishes it, so one latched subscriber (RViz, a recorder) matches both publishers and a
-#: late joiner gets the arm's latest scene at once.
-MARKERS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ArmSim(Node):
@@ -66,7 +61,7 @@ class ArmSim(Node):
                         'the executor little)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.1, to_value=200.0)]))
         d('geometry_file', '', ParameterDescriptor(
-            description="cell geometry YAML ('' = pegflex_executor's); also places the arm base",
+            description="cell geometry YAML ('' = pegflex_common's); also places the arm base",
             read_only=True))
         d('gui', False, ParameterDescriptor(description='pybullet GUI instead of DIRECT',
                                             read_only=True))
@@ -85,7 +80,7 @@ class ArmSim(Node):
               'max_angular_speed')}
         if p['mode'] not in ('kinematic', 'dynamic'):
             raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
-        from pegflex_executor.cell_geometry import load
+        from pegflex_common.cell_geometry import load
         self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
                              gui=p['gui'], limits=ArmLimits(p['max_linear_speed'],
                                                             p['max_angular_speed']))
@@ -100,7 +95,7 @@ class ArmSim(Node):
         self.context.on_shutdown(self.stop_motion)
         group = ReentrantCallbackGroup()
         self._joints = self.create_publisher(JointState, '/joint_states', 10)
-        self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', MARKERS_QOS)
+        self._markers = self.create_publisher(MarkerArray, '/pegflex/markers', LATCHED_SCENE)
         self._images = self.create_publisher(Image, '/pegflex/camera/image_raw',
                                              qos_profile_sensor_data)
         self.create_service(GraspObject, '/pegflex/grasp', self._grasp, callback_group=group)
@@ -298,7 +293,7 @@ def _wait_canceling(goal_handle: ServerGoalHandle, timeout: float = 1.0) -> None
 
 
 def main(args=None) -> None:
-    """Run arm_sim under the cell's multi-threaded executor (pegflex_executor.cell_executor)."""
+    """Run arm_sim under the cell's multi-threaded executor (pegflex_common.executor)."""
     rclpy.init(args=args)
     node = ArmSim()
     executor = CellExecutor(num_threads=4, report=node.get_logger().error)

@@ -82,7 +82,7 @@ class SimCell:
     """
     The pybullet cell with the Panda and (after grasping) one object.
 
-    :param geometry: pegflex_executor.cell_geometry.CellGeometry (plate, hole and the arm
+    :param geometry: pegflex_common.cell_geometry.CellGeometry (plate, hole and the arm
         base at (arm_base_x, arm_base_y, arm_base_z)).
     :param mode: 'kinematic' | 'dynamic'.
     :param links: revolute joints of the object chain.

@@ -51,7 +51,7 @@ class Rim:
 
     @classmethod
     def from_geometry(cls, geometry: Any) -> 'Rim':
-        """Build the rim from a ``pegflex_executor.cell_geometry.CellGeometry``."""
+        """Build the rim from a ``pegflex_common.cell_geometry.CellGeometry``."""
         g = geometry
         x0, x1 = g.hole_x, g.plate_back_x
         top, bottom = g.hole_z + 0.5 * g.plate_height, g.hole_z - 0.5 * g.plate_height

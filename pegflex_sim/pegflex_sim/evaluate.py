@@ -124,7 +124,7 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     :param object_id: the object's id.
     :param section: pegflex_model.section.Section of the free length.
     :param material: pegflex_model.material.Material.
-    :param geometry: pegflex_executor.cell_geometry.CellGeometry.
+    :param geometry: pegflex_common.cell_geometry.CellGeometry.
     :param settings: how cps are judged.
     :param limits: pegflex_executor.trajectory.TrajectoryLimits or None (defaults).
     :param features: (d,) float, the object's feature vector, stored with its experiences.

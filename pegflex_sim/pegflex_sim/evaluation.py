@@ -135,7 +135,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     :param fem: the finite-element truth's discretisation (:data:`FEM_PRESETS`; ``quick``
         checks the path, it gives no figure to report).
     """
-    from pegflex_executor.cell_geometry import load
+    from pegflex_common.cell_geometry import load
     from pegflex_learning.density import QueryError
     from pegflex_sim.evaluate import evaluate_fast
     from pegflex_sim.experiments import (Camera, correct_and_insert, EVALUATION, CAMERA_NOISE,

@@ -130,7 +130,7 @@ def _density(dataset: str) -> Any:
 
 
 def _geometry() -> Any:
-    from pegflex_executor.cell_geometry import load
+    from pegflex_common.cell_geometry import load
     return load()
 
 

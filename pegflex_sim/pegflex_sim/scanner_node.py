@@ -10,6 +10,7 @@ success=false with that message.
 
 from typing import Optional
 
+from pegflex_common.qos import STREAM_QOS
 from pegflex_msgs.msg import ScannedObject
 from pegflex_sim.conversions import scanned_object_msg
 from pegflex_sim.objects import ObjectError
@@ -65,7 +66,7 @@ class Scanner(Node):
             self.get_logger().error(problem)
         # reliable keep-last 100, as deformation_node's and the coordinator's subscriptions: a
         # short period cannot overrun the queue the cell keeps
-        self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', 100)
+        self._pub = self.create_publisher(ScannedObject, '/pegflex/scan', STREAM_QOS)
         self.create_service(Trigger, '/pegflex/scan_next', self._on_request)
         self._done_said = False
         self._timer = None

@@ -129,7 +129,7 @@ class Truth:
     draw: np.ndarray            # (5,) the perturbation drawn, columns as COMPONENTS
     section: Any                # pegflex_model.section.Section, the true free length
     material: Any               # pegflex_model.material.Material, the true E
-    geometry: Any               # pegflex_executor.cell_geometry.CellGeometry, the true plate
+    geometry: Any               # pegflex_common.cell_geometry.CellGeometry, the true plate
     centreline: Any = None      # pitch [rad] -> (s, x, z) [m], frame gripper: the true shape
 
 

@@ -86,7 +86,7 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
 
 
 def _gap(name: str, settings: Any) -> Dict[str, Any]:
-    from pegflex_executor.cell_geometry import load
+    from pegflex_common.cell_geometry import load
     from pegflex_sim.objects import model, resolve
     from pegflex_sim.standin import StandIn
     obj = resolve(name)

@@ -124,7 +124,7 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     :raises pegflex_sim.objects.ObjectError: an unknown name or unreadable mesh.
     :raises ValueError: bad grid or collision path.
     """
-    from pegflex_executor.cell_geometry import load
+    from pegflex_common.cell_geometry import load
     from pegflex_model.features import feature_vector
     from pegflex_sim import objects
     if collision not in ('fast', 'pybullet'):

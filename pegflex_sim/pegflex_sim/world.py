@@ -3,7 +3,7 @@
 The pybullet cell: the plate with its hole and the flexible object as a box chain (ROS-free).
 
 One :class:`World` owns one pybullet client (DIRECT, headless, unless ``gui=True``). The plate
-comes from the one cell geometry (``pegflex_executor.cell_geometry``); the chain from
+comes from the one cell geometry (``pegflex_common.cell_geometry``); the chain from
 :class:`pegflex_sim.chain.Chain`. Two modes:
 
 - kinematic: the chain's joints are set to the angles of the beam model for the current pitch

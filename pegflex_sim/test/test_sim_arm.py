@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_sim import objects
 from pegflex_sim.arm import Arm, gripper_matrix, IK_TOLERANCE, IkError
 from pegflex_sim.evaluate import control_points, poses_for, prepare

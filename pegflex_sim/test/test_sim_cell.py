@@ -6,7 +6,7 @@ import threading
 import time
 
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_executor.trajectory import plan_insertion, PlanningError, TrajectoryLimits
 from pegflex_sim import objects
 from pegflex_sim.cell import ArmLimits, CANCELED, INVALID_GOAL, SimCell

@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_model.beam import solve_beam
 from pegflex_model.material import Material
 from pegflex_model.section import Section
@@ -71,7 +71,7 @@ def test_placement_matches_the_pybullet_chain():
 
 
 def test_pitch_table_matches_the_beam_at_any_pitch():
-    from pegflex_executor.cell_geometry import load
+    from pegflex_common.cell_geometry import load
     from pegflex_sim import objects
     from pegflex_sim.evaluate import prepare
     obj = objects.resolve('strip_80')

@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_sim import objects
 from pegflex_sim.clearance import chain_distance, rect_distance, Rim
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,

@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_executor.trajectory import time_parametrise, TrajectoryLimits
 from pegflex_model.beam import solve_beam
 from pegflex_sim import objects

@@ -2,7 +2,7 @@
 """The stand-in on the independent (finite-element) truth: not the model, and used by all."""
 
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_sim import experiments as ex
 from pegflex_sim.evaluation import QUICK_FEM
 from pegflex_sim.fem_truth import FemSettings

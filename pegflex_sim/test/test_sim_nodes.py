@@ -17,7 +17,7 @@ import time
 
 from conftest import wait_until
 import numpy as np
-from pegflex_executor.cell_geometry import load
+from pegflex_common.cell_geometry import load
 from pegflex_executor.conversions import trajectory_to_msg
 # rclpy's ActionClient can drop a goal's fast answer under a multi-threaded executor (see
 # pegflex_executor/test/test_executor_action_client.py); the coordinator's does not

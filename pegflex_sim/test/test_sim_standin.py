@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_executor.cell_geometry import CellGeometry
+from pegflex_common.cell_geometry import CellGeometry
 from pegflex_learning.density import CompoundKDE, DensityConfig
 from pegflex_model.beam import solve_beam
 from pegflex_sim import experiments as ex

@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-CellExecutor: a multi-threaded executor whose shutdown waits for the callbacks in flight.
+CellExecutor: the one executor of every pegflex process (a node alone, or the whole cell).
 
 rclpy's MultiThreadedExecutor (Jazzy) has three gaps that matter when one process holds every
 node of the cell: ``shutdown()`` does not wait for running callbacks (its wait is skipped), so
@@ -8,13 +8,13 @@ nodes get destroyed under callbacks still using them; its thread pool is never s
 non-daemon workers, with whatever they still run or have queued, are joined at interpreter exit,
 after the nodes and the context are gone; and it submits a task again each time
 ``wait_for_ready_callbacks`` yields it until a pool thread has started it, so a busy pool fills
-with no-op copies while the dispatch loop spins and holds the GIL (measured: the one-process
-cell's scan-to-plan p50 went from 155 to 65 ms once each task was submitted once). This executor
+with no-op copies while the dispatch loop spins and holds the GIL. This executor
 drives the public ``wait_for_ready_callbacks`` API with a pool it owns: ``shutdown(timeout)``
 stops dispatching, drops queued work and waits, bounded, for the callbacks in flight;
 ``in_flight()`` and ``stacks()`` say which ones are still running. A callback that raises is
 logged with its node and the executor goes on (in one process, one node's bug must not stop the
-others).
+others). Entities named ``inline`` (cheap service callbacks such as the density queries) run in
+the spinning thread itself, without the hand-off to the pool and its latency.
 """
 
 import concurrent.futures
@@ -22,7 +22,7 @@ import functools
 import sys
 import threading
 import traceback
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Collection, Dict, List, Optional
 
 from rclpy.context import Context
 from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
@@ -48,11 +48,14 @@ class CellExecutor(Executor):
 
     :param num_threads: worker threads.
     :param report: called with the text of a callback's exception (default: stderr).
+    :param inline: entities (services, subscriptions, timers) whose callbacks run in the
+        spinning thread rather than in the pool.
     """
 
     def __init__(self, num_threads: int = 8, report: Optional[Callable[[str], None]] = None,
-                 *, context: Optional[Context] = None) -> None:
+                 *, inline: Collection = (), context: Optional[Context] = None) -> None:
         super().__init__(context=context)
+        self._inline = set(inline)
         self._pool = concurrent.futures.ThreadPoolExecutor(num_threads,
                                                            thread_name_prefix='cell')
         self._report = report or (lambda text: print(text, file=sys.stderr))
@@ -77,6 +80,9 @@ class CellExecutor(Executor):
             raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
                      f'{type(entity).__name__ if entity is not None else "task"}')
+        if entity is not None and entity in self._inline:
+            self._run(handler, work)
+            return
         self._progress.clear()
         with self._lock:
             if self._stopping:

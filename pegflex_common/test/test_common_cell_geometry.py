@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-from pegflex_executor import cell_geometry
+from pegflex_common import cell_geometry
 import pytest
 
 

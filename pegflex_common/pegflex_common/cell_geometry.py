@@ -67,7 +67,7 @@ def default_path() -> str:
     """Return the installed ``cell_geometry.yaml`` (or the source tree's, when not installed)."""
     try:
         from ament_index_python.packages import get_package_share_directory
-        path = os.path.join(get_package_share_directory('pegflex_executor'), 'config',
+        path = os.path.join(get_package_share_directory('pegflex_common'), 'config',
                             'cell_geometry.yaml')
         if os.path.exists(path):
             return path
