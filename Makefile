@@ -8,7 +8,7 @@ STAMP := $(VENV)/.pegflex-ready
 ENV := source install/setup.bash
 COLCON_FLAGS ?= --event-handlers console_cohesion- status- --executor sequential
 PYTEST_ARGS ?=
-PACKAGES := pegflex_msgs $(wildcard pegflex_common pegflex_model pegflex_learning pegflex_executor pegflex_sim)
+PACKAGES := pegflex_msgs $(wildcard pegflex_common pegflex_model pegflex_learning pegflex_executor pegflex_sim pegflex_bringup)
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -path '*/test/*')
 
 .PHONY: help setup build test demo report dataset lock clean
@@ -49,7 +49,7 @@ report: build
 	$(ENV) && ros2run pegflex_sim report --out docs
 
 # The density the cell ships: the exhaustive sweep of the paper's strips, exported (README).
-DATASET := pegflex_executor/data/paper_strips.npz
+DATASET := pegflex_learning/data/paper_strips.npz
 dataset: build
 	rm -rf /tmp/pegflex-dataset && mkdir -p /tmp/pegflex-dataset
 	$(ENV) && ros2run pegflex_sim sweep --objects strip_40 strip_60 strip_80 --grid 20 \

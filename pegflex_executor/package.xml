@@ -3,7 +3,7 @@
 <package format="3">
   <name>pegflex_executor</name>
   <version>0.1.0</version>
-  <description>Rational Bezier insertion trajectories, the cell geometry, the coordinator, the one-process cell and MCAP recording/replay.</description>
+  <description>Rational Bezier insertion trajectories (trajectory_node), the coordinator that drives scan, model, grasp and insert, and MCAP recording, replay, recovery and redrive.</description>
   <maintainer email="dev@pegflex.invalid">pegflex developers</maintainer>
   <license>Apache-2.0</license>
 

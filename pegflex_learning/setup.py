@@ -15,6 +15,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/benchmarks', glob('benchmarks/*.py')),
+        ('share/' + package_name + '/data', glob('data/*.npz')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

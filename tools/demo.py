@@ -102,7 +102,7 @@ def run_cell() -> int:
           'learned on), one process ==')
     observer = Observer()
     log = open(os.path.join(OUT, 'cell.log'), 'w')
-    cell = subprocess.Popen([ros_executable('pegflex_executor', 'cell'), '--ros-args',
+    cell = subprocess.Popen([ros_executable('pegflex_bringup', 'cell'), '--ros-args',
                              '-p', f'objects:={objects}', '-p', 'period:=1.0',
                              '-p', 'record:=true', '-p', f'output:={bag}',
                              '-p', 'camera:=true', '-p', 'camera_rate:=8.0'],

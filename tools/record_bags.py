@@ -3,7 +3,7 @@
 Record the bags of ``bags/`` with the one-process cell and write ``bags/README.md`` from them.
 
 Each bag is one queue of objects from the scan to the outcome: the ``cell`` runs with its
-defaults (``pegflex_executor/config/cell.yaml``) and ``record:=true``; one second after the last
+defaults (``pegflex_bringup/config/cell.yaml``) and ``record:=true``; one second after the last
 outcome it is stopped with SIGINT. Then every bag is read back (``pegflex_executor.bag``) and the
 README's tables (outcomes, topics and message counts, sizes, the commit, date and machine) are
 written from what the files hold, never typed in.
@@ -46,7 +46,7 @@ def record(name: str, objects: List[str]) -> None:
         os.remove(path)
     log = tempfile.NamedTemporaryFile('w+', prefix=f'{name}-', suffix='.log', delete=False)
     listed = '[' + ','.join(f"'{o}'" for o in objects) + ']'
-    cell = subprocess.Popen([ros_executable('pegflex_executor', 'cell'), '--ros-args',
+    cell = subprocess.Popen([ros_executable('pegflex_bringup', 'cell'), '--ros-args',
                              '-p', 'record:=true', '-p', f'output:={path}',
                              '-p', f'objects:={listed}'],
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)

@@ -1,15 +1,14 @@
 # SPDX-License-Identifier: Apache-2.0
 """The mode search on the shipped sweep of the paper's three strips (lattice plateau data)."""
 
-import os
 
 import numpy as np
 from pegflex_learning.density import brute_force_argmax, CompoundKDE, DensityConfig, TOL
+from pegflex_learning.shipped import dataset_path
 from pegflex_learning.store import read_arrays
 import pytest
 
-DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..',
-                    'pegflex_executor', 'data', 'paper_strips.npz')
+DATA = dataset_path()
 PLATEAU = 1e-3          # stated density tolerance where the density is a broad plateau
 
 

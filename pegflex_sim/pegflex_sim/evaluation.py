@@ -284,7 +284,7 @@ def text(result: Dict[str, Any]) -> str:
 
 
 def default_density() -> str:
-    """Return the density the cell ships (pegflex_executor's data/paper_strips.npz)."""
+    """Return the density the cell ships (pegflex_learning's data/paper_strips.npz)."""
     from pegflex_sim.paper_report import default_dataset
     return default_dataset()
 

@@ -70,15 +70,9 @@ def share_dir(*parts: str) -> str:
 
 
 def default_dataset() -> str:
-    """Return the shipped simulation dataset (pegflex_executor's data/paper_strips.npz)."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return os.path.join(get_package_share_directory('pegflex_executor'), 'data',
-                            'paper_strips.npz')
-    except Exception:  # noqa: B902 - not installed: the source tree
-        here = os.path.dirname(os.path.abspath(__file__))
-        return os.path.normpath(os.path.join(here, '..', '..', 'pegflex_executor', 'data',
-                                             'paper_strips.npz'))
+    """Return the shipped simulation dataset (pegflex_learning's data/paper_strips.npz)."""
+    from pegflex_learning.shipped import dataset_path
+    return dataset_path()
 
 
 def mesh_files() -> List[str]:
@@ -683,7 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      'transfer, closed loop and the benchmark tables.')
     parser.add_argument('--out', default='docs', help='output folder (default docs)')
     parser.add_argument('--dataset', default='', help='simulation dataset (npz/CSV/sqlite; '
-                        'default: pegflex_executor data/paper_strips.npz)')
+                        'default: pegflex_learning data/paper_strips.npz)')
     parser.add_argument('--seed', type=int, default=0, help='seed of every draw (default 0)')
     parser.add_argument('--quick', action='store_true',
                         help='small grid and few trials: checks the code paths (CI)')

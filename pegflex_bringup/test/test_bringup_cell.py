@@ -9,19 +9,30 @@ import threading
 import time
 
 from conftest import subscribed, wait_until
+from pegflex_bringup.cell_node import COMPONENTS, share_file
 from pegflex_common.qos import LATCHED_EVENTS
-from pegflex_executor.cell_node import COMPONENTS, share_file
+from pegflex_learning.shipped import dataset_path
 from pegflex_learning.store import ExperienceStore
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
 from pegflex_msgs.srv import GraspObject
+from pegflex_sim.conversions import scanned_object_msg
+from pegflex_sim.objects import resolve
 import pytest
 from rclpy.action import ActionServer, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from test_executor_coordinator import scan_msg
+from rclpy.time import Time
 
 pytestmark = pytest.mark.dds
-DATASET = share_file('data', 'paper_strips.npz')
+DATASET = dataset_path()
+
+
+def scan_msg(name: str, object_id: str) -> ScannedObject:
+    item = resolve(name)
+    return scanned_object_msg(object_id, item.vertices, item.faces, item.material,
+                              item.grasp_depth, Time().to_msg(), 'scanner')
+
+
 STRIPS = ['strip_40', 'strip_60', 'strip_80']
 
 
@@ -227,7 +238,7 @@ def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, r
 def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, tmp_path):
     outcomes, statuses = _listen(ros_client)
     bag = tmp_path / 'cell.mcap'
-    cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+    cell = spawn(ros_exe('pegflex_bringup', 'cell'), '--ros-args',
                  '-p', "objects:=['strip_80']", '-p', 'record:=true', '-p', f'output:={bag}',
                  '-p', 'period:=3.0',  # the first scan after this test's subscriptions match
                  '-p', f'store_path:={_store(tmp_path)}')
@@ -251,7 +262,7 @@ def test_one_process_cell_stops_cleanly_in_the_middle_of_an_insertion(
         spawn, ros_exe, ros_client, tmp_path):
     outcomes, statuses = _listen(ros_client)
     bag = tmp_path / 'cell.mcap'
-    cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+    cell = spawn(ros_exe('pegflex_bringup', 'cell'), '--ros-args',
                  '-p', "objects:=['strip_80']", '-p', 'record:=true', '-p', f'output:={bag}',
                  '-p', 'period:=3.0', '-p', 'real_time_factor:=0.5',  # a 7 s insertion
                  '-p', f'store_path:={_store(tmp_path)}')
@@ -276,7 +287,7 @@ def test_cell_refuses_an_empty_or_missing_store(spawn, ros_exe, tmp_path):
     for store, reason in ((empty, 'holds no successful experience'),
                           (str(tmp_path / 'nope.sqlite'), 'does not exist'),
                           (str(zero), '0 bytes, not a pegflex store')):
-        cell = spawn(ros_exe('pegflex_executor', 'cell'), '--ros-args',
+        cell = spawn(ros_exe('pegflex_bringup', 'cell'), '--ros-args',
                      '-p', f'store_path:={store}')
         assert cell.popen.wait(60) == 2, cell.output()
         assert 'cell refused to start' in cell.output() and reason in cell.output()
@@ -289,6 +300,6 @@ def test_launch_file_starts_the_same_nodes_as_the_cell(ros_exe):
     nodes = next(ast.literal_eval(n.value) for n in ast.walk(tree)
                  if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'NODES')
     assert len(nodes) == len(COMPONENTS)
-    for (package, executable), (module, _) in zip(nodes, COMPONENTS):
-        assert module.startswith(package + '.')
+    for (package, executable), cls in zip(nodes, COMPONENTS):
+        assert cls.__module__.startswith(package + '.')
         assert os.access(ros_exe(package, executable), os.X_OK)

@@ -3,7 +3,7 @@
 cell:
   ros__parameters:
     store_path: ''           # experience store to serve; '' = the shipped dataset below
-    dataset: ''              # '' = share/pegflex_executor/data/paper_strips.npz
+    dataset: ''              # '' = share/pegflex_learning/data/paper_strips.npz
     record: false            # also run the recorder
     shutdown_timeout: 5.0    # [s] on SIGINT, longest wait for the callbacks in flight
 scanner:

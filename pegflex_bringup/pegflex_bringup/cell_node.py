@@ -10,98 +10,48 @@ node that declares the name.
 
 The density: the node ``cell`` has ``store_path`` (an experience store to serve; it must exist
 and hold successful experiences, or the cell refuses to start and says why) and ``dataset``
-(default: the shipped sweep of the paper's strips, ``data/paper_strips.npz``), imported into a
+(default: the shipped sweep of the paper's strips, pegflex_learning's ``data/paper_strips.npz``),
+imported into a
 fresh store under ``~/.cache/pegflex`` when ``store_path`` is empty. When the queue is done the
 cell keeps serving until SIGINT, then shuts down in order and bounded (see :func:`shut_down`):
 callbacks in flight are waited for (``shutdown_timeout``), then the nodes are closed.
 
-One :class:`CellExecutor` (8 threads) spins every node. ``pegflex_sim`` (scanner, arm_sim) is
-imported at run time: it depends on this package, so this package cannot declare it back; build
-the whole workspace.
+One :class:`CellExecutor` (8 threads) spins every node. This package composes the cell: it
+depends on every other pegflex package and none depends on it.
 """
 
 import faulthandler
-import hashlib
-import importlib
 import os
 import sys
 import traceback
-from typing import List, Optional, Tuple
+from typing import List, Optional
 
+from pegflex_bringup.store import CellRefused, prepare_store, share_file
 from pegflex_common.executor import CellExecutor
+from pegflex_executor.coordinator_node import Coordinator
+from pegflex_executor.recorder_node import Recorder
+from pegflex_executor.trajectory_node import TrajectoryNode
+from pegflex_learning.density_server import DensityServer
+from pegflex_learning.shipped import dataset_path
+from pegflex_learning.store import StoreRefused
+from pegflex_model.deformation_node import DeformationNode
+from pegflex_model.feature_node import FeatureNode
+from pegflex_sim.arm_sim_node import ArmSim
+from pegflex_sim.scanner_node import Scanner
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-# (module, class) of every node, in start order: servers first, the scanner last.
-COMPONENTS: List[Tuple[str, str]] = [
-    ('pegflex_model.deformation_node', 'DeformationNode'),
-    ('pegflex_model.feature_node', 'FeatureNode'),
-    ('pegflex_learning.density_server', 'DensityServer'),
-    ('pegflex_executor.trajectory_node', 'TrajectoryNode'),
-    ('pegflex_sim.arm_sim_node', 'ArmSim'),
-    ('pegflex_executor.coordinator_node', 'Coordinator'),
-    ('pegflex_sim.scanner_node', 'Scanner'),
-]
+# Every node, in start order: servers first, the scanner last (launch/cell.launch.py: the same).
+COMPONENTS: List[type] = [DeformationNode, FeatureNode, DensityServer, TrajectoryNode, ArmSim,
+                          Coordinator, Scanner]
 
 
 # [s] after shutdown_timeout, the longest the rest of the shutdown may take before the watchdog
 # dumps the stacks and ends the process.
 WATCHDOG_MARGIN = 5.0
-
-
-class CellRefused(RuntimeError):
-    """The cell cannot start; the message says why and what to do."""
-
-
-def share_file(*parts: str) -> str:
-    """Return a file of this package's share directory (or of the source tree)."""
-    from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-    try:
-        base = get_package_share_directory('pegflex_executor')
-    except PackageNotFoundError:
-        base = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return os.path.join(base, *parts)
-
-
-def prepare_store(store_path: str, dataset: str) -> str:
-    """
-    Return the store the density server serves, refusing a missing or empty one.
-
-    An empty ``store_path`` means: the ``dataset`` file imported once into
-    ``~/.cache/pegflex/<name>-<sha1>.sqlite`` (reused while the dataset is unchanged).
-    """
-    from pegflex_learning.store import ExperienceStore
-    if store_path:
-        path = os.path.expanduser(store_path)
-        if not os.path.exists(path):
-            raise CellRefused(f'store_path {path} does not exist; give an experience store '
-                              'made by `sweep --store` or `density_tool import`, or leave '
-                              'store_path empty to use the shipped dataset')
-    else:
-        if not os.path.exists(dataset):
-            raise CellRefused(f'dataset {dataset} does not exist (expected an npz or CSV '
-                              'export of an experience store)')
-        with open(dataset, 'rb') as f:
-            digest = hashlib.sha1(f.read()).hexdigest()[:12]
-        cache = os.path.expanduser('~/.cache/pegflex')
-        os.makedirs(cache, exist_ok=True)
-        name = os.path.splitext(os.path.basename(dataset))[0]
-        path = os.path.join(cache, f'{name}-{digest}.sqlite')
-        if not os.path.exists(path):
-            # Import into a private file, then rename: concurrent cells never see half a store.
-            partial = f'{path}.{os.getpid()}.partial'
-            with ExperienceStore(partial) as store:
-                store.import_(dataset)
-            os.replace(partial, path)
-    with ExperienceStore(path) as store:
-        successes = store.count(success=True)
-    if successes == 0:
-        raise CellRefused(f'the experience store {path} holds no successful experience: the '
-                          'density would be empty; run the sweep first (see README)')
-    return path
 
 
 class CellConfig(Node):
@@ -113,7 +63,7 @@ class CellConfig(Node):
             description="experience store to serve; '' = the shipped dataset", read_only=True))
         self.declare_parameter('dataset', '', ParameterDescriptor(
             description="npz/CSV dataset for an empty store_path; '' = "
-                        'data/paper_strips.npz of this package', read_only=True))
+                        "pegflex_learning's data/paper_strips.npz", read_only=True))
         self.declare_parameter('record', False, ParameterDescriptor(
             description='also run the recorder (its output parameter names the bag)',
             read_only=True))
@@ -124,7 +74,7 @@ class CellConfig(Node):
 
     def store(self) -> str:
         """Return the resolved experience store, as prepare_store does."""
-        dataset = self.get_parameter('dataset').value or share_file('data', 'paper_strips.npz')
+        dataset = self.get_parameter('dataset').value or dataset_path()
         return prepare_store(self.get_parameter('store_path').value, dataset)
 
 
@@ -137,22 +87,14 @@ def with_default_params(args: Optional[List[str]]) -> List[str]:
 
 def build_nodes(config: CellConfig) -> List[Node]:
     """Construct every node of the cell; the density server gets the resolved store."""
-    components = list(COMPONENTS)
-    if config.get_parameter('record').value:
-        components.insert(0, ('pegflex_executor.recorder_node', 'Recorder'))
-    from pegflex_learning.store import StoreRefused
+    components = ([Recorder] if config.get_parameter('record').value else []) + COMPONENTS
     try:
         store = config.store()
     except StoreRefused as err:
         raise CellRefused(str(err)) from None
     nodes: List[Node] = []
-    for module, name in components:
-        try:
-            cls = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError) as err:
-            raise CellRefused(f'cannot load {module}.{name} ({err}): build the whole '
-                              'workspace (make build / colcon build)') from err
-        if name == 'DensityServer':
+    for cls in components:
+        if cls is DensityServer:
             try:
                 nodes.append(cls(parameter_overrides=[Parameter('store_path', value=store)]))
             except StoreRefused as err:   # e.g. its rows differ from its counter

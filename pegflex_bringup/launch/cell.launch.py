@@ -2,17 +2,14 @@
 """
 The cell as separate processes (ROS install): the same nodes and the same YAML as `cell`.
 
-    ros2 launch pegflex_executor cell.launch.py objects:="['strip_40','strip_60','strip_80']"
-    ros2 launch pegflex_executor cell.launch.py store_path:=/path/experiences.sqlite record:=true
+    ros2 launch pegflex_bringup cell.launch.py objects:="['strip_40','strip_60','strip_80']"
+    ros2 launch pegflex_bringup cell.launch.py store_path:=/path/experiences.sqlite record:=true
 
-store_path '' serves the shipped dataset (data/paper_strips.npz imported into a cache store,
-exactly as the one-process `cell` does). launch and launch_ros are not on PyPI: on the embedded
-path use `ros2run pegflex_executor cell`.
+store_path '' serves the shipped dataset (pegflex_learning's data/paper_strips.npz imported into
+a cache store, exactly as the one-process `cell` does). launch and launch_ros are not on PyPI: on
+the embedded path use `ros2run pegflex_bringup cell`.
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import IfCondition
@@ -32,10 +29,10 @@ NODES = [
 
 
 def _nodes(context):
-    from pegflex_executor.cell_node import prepare_store, share_file
-    config = os.path.join(get_package_share_directory('pegflex_executor'), 'config', 'cell.yaml')
-    dataset = LaunchConfiguration('dataset').perform(context) or \
-        share_file('data', 'paper_strips.npz')
+    from pegflex_bringup.store import prepare_store, share_file
+    from pegflex_learning.shipped import dataset_path
+    config = share_file('config', 'cell.yaml')
+    dataset = LaunchConfiguration('dataset').perform(context) or dataset_path()
     store = prepare_store(LaunchConfiguration('store_path').perform(context), dataset)
     objects = LaunchConfiguration('objects').perform(context)
     actions = []

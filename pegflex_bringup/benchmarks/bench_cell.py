@@ -17,7 +17,7 @@ nothing) once both nodes are matched, recording when each model and features mes
 arrives. Its table (scans sent, models and features received, first publish to last
 features, time per scan) is a section of the same page.
 
-    source install/setup.bash && python pegflex_executor/benchmarks/bench_cell.py [--objects 30]
+    source install/setup.bash && python pegflex_bringup/benchmarks/bench_cell.py [--objects 30]
         [--burst 50 --burst-rate 100]
 """
 
@@ -235,8 +235,9 @@ def main() -> int:
     scanner_args = ['-p', "objects:=['strip_40','strip_60','strip_80']", '-p', 'loop:=true',
                     '-p', f'period:={args.period}']
     if args.separate:  # every node in its own process, as the launch file starts them
-        from pegflex_executor.cell_node import prepare_store, share_file
-        store = prepare_store('', share_file('data', 'paper_strips.npz'))
+        from pegflex_bringup.store import prepare_store, share_file
+        from pegflex_learning.shipped import dataset_path
+        store = prepare_store('', dataset_path())
         argvs = [[exe(p, e), '--ros-args', '--params-file', share_file('config', 'cell.yaml')]
                  + extra for p, e, extra in (
                      ('pegflex_model', 'deformation_node', []),
@@ -247,7 +248,7 @@ def main() -> int:
                      ('pegflex_executor', 'coordinator', []),
                      ('pegflex_sim', 'scanner', scanner_args))]
     else:
-        argvs = [[exe('pegflex_executor', 'cell'), '--ros-args'] + scanner_args]
+        argvs = [[exe('pegflex_bringup', 'cell'), '--ros-args'] + scanner_args]
     procs = [subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
                               start_new_session=True) for argv in argvs]
     cell = procs[-1]
@@ -274,7 +275,7 @@ def main() -> int:
                 values[name].append(float(ms.rstrip('ms')))
     burst = []
     if args.burst > 0:
-        from pegflex_executor.cell_node import share_file
+        from pegflex_bringup.store import share_file
         burst = burst_section(args.burst, args.burst_rate,
                               run_burst(args.burst, args.burst_rate, exe,
                                         share_file('config', 'cell.yaml')))
@@ -291,7 +292,7 @@ def main() -> int:
         f"Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}  ",
         f'Machine: {platform.node()} {platform.machine()}, {cpu()}, Python '
         f'{platform.python_version()}  ',
-        'Command: `source install/setup.bash && python pegflex_executor/benchmarks/'
+        'Command: `source install/setup.bash && python pegflex_bringup/benchmarks/'
         f'bench_cell.py --objects {args.objects} --period {args.period}'
         f"{' --separate' if args.separate else ''}"
         f" --burst {args.burst}{f' --burst-rate {args.burst_rate:g}' if args.burst else ''}`",
