@@ -59,24 +59,9 @@ def gripper_matrix(pitch: float) -> np.ndarray:
 
 def gripper_orientation(pitch: float) -> Tuple[float, float, float, float]:
     """Return the hand's pybullet quaternion (x, y, z, w) for a gripper pitch [rad]."""
-    return _quaternion(gripper_matrix(pitch))
-
-
-def _quaternion(m: np.ndarray) -> Tuple[float, float, float, float]:
-    t = np.trace(m)
-    if t > 0.0:
-        r = math.sqrt(1.0 + t) * 2.0
-        return ((m[2, 1] - m[1, 2]) / r, (m[0, 2] - m[2, 0]) / r, (m[1, 0] - m[0, 1]) / r,
-                0.25 * r)
-    i = int(np.argmax(np.diag(m)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    r = math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k]) * 2.0
-    q = [0.0, 0.0, 0.0, 0.0]
-    q[i] = 0.25 * r
-    q[j] = (m[j, i] + m[i, j]) / r
-    q[k] = (m[k, i] + m[i, k]) / r
-    q[3] = (m[k, j] - m[j, k]) / r
-    return tuple(q)
+    from scipy.spatial.transform import Rotation
+    # scipy's as_quat is scalar-last (x, y, z, w), pybullet's order
+    return tuple(float(v) for v in Rotation.from_matrix(gripper_matrix(pitch)).as_quat())
 
 
 class Arm:
