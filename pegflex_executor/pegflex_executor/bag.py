@@ -31,7 +31,6 @@ from typing import Dict, IO, Iterable, List, Optional, Tuple
 
 ROS2_PROFILE = 'ros2'
 SEPARATOR = '=' * 80
-_FIELD_TYPE = re.compile(r'[A-Za-z0-9_]+/[A-Za-z0-9_]+')
 
 
 def split_type(type_name: str) -> Tuple[str, str, str]:
@@ -115,40 +114,45 @@ def _msg_text(package: str, name: str) -> str:
     return sections[_ACTION_SECTIONS[split[1]]].strip('\n') + '\n'
 
 
-def _dependencies(cls: type) -> List[str]:
+def _dependencies(package: str, name: str, text: str) -> List[str]:
+    """Return the message types ``pkg/Type`` that the fields of a .msg text use, in order."""
+    from rosbags.interfaces import Nodetype
+    from rosbags.typesys import get_types_from_msg
+    from rosbags.typesys.msg import denormalize_msgtype
+    (_, fields), = get_types_from_msg(text, f'{package}/msg/{name}').values()
     found = []
-    for field_type in cls.get_fields_and_field_types().values():
-        match = _FIELD_TYPE.search(field_type)
-        if match:
-            found.append(match.group(0))
+    for _, (node, arg) in fields:
+        if node in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            node, arg = arg[0]
+        if node == Nodetype.NAME:
+            found.append(denormalize_msgtype(arg))
     return found
 
 
-def _dependency_class(dep: str) -> type:
-    """Return the class of a field type ``pkg/Type`` (a message, or a message of an action)."""
-    package, name = dep.split('/')
-    try:
-        return message_class(f'{package}/msg/{name}')
-    except ValueError:
-        if _action_part(name) is None:
-            raise
-        return message_class(f'{package}/action/{name}')
-
-
 def schema_text(type_name: str) -> str:
-    """Return the ``ros2msg`` schema of a type: its .msg text and every dependency's."""
+    """
+    Return the ``ros2msg`` schema of a type: its .msg text and every dependency's.
+
+    The texts are the installed files as they are (comments, default values), as rosbag2's
+    recorder writes them; rosbags' parser finds each text's dependencies. rosbags'
+    ``generate_msgdef`` is not used: it writes each definition anew from the parsed fields,
+    without comments, default values or the quotes of string constants.
+    """
+    message_class(type_name)  # ValueError for a type that is not installed
     package, _, name = split_type(type_name)
-    parts = [_msg_text(package, name)]
+    text = _msg_text(package, name)
+    parts = [text]
     seen = {f'{package}/{name}'}
-    pending = _dependencies(message_class(type_name))
+    pending = _dependencies(package, name, text)
     while pending:
         dep = pending.pop(0)
         if dep in seen:
             continue
         seen.add(dep)
         dep_package, dep_name = dep.split('/')
-        parts.append(f'{SEPARATOR}\nMSG: {dep}\n{_msg_text(dep_package, dep_name)}')
-        pending.extend(_dependencies(_dependency_class(dep)))
+        dep_text = _msg_text(dep_package, dep_name)
+        parts.append(f'{SEPARATOR}\nMSG: {dep}\n{dep_text}')
+        pending.extend(_dependencies(dep_package, dep_name, dep_text))
     return '\n'.join(p.rstrip('\n') for p in parts) + '\n'
 
 
