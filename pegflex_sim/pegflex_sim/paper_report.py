@@ -19,6 +19,9 @@ number in ``<out>/report/results.json``, from data, never by hand:
   same stream, beside the quasi-static outcome of those draws;
 - the benchmark tables of ``docs/benchmarks/`` (each written by its own script, with its date).
 
+The page is ``paper_report_template.md`` (beside this module) filled in by :func:`write`: the
+code computes every figure and table row, the template holds the prose.
+
 ``report --quick --out /tmp/r`` runs every part on a small grid and few trials (CI does); the
 default sizes give at least 200 trials per compared condition (quasi-static) and
 ``--dynamic-trials`` (default :data:`DYNAMIC_TRIALS`) dynamic draws per object and cp.
@@ -33,10 +36,12 @@ import json
 import math
 import os
 import platform
+import re
+import string
 import subprocess
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -385,158 +390,161 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     with open(os.path.join(figures, 'results.json'), 'w') as f:
         json.dump(slim, f, indent=1, default=float)
 
-    lines: List[str] = []
-    add = lines.append
-    add('# pegflex: the paper reproduced, and learning that transfers')
-    add('')
-    add(f'Generated {meta["date"]} on {meta["machine"]}, commit `{meta["commit"]}`, in '
-        f'{meta["seconds"]:.0f} s by (from the workspace root, after '
-        '`source install/setup.bash`):')
-    add('')
-    add('```bash')
-    add('ros2run pegflex_sim report ' + ' '.join(meta['argv']))
-    add('```')
-    add('')
-    quick = 'QUICK run (small grid, few trials): not for conclusions; ' if sizes.quick else ''
-    add(f'Seed {seed}; {quick}'
-        f'{sizes.trials} paired trials per condition; success rates with 95 % Wilson '
-        'intervals, mean minimal clearance (0 on contact) with its 95 % normal interval. '
-        f'Simulation density: `{os.path.basename(dataset)}` (the sweep of '
-        f'{", ".join(TRAINING)}). Every figure here is written by this command; nothing is '
-        'edited by hand.')
-    add('')
-    # Table 2
-    add("## Table 2: maximum deflection of the paper's strips [mm]")
-    add('')
-    from pegflex_model.constants import MODELS as models
-    add("| strip | E [MPa] | measured (paper) | paper's model | pegflex (auto) | " +
-        ' | '.join(models) + ' |')
-    add('|---|---:|---:|---:|---:|' + '---:|' * len(models))
-    for r in results['table2']['rows']:
+    values = _header(meta, sizes, seed, dataset)
+    values.update(_table2(results['table2']['rows']))
+    values.update(grid=t1['grid'], table1=markdown_table(t1['summary']),
+                  table1_notes=notes(t1['summary']), perturbation=Perturbation().describe())
+    values.update(_standin(results, lengths, sizes))
+    values.update(_transfer(results))
+    values.update(_closed_loop(results, sizes))
+    values.update(_dynamic(results))
+    values['benchmarks'] = _benchmarks(bench_dir, out)
+    page = os.path.join(out, 'report.md')
+    with open(page, 'w') as f:
+        f.write(render(values))
+    return page
+
+
+# --- the page: paper_report_template.md filled with the figures of a run --------------------
+
+#: The page's template beside this module: the page, then snippets (each after a line
+#: ``<!-- snippet: NAME -->``) for the sentences that are written only when their data exist.
+TEMPLATE = 'paper_report_template.md'
+_SNIPPET = re.compile(r'^<!-- snippet: (\w+) -->\n', re.MULTILINE)
+#: What the paper measured by hand on its real setup: about 1 mm of clearance for its 80 mm
+#: strip.
+PAPER_REAL_CLEARANCE = {'length_mm': 80, 'clearance_mm': 1.0}
+#: The goal of issue #8 for the transfer headline: at least 95 % of the trials succeed.
+TRANSFER_GOAL = 0.95
+#: [mm] how much too large the dynamic chain's corner distances can read: its box shapes'
+#: corners are rounded by pybullet's margin (pegflex_sim.world.World.set_chain, exact=False).
+DYNAMIC_CORNER_ERROR_MM = 0.4
+_COUNTS = ('no', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten')
+
+
+def template() -> Tuple[str, Dict[str, str]]:
+    """Return the page's template text and its snippets by name."""
+    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), TEMPLATE)) as f:
+        parts = _SNIPPET.split(f.read())
+    snippets = {name: text.strip('\n') for name, text in zip(parts[1::2], parts[2::2])}
+    return parts[0].rstrip('\n') + '\n', snippets
+
+
+def fill(text: str, values: Dict[str, Any]) -> str:
+    """
+    Substitute ``values`` into a template text (string.Template).
+
+    A placeholder alone on its line whose value is empty leaves no line: an optional paragraph
+    or the rows of a table without any.
+    """
+    text = re.sub(r'^\$\{(\w+)\}\n', lambda m: '' if values.get(m.group(1)) == '' else m.group(0),
+                  text, flags=re.MULTILINE)
+    return string.Template(text).substitute(values)
+
+
+def render(values: Dict[str, Any]) -> str:
+    """Return report.md: the template filled with ``values`` (snippets filled already)."""
+    return fill(template()[0], values)
+
+
+def snippet(name: str, **values: Any) -> str:
+    """Return one of the template's snippets, filled."""
+    return fill(template()[1][name], values)
+
+
+def _count(n: int) -> str:
+    return _COUNTS[n] if 0 <= n < len(_COUNTS) else str(n)
+
+
+def _and(items: Iterable[Any]) -> str:
+    words = [str(i) for i in items]
+    return ', '.join(words[:-1]) + ' and ' + words[-1] if len(words) > 1 else ''.join(words)
+
+
+def _default(function: Callable, parameter: str) -> Any:
+    import inspect
+    return inspect.signature(function).parameters[parameter].default
+
+
+def _header(meta: Dict[str, Any], sizes: Sizes, seed: int, dataset: str) -> Dict[str, Any]:
+    from pegflex_sim.experiments import Z95
+    return {'date': meta['date'], 'machine': meta['machine'], 'commit': meta['commit'],
+            'seconds': f'{meta["seconds"]:.0f}', 'argv': ' '.join(meta['argv']),
+            'seed': seed, 'quick': snippet('quick') + ' ' if sizes.quick else '',
+            'trials': sizes.trials, 'level': f'{100 * math.erf(Z95 / math.sqrt(2)):.0f}',
+            'dataset': os.path.basename(dataset), 'training': ', '.join(TRAINING)}
+
+
+def _table2(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
+    from pegflex_model.constants import DEFAULT_GRASP_DEPTH, MODELS as models
+    from pegflex_model.validate import calibrate_grasp_depth
+    lines = []
+    for r in rows:
         measured = '-' if r['measured_mm'] is None else f'{r["measured_mm"]:.2f}'
-        add(f'| {r["length_mm"]} mm | {r["youngs_mpa"]:.1f} | {measured} | '
-            f'{r["paper_mm"]:.2f} | {r["default_mm"]:.2f} | ' +
-            ' | '.join(f'{r[m + "_mm"]:.2f}' for m in models) + ' |')
-    add('')
-    from pegflex_model.constants import DEFAULT_GRASP_DEPTH
-    add(f'Calibrated: the jaws hold {1e3 * DEFAULT_GRASP_DEPTH:.1f} mm of every strip, the grasp '
-        "depth at which `auto` matches the 80 mm strip's measured mean "
-        '(`ros2run pegflex_model validate --calibrate`); the 40 and 60 mm rows are predictions '
-        'of that one calibration, the 80 mm row at 3.6 MPa is its fit.')
-    add('')
-    # Table 1
-    add(f'## Table 1: exhaustive sweep ({t1["grid"]}^3 control points per strip)')
-    add('')
-    add(markdown_table(t1['summary']))
-    add('')
-    add(notes(t1['summary']))
-    add('')
-    add('![Fig. 7](report/fig7.png)')
-    add('')
-    # the stand-in
-    p = Perturbation()
-    add('## The stand-in for the real cell')
-    add('')
-    add('`pegflex_sim.standin`: the cell plans with its model of the object (the scanned mesh at '
-        'the nominal grasp, the catalogue material, the nominal plate) and executes on a truth '
-        f"that differs: {p.describe()}. E's systematic part is drawn once per object and seed "
-        "(the cell's batch of silicone); the rest per trial. Every table is judged "
-        "quasi-statically (the true static shape at every pose, the sweep's success rule) "
-        'except the transfer headline, which is given twice: quasi-static over all draws and '
-        'dynamic (the pybullet spring chain, its clamp driven along the plan) over the first '
-        'draws of the same stream (marked *dynamic*; details in the last section).')
-    add('')
+        lines.append(f'| {r["length_mm"]} mm | {r["youngs_mpa"]:.1f} | {measured} | '
+                     f'{r["paper_mm"]:.2f} | {r["default_mm"]:.2f} | ' +
+                     ' | '.join(f'{r[m + "_mm"]:.2f}' for m in models) + ' |')
+    fit_length = _default(calibrate_grasp_depth, 'length_mm')
+    measured = [r for r in rows if r['measured_mm'] is not None]
+    fit = next(r for r in measured if r['length_mm'] == fit_length)
+    return {'model_columns': ' | '.join(models), 'model_align': '---:|' * len(models),
+            'table2_rows': '\n'.join(lines),
+            'grasp': f'{1e3 * DEFAULT_GRASP_DEPTH:.1f}', 'fit_length': fit_length,
+            'fit_e': f'{fit["youngs_mpa"]:g}',
+            'predicted': _and(r['length_mm'] for r in measured if r is not fit)}
+
+
+def _standin(results: Dict[str, Any], lengths: Dict[str, Any], sizes: Sizes
+             ) -> Dict[str, Any]:
+    """Return the figures of the stand-in, success-against-length and two-step sections."""
     sens = results['sensitivity']
-    add(f'Which error hurts: {sens["object"]}\'s learned cp (its systematic E error here '
-        f'{100 * sens["bias"]:+.1f} %), each error alone and all together (the systematic error '
-        'alone is one deterministic trial):')
-    add('')
-    add('| error | success | mean clearance [mm] |')
-    add('|---|---:|---:|')
-    for label, rate in sens['rates'].items():
-        add(f'| {label} | {pct(rate)} | {mm(rate["clearance_m"], rate["clearance_half_m"])} |')
-    add('')
-    # success vs length
-    add('## Success against object length (stand-in)')
-    add('')
-    add('| object | free length [mm] | E error | learned | camera | straight | sim clearance '
-        'of the learned cp [mm] | stand-in clearance, all trials [mm] | stand-in clearance, '
-        'successes [mm] |')
-    add('|---|---:|---:|---:|---:|---:|---:|---:|---:|')
+    sensitivity = [f'| {label} | {pct(rate)} | '
+                   f'{mm(rate["clearance_m"], rate["clearance_half_m"])} |'
+                   for label, rate in sens['rates'].items()]
+    rows = []
     for name, v in sorted(lengths.items(), key=lambda kv: kv[1]['free_length_m']):
         r = v['rates']
         camera = pct(r['camera']) if 'camera' in r else '-'
         if 'learned' not in r:
-            add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
-                f'refused | {camera} | {pct(r["straight"])} | - | - | - |')
+            rows.append(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
+                        f'refused | {camera} | {pct(r["straight"])} | - | - | - |')
             continue
         learned = r['learned']
-        add(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
-            f'{pct(learned)} | {camera} | {pct(r["straight"])} | '
-            f'{mm(v["sim"]["learned"]["clearance_m"])} | '
-            f'{mm(learned["clearance_m"], learned["clearance_half_m"])} | '
-            f'{mm(learned.get("success_clearance_m", float("nan")))} |')
-    add('')
-    add('The paper measured about 1 mm of clearance by hand for the 80 mm strip on its real '
-        'setup, lower than its simulation (Table 1) led it to expect, and blamed alignment '
-        "errors and the 80 mm strip's larger modelling error. Compare the simulation's "
-        "clearance of the learned cp with the stand-in's (over all trials, failures counted as "
-        '0, and over the successes only).')
-    add('')
-    add('![success vs length](report/success_vs_length.png)')
-    add('')
-    # two-step
+        rows.append(f'| {name} | {1e3 * v["free_length_m"]:.1f} | {100 * v["bias"]:+.1f} % | '
+                    f'{pct(learned)} | {camera} | {pct(r["straight"])} | '
+                    f'{mm(v["sim"]["learned"]["clearance_m"])} | '
+                    f'{mm(learned["clearance_m"], learned["clearance_half_m"])} | '
+                    f'{mm(learned.get("success_clearance_m", float("nan")))} |')
     two = results['two_step/objects']
-    add('## Two-step learning (paper 3.3.3)')
-    add('')
-    add(f'Per training object: {two["learn"]} cps sampled from the simulation density, each tried '
-        'once on the stand-in (its own draw) and stored as a `real` experience; the real density '
-        f'is built from those ({two["real_particles"]} successes of {two["real_experiences"]}). '
-        f"Before = the simulation density's argmax, after = the real density's, on the same "
-        f'{two["evaluate"]} fresh draws. The real particles are the sampled cps that succeeded, '
-        'weighted by their clearance as in eq. 14, with no importance weight: they were drawn '
-        'from the simulation density q, so the real density is q times the clearance-weighted '
-        "success on the stand-in, and the simulation's knowledge acts as a prior. A 1/q weight "
-        "would estimate the stand-in's success alone, at the price of putting most of the "
-        "weight on the few samples far from q's mode (a high-variance estimate from "
-        f'{two["learn"]} samples per object); not tried here.')
-    add('')
-    add('| object | E error | sampled cps on the stand-in | before | after | sim clearance '
-        'before [mm] | stand-in clearance before [mm] | after [mm] |')
-    add('|---|---:|---:|---:|---:|---:|---:|---:|')
-    for name, v in two['objects'].items():
-        add(f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["sampled"])} | {pct(v["before"])} | '
-            f'{pct(v["after"])} | {mm(v["sim_clearance_before_m"])} | '
-            f'{mm(v["before"]["clearance_m"], v["before"]["clearance_half_m"])} | '
-            f'{mm(v["after"]["clearance_m"], v["after"]["clearance_half_m"])} |')
-    add('')
-    add('Against a systematic error of E (strip_80; the same sizes, one cell per error):')
-    add('')
-    add('| E error | sim density | two-step | camera correction | uncorrected (camera run) |')
-    add('|---:|---:|---:|---:|---:|')
+    steps = [f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["sampled"])} | {pct(v["before"])} | '
+             f'{pct(v["after"])} | {mm(v["sim_clearance_before_m"])} | '
+             f'{mm(v["before"]["clearance_m"], v["before"]["clearance_half_m"])} | '
+             f'{mm(v["after"]["clearance_m"], v["after"]["clearance_half_m"])} |'
+             for name, v in two['objects'].items()]
+    biases, bias_objects = [], []
     for bias in sizes.biases:
-        t = next(iter(results[f'two_step/bias{bias:+.2f}']['objects'].values()))
+        name, t = next(iter(results[f'two_step/bias{bias:+.2f}']['objects'].items()))
         c = next(iter(results[f'closed_loop/bias{bias:+.2f}']['objects'].values()))
-        add(f'| {100 * bias:+.0f} % | {pct(t["before"])} | {pct(t["after"])} | '
-            f'{pct(c["with"])} | {pct(c["without"])} |')
-    add('')
-    add('![systematic E error](report/systematic_e.png)')
-    add('')
-    # transfer
+        biases.append(f'| {100 * bias:+.0f} % | {pct(t["before"])} | {pct(t["after"])} | '
+                      f'{pct(c["with"])} | {pct(c["without"])} |')
+        bias_objects += [name] if name not in bias_objects else []
+    return {'sensitivity_object': sens['object'],
+            'sensitivity_bias': f'{100 * sens["bias"]:+.1f}',
+            'sensitivity_rows': '\n'.join(sensitivity), 'length_rows': '\n'.join(rows),
+            'paper_clearance': f'{PAPER_REAL_CLEARANCE["clearance_mm"]:g}',
+            'paper_length': PAPER_REAL_CLEARANCE['length_mm'], 'learn': two['learn'],
+            'real_particles': two['real_particles'],
+            'real_experiences': two['real_experiences'], 'evaluate': two['evaluate'],
+            'two_step_rows': '\n'.join(steps), 'bias_object': _and(bias_objects),
+            'bias_rows': '\n'.join(biases)}
+
+
+def _transfer(results: Dict[str, Any]) -> Dict[str, Any]:
+    """Return the figures of the transfer section, with its headline (inside the range)."""
+    from pegflex_sim.experiments import STRAIGHT, wilson
     unseen = merged_transfer(results, [f'transfer/{i}' for i in range(TRANSFER_PARTS)])
     tr = results['transfer/0']
-    add('## Transfer to objects never learned on')
-    add('')
-    add(f'Learned on {", ".join(tr["training"])} only. Inside = the object\'s features lie '
-        f'within sigma_o = {tr["sigma_o"]} of the training objects\' per-feature range. '
-        "Learned = the density's argmax at the object's features; straight = cp (0.5, 0.5, "
-        "0.5); nearest = the argmax at the nearest training object's features (its best cp); "
-        "camera = the learned cp after the camera's correction of the model (closing the "
-        f'loop, below). {tr["n"]} paired trials per object.')
-    add('')
-    add('| object | from | free length [mm] | inside | nearest | learned | straight | '
-        "nearest's cp | camera |")
-    add('|---|---|---:|---|---|---:|---:|---:|---:|')
+    rows = []
     pooled: Dict[str, List[int]] = {'learned': [0, 0], 'camera': [0, 0]}
     for name, v in unseen.items():
         r = v['rates']
@@ -547,133 +555,102 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
                 counts[0] += r[method]['successes']
                 counts[1] += r[method]['n']
         camera = pct(r['camera']) if 'camera' in r else '-'
-        add(f'| {name} | {source} | {1e3 * v["free_length_m"]:.1f} | '
-            f'{"yes" if v["inside"] else "no"} ({v["outside_distance"]:.3f}) | {v["nearest"]} | '
-            f'{learned} | {pct(r["straight"])} | {pct(r["nearest"])} | {camera} |')
-    add('')
-    from pegflex_sim.experiments import wilson
-    dynamic = merged_dynamic(results)
-    inside = [v for v in dynamic.values() if v['inside'] and 'rates' in v]
+        rows.append(f'| {name} | {source} | {1e3 * v["free_length_m"]:.1f} | '
+                    f'{"yes" if v["inside"] else "no"} ({v["outside_distance"]:.3f}) | '
+                    f'{v["nearest"]} | {learned} | {pct(r["straight"])} | {pct(r["nearest"])} | '
+                    f'{camera} |')
+    inside = [v for v in merged_dynamic(results).values() if v['inside'] and 'rates' in v]
+    goal = f'{100 * TRANSFER_GOAL:.0f}'
+    headline = []
     for method, (k, n) in pooled.items():
         if n:
             lo, hi = wilson(k, n)
-            add(f'- Inside the training range, {method}, quasi-static ({tr["n"]} draws per '
-                f'object): {k}/{n} = {100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] of the '
-                'trials succeed (goal of issue #8: >= 95 %).')
+            headline.append(snippet('inside_quasi_static', method=method, draws=tr['n'], k=k,
+                                    n=n, rate=f'{100 * k / n:.1f}', low=f'{100 * lo:.1f}',
+                                    high=f'{100 * hi:.1f}', goal=goal))
         dk, dn, sk = pool(inside, method)
         if dn:
             lo, hi = wilson(dk, dn)
-            add(f'- Inside the training range, {method}, *dynamic* ({dynamic_n(results)} draws '
-                f'per object, the first of the same stream): {dk}/{dn} = {100 * dk / dn:.1f} % '
-                f'[{100 * lo:.1f}, {100 * hi:.1f}] of the trials succeed (goal of issue #8: '
-                f'>= 95 %); the same draws quasi-statically: {sk}/{dn} = {100 * sk / dn:.1f} %.')
-    add('')
-    add("Every interval is conditional on the objects' drawn systematic E errors (one cell, "
-        'one seed): the pooled figure treats the trials as independent, which they are only '
-        'given those errors; the per-object rows show the spread. With three training objects '
-        'further apart in feature space than sigma_o, the learned cp of an unseen object is '
-        "that of its nearest training object (the learned and nearest's-cp columns agree), so "
-        'the baseline comparison shows what the features buy: the choice of that neighbour.')
-    add('')
-    # closed loop
+            headline.append(snippet('inside_dynamic', method=method, draws=dynamic_n(results),
+                                    k=dk, n=dn, rate=f'{100 * dk / dn:.1f}',
+                                    low=f'{100 * lo:.1f}', high=f'{100 * hi:.1f}', goal=goal,
+                                    static_k=sk, static_rate=f'{100 * sk / dn:.1f}'))
+    return {'transfer_training': ', '.join(tr['training']), 'sigma_o': tr['sigma_o'],
+            'straight': ', '.join(f'{c:g}' for c in STRAIGHT), 'transfer_n': tr['n'],
+            'transfer_rows': '\n'.join(rows), 'inside_headline': '\n'.join(headline),
+            'training_count': _count(len(tr['training']))}
+
+
+def _closed_loop(results: Dict[str, Any], sizes: Sizes) -> Dict[str, Any]:
     loop = results['closed_loop/objects']
-    add("## Closing the loop (the paper's future work, section 5)")
-    add('')
-    add(f'A side camera sees {loop["camera"]["points"]} points of the grasped centreline '
-        f'(the truth plus {1e3 * loop["camera"]["noise_m"]:.1f} mm noise per coordinate) with the '
-        'gripper level; the cell fits the effective E and the grasp offset to them (least '
-        'squares), remodels the object (features, P0, P1), queries its cp and inserts. The '
-        'clamp angle error is not fitted (the effective E absorbs part of it).')
-    add('')
-    add('| object | E error | without | with | tip error without [mm] | with [mm] |')
-    add('|---|---:|---:|---:|---:|---:|')
-    rows = dict(loop['objects'])
+    objects = dict(loop['objects'])
     for bias in sizes.biases:
         for name, v in results[f'closed_loop/bias{bias:+.2f}']['objects'].items():
-            rows[f'{name} (E {100 * bias:+.0f} %)'] = v
-    for name, v in rows.items():
-        add(f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["without"])} | {pct(v["with"])} | '
-            f'{mm(v["tip_error_before_m"])} | {mm(v["tip_error_after_m"])} |')
-    add('')
-    # dynamic
-    add('## The dynamic chain: the transfer headline on the dynamic stand-in')
-    add('')
+            objects[f'{name} (E {100 * bias:+.0f} %)'] = v
+    rows = [f'| {name} | {100 * v["bias"]:+.1f} % | {pct(v["without"])} | {pct(v["with"])} | '
+            f'{mm(v["tip_error_before_m"])} | {mm(v["tip_error_after_m"])} |'
+            for name, v in objects.items()]
+    return {'camera_points': loop['camera']['points'],
+            'camera_noise': f'{1e3 * loop["camera"]["noise_m"]:.1f}',
+            'closed_loop_rows': '\n'.join(rows)}
+
+
+def _dynamic(results: Dict[str, Any]) -> Dict[str, Any]:
+    """Return the figures of the dynamic section: its table and how far it agrees."""
+    from pegflex_sim.standin import StandIn
+    dynamic = merged_dynamic(results)
+    inside = [v for v in dynamic.values() if v['inside'] and 'rates' in v]
     seconds = [v['seconds'] for v in inside if math.isfinite(v['seconds'])]
     links = next((results[k]['links'] for k in results if k.startswith('dynamic/')), 0)
-    add(f'The objects inside the training range, {dynamic_n(results)} draws each (the first '
-        'draws of the EVALUATION stream and the first camera views: the first trials of the '
-        'transfer table, so every dynamic trial has its quasi-static twin), judged by the '
-        f'dynamic pybullet chain: {links} spring joints with the true section, E and clamp '
-        'angle, integrated under gravity with damping; the root stub is a floating body held '
-        'by a fixed constraint whose pivot and orientation follow the timed plan (its cubic '
-        "Hermite interpolation, every time step), so the clamp's accelerations load the "
-        'chain; it settles at P0, then follows the plan, and a trial ends at the first '
-        'contact, as in the sweep. Learned = planned from the nominal model; camera = the cp '
-        'and plan of the camera-corrected model.')
-    add('')
-    add('| object | learned, dynamic | learned, quasi-static (same draws) | agree | '
-        'camera, dynamic | camera, quasi-static (same draws) | agree |')
-    add('|---|---:|---:|---:|---:|---:|---:|')
+    rows = []
     for name, v in dynamic.items():
         if not v['inside'] or 'rates' not in v:
             continue
         r, q, a = v['rates'], v['static'], v['agree']
         n = r['learned']['n']
-        add(f'| {name} | {pct(r["learned"])} | {pct(q["learned"])} | {a["learned"]}/{n} | '
-            f'{pct(r["camera"])} | {pct(q["camera"])} | {a["camera"]}/{n} |')
-    add('')
+        rows.append(f'| {name} | {pct(r["learned"])} | {pct(q["learned"])} | {a["learned"]}/{n} '
+                    f'| {pct(r["camera"])} | {pct(q["camera"])} | {a["camera"]}/{n} |')
     agree = sum(v['agree'][m] for v in inside for m in ('learned', 'camera'))
     total = sum(v['rates'][m]['n'] for v in inside for m in ('learned', 'camera'))
     diff = [abs(d - c) for v in inside for t in v['trials'].values()
             for ok_d, d, ok_q, c in zip(t['dynamic_success'], t['dynamic_clearance_m'],
                                         t['static_success'], t['static_clearance_m'])
             if ok_d and ok_q]
+    paragraphs = []
     if total:
-        add(f'The outcome agrees in {agree}/{total} trials; where both succeed the minimal '
-            f'clearances differ by {mm(float(np.mean(diff))) if diff else "-"} mm on average '
-            f'(largest {mm(float(np.max(diff))) if diff else "-"} mm). A dynamic trial took '
-            f'{np.mean(seconds):.2f} s on average in this run (its own plan, settling and '
-            'integration; the explicit springs need a time step that shrinks with the square '
-            'of the link length), against milliseconds quasi-statically: hence hundreds of '
-            'quasi-static draws per object and a few dozen dynamic ones. The corner distances '
-            'of the dynamic box shapes read up to 0.4 mm large (pybullet margins), which bounds '
-            'the clearances this comparison can resolve.')
+        paragraphs.append(snippet(
+            'agreement', agree=agree, total=total,
+            mean_difference=mm(float(np.mean(diff))) if diff else '-',
+            largest_difference=mm(float(np.max(diff))) if diff else '-',
+            seconds=f'{np.mean(seconds):.2f}', corner_error=f'{DYNAMIC_CORNER_ERROR_MM:g}'))
         split = [(ok_d, d if ok_d else c) for v in inside for t in v['trials'].values()
                  for ok_d, d, ok_q, c in zip(t['dynamic_success'], t['dynamic_clearance_m'],
                                              t['static_success'], t['static_clearance_m'])
                  if ok_d != ok_q]
         only = [c for ok_d, c in split if ok_d]
         if split:
-            add('')
-            add(f'Of the {len(split)} disagreements, the dynamic chain succeeds where the '
-                f'quasi-static stand-in touches the plate in {len(only)}, with a minimal '
-                f'clearance of {mm(float(np.median(only))) if only else "-"} mm in the median '
-                f'(largest {mm(float(np.max(only))) if only else "-"} mm): near-grazing '
-                f'passes, which the {links}-link box chain (its corner margins, a hole or notch '
-                'smeared over one link) resolves less finely than the 20-link quasi-static '
-                'chain; they are no evidence that the dynamics help (the cause is not '
-                'established).')
-    add('')
-    # benchmarks
-    add('## Benchmarks')
-    add('')
-    add('Each table below is written by its own script (command, date and machine in it), '
-        'collected here as it stands in `docs/benchmarks/`.')
-    add('')
+            paragraphs.append(snippet(
+                'disagreement', disagreements=len(split), dynamic_only=len(only),
+                median_clearance=mm(float(np.median(only))) if only else '-',
+                largest_clearance=mm(float(np.max(only))) if only else '-', dynamic_links=links,
+                static_links=_default(StandIn, 'settings').links))
+    return {'dynamic_draws': dynamic_n(results), 'dynamic_links': links,
+            'dynamic_rows': '\n'.join(rows), 'agreement': '\n\n'.join(paragraphs)}
+
+
+def _benchmarks(bench_dir: str, out: str) -> str:
+    """Return the benchmark tables of ``bench_dir``, each under a heading of its own."""
+    blocks = []
     for path in sorted(glob.glob(os.path.join(bench_dir, '*.md'))):
         with open(path) as f:
             text = f.read().strip().splitlines()
         title = text[0].lstrip('# ') if text else os.path.basename(path)
         link = os.path.relpath(path, out)
-        add(f'### {title} ([{os.path.basename(path)}]({link}))')
-        add('')
-        lines.extend(line.replace('# ', '#### ', 1) if line.startswith('#') else line
-                     for line in text[1:])
-        add('')
-    page = os.path.join(out, 'report.md')
-    with open(page, 'w') as f:
-        f.write('\n'.join(lines) + '\n')
-    return page
+        body = [line.replace('# ', '#### ', 1) if line.startswith('#') else line
+                for line in text[1:]]
+        blocks.append(f'### {title} ([{os.path.basename(path)}]({link}))\n\n' +
+                      ''.join(line + '\n' for line in body))
+    return '\n'.join(blocks)
 
 
 def build_parser() -> argparse.ArgumentParser:
