@@ -13,6 +13,11 @@ points so that the volume centroid lies at or below mid-thickness (a one-sided n
 top). Cross-sections are cut by planes x = const; the area A, first and second moments come
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
+
+From trimesh: the face cross products and areas, the volume and its centroid
+(``trimesh.triangles``). What trimesh does not serve stays here, the reason in each docstring:
+the oriented box (:func:`_canonical_frame`, :func:`_min_area_rectangle`) and the slicer with
+the section moments (:func:`slice_sections`).
 """
 
 from dataclasses import dataclass
@@ -77,7 +82,8 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
 
 
 def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
-    """Validate; also return the face normals (b - a) x (c - a), (m, 3), mesh frame."""
+    """Validate; also return the face normals (b - a) x (c - b), (m, 3), mesh frame."""
+    import trimesh
     try:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -111,10 +117,9 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
     if spread[0] <= 1e-18 * spread[2]:
         raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
                         'a closed solid')
-    tri = v[f]
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.sqrt(np.einsum('ij,ij->i', normals, normals))
-    degenerate = area2 <= 2.0 * TOL.degenerate_area * extent ** 2
+    normals = trimesh.triangles.cross(v[f])
+    area = trimesh.triangles.area(crosses=normals)
+    degenerate = area <= TOL.degenerate_area * extent ** 2
     if np.any(degenerate):
         raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
                         f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
@@ -122,7 +127,12 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
 
 
 def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
-    """Return (area, unit axis (2,)) of the smallest rectangle around 2-D points (calipers)."""
+    """
+    Return (area, unit axis (2,)) of the smallest rectangle around 2-D points (calipers).
+
+    trimesh.bounds.oriented_bounds_2D finds the same rectangle but its axis sign differs (qhull
+    simplex order, x/y swap): a symmetric object's frame, so the FEM truth's mesh, would flip.
+    """
     from scipy.spatial import ConvexHull
     hull = points[ConvexHull(points).vertices]
     edges = np.roll(hull, -1, axis=0) - hull
@@ -140,7 +150,9 @@ def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarr
     Return (rotation rows l, w, t; box centre; extents sorted l >= w >= t) of the mesh.
 
     The minimum-volume box with one face on a face of the convex hull (O'Rourke's bound for
-    hull-face boxes, as trimesh.bounds.oriented_bounds searches), from scipy's hull directly.
+    hull-face boxes), from scipy's hull directly. trimesh.bounds.oriented_bounds (5.2.4) does
+    not serve: it ranks the faces by a rectangle around one end of each silhouette edge, which
+    misses hull vertices: on a noisy 217k-face scan it picked a box 0.04 % over the minimum.
     """
     from scipy.spatial import ConvexHull
     try:
@@ -176,19 +188,21 @@ def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarr
 
 def _volume_centroid(v: np.ndarray, f: np.ndarray,
                      normals: np.ndarray) -> Tuple[float, np.ndarray]:
-    """Return (signed volume, volume centroid) from the faces' (b - a) x (c - a)."""
-    tri = v[f]
-    vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - a) = a . b x c
-    volume = vol6.sum() / 6.0
-    centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (24.0 * volume) \
-        if volume != 0.0 else np.zeros(3)
-    return float(volume), centroid
+    """Return (signed volume, volume centroid) from the faces' cross products (trimesh)."""
+    import trimesh
+    with np.errstate(divide='ignore', invalid='ignore'):   # zero volume: refused by the caller
+        mass = trimesh.triangles.mass_properties(v[f], crosses=normals, skip_inertia=True)
+    return float(mass.volume), np.asarray(mass.center_mass, dtype=np.float64)
 
 
 def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
                    normals: np.ndarray = None) -> dict:
     """
     Cut the mesh (already in the object frame, x = length) by planes x = stations.
+
+    trimesh does not serve: ``intersections.mesh_multiplane`` loops over the planes in Python
+    (measured ~150x slower on the catalogue meshes, 4x on 54k faces) and gives unoriented
+    segments; ``Path2D.area`` and ``path.polygons.second_moments`` need shapely (not in the lock).
 
     :returns: dict of (k,) arrays over the stations: area, first moments sy, sz, second moment
         izz = int z^2 dA, extents ymin, ymax, zmin, zmax; and the bottom segments
@@ -215,8 +229,10 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     da, db = d[rows[:, None], a_idx[edges]], d[rows[:, None], b_idx[edges]]
     pa, pb = p[rows[:, None], a_idx[edges]], p[rows[:, None], b_idx[edges]]
     pts = pa + (pb - pa) * (da / (da - db))[:, :, None]  # (P, 2, 3)
-    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) if normals is None \
-        else normals[face]
+    if normals is None:
+        import trimesh
+        normals = trimesh.triangles.cross(v[f])
+    normal = normals[face]
     y1, z1, y2, z2 = pts[:, 0, 1], pts[:, 0, 2], pts[:, 1, 1], pts[:, 1, 2]
     swap = (y2 - y1) * (-normal[:, 2]) + (z2 - z1) * normal[:, 1] < 0.0
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
