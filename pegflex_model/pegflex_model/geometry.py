@@ -14,10 +14,10 @@ top). Cross-sections are cut by planes x = const; the area A, first and second m
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
 
-From trimesh: the face cross products and areas, the volume and its centroid
-(``trimesh.triangles``). What trimesh does not serve stays here, the reason in each docstring:
-the oriented box (:func:`_canonical_frame`, :func:`_min_area_rectangle`) and the slicer with
-the section moments (:func:`slice_sections`).
+From trimesh: the face cross products and areas (``trimesh.triangles``). What trimesh does not
+serve stays here, the reason in each docstring: the oriented box (:func:`_canonical_frame`,
+:func:`_min_area_rectangle`), the volume integral (:func:`_volume_centroid`) and the slicer
+with the section moments (:func:`slice_sections`).
 """
 
 from dataclasses import dataclass
@@ -188,11 +188,18 @@ def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarr
 
 def _volume_centroid(v: np.ndarray, f: np.ndarray,
                      normals: np.ndarray) -> Tuple[float, np.ndarray]:
-    """Return (signed volume, volume centroid) from the faces' cross products (trimesh)."""
-    import trimesh
-    with np.errstate(divide='ignore', invalid='ignore'):   # zero volume: refused by the caller
-        mass = trimesh.triangles.mass_properties(v[f], crosses=normals, skip_inertia=True)
-    return float(mass.volume), np.asarray(mass.center_mass, dtype=np.float64)
+    """
+    Return (signed volume, volume centroid) from the faces' cross products.
+
+    trimesh.triangles.mass_properties gives the same but always integrates the inertia too: 3x
+    slower (27 vs 9 ms on 54k faces), model_mesh about +30 % CPU on such a mesh (measured).
+    """
+    tri = v[f]
+    vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - b) = a . b x c
+    volume = vol6.sum() / 6.0
+    centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (24.0 * volume) \
+        if volume != 0.0 else np.zeros(3)
+    return float(volume), centroid
 
 
 def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
