@@ -5,7 +5,7 @@ Tensor-product NURBS surfaces: evaluation, least-squares fit, and the deformed s
 A surface S(u, v) = sum_ij R_ij(u, v) P_ij with R_ij = N_i(u) M_j(v) w_ij / sum_kl N_k M_l w_kl.
 The undeformed S_u and the deformed S_d share degrees, knots and weights, so on any parameter
 grid S_d - S_u = R (P_d - P_u) with one rational basis matrix R, computed once per grid and
-cached (:func:`basis_matrix`).
+cached (:func:`basis_matrix`). The B-spline basis is scipy's ``BSpline.design_matrix``.
 """
 
 from dataclasses import dataclass
@@ -28,27 +28,29 @@ def clamped_knots(count: int, degree: int) -> np.ndarray:
 
 def bspline_basis(t: np.ndarray, knots: np.ndarray, degree: int) -> np.ndarray:
     """
-    Return the B-spline basis N (m, count) at parameters t (m,) (Cox-de Boor, vectorised).
+    Return the B-spline basis N (m, count) at parameters t (m,) (scipy's design matrix).
 
-    t is clipped to [knots[0], knots[-1]]; at the right end the last basis function is 1.
+    t is clipped to [knots[0], knots[-1]]; at the right end the last basis function is 1; a
+    NaN parameter gives a NaN row. scipy evaluates on [t_k, t_n] and needs degree + 1 copies of
+    an end knot, so the ends are re-padded to that: N_i is the padded basis function i + shift,
+    and one whose knots all sit at an end is zero.
     """
+    from scipy.interpolate import BSpline
     t = np.clip(np.asarray(t, dtype=np.float64).reshape(-1), knots[0], knots[-1])
     count = knots.size - degree - 1
-    n_int = knots.size - 1
-    basis = ((knots[None, :-1] <= t[:, None]) & (t[:, None] < knots[None, 1:])).astype(float)
-    last = np.nonzero(knots[1:] > knots[:-1])[0][-1]
-    basis[t >= knots[-1], :] = 0.0
-    basis[t >= knots[-1], last] = 1.0
-    for p in range(1, degree + 1):
-        left_den = knots[p:n_int] - knots[:n_int - p]
-        right_den = knots[p + 1:n_int + 1] - knots[1:n_int - p + 1]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            left = np.where(left_den > 0, (t[:, None] - knots[None, :n_int - p]) /
-                            np.where(left_den > 0, left_den, 1.0), 0.0)
-            right = np.where(right_den > 0, (knots[None, p + 1:n_int + 1] - t[:, None]) /
-                             np.where(right_den > 0, right_den, 1.0), 0.0)
-        basis = left * basis[:, :-1] + right * basis[:, 1:]
-    return basis[:, :count]
+    first = int(np.searchsorted(knots, knots[0], side='right'))           # copies of t_0
+    last = knots.size - int(np.searchsorted(knots, knots[-1], side='left'))
+    padded = np.concatenate([np.full(degree + 1, knots[0]), knots[first:knots.size - last],
+                             np.full(degree + 1, knots[-1])])
+    column = np.arange(count) + degree + 1 - first
+    used = (column >= 0) & (column < padded.size - degree - 1)
+    basis = np.full((t.size, count), np.nan)
+    known = ~np.isnan(t)
+    if np.any(known):
+        matrix = BSpline.design_matrix(t[known], padded, degree).toarray()
+        basis[known] = 0.0
+        basis[np.ix_(known, used)] = matrix[:, column[used]]
+    return basis
 
 
 @dataclass(frozen=True)

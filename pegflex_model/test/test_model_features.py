@@ -9,10 +9,11 @@ from pegflex_model.conversions import (deformation_to_msg, section_from_model_ms
                                        surfaces_from_model_msg)
 from pegflex_model.features import feature_vector, surface_features
 from pegflex_model.material import Material
-from pegflex_model.nurbs import grid_parameters
+from pegflex_model.nurbs import bspline_basis, clamped_knots, grid_parameters
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.validate import main as validate_main
 import pytest
+from scipy.interpolate import BSpline
 
 
 def strip(scale, youngs):
@@ -49,6 +50,27 @@ def test_feature_grid_and_basis_are_consistent():
     assert np.linalg.norm(tip[[0, 2]] - expected) < 5e-4
     with pytest.raises(ValueError, match='grid'):
         surface_features(d.undeformed, d.deformed, d.free_length, 0, 3)
+
+
+@pytest.mark.parametrize('knots, degree', [
+    (clamped_knots(8, 3), 3),
+    (np.array([-0.3, -0.1, 0.0, 0.2, 0.5, 0.5, 0.8, 1.0, 1.2, 1.4]), 2),   # not clamped
+    (np.array([0.0] * 5 + [0.3, 0.6] + [1.0] * 5), 2),                    # ends > degree + 1
+])
+def test_bspline_basis_is_every_basis_function_over_the_whole_knot_span(knots, degree):
+    t = np.random.default_rng(0).uniform(knots[0], knots[-1], 50)
+    basis = bspline_basis(t, knots, degree)
+    assert basis.shape == (50, knots.size - degree - 1)
+    for i in range(basis.shape[1]):
+        support = knots[i:i + degree + 2]
+        expected = np.zeros(t.size) if support[0] == support[-1] else \
+            np.nan_to_num(BSpline.basis_element(support, extrapolate=False)(t))
+        assert np.allclose(basis[:, i], expected, rtol=0.0, atol=1e-12)
+    # the right end is the left limit, parameters outside are clipped, NaN gives NaN
+    end = bspline_basis([knots[-1], knots[-1] - 1e-12, 5.0, -5.0, np.nan], knots, degree)
+    assert np.allclose(end[0], end[1], atol=1e-9) and np.array_equal(end[0], end[2])
+    assert np.array_equal(end[3], bspline_basis([knots[0]], knots, degree)[0])
+    assert np.all(np.isnan(end[4]))
 
 
 def test_message_round_trip_keeps_section_and_features():
