@@ -8,7 +8,7 @@ STAMP := $(VENV)/.pegflex-ready
 ENV := source install/setup.bash
 COLCON_FLAGS ?= --event-handlers console_cohesion- status- --executor sequential
 PYTEST_ARGS ?=
-PACKAGES := pegflex_msgs $(wildcard pegflex_common pegflex_model pegflex_learning pegflex_executor pegflex_sim pegflex_bringup)
+PACKAGES := pegflex_msgs $(wildcard pegflex_common pegflex_model pegflex_learning pegflex_executor pegflex_sim pegflex_lab pegflex_bringup)
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -path '*/test/*')
 
 .PHONY: help setup build test demo report dataset lock clean
@@ -46,13 +46,13 @@ demo: build
 
 # docs/report.md: Tables 1 and 2, Fig. 7, the stand-in, two-step, transfer, closed loop (README).
 report: build
-	$(ENV) && ros2run pegflex_sim report --out docs
+	$(ENV) && ros2run pegflex_lab report --out docs
 
 # The density the cell ships: the exhaustive sweep of the paper's strips, exported (README).
 DATASET := pegflex_learning/data/paper_strips.npz
 dataset: build
 	rm -rf /tmp/pegflex-dataset && mkdir -p /tmp/pegflex-dataset
-	$(ENV) && ros2run pegflex_sim sweep --objects strip_40 strip_60 strip_80 --grid 20 \
+	$(ENV) && ros2run pegflex_lab sweep --objects strip_40 strip_60 strip_80 --grid 20 \
 	    --store /tmp/pegflex-dataset/experiences.sqlite --no-progress \
 	  && ros2run pegflex_learning density_tool export --store /tmp/pegflex-dataset/experiences.sqlite $(DATASET)
 

@@ -19,6 +19,7 @@
   <exec_depend>pegflex_executor</exec_depend>
   <exec_depend>pegflex_sim</exec_depend>
 
+  <test_depend>python3-numpy</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

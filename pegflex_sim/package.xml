@@ -3,7 +3,7 @@
 <package format="3">
   <name>pegflex_sim</name>
   <version>0.1.0</version>
-  <description>The pybullet cell (flexible peg as a box chain, plate with hole, Panda arm with a 1-DOF gripper, scanner) and the exhaustive control-point sweep of Table 1.</description>
+  <description>The simulated cell: the pybullet world (flexible peg as a box chain, plate with hole, Panda arm with a 1-DOF gripper), arm_sim behind /pegflex/grasp and /pegflex/execute_insertion, the scanner, and the batch evaluation of control points (a fast kinematic path and the pybullet one).</description>
   <maintainer email="dev@pegflex.invalid">pegflex developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -23,13 +23,14 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-trimesh</exec_depend>
+  <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-ngsolve-pip</exec_depend>
   <exec_depend>python3-manifold3d-pip</exec_depend>
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

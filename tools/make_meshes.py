@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-Write the mesh files of the unseen objects with a varying section (pegflex_sim/data/meshes/).
+Write the mesh files of the unseen objects with a varying section (pegflex_lab/data/meshes/).
 
 They are none of the catalogue's shapes, so the transfer experiments load them from files the
 way a scanner's output would arrive: ``python tools/make_meshes.py`` (after
@@ -14,7 +14,7 @@ from pegflex_model.catalogue import (_boxes, make_holed_mesh, make_notched_mesh,
                                      make_tapered_mesh)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-OUT = os.path.join(HERE, '..', 'pegflex_sim', 'data', 'meshes')
+OUT = os.path.join(HERE, '..', 'pegflex_lab', 'data', 'meshes')
 
 
 def meshes() -> dict:

@@ -223,9 +223,24 @@ def bezier_derivatives(t: ArrayLike, cp: ArrayLike) -> Tuple[np.ndarray, np.ndar
     return _bezier(t, cp, 0), _bezier(t, cp, 1), _bezier(t, cp, 2)
 
 
+def bezier_profiles(t: ArrayLike, cps: ArrayLike) -> np.ndarray:
+    """
+    Evaluate B(t) for many control points at once (the sweep's batches).
+
+    :param t: (n,) float, curve parameter.
+    :param cps: (k, 3) float, normalised control points (not validated: the caller's grid).
+    :return: (k, n, 3) float; row i is ``bezier_profile(t, cps[i])``, to the bit.
+    """
+    c = np.asarray(cps, dtype=np.float64).reshape(-1, 1, 3)
+    return _bezier_values(np.asarray(t, dtype=np.float64).reshape(1, -1, 1), c, 0)
+
+
 def _bezier(t: ArrayLike, cp: ArrayLike, order: int) -> np.ndarray:
     tt = np.asarray(t, dtype=np.float64).reshape(-1, 1)
-    c = _control_point(cp).reshape(1, 3)
+    return _bezier_values(tt, _control_point(cp).reshape(1, 3), order)
+
+
+def _bezier_values(tt: np.ndarray, c: np.ndarray, order: int) -> np.ndarray:
     # weights (1, 2, 1): numerator N = 2 * b1 * cp + b2, denominator w = b0 + 2 b1 + b2
     num = 4.0 * c * tt * (1.0 - tt) + tt * tt
     den = 1.0 + 2.0 * tt - 2.0 * tt * tt

@@ -4,8 +4,8 @@
 import math
 
 import numpy as np
-from pegflex_executor.trajectory import (bezier_derivatives, bezier_profile, curve,
-                                         InvalidControlPoint, time_parametrise,
+from pegflex_executor.trajectory import (bezier_derivatives, bezier_profile, bezier_profiles,
+                                         curve, InvalidControlPoint, time_parametrise,
                                          TrajectoryLimits)
 import pytest
 
@@ -28,6 +28,14 @@ def test_profile_is_eq_10_with_weights_1_2_1(cp):
     t = np.linspace(0.0, 1.0, 57)
     expected = np.column_stack([_bezier_reference(t, c) for c in cp])
     np.testing.assert_allclose(bezier_profile(t, cp), expected, rtol=0, atol=1e-14)
+
+
+def test_the_batch_curve_of_the_sweep_is_the_planner_curve_to_the_bit():
+    t = np.linspace(0.0, 1.0, 101)
+    batch = bezier_profiles(t, CPS)
+    assert batch.shape == (len(CPS), len(t), 3)
+    for row, cp in zip(batch, CPS):
+        assert np.array_equal(row, bezier_profile(t, cp))
 
 
 def test_derivatives_match_finite_differences():

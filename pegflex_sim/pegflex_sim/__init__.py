@@ -1,2 +1,2 @@
 # SPDX-License-Identifier: Apache-2.0
-"""pegflex_sim: the pybullet cell and the control-point sweep of Table 1."""
+"""pegflex_sim: the simulated cell (pybullet world, peg chain, arm, gripper, scanner)."""

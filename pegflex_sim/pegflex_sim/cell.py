@@ -27,7 +27,7 @@ import numpy as np
 from pegflex_executor.trajectory import TrajectoryLimits
 from pegflex_sim.arm import Arm, IkError
 from pegflex_sim.chain import body_angles, Chain
-from pegflex_sim.clearance import TOLERANCES
+from pegflex_sim.clearance import Judge
 from pegflex_sim.world import World
 
 MODES = ('kinematic', 'dynamic')
@@ -258,20 +258,21 @@ class SimCell:
                 self.world.set_chain_pose(poses[0], self.angles(poses[0][2]))
                 self.world.settle(SETTLE_TIME, 1e-6)
         start = time.monotonic()
-        min_d, reached = float('inf'), False
+        judge = Judge(self.target_x)
         for i, pose in enumerate(poses):
             if real_time_factor > 0.0:  # pose i is due at times[i] (scaled)
                 ahead = times[i] / real_time_factor - (time.monotonic() - start)
                 if ahead > 0.0:
                     stop.wait(ahead)
             if stop.is_set():
-                return Outcome(False, _finite(min_d), CANCELED,
+                return Outcome(False, _finite(judge.min_distance), CANCELED,
                                f'canceled at pose {i} of {len(poses)}')
             with self.lock:
                 try:
                     self.arm.solve(pose)
                 except IkError as exc:
-                    return Outcome(False, _finite(min_d), IK_FAILED, f'pose {i}: {exc}')
+                    return Outcome(False, _finite(judge.min_distance), IK_FAILED,
+                                   f'pose {i}: {exc}')
                 if self.mode == 'kinematic':
                     self.world.set_chain_pose(pose, self.angles(pose[2]))
                 else:
@@ -282,25 +283,24 @@ class SimCell:
                         self.world.step_dynamic(min(steps, DYNAMIC_CHUNK))
                         steps -= DYNAMIC_CHUNK
                     if stop.is_set():
-                        return Outcome(False, _finite(min_d), CANCELED,
+                        return Outcome(False, _finite(judge.min_distance), CANCELED,
                                        f'canceled at pose {i} of {len(poses)}')
                 distance = self.world.distance()
                 tip = self.world.tip()
-            if not reached:
-                min_d = min(min_d, distance)
-                if distance < TOLERANCES.contact:
-                    feedback((i + 1) / len(poses), 0.0, 0.0)
-                    return Outcome(False, 0.0, COLLISION,
-                                   f'collision with the rim at pose {i} of {len(poses)} '
-                                   f'(t = {times[i]:.3f} s, tip at x = {tip[0]:.4f} m)')
-                reached = tip[0] >= self.target_x
-            feedback((i + 1) / len(poses), max(distance, 0.0), _finite(min_d))
-        if not reached:
-            return Outcome(False, _finite(min_d), NOT_INSERTED,
+            judge.add(distance, tip[0])  # judged up to the first contact or the depth
+            if judge.touched:
+                feedback((i + 1) / len(poses), 0.0, 0.0)
+                return Outcome(False, 0.0, COLLISION,
+                               f'collision with the rim at pose {i} of {len(poses)} '
+                               f'(t = {times[i]:.3f} s, tip at x = {tip[0]:.4f} m)')
+            feedback((i + 1) / len(poses), max(distance, 0.0), _finite(judge.min_distance))
+        success, clearance = judge.verdict()
+        if not success:
+            return Outcome(False, _finite(clearance), NOT_INSERTED,
                            f'the tip stopped at x = {tip[0]:.4f} m, short of the target depth '
                            f'x = {self.target_x:.4f} m')
-        return Outcome(True, _finite(min_d), NONE,
-                       f'inserted {self.object_id}, minimal clearance {min_d * 1e3:.2f} mm')
+        return Outcome(True, clearance, NONE,
+                       f'inserted {self.object_id}, minimal clearance {clearance * 1e3:.2f} mm')
 
     def chain_bodies(self) -> list:
         """Return [(centre (3,), quaternion (x, y, z, w), size (3,))] of the chain bodies."""

@@ -203,3 +203,39 @@ def outcome(min_distance: np.ndarray, tip_x: np.ndarray, target_x: float,
     touched = min_distance < contact
     success = ~touched & (tip_x >= target_x)
     return success, np.where(touched, 0.0, min_distance)
+
+
+class Judge:
+    """
+    The success rule of :func:`outcome`, pose by pose (the cell's motion, the dynamic stand-in).
+
+    Each pose's smallest distance to the rim and tip x go in with :meth:`add` until it returns
+    False: at the first contact, or at the pose that brings the tip to depth (what the
+    vectorised path truncates to: poses after that one are not judged). The verdict is
+    :func:`outcome` of what was seen, so every path judges alike.
+    """
+
+    def __init__(self, target_x: float, contact: float = TOLERANCES.contact) -> None:
+        self.target_x = float(target_x)
+        self.contact = float(contact)
+        self.min_distance = float('inf')
+        self.tip_x = -float('inf')
+        self.touched = False
+        self.reached = False
+
+    def add(self, distance: float, tip_x: float) -> bool:
+        """Judge one pose [m]; return True while the poses still count (no contact, not deep)."""
+        if self.touched or self.reached:
+            return False
+        self.min_distance = min(self.min_distance, float(distance))
+        self.tip_x = float(tip_x)
+        self.touched = self.min_distance < self.contact
+        self.reached = self.tip_x >= self.target_x
+        return not (self.touched or self.reached)
+
+    def verdict(self) -> Tuple[bool, float]:
+        """Return (success, clearance [m]) as :func:`outcome` gives them."""
+        success, clearance = outcome(np.array([self.min_distance]), np.array([self.tip_x]),
+                                     self.target_x, self.contact)
+        return bool(success[0]), float(clearance[0])
+

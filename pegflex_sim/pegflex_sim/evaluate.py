@@ -29,8 +29,9 @@ from typing import Any, Optional, Sequence, Tuple
 
 import numpy as np
 
+from pegflex_executor.trajectory import bezier_profiles
 from pegflex_sim.chain import body_angles, Chain, place
-from pegflex_sim.clearance import chain_distance, outcome, Rim, TOLERANCES
+from pegflex_sim.clearance import chain_distance, Judge, outcome, Rim
 
 #: Documented default control-point box: every axis over [-0.5, 1.5], i.e. the straight line
 #: (0.5) in the middle and up to one P1 - P0 of overshoot / undershoot on either side.
@@ -95,23 +96,11 @@ def control_points(grid: int, box: Sequence[Tuple[float, float]] = CP_BOX) -> np
     return np.column_stack([m.reshape(-1) for m in mesh])
 
 
-def profile(t: np.ndarray, cps: np.ndarray) -> np.ndarray:
-    """
-    Return B(t) for many control points: (k, n, 3) from t (n,) and cps (k, 3).
-
-    The rational quadratic Bezier with control values (0, cp, 1) and weights (1, 2, 1),
-    as ``pegflex_executor.trajectory.bezier_profile`` (vectorised over cp).
-    """
-    t = np.asarray(t, dtype=np.float64)[None, :, None]
-    c = np.asarray(cps, dtype=np.float64)[:, None, :]
-    return (4.0 * c * t * (1.0 - t) + t * t) / (1.0 + 2.0 * t - 2.0 * t * t)
-
-
 def poses_for(obj: PreparedObject, cps: np.ndarray, samples: Optional[int] = None) -> np.ndarray:
     """Return the gripper poses (k, samples, 3) of the curves of ``cps`` (k, 3), frame cell."""
     n = samples or obj.settings.samples
     t = np.linspace(0.0, 1.0, n)
-    return obj.start + profile(t, cps) * (obj.end - obj.start)
+    return obj.start + bezier_profiles(t, cps) * (obj.end - obj.start)
 
 
 def prepare(object_id: str, section: Any, material: Any, geometry: Any,
@@ -143,7 +132,7 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     # B(t) is linear in cp, so over the box its extremes are those of the two box faces; the
     # extreme lies off t = 1/2 (e.g. 1.232 at t = 0.70 for cp = 1.5), so take a dense t grid.
     lo, hi = cp_box[2]
-    b = profile(np.linspace(0.0, 1.0, 2001), np.array([[0.0, 0.0, lo], [0.0, 0.0, hi]]))[..., 2]
+    b = bezier_profiles(np.linspace(0.0, 1.0, 2001), np.array([[0.0, 0.0, lo], [0.0, 0.0, hi]]))[..., 2]
     reach = start[2] + np.concatenate([[0.0, 1.0], b.ravel()]) * (end[2] - start[2])
     p_lo, p_hi = float(np.min(reach)), float(np.max(reach))
     if p_hi - p_lo < 1e-6:
@@ -227,15 +216,12 @@ def evaluate_pybullet(obj: PreparedObject, cps: Any, world: Any = None
             poses = poses_for(obj, cp[None, :])[0]
             angles = obj.angles_at(poses[:, 2])
             _, _, tips = place(obj.chain, poses, angles)
-            dist = np.full(len(poses), cap)
+            judge = Judge(obj.target_x)
             for j, pose in enumerate(poses):
                 world.set_chain_pose(pose, angles[j])
-                dist[j] = world.distance(cap)
-                if dist[j] < TOLERANCES.contact or tips[j, 0] >= obj.target_x:
+                if not judge.add(world.distance(cap), tips[j, 0]):
                     break  # judged: contact, or the tip at depth
-            dist[j + 1:] = np.inf
-            s, c = _judge(dist[None, :], tips[None, :, 0], obj.target_x)
-            success[i], clearance[i] = s[0], c[0]
+            success[i], clearance[i] = judge.verdict()
         return success, clearance
     finally:
         if own:

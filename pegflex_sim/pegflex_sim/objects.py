@@ -4,7 +4,7 @@ Objects by name or mesh file, as the scanner and the sweep see them (ROS-free).
 
 A name is looked up in ``pegflex_model.catalogue.CATALOGUE`` (the paper's strips ``strip_40``,
 ``strip_60``, ``strip_80`` and others), then in the learning study's generated objects
-(``train_NN_*``, ``held_NN_*``, :mod:`pegflex_sim.study`); anything else is read as a mesh
+(``train_NN_*``, ``held_NN_*``, :mod:`pegflex_model.study`); anything else is read as a mesh
 file (STL, OBJ, PLY) with trimesh, with the default material (silicone Shore A 60) and grasp
 depth unless given.
 """
@@ -63,7 +63,7 @@ def resolve(name_or_path: str, material: Any = None,
                          item.grasp_depth if grasp_depth is None else float(grasp_depth),
                          'catalogue')
     if name_or_path.startswith(('train_', 'held_')):
-        from pegflex_sim.study import catalogue
+        from pegflex_model.study import catalogue
         study = catalogue()
         if name_or_path in study:
             mesh, mat, _ = study[name_or_path]

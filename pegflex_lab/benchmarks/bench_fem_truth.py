@@ -18,7 +18,7 @@ import tempfile
 import time
 
 import numpy as np
-from pegflex_sim.fem_truth import FemSettings, FemTruth
+from pegflex_lab.fem_truth import FemSettings, FemTruth
 
 #: (length [mm], E [MPa], measured mean [mm] or None, paper's own model [mm]), Table 2.
 TABLE_2 = ((40, 3.6, 2.25, 2.5), (60, 3.6, 10.25, 10.5), (80, 3.6, 29.25, 33.5),

@@ -2,15 +2,15 @@
 """
 ``study``: does the learning matter? The dense catalogue, judged on the independent truth.
 
-One command (``ros2run pegflex_sim study --out docs --jobs 2``) runs, in order:
+One command (``ros2run pegflex_lab study --out docs --jobs 2``) runs, in order:
 
-1. the sweep of the study's training objects (:mod:`pegflex_sim.study`, the cp grid on the
+1. the sweep of the study's training objects (:mod:`pegflex_model.study`, the cp grid on the
    planner's model, as the paper's simulation) into a density, and how close its objects lie in
    feature space against sigma_o;
-2. the independent truth's validation (:mod:`pegflex_sim.fem_truth`): its maximum deflection
+2. the independent truth's validation (:mod:`pegflex_lab.fem_truth`): its maximum deflection
    of the paper's strips against Table 2's measurements, and the model-form gap to the
    planner's model (sag and tip angle at pitch 0) for every held-out object;
-3. :func:`pegflex_sim.evaluation.run` on the held-out objects, on the independent truth and,
+3. :func:`pegflex_lab.evaluation.run` on the held-out objects, on the independent truth and,
    for comparison, on the model-consistent one;
 
 and writes ``study.md`` (rendered from ``study_template.md`` beside this file) and
@@ -35,7 +35,7 @@ CAMERA_GOAL = 0.99
 
 def sweep_density(names: Sequence[str], grid: int, folder: str, jobs: int) -> str:
     """Sweep the training objects into a store in ``folder``; return the store's path."""
-    from pegflex_sim.sweep import sweep
+    from pegflex_lab.sweep import sweep
     store = os.path.join(folder, f'training-grid{grid}.sqlite')
     if not os.path.exists(store):
         partial = store + '.partial'
@@ -65,7 +65,7 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
     from pegflex_model.constants import DEFAULT_GRASP_DEPTH
     from pegflex_model.material import Material
     from pegflex_model.validate import deflection_mm, DENSITY, TABLE_2, THICKNESS, WIDTH
-    from pegflex_sim.fem_truth import FemSettings, FemTruth
+    from pegflex_lab.fem_truth import FemSettings, FemTruth
     rows = []
     for length, youngs, measured, _ in TABLE_2:
         mesh = make_strip_mesh(length * 1e-3, WIDTH, THICKNESS)
@@ -88,7 +88,7 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
 def _gap(name: str, settings: Any) -> Dict[str, Any]:
     from pegflex_common.cell_geometry import load
     from pegflex_sim.objects import model, resolve
-    from pegflex_sim.standin import StandIn
+    from pegflex_lab.standin import StandIn
     obj = resolve(name)
     planned = model(obj).solution
     si = StandIn(obj, load(), truth='independent', fem_settings=settings)
@@ -144,7 +144,7 @@ def _goals(pooled: Dict[str, Any]) -> List[str]:
 
 def render(results: Dict[str, Any]) -> str:
     """Return the page (study_template.md with every figure from ``results``)."""
-    from pegflex_sim.evaluation import CONDITIONS
+    from pegflex_lab.evaluation import CONDITIONS
     meta = results['meta']
     ind, mod = results['independent'], results.get('model')
     conditions = [m for m in CONDITIONS if m in ind['pooled']]
@@ -198,7 +198,7 @@ def render(results: Dict[str, Any]) -> str:
 
 
 def _fem_text(settings: Any) -> str:
-    from pegflex_sim.fem_truth import FemSettings
+    from pegflex_lab.fem_truth import FemSettings
     s = settings or FemSettings()
     return (f'order {s.order}, maxh {1e3 * s.maxh:g} mm, {1e3 * s.clamp_h:g} mm along the '
             'clamp lines')
@@ -230,9 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the study (exit 0, or 2 on bad arguments)."""
-    from pegflex_sim import evaluation, study
-    from pegflex_sim.experiments import Density
-    from pegflex_sim.paper_report import commit, machine
+    from pegflex_lab import evaluation
+    from pegflex_model import study
+    from pegflex_lab.experiments import Density
+    from pegflex_lab.paper_report import commit, machine
     args = build_parser().parse_args(argv)
     if args.jobs < 1 or (args.trials is not None and args.trials < 1):
         print('study: --jobs and --trials must be >= 1', file=sys.stderr)
@@ -269,7 +270,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'machine': machine(), 'commit': commit() or '-', 'seed': args.seed, 'grid': grid,
         'quick': args.quick, 'seconds': time.monotonic() - start,
         'fem': _fem_text(settings),
-        'command': 'ros2run pegflex_sim study ' + ' '.join(
+        'command': 'ros2run pegflex_lab study ' + ' '.join(
             argv if argv is not None else sys.argv[1:])}
     os.makedirs(os.path.join(args.out, 'study'), exist_ok=True)
     with open(os.path.join(args.out, 'study', 'results.json'), 'w') as f:

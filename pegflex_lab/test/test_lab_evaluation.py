@@ -5,8 +5,8 @@ import json
 import subprocess
 
 import numpy as np
+from pegflex_lab.evaluation import best_fixed_cp, CONDITIONS, pool
 from pegflex_learning.store import ExperienceArrays
-from pegflex_sim.evaluation import best_fixed_cp, CONDITIONS, pool
 import pytest
 
 
@@ -50,7 +50,7 @@ def test_pool_sums_trials_and_gives_wilson_bounds():
 
 def test_evaluate_quick_on_the_independent_truth_writes_every_condition(ros_exe, tmp_path):
     out = tmp_path / 'eval.json'
-    proc = subprocess.run([ros_exe('pegflex_sim', 'evaluate'), '--quick', '--trials', '3',
+    proc = subprocess.run([ros_exe('pegflex_lab', 'evaluate'), '--quick', '--trials', '3',
                            '--objects', 'strip_70', 'strip_40', '--json', str(out),
                            '--no-progress'], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -72,7 +72,7 @@ def test_evaluate_quick_on_the_independent_truth_writes_every_condition(ros_exe,
 
 
 def test_evaluate_refuses_bad_arguments_with_one_line(ros_exe, tmp_path):
-    exe = ros_exe('pegflex_sim', 'evaluate')
+    exe = ros_exe('pegflex_lab', 'evaluate')
     bad = subprocess.run([exe, '--objects', 'strip_999'], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and 'unknown object' in bad.stderr
@@ -83,7 +83,7 @@ def test_evaluate_refuses_bad_arguments_with_one_line(ros_exe, tmp_path):
 
 
 def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
-    proc = subprocess.run([ros_exe('pegflex_sim', 'study'), '--quick', '--out', str(tmp_path)],
+    proc = subprocess.run([ros_exe('pegflex_lab', 'study'), '--quick', '--out', str(tmp_path)],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
     page = (tmp_path / 'study.md').read_text()

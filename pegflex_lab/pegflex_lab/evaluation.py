@@ -3,9 +3,9 @@
 ``evaluate``: any density on any objects, every condition on the same paired trials (ROS-free).
 
 Per object, the control point of each condition is chosen first, then all of them are judged
-on the same ``trials`` draws of the stand-in's errors (:class:`pegflex_sim.standin.
+on the same ``trials`` draws of the stand-in's errors (:class:`pegflex_lab.standin.
 Perturbation`), on the truth chosen (``independent``: the finite-element object of
-:mod:`pegflex_sim.fem_truth`, a model family the planner does not use; ``model``: the
+:mod:`pegflex_lab.fem_truth`, a model family the planner does not use; ``model``: the
 planner's own beam with perturbed parameters, the "model-consistent" condition):
 
 - ``sim``: the argmax of the simulation density at the object's features;
@@ -16,7 +16,7 @@ planner's own beam with perturbed parameters, the "model-consistent" condition):
   strongest baseline that ignores the features;
 - ``nearest``: the best cp of the training object nearest in feature space;
 - ``straight``: cp (0.5, 0.5, 0.5), the straight line from P0 to P1;
-- ``camera``: the camera's correction of the model (:func:`pegflex_sim.experiments.
+- ``camera``: the camera's correction of the model (:func:`pegflex_lab.experiments.
   correct_and_insert`), then the two-step density's cp (the simulation density's without one).
 
 A condition whose density has no cp for the object (no particle near its features) is a
@@ -94,7 +94,7 @@ def best_fixed_cp(arrays: Any) -> Tuple[np.ndarray, int, int]:
 
 def fem_settings(preset: str) -> Any:
     """Return the FemSettings of a preset name (:data:`FEM_PRESETS`)."""
-    from pegflex_sim.fem_truth import FemSettings
+    from pegflex_lab.fem_truth import FemSettings
     if preset not in FEM_PRESETS:
         raise ValueError(f'fem must be one of {", ".join(FEM_PRESETS)}, got {preset!r}')
     return FemSettings(**FEM_PRESETS[preset])
@@ -102,7 +102,7 @@ def fem_settings(preset: str) -> Any:
 
 @functools.lru_cache(maxsize=4)
 def _density(path: str) -> Any:
-    from pegflex_sim.experiments import Density
+    from pegflex_lab.experiments import Density
     return Density.load(path)
 
 
@@ -138,9 +138,9 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     from pegflex_common.cell_geometry import load
     from pegflex_learning.density import QueryError
     from pegflex_sim.evaluate import evaluate_fast
-    from pegflex_sim.experiments import (Camera, correct_and_insert, EVALUATION, CAMERA_NOISE,
+    from pegflex_lab.experiments import (Camera, correct_and_insert, EVALUATION, CAMERA_NOISE,
                                          Rate, STRAIGHT, standin)
-    from pegflex_sim.standin import object_rng, Perturbation
+    from pegflex_lab.standin import object_rng, Perturbation
     if truth not in TRUTHS:
         raise ValueError(f'truth must be one of {", ".join(TRUTHS)}, got {truth!r}')
     perturbation = perturbation or Perturbation()
@@ -208,7 +208,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
 
 def pool(objects: Sequence[Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
     """Return each condition's successes and trials summed over objects, Wilson 95 %."""
-    from pegflex_sim.experiments import wilson
+    from pegflex_lab.experiments import wilson
     out: Dict[str, Dict[str, Any]] = {}
     for m in CONDITIONS:
         rows = [o['conditions'][m] for o in objects if m in o['conditions']]
@@ -285,7 +285,7 @@ def text(result: Dict[str, Any]) -> str:
 
 def default_density() -> str:
     """Return the density the cell ships (pegflex_learning's data/paper_strips.npz)."""
-    from pegflex_sim.paper_report import default_dataset
+    from pegflex_lab.paper_report import default_dataset
     return default_dataset()
 
 
@@ -322,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``evaluate`` (exit 0 on success, 2 on bad arguments, objects or files)."""
     from pegflex_sim import objects
-    from pegflex_sim.sweep import Progress
+    from pegflex_lab.sweep import Progress
     args = build_parser().parse_args(argv)
     if args.trials is None:
         args.trials = 12 if args.quick else 200

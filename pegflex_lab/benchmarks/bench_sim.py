@@ -4,7 +4,7 @@ Benchmark the sweep's two collision paths on the Table 1 workload (3 strips x 20
 
 Run from the workspace root after ``source install/setup.bash``::
 
-    python pegflex_sim/benchmarks/bench_sim.py --write docs/benchmarks/sim.md
+    python pegflex_lab/benchmarks/bench_sim.py --write docs/benchmarks/sim.md
 
 The fast path runs the whole workload (in this process, then on all local cores as the
 ``sweep`` executable does, then the ``sweep`` executable itself from a cold start). The pybullet
@@ -23,12 +23,12 @@ import time
 
 import numpy as np
 from pegflex_common.cell_geometry import load
+from pegflex_lab.paper_report import machine
+from pegflex_lab.sweep import sweep
 from pegflex_model.features import feature_vector
 from pegflex_sim import objects
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
                                   prepare, SweepSettings)
-from pegflex_sim.paper_report import machine
-from pegflex_sim.sweep import sweep
 
 STRIPS = ('strip_80', 'strip_60', 'strip_40')
 
@@ -61,7 +61,7 @@ def main() -> int:
               log=lambda s: None)
         t_fast_n = time.perf_counter() - t
         t = time.perf_counter()
-        run = subprocess.run([sys.executable, '-m', 'pegflex_sim.sweep',
+        run = subprocess.run([sys.executable, '-m', 'pegflex_lab.sweep',
                               '--objects', *STRIPS, '--grid', str(args.grid), '--state',
                               os.path.join(tmp, 'cold'), '--store',
                               os.path.join(tmp, 'exp.db'), '--no-progress'],
@@ -103,11 +103,11 @@ def main() -> int:
     if args.write:
         os.makedirs(os.path.dirname(os.path.abspath(args.write)), exist_ok=True)
         with open(args.write, 'w') as f:
-            f.write('# pegflex_sim benchmark: fast vs pybullet collision path\n\n')
+            f.write('# pegflex_lab benchmark: fast vs pybullet collision path\n\n')
             f.write(f'Date: {datetime.datetime.now().isoformat(timespec="seconds")}  \n')
             f.write(f'Machine: {machine()}  \n')
             f.write('Command (workspace root, after `source install/setup.bash`): '
-                    '`python pegflex_sim/benchmarks/bench_sim.py --write '
+                    '`python pegflex_lab/benchmarks/bench_sim.py --write '
                     'docs/benchmarks/sim.md`\n\n| figure | value |\n|---|---|\n')
             for key, value in rows:
                 f.write(f'| {key} | {value} |\n')

@@ -16,7 +16,7 @@ The transfer experiments of the paper's sections 3.3.3, 4.2 and 5 on the stand-i
   those draws.
 
 Every table is judged by the quasi-static stand-in (:meth:`StandIn.evaluate`) except
-:func:`dynamic_transfer`'s, which is judged by :func:`pegflex_sim.standin.evaluate_dynamic`.
+:func:`dynamic_transfer`'s, which is judged by :func:`pegflex_lab.standin.evaluate_dynamic`.
 
 Every result carries its trial count and 95 % confidence intervals (Wilson for rates, normal
 for mean clearances). Randomness comes from ``numpy.random.default_rng((seed, crc32(name)))``
@@ -30,9 +30,9 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from pegflex_sim.standin import EXACT, object_rng, Perturbation, StandIn, trials
+from pegflex_lab.standin import EXACT, object_rng, Perturbation, StandIn, trials
 
-#: Random streams per object (:func:`pegflex_sim.standin.object_rng`): 0 is the systematic E
+#: Random streams per object (:func:`pegflex_lab.standin.object_rng`): 0 is the systematic E
 #: error; every comparison draws its trials from EVALUATION, so one cp meets the same draws in
 #: every table (two-step, transfer, closed loop, sensitivity) and the tables are paired.
 LEARNING, EVALUATION, CAMERA_NOISE = 1, 2, 7
@@ -336,7 +336,7 @@ def sensitivity(density: Density, name: str, geometry: Any, n: int = 200,
     The systematic E error is the object's (:meth:`Perturbation.bias`); the per-trial errors
     are the same ``n`` draws throughout, each component kept alone in turn.
     """
-    from pegflex_sim.standin import COMPONENTS
+    from pegflex_lab.standin import COMPONENTS
     si = standin(name, geometry, perturbation, seed)
     bias = si.bias
     cp = density.best_cp(si.features)[None, :]
@@ -546,7 +546,7 @@ def dynamic_transfer(density: Density, names: Sequence[str], geometry: Any, n: i
     first ``n`` camera views of the CAMERA_NOISE stream, i.e. exactly the first ``n`` trials of
     :func:`transfer`. Each draw is judged for ``learned`` (the density's argmax, planned from
     the nominal model) and ``camera`` (the cp and plan of the camera-corrected model; a refused
-    correction fails in both fidelities) by :func:`pegflex_sim.standin.evaluate_dynamic`
+    correction fails in both fidelities) by :func:`pegflex_lab.standin.evaluate_dynamic`
     (``links`` spring joints, the clamp driven along the plan) and by the quasi-static
     :meth:`StandIn.evaluate`.
 
@@ -557,7 +557,7 @@ def dynamic_transfer(density: Density, names: Sequence[str], geometry: Any, n: i
     from pegflex_executor.trajectory import PlanningError
     from pegflex_learning.density import QueryError
     from pegflex_sim.evaluate import evaluate_fast
-    from pegflex_sim.standin import evaluate_dynamic
+    from pegflex_lab.standin import evaluate_dynamic
     out = {}
     for name in names:
         si = standin(name, geometry, perturbation, seed)

@@ -25,7 +25,7 @@ def table(path):
 
 
 def test_sweep_small_grid_store_json_png_and_resume(ros_exe, tmp_path):
-    exe = ros_exe('pegflex_sim', 'sweep')
+    exe = ros_exe('pegflex_lab', 'sweep')
     store, out, png = tmp_path / 'exp.db', tmp_path / 't1.json', tmp_path / 'fig7.png'
     args = ['--objects', *STRIPS, '--grid', 4, '--store', store, '--json', out, '--png', png,
             '--chunk', 16]
@@ -70,7 +70,7 @@ def test_sweep_small_grid_store_json_png_and_resume(ros_exe, tmp_path):
 
 
 def test_sweep_interrupted_continues_where_it_stopped(ros_exe, spawn, tmp_path):
-    exe = ros_exe('pegflex_sim', 'sweep')
+    exe = ros_exe('pegflex_lab', 'sweep')
     state = tmp_path / 'state'
     args = ['--objects', 'strip_60', '--grid', 8, '--collision', 'pybullet', '--jobs', 1,
             '--chunk', 8, '--state', state, '--json', tmp_path / 'a.json']
@@ -103,7 +103,7 @@ def test_sweep_interrupted_continues_where_it_stopped(ros_exe, spawn, tmp_path):
 
 
 def test_sweep_bad_objects_get_a_clear_error(ros_exe, tmp_path):
-    exe = ros_exe('pegflex_sim', 'sweep')
+    exe = ros_exe('pegflex_lab', 'sweep')
     unknown = run(exe, '--objects', 'strip_999', '--grid', 2, '--state', tmp_path)
     assert unknown.returncode == 2
     assert 'unknown object' in unknown.stderr and 'strip_40' in unknown.stderr
@@ -124,7 +124,7 @@ def _free_port():
 
 @pytest.mark.timeout(300)
 def test_sweep_on_a_dask_cluster_on_loopback(ros_exe, spawn, tmp_path):
-    exe = ros_exe('pegflex_sim', 'sweep')
+    exe = ros_exe('pegflex_lab', 'sweep')
     port = _free_port()
     address = f'tcp://127.0.0.1:{port}'
     env_python = sys.executable

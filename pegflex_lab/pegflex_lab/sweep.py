@@ -27,9 +27,9 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from pegflex_lab.report import markdown_report, plot_fig7, summary, table_text
 from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluate_pybullet,
                                   prepare, PreparedObject, SweepSettings)
-from pegflex_sim.report import markdown_report, plot_fig7, summary, table_text
 
 STATE_VERSION = 1
 
@@ -230,7 +230,7 @@ def _store(path: str, results: Dict[str, Dict[str, Any]]) -> None:
     try:
         meta = store.metadata()
         for name, r in results.items():
-            tag = f'pegflex_sim.sweep:{name}:{r["key"]}'
+            tag = f'pegflex_lab.sweep:{name}:{r["key"]}'
             if meta.get(tag) == 'stored':
                 continue
             n = len(r['cps'])

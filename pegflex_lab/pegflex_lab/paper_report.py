@@ -65,7 +65,7 @@ def share_dir(*parts: str) -> str:
     """Return a path in this package's share directory (or the source tree)."""
     try:
         from ament_index_python.packages import get_package_share_directory
-        base = get_package_share_directory('pegflex_sim')
+        base = get_package_share_directory('pegflex_lab')
     except Exception:  # noqa: B902 - not installed: the source tree
         base = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
     path = os.path.join(base, *parts)
@@ -112,7 +112,7 @@ def part_table2() -> Dict[str, Any]:
 
 def part_table1(grid: int) -> Dict[str, Any]:
     """Run the sweep of the paper's strips; return its summaries and the cp clouds."""
-    from pegflex_sim.sweep import sweep
+    from pegflex_lab.sweep import sweep
     import tempfile
     with tempfile.TemporaryDirectory() as state:
         results = sweep(list(TRAINING), grid, state=state, jobs=1, progress=False,
@@ -124,7 +124,7 @@ def part_table1(grid: int) -> Dict[str, Any]:
 
 
 def _density(dataset: str) -> Any:
-    from pegflex_sim.experiments import Density
+    from pegflex_lab.experiments import Density
     return Density.load(dataset, objects=TRAINING)
 
 
@@ -135,14 +135,14 @@ def _geometry() -> Any:
 
 def part_transfer(dataset: str, names: Sequence[str], n: int, seed: int) -> Dict[str, Any]:
     """Run the transfer experiment on some objects."""
-    from pegflex_sim.experiments import Camera, transfer
+    from pegflex_lab.experiments import Camera, transfer
     return transfer(_density(dataset), names, _geometry(), n=n, seed=seed, camera=Camera())
 
 
 def part_two_step(dataset: str, names: Sequence[str], learn: int, n: int, seed: int,
                   bias: Optional[float]) -> Dict[str, Any]:
     """Run two-step learning (biases drawn per object when ``bias`` is None)."""
-    from pegflex_sim.experiments import two_step
+    from pegflex_lab.experiments import two_step
     return two_step(_density(dataset), names, _geometry(), learn=learn, evaluate=n, seed=seed,
                     bias=bias)
 
@@ -150,20 +150,20 @@ def part_two_step(dataset: str, names: Sequence[str], learn: int, n: int, seed: 
 def part_closed_loop(dataset: str, names: Sequence[str], n: int, seed: int,
                      bias: Optional[float]) -> Dict[str, Any]:
     """Run the closed-loop comparison."""
-    from pegflex_sim.experiments import closed_loop
+    from pegflex_lab.experiments import closed_loop
     return closed_loop(_density(dataset), names, _geometry(), n=n, seed=seed, bias=bias)
 
 
 def part_sensitivity(dataset: str, name: str, n: int, seed: int) -> Dict[str, Any]:
     """Run the per-error sensitivity of one object."""
-    from pegflex_sim.experiments import sensitivity
+    from pegflex_lab.experiments import sensitivity
     return sensitivity(_density(dataset), name, _geometry(), n=n, seed=seed)
 
 
 def part_dynamic(dataset: str, names: Sequence[str], n: int, links: int, seed: int
                  ) -> Dict[str, Any]:
     """Judge the transfer's learned and camera cps on the dynamic stand-in (inside objects)."""
-    from pegflex_sim.experiments import Camera, dynamic_transfer
+    from pegflex_lab.experiments import Camera, dynamic_transfer
     return dynamic_transfer(_density(dataset), names, _geometry(), n=n, links=links, seed=seed,
                             camera=Camera())
 
@@ -362,8 +362,8 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     Results read back from results.json (``--render``) hold no Fig. 7 clouds: the PNG of the
     run stays as it is.
     """
-    from pegflex_sim.report import markdown_table, notes, plot_fig7
-    from pegflex_sim.standin import Perturbation
+    from pegflex_lab.report import markdown_table, notes, plot_fig7
+    from pegflex_lab.standin import Perturbation
     sizes = Sizes(bool(meta['quick']))
     seed, dataset = int(meta['seed']), str(meta['dataset'])
     figures = os.path.join(out, 'report')
@@ -461,7 +461,7 @@ def _default(function: Callable, parameter: str) -> Any:
 
 
 def _header(meta: Dict[str, Any], sizes: Sizes, seed: int, dataset: str) -> Dict[str, Any]:
-    from pegflex_sim.experiments import Z95
+    from pegflex_lab.experiments import Z95
     return {'date': meta['date'], 'machine': meta['machine'], 'commit': meta['commit'],
             'seconds': f'{meta["seconds"]:.0f}', 'argv': ' '.join(meta['argv']),
             'seed': seed, 'quick': snippet('quick') + ' ' if sizes.quick else '',
@@ -535,7 +535,7 @@ def _standin(results: Dict[str, Any], lengths: Dict[str, Any], sizes: Sizes
 
 def _transfer(results: Dict[str, Any]) -> Dict[str, Any]:
     """Return the figures of the transfer section, with its headline (inside the range)."""
-    from pegflex_sim.experiments import STRAIGHT, wilson
+    from pegflex_lab.experiments import STRAIGHT, wilson
     unseen = merged_transfer(results, [f'transfer/{i}' for i in range(TRANSFER_PARTS)])
     tr = results['transfer/0']
     rows = []
@@ -591,7 +591,7 @@ def _closed_loop(results: Dict[str, Any], sizes: Sizes) -> Dict[str, Any]:
 
 def _dynamic(results: Dict[str, Any]) -> Dict[str, Any]:
     """Return the figures of the dynamic section: its table and how far it agrees."""
-    from pegflex_sim.standin import StandIn
+    from pegflex_lab.standin import StandIn
     dynamic = merged_dynamic(results)
     inside = [v for v in dynamic.values() if v['inside'] and 'rates' in v]
     seconds = [v['seconds'] for v in inside if math.isfinite(v['seconds'])]

@@ -22,7 +22,7 @@ differs by a :class:`Perturbation` drawn fresh for every trial:
 Two truths can stand for the real object (``truth``):
 
 - ``independent`` (what a result is judged on): the object's static shape under gravity from
-  3-D finite elements of its mesh with large deformation (:mod:`pegflex_sim.fem_truth`,
+  3-D finite elements of its mesh with large deformation (:mod:`pegflex_lab.fem_truth`,
   NGSolve), a model family the planner does not use and no code shared with
   :mod:`pegflex_model`'s solvers; its box chain takes the mesh's real section extents
   (trimesh sections), not the planner's ``sqrt(12 I / A)``. The jaws hold the end the cell
@@ -148,7 +148,7 @@ class StandIn:
         object's times ``1 + bias``, times the per-trial part).
     :param truth: 'model' or 'independent' (:data:`TRUTHS`).
     :param fem_settings: the independent truth's discretisation
-        (:class:`pegflex_sim.fem_truth.FemSettings`; default its own).
+        (:class:`pegflex_lab.fem_truth.FemSettings`; default its own).
     :param independent: reuse this :class:`IndependentObject` (the same real object, e.g.
         after a camera's correction of the model) instead of building one.
     """
@@ -250,7 +250,7 @@ class IndependentObject:
     ``thickness`` (k,) [m] the extents of the mesh's real cross-section there (trimesh).
     """
 
-    table: Any                  # pegflex_sim.fem_truth.ShapeTable
+    table: Any                  # pegflex_lab.fem_truth.ShapeTable
     free_length: float          # [m] at the nominal grasp
     stations: np.ndarray
     width: np.ndarray
@@ -319,7 +319,7 @@ def _independent(obj: Any, mesh_geometry: Any, fem_settings: Any, reach: np.ndar
 
     :param reach: (k,) [rad] the gripper pitches the object's curves reach.
     """
-    from pegflex_sim.fem_truth import FemSettings, FemTruth
+    from pegflex_lab.fem_truth import FemSettings, FemTruth
     # The mesh placed as the cell holds it: frame gripper, grasped end at min x.
     local = (np.asarray(obj.vertices) - mesh_geometry.origin) @ mesh_geometry.rotation.T
     local[:, 0] += mesh_geometry.grasp_depth  # origin at the grasped end, x toward the tip
@@ -402,7 +402,7 @@ def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float
     """
     from pegflex_executor.trajectory import plan_insertion
     from pegflex_model.beam import solve_beam
-    from pegflex_sim.clearance import TOLERANCES
+    from pegflex_sim.clearance import Judge
     from pegflex_sim.world import World
     if standin.truth_kind != 'model':
         raise ValueError('the dynamic stand-in judges the model-consistent truth only '
@@ -425,13 +425,11 @@ def evaluate_dynamic(standin: StandIn, cp: Sequence[float], draw: Sequence[float
         world.settle(settle, 1e-6)
         target = truth.geometry.plate_back_x + standin.settings.target_depth
         cap = standin.settings.clearance_cap
-        min_d = cap
+        judge = Judge(target)
+        judge.min_distance = cap  # distances are capped: the far-away value
         for _ in follow(world, traj.times, poses, traj.velocities):
-            min_d = min(min_d, world.distance(cap))
-            if min_d < TOLERANCES.contact:
-                return False, 0.0
-            if world.tip()[0] >= target:
-                return True, float(min_d)
-        return False, float(min_d)
+            if not judge.add(world.distance(cap), world.tip()[0]):
+                break
+        return judge.verdict()
     finally:
         world.close()

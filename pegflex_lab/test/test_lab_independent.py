@@ -3,11 +3,11 @@
 
 import numpy as np
 from pegflex_common.cell_geometry import CellGeometry
-from pegflex_sim import experiments as ex
-from pegflex_sim.evaluation import QUICK_FEM
-from pegflex_sim.fem_truth import FemSettings
+from pegflex_lab import experiments as ex
+from pegflex_lab.evaluation import QUICK_FEM
+from pegflex_lab.fem_truth import FemSettings
+from pegflex_lab.standin import evaluate_dynamic, StandIn
 from pegflex_sim.objects import model, resolve
-from pegflex_sim.standin import evaluate_dynamic, StandIn
 import pytest
 
 GEOMETRY = CellGeometry()

@@ -19,7 +19,7 @@ def quick_report(tmp_path_factory):
     bench = out / 'bench'
     bench.mkdir()
     (bench / 'x.md').write_text('# X benchmark\n\nDate: today\n\n| a |\n|---|\n| 1 |\n')
-    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--quick', '--out', str(out),
+    run = subprocess.run([ros_executable('pegflex_lab', 'report'), '--quick', '--out', str(out),
                           '--benchmarks', str(bench), '--jobs', '2'],
                          capture_output=True, text=True, timeout=280)
     assert run.returncode == 0, run.stdout + run.stderr
@@ -102,7 +102,7 @@ def test_dynamic_headline_is_paired_with_the_quasi_static_trials(quick_report):
 
 def test_report_refuses_bad_dynamic_trials(tmp_path):
     from conftest import ros_executable
-    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--quick', '--out',
+    run = subprocess.run([ros_executable('pegflex_lab', 'report'), '--quick', '--out',
                           str(tmp_path), '--dynamic-trials', '0'], capture_output=True,
                          text=True, timeout=60)
     assert run.returncode == 2 and '--dynamic-trials must be an integer >= 1' in run.stderr
@@ -126,20 +126,20 @@ def test_render_rewrites_the_page_from_stored_results(quick_report):
     bench.mkdir()
     (bench / 'y.md').write_text('# Y benchmark\n\nDate: later\n')
     before = (out / 'report.md').read_text()
-    run = subprocess.run([ros_executable('pegflex_sim', 'report'), '--render', '--out', str(out),
+    run = subprocess.run([ros_executable('pegflex_lab', 'report'), '--render', '--out', str(out),
                           '--benchmarks', str(bench)], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     after = (out / 'report.md').read_text()
     assert '### Y benchmark' in after and '### X benchmark' not in after
     assert before.split('## Benchmarks')[0] == after.split('## Benchmarks')[0]  # same run
-    missing = subprocess.run([ros_executable('pegflex_sim', 'report'), '--render', '--out',
+    missing = subprocess.run([ros_executable('pegflex_lab', 'report'), '--render', '--out',
                               str(out / 'nowhere')], capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and 'results.json' in missing.stderr
 
 
 def test_table1_notes_quote_the_run_not_typed_figures():
-    from pegflex_sim.report import notes
+    from pegflex_lab.report import notes
 
     def entry(rate, collision, z0, pitch0):
         return {'success_rate': rate, 'collision': collision, 'total': 100,

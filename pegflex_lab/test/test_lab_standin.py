@@ -5,14 +5,14 @@ import math
 
 import numpy as np
 from pegflex_common.cell_geometry import CellGeometry
+from pegflex_lab import experiments as ex
+from pegflex_lab.standin import (COMPONENTS, evaluate_dynamic, EXACT, Perturbation, StandIn,
+                                 trials)
 from pegflex_learning.density import CompoundKDE, DensityConfig
 from pegflex_model.beam import solve_beam
-from pegflex_sim import experiments as ex
 from pegflex_sim.chain import body_angles
 from pegflex_sim.evaluate import control_points, evaluate_fast, prepare
 from pegflex_sim.objects import resolve
-from pegflex_sim.standin import (COMPONENTS, evaluate_dynamic, EXACT, Perturbation, StandIn,
-                                 trials)
 import pytest
 
 GEOMETRY = CellGeometry()
@@ -167,5 +167,5 @@ def test_camera_correction_refuses_an_object_it_cannot_plan():
 
 
 def _dataset() -> str:
-    from pegflex_sim.paper_report import default_dataset
+    from pegflex_lab.paper_report import default_dataset
     return default_dataset()

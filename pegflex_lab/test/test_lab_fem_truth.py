@@ -4,7 +4,7 @@
 import math
 
 import numpy as np
-from pegflex_sim.fem_truth import FemSettings, FemTruth
+from pegflex_lab.fem_truth import FemSettings, FemTruth
 import pytest
 
 # one thread: NGSolve's workers spin, so threads beyond the free cores slow everything down

@@ -6,10 +6,10 @@ import math
 import numpy as np
 from pegflex_common.cell_geometry import load
 from pegflex_executor.trajectory import time_parametrise, TrajectoryLimits
+from pegflex_lab.standin import follow
 from pegflex_model.beam import solve_beam
 from pegflex_sim import objects
 from pegflex_sim.chain import Chain, joint_inertia
-from pegflex_sim.standin import follow
 from pegflex_sim.world import World
 import pytest
 
@@ -58,7 +58,7 @@ def test_dynamic_chain_pitched_tip_matches_the_beam_model():
 def test_dynamic_chain_with_a_notch_sags_like_the_beam_model(name):
     # 6 links, the notch inside one segment: its joint's spring carries the segment's harmonic
     # mean of I (the joint's own I(s_j) is 28 % off for notched_60)
-    from pegflex_sim.paper_report import mesh_files
+    from pegflex_lab.paper_report import mesh_files
     if name.endswith('.stl'):
         name = next(path for path in mesh_files() if path.endswith(name))
     obj = objects.resolve(name)
