@@ -1,9 +1,10 @@
 # SPDX-License-Identifier: Apache-2.0
 """Core density tests: eq. 14 weights, argmax against a brute-force grid, rejections, sparse."""
 
+from learning_oracle import brute_force_argmax
 import numpy as np
-from pegflex_learning.density import (brute_force_argmax, clearance_weights, CompoundKDE,
-                                      DensityConfig, QueryError, SearchBox)
+from pegflex_learning.density import (clearance_weights, CompoundKDE, DensityConfig, QueryError,
+                                      SearchBox)
 from pegflex_learning.sparse import compress, l2_difference
 from pegflex_learning.synthetic import successes
 import pytest

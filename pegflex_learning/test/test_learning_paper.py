@@ -3,8 +3,9 @@
 
 import os
 
+from learning_oracle import brute_force_argmax
 import numpy as np
-from pegflex_learning.density import brute_force_argmax, CompoundKDE, DensityConfig, TOL
+from pegflex_learning.density import CompoundKDE, DensityConfig, TOL
 from pegflex_learning.store import read_arrays
 import pytest
 

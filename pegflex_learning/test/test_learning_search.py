@@ -3,9 +3,9 @@
 
 import math
 
+from learning_oracle import brute_force_argmax
 import numpy as np
-from pegflex_learning.density import (brute_force_argmax, CompoundKDE, DensityConfig,
-                                      merge_cells, TOL)
+from pegflex_learning.density import CompoundKDE, DensityConfig, merge_cells, TOL
 from pegflex_learning.synthetic import successes, sweep
 import pytest
 
