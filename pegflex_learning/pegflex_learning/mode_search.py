@@ -1,0 +1,501 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+The mode search: the maximum over the unit cube of the density conditioned on f0.
+
+Conditioned on f0, the density is a weighted 3-D Gaussian mixture over the cp in box units
+(:class:`~pegflex_learning.mixture.Conditional`)::
+
+    g(u) = sum_i a_i N3(u; u_i, s_i^2 I),   u in [0, 1]^3
+
+:func:`search` returns its maximum, by one of three paths chosen by the mixture's size and
+bandwidths:
+
+- small mixtures (``TOL.merge_above`` kernels or fewer): :func:`find_mode` over the exact
+  kernels, from :func:`grid_starts`;
+- large mixtures of one bandwidth (raw particles, e.g. an exhaustive sweep whose successes fill
+  the box on a lattice: a broad plateau with shallow maxima), which the density hands over
+  with bucket keys: :func:`plateau_search`, from :func:`smoothed_grid_starts`, polished on the
+  kernels near each start (:class:`_LocalSets`);
+- other large mixtures (several bandwidths, as in a sparse density, or one too narrow for the
+  plateau grid): :func:`find_mode` on :func:`merge_cells`' binned copy picks the basins, then
+  on the exact kernels from the best binned modes.
+
+Every path ends on the exact kernels, so the answer is a maximum of the exact mixture and its
+density and clearance are exact. :func:`find_mode` is bound-constrained weighted mean-shift,
+switched to a Newton step wherever the Hessian is negative definite and the step stays within a
+trust radius, with an ascent check. With ``d_i = u_i - x`` and ``k_i = a_i exp(-|d_i|^2 / 2
+s_i^2)``, the derivatives it takes are::
+
+    g = sum_i k_i,   grad g = sum_i k_i d_i / s_i^2,
+    hess g = sum_i k_i (d_i d_i^T / s_i^2 - I) / s_i^2,   mean-shift target x + grad g / w,
+    w = sum_i k_i / s_i^2
+"""
+
+import math
+from typing import Callable, Optional, Tuple
+
+import numpy as np
+
+from .mixture import Conditional, TOL
+
+
+def search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float, int]:
+    """
+    Return (u*, density without scale, clearance sum, iterations) of the mixture's maximum.
+
+    Small mixtures (``TOL.merge_above`` kernels or fewer) run :func:`find_mode` from
+    :func:`grid_starts` directly. Larger ones that carry bucket keys (one bandwidth, see
+    :meth:`~pegflex_learning.density.CompoundKDE.buckets`) run :func:`plateau_search`. The
+    others first search :func:`merge_cells`' binned copy (far fewer kernels, same mass and
+    second moments per cell; from :func:`grid_starts`, to ``TOL.coarse_tolerance``), then
+    polish every binned mode within ``TOL.coarse_ratio`` of the best with :func:`find_mode` on
+    the exact kernels, so that the answer is a maximum of the exact density (the binned copy
+    only picks the basin); without a binned copy (it would not reduce the kernels much),
+    :func:`find_mode` runs on the exact kernels.
+    """
+    if len(cond) <= TOL.merge_above:
+        return find_mode(cond, sigma_p)
+    if cond.keys is not None:
+        return plateau_search(cond, sigma_p)
+    coarse = merge_cells(cond)
+    if coarse is None:
+        return find_mode(cond, sigma_p)
+    modes, dens, it0 = find_mode(coarse, sigma_p, all_modes=True,
+                                 tolerance=TOL.coarse_tolerance)
+    starts = modes[dens >= TOL.coarse_ratio * dens.max()]
+    u, d, c, it = find_mode(cond, sigma_p, starts)
+    return u, d, c, it0 + it
+
+
+def plateau_search(cond: Conditional, sigma_p: float) -> Tuple[np.ndarray, float, float, int]:
+    """
+    Return (u*, density without scale, clearance sum, iterations) for one-bandwidth kernels.
+
+    The path for many kernels of one bandwidth (raw particles), e.g. an exhaustive sweep whose
+    successes fill the box on a lattice (a broad plateau with shallow maxima, where the binned
+    copy does not compress and mean-shift crawls): starts from :func:`smoothed_grid_starts`,
+    polished together (vectorised over candidates) by :func:`find_mode` (at most
+    ``TOL.polish_iterations``) on every kernel, or, above ``TOL.local_above`` kernels, on
+    :class:`_LocalSets` (only the kernels near each candidate); the polished points are then
+    evaluated over every kernel and the best one is the answer, so density and clearance are
+    exact.
+    """
+    starts = smoothed_grid_starts(cond)
+    if len(cond) > TOL.local_above:
+        derivatives = _LocalSets(cond, starts).derivatives
+    else:
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return _mixture_derivatives(cond.u, cond.a, cond.s2, cond.clear, x)
+    modes, _, it = find_mode(cond, sigma_p, starts, all_modes=True,
+                             derivatives=derivatives,
+                             max_iterations=TOL.polish_iterations, accelerate=True,
+                             tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+    dens, csum = cond.evaluate(modes)
+    best = int(np.argmax(dens))
+    return modes[best].copy(), float(dens[best]), float(csum[best]), it
+
+
+def merge_cells(cond: Conditional) -> Optional[Conditional]:
+    """
+    Return a binned copy of ``cond``: one kernel per occupied grid cell (moment matching).
+
+    Cells of edge ``TOL.merge_cell`` times the narrowest ``s``, over the box plus
+    ``TOL.grid_reach`` bandwidths (kernels farther outside are left out: their density in the
+    box is below exp(-reach^2 / 2) of their peak); each cell's kernel carries its members' mass,
+    their weighted mean and variance ``mean(s_i^2) + mean|u_i - mu|^2 / 3``. None when that
+    would not reduce the kernels much (or none is near the box).
+    """
+    s2 = cond.s2
+    s_ref = math.sqrt(float(s2.min()))
+    h = max(TOL.merge_cell * s_ref, 1.0 / TOL.grid_cells)
+    reach = TOL.grid_reach * math.sqrt(float(s2.max()))
+    pad = int(math.ceil(reach / h))
+    n = int(math.ceil(1.0 / h)) + 2 * pad
+    idx = np.floor(cond.u * (1.0 / h)).astype(np.int64) + pad
+    inside = ((idx >= 0) & (idx < n)).all(1)
+    if not inside.all():
+        idx = idx[inside]
+        u, s2, a = cond.u[inside], s2[inside], cond.a[inside]
+    else:
+        u, a = cond.u, cond.a
+    if u.shape[0] == 0:
+        return None
+    flat = (idx[:, 0] * n + idx[:, 1]) * n + idx[:, 2]
+    cells, group = np.unique(flat, return_inverse=True)
+    if cells.size > 0.5 * len(cond):
+        return None
+    mass = a * (2.0 * np.pi * s2) ** 1.5
+    g = cells.size
+    m = np.bincount(group, weights=mass, minlength=g)
+    mu = np.stack([np.bincount(group, weights=mass * u[:, j], minlength=g)
+                   for j in range(3)], axis=1) / m[:, None]
+    second = np.bincount(group, weights=mass * (s2 + np.einsum('ij,ij->i', u, u) / 3.0),
+                         minlength=g) / m
+    var = np.maximum(second - np.einsum('ij,ij->i', mu, mu) / 3.0, float(s2.min()))
+    return Conditional(mu, var, m * (2.0 * np.pi * var) ** -1.5, np.zeros(g), np.zeros(g),
+                       cond.log_scale)
+
+
+def grid_starts(cond: Conditional) -> np.ndarray:
+    """
+    Return start points (k, 3) for the mode search: local maxima of a smoothed histogram.
+
+    The kernels' peak heights ``a_i`` are binned on a grid over the box (cell edge the
+    narrowest bandwidth ``s``, at most ``TOL.grid_cells`` cells per edge, two cells of padding
+    outside into which kernels up to ``TOL.grid_reach * s_i`` outside the box are clipped;
+    farther ones are left out) and smoothed by a 5-tap Gaussian of width ``s`` per axis. The
+    centres of the in-box cells that are local maxima of the smoothed heights (26 neighbours
+    in the box) and reach ``TOL.grid_ratio`` of the best, at most ``TOL.grid_candidates`` of
+    them, best first, are the starts. If the heaviest kernel was not binned, its position
+    clipped to the box is a start too.
+
+    Kernels of several bandwidths (a sparse density, :func:`merge_cells`' binned copy) are why
+    this is not :func:`smoothed_grid_starts`: no single smoothing turns their binned mass into
+    the density, so the histogram only points at the basins and :func:`find_mode` climbs from
+    its cells. The two grids give different starts, so one in place of the other would change
+    the answers.
+    """
+    s = np.sqrt(cond.s2)
+    s_ref = float(s.min())
+    n = int(min(TOL.grid_cells, max(1, math.ceil(1.0 / s_ref))))
+    pad = 2
+    taps = np.exp(-0.5 * (np.arange(-pad, pad + 1) / (n * s_ref)) ** 2)
+    reach = TOL.grid_reach * s[:, None]
+    binned = ((cond.u >= -reach) & (cond.u <= 1.0 + reach)).all(1)
+    starts = []
+    heavy = int(np.argmax(cond.a))
+    if not binned[heavy]:
+        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
+    if binned.any():
+        u, a = (cond.u, cond.a) if binned.all() else (cond.u[binned], cond.a[binned])
+        big = n + 2 * pad
+        idx = np.clip(np.floor(u * n).astype(np.int64), -pad, n - 1 + pad) + pad
+        flat = (idx[:, 0] * big + idx[:, 1]) * big + idx[:, 2]
+        g = np.bincount(flat, weights=a, minlength=big ** 3).reshape(big, big, big)
+        for axis in range(3):
+            g = _shift_sum(g, taps, axis)
+        g = np.ascontiguousarray(g[pad:pad + n, pad:pad + n, pad:pad + n])
+        top = float(g.max())
+        if top > 0:
+            flat_g = g.reshape(-1)
+            cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1))
+                                  & (flat_g >= TOL.grid_ratio * top))
+            cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.grid_candidates]
+            cells = np.stack(np.unravel_index(cand, (n, n, n)), axis=1)
+            starts.append((cells + 0.5) / n)
+    if not starts:
+        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
+    return np.concatenate(starts)
+
+
+def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
+    """
+    Return start points (k, 3): the heaviest local maxima of the density on a grid over the box.
+
+    For kernels of one bandwidth ``s``: grid nodes ``j / n`` (``n = ceil(TOL.plateau_cells /
+    s)``, nodes on the faces included), padded by ``TOL.grid_reach * s`` outside the box
+    (kernels farther out are left out). Each kernel's mass goes to its 8 surrounding nodes
+    (trilinear weights, which widen it by a variance of ``h^2 / 6`` per axis), and the grid is
+    smoothed by a Gaussian of variance ``s^2 - h^2 / 6`` per axis (separable, as three batched
+    matrix products), so every grid value is the density at its node up to the binning error.
+    The in-box nodes that are local maxima (26 neighbours in the box), reach
+    ``TOL.plateau_ratio`` of the best, at most ``TOL.plateau_candidates``, best first, are the
+    starts; the heaviest kernel clipped to the box when none is near it. One bandwidth is what
+    makes the grid the density (unlike :func:`grid_starts`' histogram), so its maxima are close
+    enough to be polished with few iterations.
+    """
+    s = math.sqrt(float(cond.s2.max()))
+    n = int(min(TOL.plateau_max_cells, math.ceil(TOL.plateau_cells / s)))
+    h = 1.0 / n
+    pad = int(math.ceil(TOL.grid_reach * s / h))
+    big = n + 1 + 2 * pad
+    t = cond.u * n + pad
+    i0 = np.floor(t).astype(np.int64)
+    inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
+    if not inside.any():
+        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+    if not inside.all():
+        t, i0, a = t[inside], i0[inside], cond.a[inside]
+    else:
+        a = cond.a
+    lo = i0.min(0)                                  # the bins the kernels reach: a sub-box
+    sub = i0.max(0) + 2 - lo
+    fr = (t - i0).T                                 # (3, k): the 8 corners' weights, outer
+    rest = 1.0 - fr
+    wx = np.stack([rest[0] * a, fr[0] * a])         # products of per-axis (1 - fr, fr)
+    wyz = np.stack([rest[1], fr[1]])[:, None, :] * np.stack([rest[2], fr[2]])[None, :, :]
+    wts = wx[:, None, None, :] * wyz[None, :, :, :]  # (2, 2, 2, k)
+    corner = (np.arange(2)[:, None, None] * sub[1] + np.arange(2)[None, :, None]) * sub[2] \
+        + np.arange(2)[None, None, :]
+    j = i0 - lo
+    flat = ((j[:, 0] * sub[1] + j[:, 1]) * sub[2] + j[:, 2])[None, None, None, :] \
+        + corner[:, :, :, None]
+    g = np.bincount(flat.reshape(-1), weights=wts.reshape(-1),
+                    minlength=int(sub.prod())).reshape(tuple(sub))
+    # in-box nodes one beyond the reached bins: farther nodes only fall away from the kernels
+    # (every grid value is a Gaussian mixture centred on these bins), so none of them is a
+    # local maximum and the best node is among these
+    first = np.clip(lo - pad - 1, 0, n)
+    last = np.clip(lo + sub - 1 - pad + 1, 0, n)
+    var = (s * n) ** 2 - 1.0 / 6.0                  # [cells^2], > 0 as s * n >= 1.5
+    taps = [np.exp(-0.5 * (np.arange(first[k], last[k] + 1)[:, None] + pad
+                           - np.arange(lo[k], lo[k] + sub[k])[None, :]) ** 2 / var)
+            for k in range(3)]                      # (nodes, bins) per axis
+    g = np.matmul(g, taps[2].T)                     # axis 2 (batched: no BLAS threads)
+    g = np.matmul(taps[1], g)                       # axis 1
+    g = np.ascontiguousarray(np.matmul(taps[0], g.transpose(1, 0, 2)).transpose(1, 0, 2))
+    top = float(g.max())
+    if not top > 0:
+        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+    flat_g = g.reshape(-1)
+    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= TOL.plateau_ratio * top))
+    cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.plateau_candidates]
+    return (np.stack(np.unravel_index(cand, g.shape), axis=1) + first) * h
+
+
+def _shift_sum(g: np.ndarray, taps: np.ndarray, axis: int) -> np.ndarray:
+    """Return the correlation of g with symmetric taps (2r+1,) along axis (zeros outside)."""
+    r = taps.size // 2
+    out = taps[r] * g
+    o = np.moveaxis(out, axis, 0)
+    v = np.moveaxis(g, axis, 0)
+    for j in range(1, r + 1):
+        o[j:] += taps[r - j] * v[:-j]
+        o[:-j] += taps[r + j] * v[j:]
+    return out
+
+
+def _max3(g: np.ndarray) -> np.ndarray:
+    """Return the maximum over each cell's 3x3x3 neighbourhood (cells outside g ignored)."""
+    out = g
+    for axis in range(3):
+        v = np.moveaxis(out, axis, 0)
+        m = v.copy()
+        np.maximum(m[1:], v[:-1], out=m[1:])
+        np.maximum(m[:-1], v[1:], out=m[:-1])
+        out = np.moveaxis(m, 0, axis)
+    return out
+
+
+def find_mode(cond: Conditional, sigma_p: float, starts: Optional[np.ndarray] = None,
+              all_modes: bool = False, tolerance: float = TOL.step_tolerance,
+              derivatives: Optional[Callable] = None,
+              max_iterations: int = TOL.max_iterations, accelerate: bool = False,
+              drop: float = 0.0) -> Tuple:
+    """
+    Return (u*, density without scale, clearance sum, iterations): the mixture's max on [0, 1]^3.
+
+    From ``starts`` (default :func:`grid_starts`), bound-constrained: coordinates on a face
+    whose gradient points outward stay fixed; the free ones take a Newton step when the
+    Hessian restricted to them is negative definite and the step is within ``sigma_p`` (trust
+    radius), else the weighted mean-shift step. A step that lowered the density is replaced by
+    the mean-shift step from the previous point. A path ends when its step is below
+    ``tolerance``, or after ``max_iterations``; it reports the point where the density was last
+    evaluated. With ``all_modes`` return (modes (k, 3), densities (k,), iterations) of the
+    distinct paths. ``derivatives(rows, x)`` (default: :func:`_derivatives` over every kernel)
+    returns :func:`_derivatives`' tuple for the candidates ``rows`` at ``x``. With
+    ``accelerate`` (for broad plateaus, where mean-shift crawls), a Newton step longer than
+    ``sigma_p`` is shortened to ``sigma_p`` instead of dropped, and mean-shift steps are
+    lengthened by a factor doubling after every ascending step (back to 1 after a descent,
+    which the ascent check undoes), both at most to a trust radius per path (``sigma_p``; a
+    quarter after each descent, doubled after each ascent up to ``sigma_p``). With ``drop`` >
+    0, from the third iteration on, paths whose density is below ``1 - drop`` times the best
+    path's stop.
+    """
+    if derivatives is None:
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return _derivatives(cond, x)
+    x = grid_starts(cond) if starts is None else np.array(starts, dtype=np.float64, ndmin=2)
+    k = x.shape[0]
+    prev_x = x.copy()
+    prev_d = np.full(k, -np.inf)
+    prev_ms = np.zeros_like(x)
+    done = np.zeros(k, dtype=bool)
+    dup = np.zeros(k, dtype=bool)
+    at = x.copy()
+    at_d = np.full(k, -np.inf)
+    at_c = np.zeros(k)
+    diag = np.arange(3)
+    gain = np.ones(k)
+    trust = np.full(k, float(sigma_p))
+    it = 0
+    for it in range(1, max_iterations + 1):
+        li = np.flatnonzero(~done)
+        xs = x[li]
+        dens, csum, grad, hess, target = derivatives(li, xs)
+        worse = dens < prev_d[li] * (1.0 - 1e-12)
+        if worse.any():       # last Newton step went downhill: take the mean-shift step instead
+            idx = li[worse]
+            x[idx] = np.clip(prev_x[idx] + prev_ms[idx], 0.0, 1.0)
+            out = derivatives(idx, x[idx])
+            for full, part in zip((dens, csum, grad, hess, target), out):
+                full[worse] = part
+            xs = x[li]
+        at[li], at_d[li], at_c[li] = xs, dens, csum
+        fixed = ((xs <= 0.0) & (grad < 0.0)) | ((xs >= 1.0) & (grad > 0.0))
+        g = np.where(fixed, 0.0, grad)
+        h = hess
+        if fixed.any():
+            h = np.where(fixed[:, :, None] | fixed[:, None, :], 0.0, hess)
+            h[:, diag, diag] = np.where(fixed, -1.0, h[:, diag, diag])
+        ms = np.where(fixed, 0.0, target - xs)
+        if accelerate:
+            gain[li[worse]] = 1.0
+            trust[li[worse]] *= 0.25
+            trust[li[~worse]] = np.minimum(2.0 * trust[li[~worse]], sigma_p)
+            radius = trust[li]
+            step = ms * gain[li][:, None]
+            length = np.sqrt((step * step).sum(1))
+            step *= np.minimum(1.0, radius / np.maximum(length, 1e-300))[:, None]
+            gain[li] = np.minimum(2.0 * gain[li], 1e6)
+        else:
+            step = ms.copy()
+        newton_ok = np.linalg.eigvalsh(h).max(1) < 0.0
+        if newton_ok.any():
+            ns = -np.linalg.solve(h[newton_ok], g[newton_ok][:, :, None])[:, :, 0]
+            length = np.sqrt((ns * ns).sum(1))
+            if accelerate:
+                step[newton_ok] = ns * np.minimum(1.0, radius[newton_ok] / length)[:, None]
+            else:
+                ok = length <= sigma_p
+                step[np.flatnonzero(newton_ok)[ok]] = ns[ok]
+        new = np.clip(xs + step, 0.0, 1.0)
+        moved = np.abs(new - xs).max(1)
+        prev_x[li] = xs
+        prev_d[li] = dens
+        prev_ms[li] = ms
+        x[li] = new
+        done[li[moved < tolerance]] = True
+        if drop > 0.0 and it >= 3:      # paths well below the best so far stop climbing
+            done |= at_d < (1.0 - drop) * at_d.max()
+        if k > 1 and it % 2 == 0:       # candidates that met follow one path: keep one of each
+            gap = np.abs(x[:, None, :] - x[None, :, :]).max(2) < TOL.merge_distance
+            met = np.triu(gap, 1).any(0) & ~done
+            dup |= met
+            done |= met
+        if done.all():
+            break
+    keep = np.flatnonzero(~dup)
+    if all_modes:
+        return at[keep], at_d[keep], it
+    best = int(keep[np.argmax(at_d[keep])])
+    return at[best].copy(), float(at_d[best]), float(at_c[best]), it
+
+
+def _derivatives(cond: Conditional, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return density, clearance sum (k,), gradient (k, 3), Hessian (k, 3, 3), target (k, 3).
+
+    Over every kernel of ``cond``, one candidate at a time, so that the temporaries stay (n, 3)
+    however many kernels the conditional has. :func:`_mixture_derivatives` computes the same
+    quantities vectorised over candidates, but its sums run in another order (einsum instead of
+    BLAS products), so the two differ in the last bits and the searches built on each keep
+    their own.
+    """
+    k = x.shape[0]
+    dens = np.empty(k)
+    csum = np.empty(k)
+    grad = np.empty((k, 3))
+    hess = np.empty((k, 3, 3))
+    target = np.empty((k, 3))
+    inv = 1.0 / cond.s2
+    half = -0.5 * inv
+    eye = np.eye(3)
+    for r in range(k):
+        d = cond.u - x[r]                               # (n, 3)
+        kk = cond.a * np.exp(np.einsum('ij,ij->i', d, d) * half)
+        kw = kk * inv
+        sw = kw.sum()
+        dens[r] = kk.sum()
+        csum[r] = kk @ cond.clear
+        grad[r] = g = kw @ d
+        # sum_i kw_i / s_i^2 d_i d_i^T - sw I
+        hess[r] = (d.T * (kw * inv)) @ d - sw * eye
+        target[r] = x[r] + (g / sw if sw > 0 else 0.0)
+    return dens, csum, grad, hess, target
+
+
+def _mixture_derivatives(u: np.ndarray, a: np.ndarray, s2: np.ndarray, clear: np.ndarray,
+                         x: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return :func:`_derivatives`' tuple at x (r, 3), vectorised over the r candidates.
+
+    Kernels per candidate ``u (r, L, 3)``, ``a``, ``s2``, ``clear (r, L)``, or one set for all
+    (``u (L, 3)``, the others ``(L,)``).
+    """
+    d = u - x[:, None, :]                           # (r, L, 3)
+    inv = 1.0 / s2
+    kk = a * np.exp(-0.5 * np.einsum('rlj,rlj->rl', d, d) * inv)
+    kw = kk * inv
+    sw = kw.sum(1)
+    grad = np.einsum('rl,rlj->rj', kw, d)
+    hess = np.matmul(d.transpose(0, 2, 1) * (kw * inv)[:, None, :], d)
+    hess -= sw[:, None, None] * np.eye(3)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        target = x + np.where(sw[:, None] > 0, grad / sw[:, None], 0.0)
+    return kk.sum(1), (kk * clear).sum(1), grad, hess, target
+
+
+class _LocalSets:
+    """
+    Per-candidate kernel subsets for the polish: the kernels near each candidate.
+
+    Candidate r holds the kernels within ``(TOL.cut_off + TOL.gather_margin) * s`` of its
+    centre, gathered through the conditional's bucket keys (9 contiguous ranges); while
+    the candidate stays within ``TOL.gather_margin * s`` of the centre, every kernel within
+    ``TOL.cut_off * s`` of it is in the subset (the others weigh below exp(-cut_off^2 / 2) of
+    their peak each); farther, the subset is gathered again around the new point.
+    """
+
+    def __init__(self, cond: Conditional, centres: np.ndarray) -> None:
+        self.cond = cond
+        s = math.sqrt(float(cond.s2.max()))
+        self.margin = TOL.gather_margin * s
+        self.radius = (TOL.cut_off + TOL.gather_margin) * s
+        self.centres = np.array(centres, dtype=np.float64)
+        self._gather()
+
+    def _indices(self, c: np.ndarray) -> np.ndarray:
+        cond, cells = self.cond, self.cond.cells
+        ci = np.clip(np.floor(c / cond.cell_edge).astype(np.int64) + 1, 1, cells - 2)
+        cols = ((ci[0] + np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1])) * cells
+                + ci[1] + np.array([-1, 0, 1] * 3)) * cells + ci[2]
+        lo = np.searchsorted(cond.keys, cols - 1, side='left')
+        hi = np.searchsorted(cond.keys, cols + 1, side='right')
+        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])
+        d = cond.u[idx] - c
+        near = np.einsum('ij,ij->i', d, d) <= self.radius ** 2
+        return idx[near]
+
+    def _gather(self, rows: Optional[np.ndarray] = None) -> None:
+        if rows is None:
+            rows = np.arange(self.centres.shape[0])
+            width = 0
+        else:
+            width = self.u.shape[1]
+        sets = [self._indices(self.centres[r]) for r in rows]
+        need = max(1, max(i.size for i in sets))
+        if need > width:
+            k = self.centres.shape[0]
+            grown = (np.zeros((k, need, 3)), np.zeros((k, need)), np.ones((k, need)),
+                     np.zeros((k, need)))
+            if width:
+                for new, old in zip(grown, (self.u, self.a, self.s2, self.clear)):
+                    new[:, :width] = old
+            self.u, self.a, self.s2, self.clear = grown
+        for r, idx in zip(rows, sets):
+            m = idx.size
+            self.u[r, :m] = self.cond.u[idx]
+            self.a[r, :m] = self.cond.a[idx]
+            self.s2[r, :m] = self.cond.s2[idx]
+            self.clear[r, :m] = self.cond.clear[idx]
+            self.a[r, m:] = 0.0
+
+    def derivatives(self, rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+        """Return :func:`_derivatives`' tuple for candidates ``rows`` at x (len(rows), 3)."""
+        far = np.abs(x - self.centres[rows]).max(1) > self.margin
+        if far.any():
+            self.centres[rows[far]] = x[far]
+            self._gather(rows[far])
+        return _mixture_derivatives(self.u[rows], self.a[rows], self.s2[rows],
+                                    self.clear[rows], x)
