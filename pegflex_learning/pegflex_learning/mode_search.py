@@ -162,10 +162,7 @@ def grid_starts(cond: Conditional) -> np.ndarray:
     taps = np.exp(-0.5 * (np.arange(-pad, pad + 1) / (n * s_ref)) ** 2)
     reach = TOL.grid_reach * s[:, None]
     binned = ((cond.u >= -reach) & (cond.u <= 1.0 + reach)).all(1)
-    starts = []
-    heavy = int(np.argmax(cond.a))
-    if not binned[heavy]:
-        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
+    starts = [] if binned[int(np.argmax(cond.a))] else [_heaviest_start(cond)]
     if binned.any():
         u, a = (cond.u, cond.a) if binned.all() else (cond.u[binned], cond.a[binned])
         big = n + 2 * pad
@@ -175,17 +172,10 @@ def grid_starts(cond: Conditional) -> np.ndarray:
         for axis in range(3):
             g = _shift_sum(g, taps, axis)
         g = np.ascontiguousarray(g[pad:pad + n, pad:pad + n, pad:pad + n])
-        top = float(g.max())
-        if top > 0:
-            flat_g = g.reshape(-1)
-            cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1))
-                                  & (flat_g >= TOL.grid_ratio * top))
-            cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.grid_candidates]
-            cells = np.stack(np.unravel_index(cand, (n, n, n)), axis=1)
+        cells = _grid_maxima(g, TOL.grid_ratio, TOL.grid_candidates)
+        if cells is not None:
             starts.append((cells + 0.5) / n)
-    if not starts:
-        starts.append(np.clip(cond.u[heavy], 0.0, 1.0)[None])
-    return np.concatenate(starts)
+    return np.concatenate(starts or [_heaviest_start(cond)])
 
 
 def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
@@ -213,7 +203,7 @@ def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
     i0 = np.floor(t).astype(np.int64)
     inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
     if not inside.any():
-        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+        return _heaviest_start(cond)
     if not inside.all():
         t, i0, a = t[inside], i0[inside], cond.a[inside]
     else:
@@ -244,13 +234,31 @@ def smoothed_grid_starts(cond: Conditional) -> np.ndarray:
     g = np.matmul(g, taps[2].T)                     # axis 2 (batched: no BLAS threads)
     g = np.matmul(taps[1], g)                       # axis 1
     g = np.ascontiguousarray(np.matmul(taps[0], g.transpose(1, 0, 2)).transpose(1, 0, 2))
+    nodes = _grid_maxima(g, TOL.plateau_ratio, TOL.plateau_candidates)
+    if nodes is None:
+        return _heaviest_start(cond)
+    return (nodes + first) * h
+
+
+def _grid_maxima(g: np.ndarray, ratio: float, count: int) -> Optional[np.ndarray]:
+    """
+    Return the indices (k, 3) of g's heaviest local maxima, best first; None if g is not > 0.
+
+    A local maximum is at least each of its 26 neighbours within g; those reaching ``ratio``
+    times g's maximum count, at most ``count`` of them.
+    """
     top = float(g.max())
     if not top > 0:
-        return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
+        return None
     flat_g = g.reshape(-1)
-    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= TOL.plateau_ratio * top))
-    cand = cand[np.argsort(-flat_g[cand], kind='stable')][:TOL.plateau_candidates]
-    return (np.stack(np.unravel_index(cand, g.shape), axis=1) + first) * h
+    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= ratio * top))
+    cand = cand[np.argsort(-flat_g[cand], kind='stable')][:count]
+    return np.stack(np.unravel_index(cand, g.shape), axis=1)
+
+
+def _heaviest_start(cond: Conditional) -> np.ndarray:
+    """Return (1, 3): the centre of the heaviest kernel clipped to the box (a fallback start)."""
+    return np.clip(cond.u[int(np.argmax(cond.a))], 0.0, 1.0)[None]
 
 
 def _shift_sum(g: np.ndarray, taps: np.ndarray, axis: int) -> np.ndarray:
