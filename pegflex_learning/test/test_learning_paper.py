@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: Apache-2.0
 """The mode search on the shipped sweep of the paper's three strips (lattice plateau data)."""
 
-
+from learning_oracle import brute_force_argmax
 import numpy as np
-from pegflex_learning.density import brute_force_argmax, CompoundKDE, DensityConfig, TOL
+from pegflex_learning.density import CompoundKDE, DensityConfig, TOL
 from pegflex_learning.shipped import dataset_path
 from pegflex_learning.store import read_arrays
 import pytest
