@@ -24,8 +24,8 @@ def main() -> None:
     grasps = []
 
     def on_grasp(request, response):
-        grasps.append(request.object.object_id)
-        print(f'grasp {request.object.object_id}', flush=True)
+        grasps.append(request.model.object_id)
+        print(f'grasp {request.model.object_id}', flush=True)
         if len(grasps) == 1:
             never.wait(300.0)
         response.success = True

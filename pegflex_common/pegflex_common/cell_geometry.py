@@ -11,6 +11,7 @@ opening ``hole_width`` (y) by ``hole_height`` (z) centred at (hole_y, hole_z). D
 """
 
 from dataclasses import dataclass, fields, replace
+import math
 import os
 from typing import Any, Mapping, Optional
 
@@ -61,6 +62,17 @@ class CellGeometry:
             raise ValueError(f'unknown cell geometry fields {sorted(unknown)}; '
                              f'known: {sorted(known)}')
         return replace(self, **{k: float(v) for k, v in values.items()})
+
+
+def pitch_quaternion(pitch: float) -> tuple:
+    """
+    Return the (x, y, z, w) quaternion of a gripper pitch [rad]: a rotation about -y of cell.
+
+    The one definition of the pitch convention (pitch > 0 raises the tip). A closed form, not
+    scipy's Rotation: a single-axis rotation, evaluated every physics step of the simulator,
+    where a Rotation object costs some 40 times as much per call.
+    """
+    return (0.0, -math.sin(0.5 * pitch), 0.0, math.cos(0.5 * pitch))
 
 
 def default_path() -> str:

@@ -11,7 +11,8 @@ after the nodes and the context are gone; and it submits a task again each time
 with no-op copies while the dispatch loop spins and holds the GIL. This executor
 drives the public ``wait_for_ready_callbacks`` API with a pool it owns: ``shutdown(timeout)``
 stops dispatching, drops queued work and waits, bounded, for the callbacks in flight;
-``in_flight()`` and ``stacks()`` say which ones are still running. A callback that raises is
+``in_flight()`` and ``stacks()`` say which ones are still running. :func:`run_node` is every
+node's ``main``: one node, its executor, the same bounded shutdown. A callback that raises is
 logged with its node and the executor goes on (in one process, one node's bug must not stop the
 others). Entities named ``inline`` (cheap service callbacks such as the density queries) run in
 the spinning thread itself, without the hand-off to the pool and its latency.
@@ -27,6 +28,7 @@ from typing import Callable, Collection, Dict, List, Optional
 from rclpy.context import Context
 from rclpy.executors import (ConditionReachedException, Executor, ExternalShutdownException,
                              ShutdownException, TimeoutException)
+from rclpy.node import Node
 
 
 # [s] longest wait of the dispatch loop for a step to start or end, when the task it was handed
@@ -167,3 +169,45 @@ class CellExecutor(Executor):
         running = [f for f in pending if not f.cancelled()]
         _, still = concurrent.futures.wait(running, timeout=timeout_sec)
         return not still
+
+
+def run_node(factory: Callable[[], Node],
+             executor: Optional[Callable[[Node], Executor]] = None, *,
+             args: Optional[List[str]] = None, shutdown_timeout: Optional[float] = None,
+             on_stop: Optional[Callable[[Node, Executor], None]] = None) -> None:
+    """
+    Run one node as a process until SIGINT or shutdown: every node's ``main``.
+
+    :param factory: builds the node (after ``rclpy.init``).
+    :param executor: builds the executor for the node (default rclpy's SingleThreadedExecutor).
+    :param args: the process arguments (ROS arguments included).
+    :param shutdown_timeout: longest wait [s] for callbacks in flight (a CellExecutor's).
+    :param on_stop: called with (node, executor) before the executor shuts down (e.g. stop
+        a motion); then, as the one-process cell does, the node is closed (``close()``, when
+        it has one) and destroyed.
+    """
+    from rclpy.executors import SingleThreadedExecutor
+    import rclpy
+    rclpy.init(args=args)
+    node: Optional[Node] = None
+    spinner: Optional[Executor] = None
+    try:
+        node = factory()
+        spinner = executor(node) if executor is not None else SingleThreadedExecutor()
+        spinner.add_node(node)
+        spinner.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None and spinner is not None and on_stop is not None:
+            on_stop(node, spinner)
+        if spinner is not None:
+            if isinstance(spinner, CellExecutor):
+                spinner.shutdown(timeout_sec=shutdown_timeout)
+            else:
+                spinner.shutdown()
+        if node is not None:
+            if hasattr(node, 'close'):
+                node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()

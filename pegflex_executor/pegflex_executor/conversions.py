@@ -13,6 +13,7 @@ from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 import numpy as np
+from pegflex_common import cell_geometry
 from pegflex_common.cell_geometry import CellGeometry
 from pegflex_executor.trajectory import InvalidControlPoint, InvalidModel, Trajectory
 from pegflex_msgs.msg import ControlPoint, DeformationModel, InsertionTrajectory, PlanarPose
@@ -25,7 +26,8 @@ MARKER_NAMESPACES = ('object', 'plate', 'curve', 'poses')
 
 def pitch_quaternion(pitch: float) -> Quaternion:
     """Return the orientation of a planar pitch [rad] (rotation about -y of frame cell)."""
-    return Quaternion(w=math.cos(pitch / 2.0), x=0.0, y=-math.sin(pitch / 2.0), z=0.0)
+    x, y, z, w = cell_geometry.pitch_quaternion(pitch)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def control_point_from_msg(msg: ControlPoint) -> np.ndarray:

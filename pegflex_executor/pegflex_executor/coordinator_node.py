@@ -28,7 +28,7 @@ import time
 import traceback
 from typing import Dict, List, Optional, Set
 
-from pegflex_common.executor import CellExecutor
+from pegflex_common.executor import CellExecutor, run_node
 from pegflex_common.qos import LATCHED_EVENTS, STREAM_QOS
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
@@ -36,10 +36,8 @@ from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, Ob
 from pegflex_msgs.srv import (AddExperience, ComputeDeformation, ExtractFeatures,
                               GetControlPoint, GraspObject, PlanInsertion)
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-import rclpy
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 
@@ -348,7 +346,7 @@ class Coordinator(Node):
             trajectory = stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
                 model=model, control_point=cp)).trajectory
             latency['scan_to_plan'] = (time.perf_counter() - arrived) * 1e3
-            stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan, model=model))
+            stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(model=model))
             self._status(oid, CellStatus.STAGE_INSERT)
             t0 = time.perf_counter()
             result = self._execute(trajectory, model)
@@ -426,18 +424,9 @@ class Coordinator(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = Coordinator()
-    executor = CellExecutor(num_threads=4, report=node.get_logger().error)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=5.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the coordinator under a CellExecutor (its worker blocks on calls the pool answers)."""
+    run_node(Coordinator, lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
+             args=args, shutdown_timeout=5.0)
 
 
 if __name__ == '__main__':

@@ -15,10 +15,9 @@ import re
 import time
 from typing import Dict, List, Optional
 
+from pegflex_common.executor import run_node
 from pegflex_executor.bag import BagWriter, message_class
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -111,18 +110,8 @@ class Recorder(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the recorder until shutdown; the bag is finished on the way out."""
+    run_node(Recorder, args=args)
 
 
 if __name__ == '__main__':

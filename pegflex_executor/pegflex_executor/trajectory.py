@@ -46,7 +46,7 @@ This module never imports rclpy.
 
 from dataclasses import dataclass, field, fields
 import math
-from typing import Optional, Sequence, Tuple, Union
+from typing import Any, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -94,30 +94,43 @@ class Tolerances:
 TOLERANCES = Tolerances()
 
 
+def _limit(default: float, doc: str) -> Any:
+    """Return a TrajectoryLimits field: its default and its unit and meaning (``doc``)."""
+    return field(default=default, metadata={'doc': doc})
+
+
 @dataclass(frozen=True)
 class TrajectoryLimits:
     """
     Motion limits and the planning distances of an insertion.
 
-    ``standoff`` and ``insertion_depth`` are multiples of the object's free length.
+    ``standoff`` and ``insertion_depth`` are multiples of the object's free length. Each
+    field's unit and meaning is ``fields(TrajectoryLimits)[i].metadata['doc']`` (one place: the
+    trajectory node's parameter descriptions read it).
     """
 
-    max_linear_speed: float = 0.05            # [m/s] norm of (dx, dz)/dt
-    max_angular_speed: float = 0.5            # [rad/s] |dpitch/dt|
-    max_linear_acceleration: float = 0.25     # [m/s^2] norm of (d2x, d2z)/dt2
-    max_angular_acceleration: float = 2.5     # [rad/s^2] |d2pitch/dt2|
-    max_position_step: float = 0.0005         # [m] between consecutive poses, norm over (x, z)
-    max_pitch_step: float = math.radians(0.5)  # [rad] between consecutive poses
-    min_poses: int = 10                       # [-] at least this many poses
-    max_poses: int = 100000                   # [-] refuse curves that would need more
-    min_duration: float = 0.1                 # [s] lower bound of the duration (P0 == P1)
-    standoff: float = 0.25                    # [free lengths] tip in front of the hole at P0
-    insertion_depth: float = 0.5              # [free lengths] tip behind the front face at P1
-    gripper_clearance: float = 0.005          # [m] gripper in front of the front face, always
-    max_pitch: float = math.radians(80.0)     # [rad] |pitch| the start pose may need at most
-    max_reach: float = 0.855                  # [m] gripper distance from the arm base (3-D),
-    #                                           every pose; 0.855 m is the Franka Panda's reach
-    min_z: float = 0.0                        # [m] lowest gripper z (table top), every pose
+    max_linear_speed: float = _limit(0.05, '[m/s] gripper speed in x-z, norm of (dx, dz)/dt')
+    max_angular_speed: float = _limit(0.5, '[rad/s] pitch rate |dpitch/dt|')
+    max_linear_acceleration: float = _limit(
+        0.25, '[m/s^2] gripper acceleration in x-z, norm of (d2x, d2z)/dt2')
+    max_angular_acceleration: float = _limit(2.5, '[rad/s^2] pitch acceleration |d2pitch/dt2|')
+    max_position_step: float = _limit(
+        0.0005, '[m] largest x-z step between consecutive poses (norm over x, z)')
+    max_pitch_step: float = _limit(math.radians(0.5),
+                                   '[rad] largest pitch step between consecutive poses')
+    min_poses: int = _limit(10, '[-] fewest poses of a trajectory')
+    max_poses: int = _limit(100000, '[-] refuse curves that would need more poses')
+    min_duration: float = _limit(0.1, '[s] shortest duration (when P0 == P1)')
+    standoff: float = _limit(0.25, '[free lengths] tip in front of the hole centre at P0')
+    insertion_depth: float = _limit(0.5,
+                                    '[free lengths] tip behind the plate front face at P1')
+    gripper_clearance: float = _limit(
+        0.005, '[m] gripper always this far in front of the plate front face')
+    max_pitch: float = _limit(math.radians(80.0),
+                              '[rad] largest |pitch| of the start pose (< pi/2)')
+    max_reach: float = _limit(0.855, '[m] largest gripper distance from the arm base (3-D), '
+                                     'every pose; 0.855 m is the reach of the Franka Panda')
+    min_z: float = _limit(0.0, '[m] lowest gripper z (table top), every pose')
 
     def __post_init__(self) -> None:
         for f in fields(self):

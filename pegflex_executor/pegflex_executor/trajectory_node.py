@@ -7,6 +7,7 @@ from typing import Deque, List, Optional
 
 from nav_msgs.msg import Path
 from pegflex_common import cell_geometry
+from pegflex_common.executor import run_node
 from pegflex_common.qos import EVENT_QOS, LATCHED_SCENE
 from pegflex_executor.conversions import (control_point_from_msg, markers_msg, model_from_msg,
                                           path_msg, trajectory_to_msg)
@@ -16,30 +17,9 @@ from pegflex_msgs.msg import InsertionTrajectory
 from pegflex_msgs.srv import PlanInsertion
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import MarkerArray
-
-
-LIMIT_DOCS = {
-    'max_linear_speed': '[m/s] gripper speed in x-z',
-    'max_angular_speed': '[rad/s] pitch rate',
-    'max_linear_acceleration': '[m/s^2] gripper acceleration in x-z',
-    'max_angular_acceleration': '[rad/s^2] pitch acceleration',
-    'max_position_step': '[m] largest x-z step between consecutive poses',
-    'max_pitch_step': '[rad] largest pitch step between consecutive poses',
-    'min_poses': '[-] fewest poses of a trajectory',
-    'max_poses': '[-] refuse curves that would need more poses',
-    'min_duration': '[s] shortest duration (when P0 == P1)',
-    'standoff': '[free lengths] tip in front of the hole centre at P0',
-    'insertion_depth': '[free lengths] tip behind the plate front face at P1',
-    'gripper_clearance': '[m] gripper always this far in front of the plate front face',
-    'max_pitch': '[rad] largest |pitch| of the start pose (< pi/2)',
-    'max_reach': '[m] largest gripper distance from the arm base',
-    'min_z': '[m] lowest gripper z (table top)',
-}
 
 
 class TrajectoryNode(Node):
@@ -57,7 +37,7 @@ class TrajectoryNode(Node):
         defaults = TrajectoryLimits()
         for f in fields(TrajectoryLimits):
             value = getattr(defaults, f.name)
-            descriptor = ParameterDescriptor(description=LIMIT_DOCS[f.name])
+            descriptor = ParameterDescriptor(description=f.metadata['doc'])
             if isinstance(value, int):
                 descriptor.integer_range = [IntegerRange(from_value=2, to_value=10_000_000)]
             else:
@@ -140,20 +120,7 @@ class TrajectoryNode(Node):
 
 def main(args=None) -> None:
     """Run trajectory_node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = TrajectoryNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(TrajectoryNode, args=args)
 
 
 if __name__ == '__main__':

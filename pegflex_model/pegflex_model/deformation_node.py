@@ -4,6 +4,7 @@
 import math
 from typing import Optional, Tuple
 
+from pegflex_common.executor import run_node
 from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
@@ -14,8 +15,6 @@ from pegflex_msgs.msg import DeformationModel, ScannedObject
 from pegflex_msgs.srv import ComputeDeformation
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 Codes = ComputeDeformation.Response
@@ -122,20 +121,7 @@ class DeformationNode(Node):
 
 def main(args=None) -> None:
     """Run deformation_node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = DeformationNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(DeformationNode, args=args)
 
 
 if __name__ == '__main__':

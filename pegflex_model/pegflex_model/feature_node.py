@@ -3,14 +3,13 @@
 
 from typing import Optional, Tuple
 
+from pegflex_common.executor import run_node
 from pegflex_common.qos import STREAM_QOS
 from pegflex_model.conversions import features_to_msg, surfaces_from_model_msg
 from pegflex_model.features import MAX_GRID, surface_features
 from pegflex_msgs.msg import DeformationModel, ObjectFeatures
 from pegflex_msgs.srv import ExtractFeatures
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 Codes = ExtractFeatures.Response
@@ -71,20 +70,7 @@ class FeatureNode(Node):
 
 def main(args=None) -> None:
     """Run feature_node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = FeatureNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(FeatureNode, args=args)
 
 
 if __name__ == '__main__':

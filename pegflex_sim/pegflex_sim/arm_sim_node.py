@@ -6,19 +6,17 @@ import threading
 import time
 from typing import Dict
 
-from pegflex_common.executor import CellExecutor
+from pegflex_common.executor import CellExecutor, run_node
 from pegflex_common.qos import LATCHED_SCENE
 from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.srv import GraspObject
 from pegflex_sim.cell import ArmLimits, SimCell
-from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_msgs
+from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_model
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
@@ -124,7 +122,7 @@ class ArmSim(Node):
             response.message = 'an insertion is running; grasp again when it has finished'
             return response
         try:
-            object_id, section, material = object_from_msgs(request.object, request.model)
+            object_id, section, material = object_from_model(request.model)
             response.message = self._cell.grasp(object_id, section, material,
                                                 request.model.beam_model or 'auto')
         except (ValueError, RuntimeError) as exc:
@@ -292,27 +290,21 @@ def _wait_canceling(goal_handle: ServerGoalHandle, timeout: float = 1.0) -> None
         time.sleep(0.0005)
 
 
+def _let_the_goal_end(node: ArmSim, executor: CellExecutor) -> None:
+    """On the way out: stop the motion, then let the stopped goal end on the graph."""
+    node.stop_motion()  # SIGINT leaves the context up: stop the goal before waiting for it
+    # let the stopped goal end on the graph (its result, rclpy's status updates) before
+    # the executor drops its queued work: bounded, and only while the context is up
+    deadline = time.monotonic() + 0.5
+    while node.context.ok() and time.monotonic() < deadline and \
+            (node.goal_running() or executor.in_flight()):
+        executor.spin_once(timeout_sec=0.02)
+
+
 def main(args=None) -> None:
     """Run arm_sim under the cell's multi-threaded executor (pegflex_common.executor)."""
-    rclpy.init(args=args)
-    node = ArmSim()
-    executor = CellExecutor(num_threads=4, report=node.get_logger().error)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop_motion()  # SIGINT leaves the context up: stop the goal before waiting for it
-        # let the stopped goal end on the graph (its result, rclpy's status updates) before
-        # the executor drops its queued work: bounded, and only while the context is up
-        deadline = time.monotonic() + 0.5
-        while node.context.ok() and time.monotonic() < deadline and \
-                (node.goal_running() or executor.in_flight()):
-            executor.spin_once(timeout_sec=0.02)
-        executor.shutdown(timeout_sec=5.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ArmSim, lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
+             args=args, shutdown_timeout=5.0, on_stop=_let_the_goal_end)
 
 
 if __name__ == '__main__':

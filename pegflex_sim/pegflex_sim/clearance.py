@@ -238,4 +238,3 @@ class Judge:
         success, clearance = outcome(np.array([self.min_distance]), np.array([self.tip_x]),
                                      self.target_x, self.contact)
         return bool(success[0]), float(clearance[0])
-

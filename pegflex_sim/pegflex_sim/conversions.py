@@ -12,31 +12,21 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 
-def object_from_msgs(obj: ScannedObject, model: Any) -> Tuple[str, Any, Any]:
+def object_from_model(model: Any) -> Tuple[str, Any, Any]:
     """
-    Return (object_id, Section, Material) from a ScannedObject and its DeformationModel.
+    Return (object_id, Section, Material) of a DeformationModel message.
 
-    The section comes from the model (section_s/area/inertia); the material from the model,
-    or from the scan when the model's is unset. When the model carries no section, the scan's
-    mesh is modelled with pegflex_model.
-
-    :raises ValueError: no usable section or material (the message says which).
+    :raises ValueError: no object_id, no section or no material (the message says which and
+        where it comes from).
     """
-    from pegflex_model.conversions import (material_from_msg, mesh_from_msg,
-                                           section_from_model_msg)
-    object_id = model.object_id or obj.object_id
-    if not object_id:
-        raise ValueError('the object has no object_id (expected a non-empty id)')
-    source = model.material if model.material.density > 0.0 else obj.material
-    material = material_from_msg(source)
-    if len(model.section_s) >= 2:
-        return object_id, section_from_model_msg(model), material
-    if not obj.mesh.vertices:
-        raise ValueError('neither the deformation model (no section_s) nor the scanned object '
-                         '(empty mesh) describes the object')
-    from pegflex_model.pipeline import model_mesh
-    vertices, faces = mesh_from_msg(obj.mesh)
-    return object_id, model_mesh(vertices, faces, material, obj.grasp_depth).section, material
+    from pegflex_model.conversions import material_from_msg, section_from_model_msg
+    if not model.object_id:
+        raise ValueError('the deformation model has no object_id (expected a non-empty id)')
+    if len(model.section_s) < 2:
+        raise ValueError(f'the deformation model of {model.object_id!r} carries no section '
+                         f'({len(model.section_s)} section_s samples, expected at least 2): '
+                         'send the model /pegflex/compute_deformation returns')
+    return model.object_id, section_from_model_msg(model), material_from_msg(model.material)
 
 
 def scanned_object_msg(object_id: str, vertices: np.ndarray, faces: np.ndarray, material: Any,

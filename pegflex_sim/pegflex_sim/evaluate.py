@@ -132,7 +132,8 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     # B(t) is linear in cp, so over the box its extremes are those of the two box faces; the
     # extreme lies off t = 1/2 (e.g. 1.232 at t = 0.70 for cp = 1.5), so take a dense t grid.
     lo, hi = cp_box[2]
-    b = bezier_profiles(np.linspace(0.0, 1.0, 2001), np.array([[0.0, 0.0, lo], [0.0, 0.0, hi]]))[..., 2]
+    b = bezier_profiles(np.linspace(0.0, 1.0, 2001),
+                        np.array([[0.0, 0.0, lo], [0.0, 0.0, hi]]))[..., 2]
     reach = start[2] + np.concatenate([[0.0, 1.0], b.ravel()]) * (end[2] - start[2])
     p_lo, p_hi = float(np.min(reach)), float(np.max(reach))
     if p_hi - p_lo < 1e-6:

@@ -10,14 +10,13 @@ success=false with that message.
 
 from typing import Optional
 
+from pegflex_common.executor import run_node
 from pegflex_common.qos import STREAM_QOS
 from pegflex_msgs.msg import ScannedObject
 from pegflex_sim.conversions import scanned_object_msg
 from pegflex_sim.objects import ObjectError
 from pegflex_sim.scanner import ScanQueue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -130,18 +129,7 @@ class Scanner(Node):
 
 def main(args=None) -> None:
     """Run the scanner."""
-    rclpy.init(args=args)
-    node = Scanner()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(Scanner, args=args)
 
 
 if __name__ == '__main__':

@@ -29,6 +29,7 @@ the exact boxes (a box shape would instead round its corners by the margin).
 from typing import Any, Optional, Sequence
 
 import numpy as np
+from pegflex_common.cell_geometry import pitch_quaternion
 from pegflex_model.constants import GRAVITY  # [m/s^2], one value for model and sim
 
 from pegflex_sim.chain import Chain, joint_angles
@@ -41,11 +42,6 @@ MASS_MATRIX_EVERY = 10
 #: [N] the largest force (and, in pybullet's units, torque) the driven clamp's constraint
 #: applies: far above an object's weight and inertial loads, so the root follows the command
 CLAMP_FORCE = 1000.0
-
-
-def pitch_quaternion(pitch: float) -> tuple:
-    """Return the pybullet (x, y, z, w) quaternion of a pitch [rad] about -y of frame cell."""
-    return (0.0, -float(np.sin(0.5 * pitch)), 0.0, float(np.cos(0.5 * pitch)))
 
 
 class World:

@@ -135,12 +135,11 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     _, result = send(ros_client, action, goal)
     res = ros_client.wait(result, 60.0).result
     assert not res.success and res.error_code == ExecuteInsertion.Result.NOT_GRASPED
-    # a grasp without section and mesh is refused, the node keeps serving
-    bad = ros_client.call(grasp, GraspObject.Request(object=ScannedObject(object_id='x'),
-                                                     model=DeformationModel()))
+    # a grasp without section is refused, the node keeps serving
+    bad = ros_client.call(grasp, GraspObject.Request(model=DeformationModel(object_id='x')))
     assert not bad.success and bad.error_code == GraspObject.Response.INVALID_OBJECT
-    assert 'density' in bad.message
-    ok = ros_client.call(grasp, GraspObject.Request(object=scan, model=model))
+    assert 'carries no section' in bad.message and 'compute_deformation' in bad.message
+    ok = ros_client.call(grasp, GraspObject.Request(model=model))
     assert ok.success, ok.message
     # the straight-line cp inserts the 60 mm strip; feedback carries progress and clearance
     feedback = Feedback(n)
@@ -216,7 +215,7 @@ def arm_with(spawn, ros_exe, ros_client, name, *params, cp=(0.5, 0.5, 0.5)):
     n = ros_client.node
     grasp = n.create_client(GraspObject, '/pegflex/grasp')
     obj, deformation, scan, model = strip(name)
-    reply = ros_client.call(grasp, GraspObject.Request(object=scan, model=model))
+    reply = ros_client.call(grasp, GraspObject.Request(model=model))
     assert reply.success, reply.message
     action = ActionClient(n, ExecuteInsertion, '/pegflex/execute_insertion')
     return node, action, planned_goal(ros_client, name, cp)
@@ -350,7 +349,7 @@ def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     grasp = n.create_client(GraspObject, '/pegflex/grasp')
     action = ActionClient(n, ExecuteInsertion, '/pegflex/execute_insertion')
     obj, deformation, scan, model = strip()
-    assert ros_client.call(grasp, GraspObject.Request(object=scan, model=model)).success
+    assert ros_client.call(grasp, GraspObject.Request(model=model)).success
     traj = plan_insertion(deformation.section, obj.material, (0.5, 0.5, 0.5), load())
     goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'strip_60',
                                                               n.get_clock().now().to_msg()),
