@@ -389,7 +389,12 @@ def observe(truth: Any, camera: Camera, rng: np.random.Generator, model: str = '
 
 
 def shifted_section(section: Any, offset: float) -> Any:
-    """Return the section of a grasp ``offset`` [m] deeper (> 0) or shallower, resampled."""
+    """
+    Return the section of a grasp ``offset`` [m] deeper (> 0) or shallower, resampled.
+
+    The fit's cheap form of what the stand-in's truth does exactly (the mesh sliced again at
+    the deeper grasp, ``analyse_mesh``): the least-squares fit evaluates it many times per trial.
+    """
     from pegflex_model.section import Section
     length = float(section.s[-1]) - offset
     s = np.linspace(0.0, length, len(section.s))
