@@ -106,7 +106,8 @@ def poses_for(obj: PreparedObject, cps: np.ndarray, samples: Optional[int] = Non
 def prepare(object_id: str, section: Any, material: Any, geometry: Any,
             settings: SweepSettings = SweepSettings(), limits: Any = None,
             features: Optional[Sequence[float]] = None,
-            cp_box: Sequence[Tuple[float, float]] = CP_BOX) -> PreparedObject:
+            cp_box: Sequence[Tuple[float, float]] = CP_BOX,
+            start: Optional[Sequence[float]] = None) -> PreparedObject:
     """
     Prepare one object: chain, P0 and P1 from the trajectory core, pitch table.
 
@@ -118,6 +119,8 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     :param limits: pegflex_executor.trajectory.TrajectoryLimits or None (defaults).
     :param features: (d,) float, the object's feature vector, stored with its experiences.
     :param cp_box: the cp box the pitch table must cover.
+    :param start: P0 (x [m], z [m], pitch [rad], frame cell) instead of the planner's
+        tip-levelled one, e.g. a fixed presentation pose (pegflex_lab.settings); P1 stays.
     :return: the prepared object.
     :raises pegflex_executor.trajectory.PlanningError: no start pose (e.g. the tip cannot be
         levelled).
@@ -126,7 +129,8 @@ def prepare(object_id: str, section: Any, material: Any, geometry: Any,
     from pegflex_model.beam import solve_beam
     limits = limits or TrajectoryLimits()
     traj = plan_insertion(section, material, (0.5, 0.5, 0.5), geometry, limits, settings.model)
-    start, end = np.asarray(traj.start), np.asarray(traj.end)
+    end = np.asarray(traj.end)
+    start = np.asarray(traj.start if start is None else start, dtype=np.float64).reshape(3)
     chain = Chain.from_section(section.s, section.area, section.inertia, section.width,
                                settings.links)
     # B(t) is linear in cp, so over the box its extremes are those of the two box faces; the
