@@ -106,8 +106,10 @@ class Sizes:
 
 def part_table2() -> Dict[str, Any]:
     """Return Table 2 rows (pegflex_model.validate)."""
-    from pegflex_model.validate import rows
-    return {'rows': rows()}
+    from pegflex_model.validate import leave_one_out, rows, worst_errors
+    table = rows()
+    return {'rows': table, 'worst_error_mm': worst_errors(table),
+            'leave_one_out': leave_one_out()}
 
 
 def part_table1(grid: int) -> Dict[str, Any]:
@@ -386,6 +388,7 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
 
     values = _header(meta, sizes, seed, dataset)
     values.update(_table2(results['table2']['rows']))
+    values.update(_table2_checks(results['table2']))
     values.update(grid=t1['grid'], table1=markdown_table(t1['summary']),
                   table1_notes=notes(t1['summary']), perturbation=Perturbation().describe())
     values.update(_standin(results, lengths, sizes))
@@ -486,6 +489,23 @@ def _table2(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
             'grasp': f'{1e3 * DEFAULT_GRASP_DEPTH:.1f}', 'fit_length': fit_length,
             'fit_e': f'{fit["youngs_mpa"]:g}',
             'predicted': _and(r['length_mm'] for r in measured if r is not fit)}
+
+
+def _table2_checks(table2: Dict[str, Any]) -> Dict[str, Any]:
+    """Return the leave-one-out and worst-error lines of Table 2 ('' for older results)."""
+    loo = table2.get('leave_one_out')
+    worst = table2.get('worst_error_mm')
+    if not loo or not worst:
+        return {'table2_checks': ''}
+    lines = ['Leave one out (the grasp depth fitted on the two other measured strips, then '
+             'this strip predicted, `auto`):', '',
+             '| strip | grasp depth fitted on the others [mm] | predicted | measured | error |',
+             '|---|---:|---:|---:|---:|']
+    lines += [f'| {r["length_mm"]} mm | {r["grasp_depth_mm"]:.2f} | {r["predicted_mm"]:.2f} | '
+              f'{r["measured_mm"]:.2f} | {r["error_mm"]:+.2f} |' for r in loo]
+    lines += ['', 'Largest error against the measured means, per model: ' + ', '.join(
+        f'{name} {value:.2f} mm' for name, value in worst.items()) + '.']
+    return {'table2_checks': '\n' + '\n'.join(lines)}
 
 
 def _standin(results: Dict[str, Any], lengths: Dict[str, Any], sizes: Sizes

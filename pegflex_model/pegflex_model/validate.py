@@ -55,6 +55,36 @@ def calibrate_grasp_depth(length_mm: float = 80, measured_mm: float = 29.25) -> 
                         0.0, 0.02, xtol=1e-7))
 
 
+def leave_one_out(model: str = 'auto') -> List[dict]:
+    """
+    Calibrate the grasp depth on two measured strips, predict the third: one row per strip.
+
+    The fit minimises the two strips' squared deflection errors (scipy's bounded scalar
+    minimiser over 0..20 mm); ``error_mm`` is the held-out strip's prediction minus its measured
+    mean, ``fit_error_mm`` the same for the one-strip calibration of the default model.
+    """
+    from scipy.optimize import minimize_scalar
+    measured = [(length, youngs, mm) for length, youngs, mm, _ in TABLE_2 if mm is not None]
+    out = []
+    for k, (length, youngs, mm) in enumerate(measured):
+        others = [m for i, m in enumerate(measured) if i != k]
+        fit = minimize_scalar(lambda gd: sum((deflection_mm(ln, e, model, gd) - m) ** 2
+                                             for ln, e, m in others),
+                              bounds=(0.0, 0.02), method='bounded', options={'xatol': 1e-7})
+        predicted = deflection_mm(length, youngs, model, float(fit.x))
+        out.append({'length_mm': length, 'youngs_mpa': youngs, 'measured_mm': mm,
+                    'grasp_depth_mm': round(float(fit.x) * 1e3, 3),
+                    'predicted_mm': round(predicted, 3), 'error_mm': round(predicted - mm, 3)})
+    return out
+
+
+def worst_errors(table: List[dict]) -> dict:
+    """Return each model's largest |deflection - measured| [mm] over the measured rows."""
+    keys = ['paper', 'default'] + list(MODELS)
+    return {k: round(max(abs(r[k + '_mm'] - r['measured_mm']) for r in table
+                         if r['measured_mm'] is not None), 3) for k in keys}
+
+
 def _table(table: List[dict], grasp_depth: float) -> str:
     head = (f'{"strip":>6} {"E MPa":>6} {"measured":>9} {"paper":>6} {"default":>8} ' +
             ' '.join(f'{m:>15}' for m in MODELS))
@@ -80,17 +110,25 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='jaw depth [m] (default %(default)s)')
     parser.add_argument('--calibrate', action='store_true',
                         help='fit the grasp depth on the 80 mm strip, report the other two')
+    parser.add_argument('--leave-one-out', action='store_true',
+                        help='also fit on two strips and predict the third, for each strip')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     grasp_depth = args.grasp_depth
     if args.calibrate:
         grasp_depth = calibrate_grasp_depth()
     table = rows(grasp_depth)
+    loo = leave_one_out() if args.leave_one_out else None
     if args.json:
-        print(json.dumps({'rows': table}))
-    else:
-        if args.calibrate:
-            print(f'grasp depth calibrated on the 80 mm strip: {grasp_depth * 1e3:.3f} mm')
-        print(_table(table, grasp_depth))
+        print(json.dumps({'rows': table, 'worst_error_mm': worst_errors(table),
+                          **({'leave_one_out': loo} if loo is not None else {})}))
+        return 0
+    if args.calibrate:
+        print(f'grasp depth calibrated on the 80 mm strip: {grasp_depth * 1e3:.3f} mm')
+    print(_table(table, grasp_depth))
+    for r in loo or []:
+        print(f'leave {r["length_mm"]} mm out: grasp depth {r["grasp_depth_mm"]:.2f} mm fitted '
+              f'on the other two, predicts {r["predicted_mm"]:.2f} mm (measured '
+              f'{r["measured_mm"]:.2f}, error {r["error_mm"]:+.2f})')
     return 0
 
 

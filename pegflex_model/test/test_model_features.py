@@ -98,3 +98,23 @@ def test_validate_reproduces_table_2_within_1_5_mm(capsys):
     errors = [abs(r['default_mm'] - r['measured_mm']) for r in rows[:3]]
     assert max(errors) <= 1.5
     assert abs(rows[2]['euler_bernoulli_mm'] - 29.25) > 1.5   # linear theory is far off
+
+
+def test_table_2_leave_one_out_fits_two_strips_and_predicts_the_third():
+    from pegflex_model.validate import deflection_mm, leave_one_out, TABLE_2
+    rows = leave_one_out()
+    measured = [(ln, e, mm) for ln, e, mm, _ in TABLE_2 if mm is not None]
+    assert [r['length_mm'] for r in rows] == [ln for ln, _, _ in measured]
+    for r in rows:
+        others = [(ln, e, mm) for ln, e, mm in measured if ln != r['length_mm']]
+
+        def sse(gd_mm):
+            return sum((deflection_mm(ln, e, 'auto', gd_mm * 1e-3) - mm) ** 2
+                       for ln, e, mm in others)
+        gd = r['grasp_depth_mm']
+        assert 0.0 < gd < 20.0
+        # the fitted depth is the minimum of the two other strips' squared errors
+        assert sse(gd) <= min(sse(gd - 0.1), sse(gd + 0.1))
+        assert abs(r['predicted_mm'] - deflection_mm(r['length_mm'], r['youngs_mpa'], 'auto',
+                                                     gd * 1e-3)) < 0.01
+        assert abs(r['error_mm'] - (r['predicted_mm'] - r['measured_mm'])) < 1e-9
