@@ -57,6 +57,13 @@ def _listen(ros_client):
     return outcomes, statuses
 
 
+def _planning(tmp_path):
+    """Return the nodes from the scan to the plan: model, features, density, trajectory."""
+    return [('pegflex_model', 'deformation_node'), ('pegflex_model', 'feature_node'),
+            ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
+            ('pegflex_executor', 'trajectory_node')]
+
+
 def _start(spawn, ros_exe, *nodes):
     procs = []
     for package, executable, *args in nodes:
@@ -93,11 +100,7 @@ def _check_inserted(outcomes, statuses, ids):
 def test_three_strips_through_the_cell_in_separate_processes(spawn, ros_exe, ros_client,
                                                              tmp_path):
     outcomes, statuses = _listen(ros_client)
-    procs = _start(spawn, ros_exe,
-                   ('pegflex_model', 'deformation_node'),
-                   ('pegflex_model', 'feature_node'),
-                   ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
-                   ('pegflex_executor', 'trajectory_node'),
+    procs = _start(spawn, ros_exe, *_planning(tmp_path),
                    ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.0'),
                    ('pegflex_executor', 'coordinator'))
     # deformation_node and the coordinator both subscribe: the scanner waits for both matches
@@ -131,12 +134,7 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
                           goal_callback=on_goal)
     ros_client.node.create_service(GraspObject, '/pegflex/grasp', on_grasp)
     outcomes, statuses = _listen(ros_client)
-    procs = _start(spawn, ros_exe,
-                   ('pegflex_model', 'deformation_node'),
-                   ('pegflex_model', 'feature_node'),
-                   ('pegflex_learning', 'density_server', '-p', f'store_path:={_store(tmp_path)}'),
-                   ('pegflex_executor', 'trajectory_node'),
-                   ('pegflex_executor', 'coordinator'))
+    procs = _start(spawn, ros_exe, *_planning(tmp_path), ('pegflex_executor', 'coordinator'))
     scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
     assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
                                           'deformation_node'))
