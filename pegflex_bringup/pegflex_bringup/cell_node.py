@@ -27,7 +27,7 @@ import traceback
 from typing import List, Optional
 
 from pegflex_bringup.store import CellRefused, prepare_store, share_file
-from pegflex_common.executor import CellExecutor
+from pegflex_common.executor import CellExecutor, StartupRefused
 from pegflex_executor.coordinator_node import Coordinator
 from pegflex_executor.recorder_node import Recorder
 from pegflex_executor.trajectory_node import TrajectoryNode
@@ -100,7 +100,10 @@ def build_nodes(config: CellConfig) -> List[Node]:
             except StoreRefused as err:   # e.g. its rows differ from its counter
                 raise CellRefused(str(err)) from None
         else:
-            nodes.append(cls())
+            try:
+                nodes.append(cls())
+            except StartupRefused as err:
+                raise CellRefused(f'{cls.__name__}: {err}') from None
     return nodes
 
 

@@ -171,10 +171,26 @@ class CellExecutor(Executor):
         return not still
 
 
+class StartupRefused(ValueError):
+    """A node cannot start (e.g. a start-up parameter is invalid); the message says why."""
+
+
+def validate_start_parameters(node: Node, validator: Callable) -> None:
+    """
+    Check a node's start-up parameters with the callback that checks ``param set``.
+
+    One validation for both paths: values given at start (``-p``, a YAML) meet the same rule as
+    values set later. :raises StartupRefused: with the validator's reason.
+    """
+    result = validator(list(node.get_parameters_by_prefix('').values()))
+    if not result.successful:
+        raise StartupRefused(f'invalid start-up parameter: {result.reason}')
+
+
 def run_node(factory: Callable[[], Node],
              executor: Optional[Callable[[Node], Executor]] = None, *,
              args: Optional[List[str]] = None, shutdown_timeout: Optional[float] = None,
-             on_stop: Optional[Callable[[Node, Executor], None]] = None) -> None:
+             on_stop: Optional[Callable[[Node, Executor], None]] = None) -> int:
     """
     Run one node as a process until SIGINT or shutdown: every node's ``main``.
 
@@ -185,17 +201,22 @@ def run_node(factory: Callable[[], Node],
     :param on_stop: called with (node, executor) before the executor shuts down (e.g. stop
         a motion); then, as the one-process cell does, the node is closed (``close()``, when
         it has one) and destroyed.
+    :return: the exit code: 0, or 2 when the node refused to start (one FATAL line says why).
     """
     from rclpy.executors import SingleThreadedExecutor
     import rclpy
     rclpy.init(args=args)
     node: Optional[Node] = None
     spinner: Optional[Executor] = None
+    code = 0
     try:
         node = factory()
         spinner = executor(node) if executor is not None else SingleThreadedExecutor()
         spinner.add_node(node)
         spinner.spin()
+    except StartupRefused as err:
+        rclpy.logging.get_logger(getattr(factory, '__name__', 'node')).fatal(str(err))
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -211,3 +232,4 @@ def run_node(factory: Callable[[], Node],
                 node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+    return code

@@ -7,7 +7,7 @@ from typing import Deque, List, Optional
 
 from nav_msgs.msg import Path
 from pegflex_common import cell_geometry
-from pegflex_common.executor import run_node
+from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import EVENT_QOS, LATCHED_SCENE
 from pegflex_executor.conversions import (control_point_from_msg, markers_msg, model_from_msg,
                                           path_msg, trajectory_to_msg)
@@ -45,6 +45,7 @@ class TrajectoryNode(Node):
                 descriptor.floating_point_range = [FloatingPointRange(from_value=low,
                                                                       to_value=1e3)]
             self.declare_parameter(f.name, value, descriptor)
+        validate_start_parameters(self, self._validate)
         self.add_on_set_parameters_callback(self._validate)
         path = self.get_parameter('cell_geometry_file').value
         self._geometry = cell_geometry.load(path or None)
@@ -118,9 +119,9 @@ class TrajectoryNode(Node):
                                                   self._frame))
 
 
-def main(args=None) -> None:
-    """Run trajectory_node until shutdown."""
-    run_node(TrajectoryNode, args=args)
+def main(args=None) -> int:
+    """Run trajectory_node until shutdown (exit 2: a start-up parameter refused)."""
+    return run_node(TrajectoryNode, args=args)
 
 
 if __name__ == '__main__':

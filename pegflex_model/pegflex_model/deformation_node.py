@@ -4,7 +4,7 @@
 import math
 from typing import Optional, Tuple
 
-from pegflex_common.executor import run_node
+from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
@@ -42,6 +42,7 @@ class DeformationNode(Node):
             description='[rad] gripper pitch for objects arriving on /pegflex/scan',
             floating_point_range=[FloatingPointRange(from_value=-math.pi / 2,
                                                      to_value=math.pi / 2)]))
+        validate_start_parameters(self, self._validate_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
                                                 STREAM_QOS)
@@ -119,9 +120,9 @@ class DeformationNode(Node):
         self.get_logger().info(text)
 
 
-def main(args=None) -> None:
-    """Run deformation_node until shutdown."""
-    run_node(DeformationNode, args=args)
+def main(args=None) -> int:
+    """Run deformation_node until shutdown (exit 2: a start-up parameter refused)."""
+    return run_node(DeformationNode, args=args)
 
 
 if __name__ == '__main__':

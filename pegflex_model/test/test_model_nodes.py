@@ -185,3 +185,12 @@ def test_a_burst_of_50_scans_10_ms_apart_is_modelled_whole(nodes, ros_client):
     print(f'burst: {count} scans published in {sent:.3f} s, all {count} modelled '
           f'{last - started:.2f} s after the first ({(last - started) / count * 1e3:.0f} ms '
           'per scan)')
+
+
+def test_an_invalid_start_up_parameter_is_refused_like_a_param_set(spawn, ros_exe):
+    """-p model:=bogus meets the rule `param set` applies: one FATAL line, exit code 2."""
+    node = spawn(ros_exe('pegflex_model', 'deformation_node'), '--ros-args',
+                 '-p', 'model:=bogus')
+    assert node.popen.wait(60) == 2, node.output()
+    assert "invalid start-up parameter: unknown model 'bogus'" in node.output()
+    assert 'Traceback' not in node.output()
