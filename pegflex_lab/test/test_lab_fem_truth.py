@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The 3-D FEM truth: limits, a textbook cantilever, scaling, symmetry, holes and the cache."""
+"""The 3-D FEM truth: limits, a cantilever, scaling, symmetry, holes, cache, the fast solver."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -131,3 +132,40 @@ def test_the_table_interpolates_and_the_cache_returns_identical_arrays(tmp_path)
     assert min(corners) <= mid <= max(corners)
     with pytest.raises(ValueError):
         first.shape(1.0)
+
+
+def test_the_fast_linearisation_is_the_energys_own_at_a_consistent_strain():
+    # at strain = E(u) the mixed gradient and Hessian are the displacement energy's (NGSolve's)
+    truth = FemTruth(*notched(), RHO, E, NU, 0.005, settings=COARSE)
+    truth._setup()
+    f = truth._fem
+    u = 1.3 * truth._ramp(0.3, 1.0, 0.001)  # deformed, not in equilibrium
+    gvec = (-math.sin(0.3), -math.cos(0.3))
+    f['gx'].Set(gvec[0])
+    f['gz'].Set(gvec[1])
+    f['clamp_x'].Set(1.0)  # [mm]
+    f['jaws_part'].Assemble()
+    gradient, _, _ = truth._linearise(u, truth._strain(u), gvec)
+    x = f['gfu'].vec
+    x.FV().NumPy()[:] = u
+    own, jaws = x.CreateVector(), x.CreateVector()
+    f['a'].Apply(x, own)
+    jaws.data = f['jaws_part'].mat * x
+    f['a'].AssembleLinearization(x)
+    hessian = f['a'].mat.AsVector().FV().NumPy()
+    np.testing.assert_allclose(gradient + jaws.FV().NumPy(), own.FV().NumPy(),
+                               atol=1e-10 * np.abs(own.FV().NumPy()).max())
+    np.testing.assert_allclose(f['strain_part'].mat.AsVector().FV().NumPy(), hessian,
+                               atol=1e-10 * np.abs(hessian).max())
+
+
+def test_the_fast_table_matches_version_1s_solver():
+    mesh = notched()
+    grid = ([-0.2, 0.8], [0.8, 1.3], [-0.002, 0.002])
+    reference = dataclasses.replace(COARSE, reference=True)
+    fast = FemTruth(*mesh, RHO, E / 4, NU, 0.005, settings=COARSE).table(*grid, cache_dir='')
+    old = FemTruth(*mesh, RHO, E / 4, NU, 0.005, settings=reference).table(*grid, cache_dir='')
+    assert -old.z[..., -1].min() > 0.002  # a large deflection
+    for name in ('x', 'z'):  # the same discrete problem, both to the Newton tolerance
+        np.testing.assert_allclose(getattr(fast, name), getattr(old, name), atol=1e-8)
+    assert fast.info['iterations'] < old.info['iterations']
