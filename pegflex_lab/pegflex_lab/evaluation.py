@@ -60,6 +60,15 @@ def load_arrays(path: str) -> Any:
     return read_arrays(path)
 
 
+def store_task(path: str) -> Optional[str]:
+    """Return the task setting a store's experiences were made in (None: not recorded)."""
+    from pegflex_learning.store import ExperienceStore
+    if not path.endswith(('.sqlite', '.db')):
+        return None
+    with ExperienceStore(path) as store:
+        return store.metadata().get('task')
+
+
 def best_fixed_cp(arrays: Any) -> Tuple[np.ndarray, int, int]:
     """
     Return the cp that succeeds on the most training objects, and on how many of how many.
@@ -124,7 +133,8 @@ def _subset(arrays: Any, keep: np.ndarray) -> Any:
 def evaluate_object(name: str, density_path: str, trials: int = 200,
                     truth: str = 'independent', seed: int = 0,
                     two_step_path: Optional[str] = None, perturbation: Any = None,
-                    camera: bool = True, fem: str = 'fine') -> Dict[str, Any]:
+                    camera: bool = True, fem: str = 'fine', task: Optional[str] = None
+                    ) -> Dict[str, Any]:
     """
     Judge every condition's cp for one object (catalogue name or mesh file) on paired trials.
 
@@ -134,6 +144,8 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
         nearest training object and whether it lies inside the training range.
     :param fem: the finite-element truth's discretisation (:data:`FEM_PRESETS`; ``quick``
         checks the path, it gives no figure to report).
+    :param task: the task setting's key (:mod:`pegflex_lab.task`; default tip-levelled): the
+        density must have been swept in it.
     """
     from pegflex_common.cell_geometry import load
     from pegflex_learning.density import QueryError
@@ -148,7 +160,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     density = _density(density_path)
     real = _density(two_step_path) if two_step_path else None
     si = standin(name, geometry, perturbation, seed, truth=truth,
-                 fem_settings=fem_settings(fem))
+                 fem_settings=fem_settings(fem), task=task)
     nearest, distance = density.nearest(si.features)
     fixed, fixed_wins, fixed_objects = _fixed(density_path)
     cps: Dict[str, Optional[np.ndarray]] = {}
@@ -200,6 +212,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     if camera:
         conditions['camera']['refused_trials'] = camera_refused
     return {'object': si.obj.object_id, 'source': si.obj.source, 'truth': truth,
+            'task': si.task.key,
             'features': si.features.tolist(), 'inside': bool(density.inside(si.features)),
             'nearest': nearest, 'nearest_distance': distance,
             'fixed_cp_training_successes': f'{fixed_wins}/{fixed_objects}',
@@ -225,9 +238,12 @@ def pool(objects: Sequence[Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
 def run(names: Sequence[str], density_path: str, trials: int = 200,
         truth: str = 'independent', seed: int = 0, two_step_path: Optional[str] = None,
         jobs: int = 1, scheduler: Optional[str] = None, camera: bool = True,
-        progress: Any = None, fem: str = 'fine') -> Dict[str, Any]:
+        progress: Any = None, fem: str = 'fine', task: Optional[str] = None
+        ) -> Dict[str, Any]:
     """Evaluate every object (in parallel: ``jobs`` processes or a Dask ``scheduler``)."""
-    args = [(name, density_path, trials, truth, seed, two_step_path, None, camera, fem)
+    from pegflex_lab.task import task as task_setting
+    task = task_setting(task).key
+    args = [(name, density_path, trials, truth, seed, two_step_path, None, camera, fem, task)
             for name in names]
     results: List[Dict[str, Any]] = []
 
@@ -254,7 +270,7 @@ def run(names: Sequence[str], density_path: str, trials: int = 200,
     results.sort(key=lambda r: order.get(r['object'], len(order)))
     inside = [r for r in results if r['inside']]
     return {'truth': truth, 'trials': trials, 'seed': seed, 'quick': fem == 'quick',
-            'fem': fem,
+            'fem': fem, 'task': task,
             'density': density_path,
             'two_step': two_step_path, 'objects': {r['object']: r for r in results},
             'pooled': pool(results), 'pooled_inside': pool(inside),
@@ -291,6 +307,7 @@ def default_density() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the command line of ``evaluate``."""
+    from pegflex_lab.task import DEFAULT_TASK, TASKS
     p = argparse.ArgumentParser(
         prog='evaluate', description='Success of every condition (sim density, two-step, '
         'best fixed cp, nearest object, straight line, camera) on paired trials of a truth.')
@@ -310,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--fem', choices=sorted(FEM_PRESETS), default=None,
                    help="the finite-element truth's discretisation (default fine; quick with "
                    '--quick)')
+    p.add_argument('--task', default=None, metavar='KEY',
+                   help=f'task setting (pegflex_lab.task: {", ".join(TASKS)}; default '
+                   f'{DEFAULT_TASK}); the densities must have been swept in it')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--no-camera', action='store_true', help='skip the camera condition')
     p.add_argument('--jobs', type=int, default=1, help='local processes')
@@ -323,6 +343,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``evaluate`` (exit 0 on success, 2 on bad arguments, objects or files)."""
     from pegflex_sim import objects
     from pegflex_lab.sweep import Progress
+    from pegflex_lab.task import task as task_setting
     args = build_parser().parse_args(argv)
     if args.trials is None:
         args.trials = 12 if args.quick else 200
@@ -340,8 +361,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             names += objects.folder_meshes(name) if os.path.isdir(name) else [name]
         for name in names:
             objects.resolve(name)  # fail early on a bad name or file
+        task = task_setting(args.task).key
         for path in [density] + ([args.two_step] if args.two_step else []):
             load_arrays(path)
+            swept_in = store_task(path)
+            if swept_in is not None and swept_in != task:
+                raise ValueError(f'{path} holds experiences of task setting {swept_in!r}, '
+                                 f'not {task!r}: pass --task {swept_in} or another density')
     except (objects.ObjectError, ValueError) as exc:
         print(f'evaluate: {exc}', file=sys.stderr)
         return 2
@@ -350,7 +376,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     start = time.monotonic()
     result = run(names, density, args.trials, args.truth, args.seed, args.two_step,
                  args.jobs, args.scheduler, not args.no_camera, bar,
-                 args.fem or ('quick' if args.quick else 'fine'))
+                 args.fem or ('quick' if args.quick else 'fine'), task)
     result['seconds'] = time.monotonic() - start
     print(text(result))
     if args.json:

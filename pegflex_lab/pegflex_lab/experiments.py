@@ -178,25 +178,50 @@ def sample_cps(kde: Any, features: np.ndarray, n: int, rng: np.random.Generator
 
 
 def standin(name: str, geometry: Any, perturbation: Perturbation, seed: int,
-            bias: Optional[float] = None, truth: str = 'model', fem_settings: Any = None
-            ) -> StandIn:
+            bias: Optional[float] = None, truth: str = 'model', fem_settings: Any = None,
+            task: Any = None) -> StandIn:
     """
     Return the stand-in of a catalogue name or mesh file, with its systematic E error.
 
     :param bias: the object's relative E error in this cell; None: drawn from the seed.
     :param truth: 'model' (model-consistent) or 'independent' (finite elements).
+    :param task: a :class:`pegflex_lab.task.TaskSetting` or its key (None: tip-levelled).
     """
     from pegflex_sim.objects import resolve
+    from pegflex_lab.task import task as task_setting
     obj = resolve(name)
     if bias is None:
         bias = perturbation.bias(seed, obj.object_id)
-    return StandIn(obj, geometry, bias=bias, truth=truth, fem_settings=fem_settings)
+    if not hasattr(task, 'key'):
+        task = task_setting(task)
+    return StandIn(obj, geometry, bias=bias, truth=truth, fem_settings=fem_settings,
+                   task=task)
+
+
+def _learn_object(name: str, kde: Any, geometry: Any, learn: int, perturbation: Perturbation,
+                  seed: int, bias: Optional[float], truth: str, fem_settings: Any,
+                  task: Any) -> Tuple[List[Any], Dict[str, float]]:
+    """Step 2 for one object: ``learn`` cps sampled from the density, each tried once."""
+    from pegflex_learning.store import Experience
+    si = standin(name, geometry, perturbation, seed, bias, truth, fem_settings, task)
+    rng = object_rng(seed, si.obj.object_id, LEARNING)
+    cps = sample_cps(kde, si.features, learn, rng)
+    draws = perturbation.sample(rng, learn)
+    success = np.zeros(learn, dtype=bool)
+    clearance = np.zeros(learn)
+    for i in range(learn):
+        s, c = si.evaluate(cps[i:i + 1], draws[i])
+        success[i], clearance[i] = s[0], c[0]
+    real = [Experience(si.obj.object_id, si.features, cps[i], bool(success[i]),
+                       float(clearance[i]), 'real') for i in range(learn)]
+    return real, Rate.of(success, clearance).as_dict()
 
 
 def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int = 200,
              evaluate: int = 200, perturbation: Perturbation = Perturbation(), seed: int = 0,
-             store_path: Optional[str] = None, bias: Optional[float] = None
-             ) -> Dict[str, Any]:
+             store_path: Optional[str] = None, bias: Optional[float] = None,
+             truth: str = 'model', fem_settings: Any = None, task: Any = None,
+             jobs: int = 1) -> Dict[str, Any]:
     """
     Two-step learning (paper 3.3.3) for the training objects ``names``.
 
@@ -204,33 +229,35 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
     stand-in (its own perturbation) and stored as a ``real`` experience; the real density is
     built from all objects' real experiences (the same bandwidths and weighting). Then the
     argmax of the simulation density ("before") and of the real density ("after") are tried
-    on the same ``evaluate`` fresh perturbations.
+    on the same ``evaluate`` fresh perturbations (``evaluate=0``: not).
 
     :param store_path: keep the real experiences in this SQLite store (default: in memory).
     :param bias: every object's systematic E error (default: drawn per object from the seed).
+    :param truth: the stand-in's truth, 'model' or 'independent' (finite elements).
+    :param task: the task setting (:mod:`pegflex_lab.task`; key or setting) the density was
+        swept in.
+    :param jobs: local processes for step 2 (the independent truth's tables cost most).
     :return: ``{'objects': {name: {...}}, 'learn': n, 'evaluate': n}``.
     """
+    from concurrent.futures import ProcessPoolExecutor
     from pegflex_learning.density import CompoundKDE, QueryError
-    from pegflex_learning.store import Experience, ExperienceStore
+    from pegflex_learning.store import ExperienceStore
     from pegflex_sim.evaluate import evaluate_fast
-    stands = {name: standin(name, geometry, perturbation, seed, bias) for name in names}
-    real: List[Any] = []
-    learned: Dict[str, Rate] = {}
-    for name, si in stands.items():
-        rng = object_rng(seed, si.obj.object_id, LEARNING)
-        cps = sample_cps(density.kde, si.features, learn, rng)
-        draws = perturbation.sample(rng, learn)
-        success = np.zeros(learn, dtype=bool)
-        clearance = np.zeros(learn)
-        for i in range(learn):
-            s, c = si.evaluate(cps[i:i + 1], draws[i])
-            success[i], clearance[i] = s[0], c[0]
-        learned[name] = Rate.of(success, clearance)
-        real += [Experience(si.obj.object_id, si.features, cps[i], bool(success[i]),
-                            float(clearance[i]), 'real') for i in range(learn)]
+    args = [(name, density.kde, geometry, learn, perturbation, seed, bias, truth,
+             fem_settings, task) for name in names]
+    if jobs > 1 and len(args) > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            outcomes = list(pool.map(_learn_object, *zip(*args)))
+    else:
+        outcomes = [_learn_object(*a) for a in args]
+    real: List[Any] = [e for exps, _ in outcomes for e in exps]
+    learned = {name: rate for name, (_, rate) in zip(names, outcomes)}
     if store_path:
         with ExperienceStore(store_path) as store:
             store.add_many(real)
+            store.set_metadata('truth', truth)
+            if task is not None:
+                store.set_metadata('task', getattr(task, 'key', task))
     ok = [e for e in real if e.success]
     kde_real = CompoundKDE.from_particles([e.object_id for e in ok],
                                           np.array([e.features for e in ok]),
@@ -238,7 +265,8 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
                                           np.array([e.min_clearance for e in ok]),
                                           density.config)
     results = {}
-    for name, si in stands.items():
+    for name in names if evaluate > 0 else ():
+        si = standin(name, geometry, perturbation, seed, bias, truth, fem_settings, task)
         rng = object_rng(seed, si.obj.object_id, EVALUATION)
         before = density.best_cp(si.features)
         try:
@@ -250,15 +278,15 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
         sim_s, sim_c = evaluate_fast(si.nominal, np.array([before, after]))  # simulation
         results[name] = {
             'bias': si.bias, 'cp_sim': before.tolist(), 'cp_real': after.tolist(),
-            'sampled': learned[name].as_dict(),
+            'sampled': learned[name],
             'before': Rate.of(success[:, 0], clearance[:, 0]).as_dict(),
             'after': Rate.of(success[:, 1], clearance[:, 1]).as_dict(),
             'sim_clearance_before_m': float(sim_c[0]) if sim_s[0] else 0.0,
             'sim_clearance_after_m': float(sim_c[1]) if sim_s[1] else 0.0,
         }
     return {'objects': results, 'learn': learn, 'evaluate': evaluate,
-            'perturbation': perturbation.describe(), 'seed': seed,
-            'real_experiences': len(real), 'real_particles': len(ok)}
+            'perturbation': perturbation.describe(), 'seed': seed, 'truth': truth,
+            'sampled': learned, 'real_experiences': len(real), 'real_particles': len(ok)}
 
 
 def transfer(density: Density, names: Sequence[str], geometry: Any, n: int = 200,
@@ -470,7 +498,7 @@ def correct_and_insert(si: StandIn, density: Density, truth: Any, camera: Camera
     try:
         corrected = StandIn(obj, si.geometry, si.settings, si.grasp_depth + offset,
                             _scaled(si.material, e), si.bias, si.truth_kind,
-                            si.fem_settings, si._fem)
+                            si.fem_settings, si._fem, si.task)
         cp = density.best_cp(corrected.features)
     except (PlanningError, QueryError) as exc:
         return Correction(False, 0.0, e, offset, None, str(exc))

@@ -25,7 +25,6 @@ independent truth (``evaluate --truth independent``).
 """
 
 import argparse
-from dataclasses import dataclass
 import datetime
 import json
 import os
@@ -34,38 +33,22 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Setting:
-    """One task setting: the cell's hole and how P0 is chosen."""
-
-    name: str
-    hole_height: Optional[float] = None      # [m] None: the cell's
-    start_pitch: Optional[float] = None      # [rad] fixed P0 pitch; None: tip-levelled P0
-    start_dz: float = 0.0                    # [m] fixed P0 gripper height above the hole centre
+from pegflex_lab.task import TASKS, TaskSetting
 
 
-SETTINGS = (Setting('tip-levelled'), Setting('hole 8 mm', hole_height=0.008),
-            Setting('fixed P0, pitch 0.3 rad', start_pitch=0.3),
-            Setting('fixed P0, pitch 0.5 rad, 20 mm low', start_pitch=0.5, start_dz=-0.02))
+#: The settings compared, in order (:mod:`pegflex_lab.task`).
+SETTINGS = tuple(TASKS.values())
 
 
-def fixed_start(free_length: float, geometry, limits, setting: Setting) -> np.ndarray:
-    """Return the fixed P0: the straight object's tip ``standoff`` in front of the hole."""
-    pitch = float(setting.start_pitch)
-    x = geometry.hole_x - limits.standoff * free_length - free_length * np.cos(pitch)
-    return np.array([x, geometry.hole_z + setting.start_dz, pitch])
-
-
-def _sweep(names: Sequence[str], setting: Setting, cps: np.ndarray) -> Dict[str, np.ndarray]:
+def _sweep(names: Sequence[str], setting: TaskSetting, cps: np.ndarray
+           ) -> Dict[str, np.ndarray]:
     from pegflex_common.cell_geometry import load
     from pegflex_executor.trajectory import PlanningError, TrajectoryLimits
     from pegflex_model.features import feature_vector
     from pegflex_sim import objects
     from pegflex_sim.evaluate import evaluate_fast, prepare, SweepSettings
     geometry = load()
-    if setting.hole_height is not None:
-        geometry = geometry.with_overrides({'hole_height': setting.hole_height})
+    geometry = setting.geometry(geometry)
     limits, settings = TrajectoryLimits(), SweepSettings()
     success = np.zeros((len(names), len(cps)), dtype=bool)
     clearance = np.zeros((len(names), len(cps)))
@@ -74,8 +57,7 @@ def _sweep(names: Sequence[str], setting: Setting, cps: np.ndarray) -> Dict[str,
         obj = objects.resolve(name)
         deformation = objects.model(obj, 0.0, settings.model)
         features.append(feature_vector(deformation))
-        start = None if setting.start_pitch is None else \
-            fixed_start(float(deformation.section.free_length), geometry, limits, setting)
+        start = setting.start(float(deformation.section.free_length), geometry, limits)
         try:
             prepared = prepare(name, deformation.section, obj.material, geometry, settings,
                                limits, start=start)
@@ -85,7 +67,7 @@ def _sweep(names: Sequence[str], setting: Setting, cps: np.ndarray) -> Dict[str,
     return {'success': success, 'clearance': clearance, 'features': np.array(features)}
 
 
-def compare(setting: Setting, training: Sequence[str], held_out: Sequence[str],
+def compare(setting: TaskSetting, training: Sequence[str], held_out: Sequence[str],
             grid: int) -> Dict[str, object]:
     """Sweep both sets in one setting; return each choice's held-out fraction inserted."""
     from pegflex_learning.density import CompoundKDE, DensityConfig, QueryError
@@ -122,7 +104,7 @@ def compare(setting: Setting, training: Sequence[str], held_out: Sequence[str],
                          for k, v in choice.items()}}
 
 
-def _judge_one(name: str, setting: Setting, cp: np.ndarray) -> bool:
+def _judge_one(name: str, setting: TaskSetting, cp: np.ndarray) -> bool:
     return bool(_sweep([name], setting, cp.reshape(1, 3))['success'][0, 0])
 
 

@@ -151,23 +151,27 @@ class StandIn:
         (:class:`pegflex_lab.fem_truth.FemSettings`; default its own).
     :param independent: reuse this :class:`IndependentObject` (the same real object, e.g.
         after a camera's correction of the model) instead of building one.
+    :param task: the task setting (:class:`pegflex_lab.task.TaskSetting`: the hole and how
+        P0 is chosen; default the planner's tip-levelled P0).
     """
 
     def __init__(self, obj: Any, geometry: Any,
                  settings: SweepSettings = SweepSettings(pitch_table=15),
                  grasp_depth: Optional[float] = None, material: Any = None,
                  bias: float = 0.0, truth: str = 'model', fem_settings: Any = None,
-                 independent: Optional['IndependentObject'] = None) -> None:
+                 independent: Optional['IndependentObject'] = None, task: Any = None) -> None:
         from pegflex_model.features import feature_vector
         from pegflex_model.geometry import analyse_mesh
         from pegflex_model.pipeline import deform
+        from pegflex_lab.task import task as task_setting
         if truth not in TRUTHS:
             raise ValueError(f'truth must be one of {", ".join(TRUTHS)}, got {truth!r}')
         self.obj = obj
         self.truth_kind = truth
         self.fem_settings = fem_settings
         self.bias = float(bias)
-        self.geometry = geometry
+        self.task = task or task_setting(None)
+        self.geometry = geometry = self.task.geometry(geometry)
         self.settings = settings
         self.grasp_depth = obj.grasp_depth if grasp_depth is None else float(grasp_depth)
         self.material = material or obj.material
@@ -176,7 +180,8 @@ class StandIn:
         deformation = deform(self.mesh_geometry, self.material, 0.0, settings.model)
         self.features = np.asarray(feature_vector(deformation), dtype=np.float64)
         self.nominal = prepare(obj.object_id, self.section, self.material, geometry, settings,
-                               features=self.features)
+                               features=self.features,
+                               start=self.task.start(float(self.section.free_length), geometry))
         self._true_geometry = analyse_mesh(obj.vertices, obj.faces, obj.grasp_depth) \
             if self.grasp_depth != obj.grasp_depth else self.mesh_geometry
         self._fem = None

@@ -10,11 +10,14 @@ One command (``ros2run pegflex_lab study --out docs --jobs 2``) runs, in order:
 2. the independent truth's validation (:mod:`pegflex_lab.fem_truth`): its maximum deflection
    of the paper's strips against Table 2's measurements, and the model-form gap to the
    planner's model (sag and tip angle at pitch 0) for every held-out object;
-3. :func:`pegflex_lab.evaluation.run` on the held-out objects, on the independent truth and,
-   for comparison, on the model-consistent one;
+3. two-step learning (paper 3.3.3): ``--learn`` cps per training object sampled from the
+   simulation density and tried on the independent truth, a density of those experiences;
+4. :func:`pegflex_lab.evaluation.run` on the held-out objects (read from STL files with their
+   sidecars), on the independent truth and, for comparison, on the model-consistent one;
 
-and writes ``study.md`` (rendered from ``study_template.md`` beside this file) and
-``study/results.json`` into ``--out``. Every figure on the page comes from the run.
+in the task setting ``--task`` (:mod:`pegflex_lab.task`), and writes ``study-TASK.md``
+(rendered from ``study_template.md`` beside this file) and ``study/TASK/results.json`` into
+``--out``, TASK the setting's key. Every figure on the page comes from the run.
 """
 
 import argparse
@@ -25,7 +28,7 @@ import string
 import sys
 import tempfile
 import time
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -33,17 +36,55 @@ import numpy as np
 CAMERA_GOAL = 0.99
 
 
-def sweep_density(names: Sequence[str], grid: int, folder: str, jobs: int) -> str:
+def _fresh(path: str) -> str:
+    """Return ``path``'s partial file, emptied: written there, then moved into place."""
+    partial = path + '.partial'
+    for leftover in (partial, partial + '.acks'):
+        if os.path.exists(leftover):
+            os.remove(leftover)
+    return partial
+
+
+def _settle(partial: str, path: str) -> None:
+    os.replace(partial, path)
+    if os.path.exists(partial + '.acks'):
+        os.replace(partial + '.acks', path + '.acks')
+
+
+def sweep_density(names: Sequence[str], grid: int, folder: str, jobs: int,
+                  task: str = 'tip-levelled') -> str:
     """Sweep the training objects into a store in ``folder``; return the store's path."""
     from pegflex_lab.sweep import sweep
-    store = os.path.join(folder, f'training-grid{grid}.sqlite')
+    store = os.path.join(folder, f'training-{task}-grid{grid}.sqlite')
     if not os.path.exists(store):
-        partial = store + '.partial'
-        if os.path.exists(partial):
-            os.remove(partial)
+        partial = _fresh(store)
         sweep(list(names), grid, store=partial, state=store + '.sweep', jobs=jobs,
-              progress=False, log=lambda _: None)
-        os.replace(partial, store)
+              progress=False, log=lambda _: None, task=task)
+        _settle(partial, store)
+    return store
+
+
+def two_step_density(density: Any, names: Sequence[str], folder: str, learn: int,
+                     seed: int, fem: str, task: str, jobs: int) -> str:
+    """
+    Run step 2 (paper 3.3.3) of the training objects on the independent truth; return its store.
+
+    ``learn`` cps per object sampled from the simulation density, each tried once on the
+    finite-element truth with its own draw of the stand-in's errors (the object's systematic
+    E error from the seed), kept as ``real`` experiences (:func:`pegflex_lab.experiments.
+    two_step`). Reused from ``folder`` when it was made with the same arguments.
+    """
+    from pegflex_common.cell_geometry import load
+    from pegflex_lab.evaluation import fem_settings
+    from pegflex_lab.experiments import two_step
+    store = os.path.join(folder, f'two-step-{task}-{fem}-learn{learn}-seed{seed}-'
+                         f'{len(names)}objects.sqlite')
+    if not os.path.exists(store):
+        partial = _fresh(store)
+        two_step(density, names, load(), learn=learn, evaluate=0, seed=seed,
+                 store_path=partial, truth='independent', fem_settings=fem_settings(fem),
+                 task=task, jobs=jobs)
+        _settle(partial, store)
     return store
 
 
@@ -85,13 +126,15 @@ def fem_table2(settings: Any = None) -> List[Dict[str, Any]]:
     return rows
 
 
-def _gap(name: str, settings: Any) -> Dict[str, Any]:
+def _gap(name: str, settings: Any, task: str) -> Dict[str, Any]:
     from pegflex_common.cell_geometry import load
     from pegflex_sim.objects import model, resolve
     from pegflex_lab.standin import StandIn
+    from pegflex_lab.task import task as task_setting
     obj = resolve(name)
     planned = model(obj).solution
-    si = StandIn(obj, load(), truth='independent', fem_settings=settings)
+    si = StandIn(obj, load(), truth='independent', fem_settings=settings,
+                 task=task_setting(task))
     s, x, z = si._fem.table.shape(0.0, 1.0, 0.0)
     angle = float(np.arctan2(z[-1] - z[-2], x[-1] - x[-2]))
     return {'object': obj.object_id, 'planner_sag_mm': 1e3 * planned.tip_deflection,
@@ -101,18 +144,30 @@ def _gap(name: str, settings: Any) -> Dict[str, Any]:
             'fem_table_s': float(si._fem.table.info.get('seconds', float('nan')))}
 
 
-def model_form_gap(names: Sequence[str], settings: Any = None, jobs: int = 1
-                   ) -> List[Dict[str, Any]]:
+def model_form_gap(names: Sequence[str], settings: Any = None, jobs: int = 1,
+                   task: str = 'tip-levelled') -> List[Dict[str, Any]]:
     """
     Return, per object, the planner's and the independent truth's sag and tip angle.
 
-    Builds (or reads from the cache) every object's FEM table, in ``jobs`` processes.
+    Builds (or reads from the cache) every object's FEM table of the task setting's pitches,
+    in ``jobs`` processes.
     """
     if jobs <= 1:
-        return [_gap(name, settings) for name in names]
+        return [_gap(name, settings, task) for name in names]
     from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(_gap, names, [settings] * len(names)))
+        return list(pool.map(_gap, names, [settings] * len(names), [task] * len(names)))
+
+
+def two_step_summary(path: str) -> Dict[str, Any]:
+    """Return the two-step store's experiences and successes, in all and per object."""
+    from pegflex_lab.evaluation import load_arrays
+    arrays = load_arrays(path)
+    names = sorted(set(arrays.object_id.tolist()))
+    per = {n: int(np.sum(arrays.success[arrays.object_id == n])) for n in names}
+    return {'experiences': int(len(arrays.success)), 'successes': int(arrays.success.sum()),
+            'objects': len(names), 'objects_without_success': sum(v == 0 for v in per.values()),
+            'successes_per_object': per}
 
 
 def _rate(r: Optional[Dict[str, Any]]) -> str:
@@ -178,11 +233,37 @@ def render(results: Dict[str, Any]) -> str:
                    f'{r["fem_tip_angle_deg"]:.1f} | {r["fem_table_s"]:.0f} |')
     sp = results['spacing']
     fixed = next(iter(ind['objects'].values()))['conditions']['fixed_cp']['cp']
+    from pegflex_lab.task import task as task_setting
+    chosen = task_setting(meta.get('task'))
+    task_text = ("P0 is the planner's, the modelled tip levelled in front of the hole"
+                 if chosen.start_pitch is None else
+                 f'every object presented at gripper pitch {chosen.start_pitch:g} rad, '
+                 f'{1e3 * chosen.start_dz:+g} mm from the hole centre in height, the straight '
+                 "tip standoff in front of the hole; P1 is the planner's")
+    if chosen.hole_height is not None:
+        task_text += f'; the hole {1e3 * chosen.hole_height:g} mm high'
+    two = results.get('two_step')
+    if two:
+        two_text = (
+            '## Two-step learning on the independent truth (paper 3.3.3)\n\n'
+            f'Per training object, {meta["learn"]} cps sampled from the simulation density, '
+            "each tried once on the independent truth with its own draw of the stand-in's "
+            "errors (the object's systematic E error drawn from the seed); the two-step "
+            'density is built from those experiences alone (the same bandwidths and '
+            f'clearance weighting): {two["successes"]} successes of {two["experiences"]} '
+            f'over {two["objects"]} objects, {two["objects_without_success"]} objects '
+            'without any success.')
+    else:
+        two_text = ('## Two-step learning\n\nNot run by this command (`--learn 0`): the '
+                    'goals are stated on `sim`.')
     here = os.path.dirname(os.path.abspath(__file__))
     with open(os.path.join(here, 'study_template.md')) as f:
         template = string.Template(f.read())
     return template.substitute(
         date=meta['date'], machine=meta['machine'], commit=meta['commit'],
+        task=chosen.key, task_name=chosen.name, task_text=task_text, two_step=two_text,
+        held_varying=sum(not n.split('_', 2)[-1].startswith('uniform')
+                         for n in ind['objects']),
         seconds=f'{meta["seconds"]:.0f}', command=meta['command'], seed=meta['seed'],
         trials=ind['trials'], grid=meta['grid'], training=sp['objects'],
         held_out=len(ind['objects']), sigma_o=sp['sigma_o'], nn_median=f'{sp["median"]:.3f}',
@@ -204,11 +285,18 @@ def _fem_text(settings: Any) -> str:
             'clamp lines')
 
 
+def outputs(out: str, task: str) -> Tuple[str, str]:
+    """Return the page and the results file of a task setting's study in ``out``."""
+    return (os.path.join(out, f'study-{task}.md'),
+            os.path.join(out, 'study', task, 'results.json'))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the command line of ``study``."""
+    from pegflex_lab.task import DEFAULT_TASK, TASKS
     p = argparse.ArgumentParser(prog='study', description='The learning study: the dense '
                                 'catalogue swept, the held-out set judged on the independent '
-                                'truth; writes study.md and study/results.json.')
+                                'truth; writes study-TASK.md and study/TASK/results.json.')
     p.add_argument('--out', default='docs', help='output directory (default docs)')
     p.add_argument('--jobs', type=int, default=1, help='local processes')
     p.add_argument('--seed', type=int, default=0)
@@ -223,6 +311,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--truths', default='independent,model',
                    help='the truths to evaluate on, comma-separated (default independent,model; '
                    'the model-consistent one is a comparison)')
+    p.add_argument('--task', default=None, metavar='KEY',
+                   help=f'task setting (pegflex_lab.task: {", ".join(TASKS)}; default '
+                   f'{DEFAULT_TASK})')
+    p.add_argument('--learn', type=int, default=None, metavar='N',
+                   help='two-step learning: N cps per training object tried on the '
+                   'independent truth (default 200; 4 with --quick; 0: no two-step)')
     p.add_argument('--quick', action='store_true', help='a 4^3 grid, a coarse truth, few '
                    'objects and trials: checks every path, gives no result')
     return p
@@ -234,9 +328,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from pegflex_model import study
     from pegflex_lab.experiments import Density
     from pegflex_lab.paper_report import commit, machine
+    from pegflex_lab.task import task as task_setting
     args = build_parser().parse_args(argv)
-    if args.jobs < 1 or (args.trials is not None and args.trials < 1):
-        print('study: --jobs and --trials must be >= 1', file=sys.stderr)
+    if args.jobs < 1 or (args.trials is not None and args.trials < 1) or \
+            (args.learn is not None and args.learn < 0):
+        print('study: --jobs and --trials must be >= 1, --learn >= 0', file=sys.stderr)
+        return 2
+    try:
+        task = task_setting(args.task)
+    except ValueError as exc:
+        print(f'study: {exc}', file=sys.stderr)
         return 2
     truths = [t.strip() for t in args.truths.split(',') if t.strip()]
     if 'independent' not in truths or not set(truths) <= set(evaluation.TRUTHS):
@@ -254,30 +355,42 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         os.path.expanduser(args.cache)
     os.makedirs(cache, exist_ok=True)
     log = print
-    log(f'study: sweeping {len(training)} training objects ({grid}^3 cps)')
-    store = sweep_density(training, grid, cache, args.jobs)
+    learn = args.learn if args.learn is not None else (4 if args.quick else 200)
+    log(f'study: sweeping {len(training)} training objects ({grid}^3 cps, task {task.key})')
+    store = sweep_density(training, grid, cache, args.jobs, task.key)
     density = Density.load(store)
+    # the held-out objects are read from mesh files (with their sidecars), as a user's are
+    meshes = study.write_meshes(os.path.join(cache, 'held-out-meshes'), held)
     log('study: the independent truth on the paper strips and the held-out objects')
     results: Dict[str, Any] = {'spacing': catalogue_spacing(density),
                                'table2': fem_table2(settings),
-                               'gap': model_form_gap(held, settings, args.jobs)}
+                               'gap': model_form_gap(meshes, settings, args.jobs, task.key)}
+    real = None
+    if learn:
+        log(f'study: two-step, {learn} cps per training object on the independent truth')
+        real = two_step_density(density, training, cache, learn, args.seed, fem, task.key,
+                                args.jobs)
+        results['two_step'] = two_step_summary(real)
     for truth in truths:
         log(f'study: {len(held)} held-out objects x {trials} trials on the {truth} truth')
-        results[truth] = evaluation.run(held, store, trials, truth, args.seed, None, args.jobs,
-                                        None, True, None, fem)
+        results[truth] = evaluation.run(meshes, store, trials, truth, args.seed,
+                                        real if truth == 'independent' else None, args.jobs,
+                                        None, True, None, fem, task.key)
     results['meta'] = {
         'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
         'machine': machine(), 'commit': commit() or '-', 'seed': args.seed, 'grid': grid,
+        'task': task.key, 'task_name': task.name, 'learn': learn,
         'quick': args.quick, 'seconds': time.monotonic() - start,
         'fem': _fem_text(settings),
         'command': 'ros2run pegflex_lab study ' + ' '.join(
             argv if argv is not None else sys.argv[1:])}
-    os.makedirs(os.path.join(args.out, 'study'), exist_ok=True)
-    with open(os.path.join(args.out, 'study', 'results.json'), 'w') as f:
+    page, data = outputs(args.out, task.key)
+    os.makedirs(os.path.dirname(data), exist_ok=True)
+    with open(data, 'w') as f:
         json.dump(results, f, indent=1)
-    with open(os.path.join(args.out, 'study.md'), 'w') as f:
+    with open(page, 'w') as f:
         f.write(render(results))
-    log(f'study: wrote {os.path.join(args.out, "study.md")} in '
+    log(f'study: wrote {page} in '
         f'{results["meta"]["seconds"]:.0f} s')
     return 0
 

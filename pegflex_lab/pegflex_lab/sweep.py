@@ -107,7 +107,7 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
           scheduler: Optional[str] = None, settings: SweepSettings = SweepSettings(),
           chunk: int = 500, geometry: Any = None, progress: bool = True,
           log: Callable[[str], None] = print,
-          max_chunks: int = 0) -> Dict[str, Dict[str, Any]]:
+          max_chunks: int = 0, task: Any = None) -> Dict[str, Dict[str, Any]]:
     """
     Run the sweep; return ``{object_id: {'cps', 'success', 'clearance', 'summary'}}``.
 
@@ -120,6 +120,8 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     :param scheduler: Dask scheduler address ``tcp://HOST:PORT`` (overrides ``jobs``).
     :param max_chunks: run at most this many of the chunks still to do (0 = all), e.g. to
         time-box a sweep on a shared machine; the rest is left for the next run.
+    :param task: the task setting (:mod:`pegflex_lab.task`, a key or a setting: the hole and
+        how P0 is chosen; default tip-levelled); recorded in the store as ``task``.
     :raises Unfinished: ``max_chunks`` left chunks to do (nothing is stored then).
     :raises pegflex_sim.objects.ObjectError: an unknown name or unreadable mesh.
     :raises ValueError: bad grid or collision path.
@@ -127,18 +129,25 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     from pegflex_common.cell_geometry import load
     from pegflex_model.features import feature_vector
     from pegflex_sim import objects
+    from pegflex_lab.task import task as task_setting
+    task = task if hasattr(task, 'key') else task_setting(task)
     if collision not in ('fast', 'pybullet'):
         raise ValueError(f"collision must be 'fast' or 'pybullet', got {collision!r}")
     if int(grid) < 1:
         raise ValueError(f'grid must be >= 1, got {grid}')
-    geometry = geometry or load()
+    if store and os.path.exists(store):  # before the work: a store is for one setting
+        from pegflex_learning.store import ExperienceStore
+        with ExperienceStore(store) as existing:
+            _same_task(store, existing.metadata(), task.key)
+    geometry = task.geometry(geometry or load())
     cps = control_points(grid, CP_BOX)
     resolved = list(objects.iterate(list(names)))  # fail early on a bad name or file
     prepared: List[PreparedObject] = []
     for obj in resolved:
         deformation = objects.model(obj, 0.0, settings.model)
+        start = task.start(float(deformation.section.free_length), geometry)
         prepared.append(prepare(obj.object_id, deformation.section, obj.material, geometry,
-                                settings, features=feature_vector(deformation)))
+                                settings, features=feature_vector(deformation), start=start))
     state = state or ((store + '.sweep') if store else '.pegflex_sweep')
     os.makedirs(state, exist_ok=True)
     chunks = [(lo, min(lo + chunk, len(cps))) for lo in range(0, len(cps), chunk)]
@@ -172,7 +181,7 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     if left:
         raise Unfinished(len(todo) - len(left), len(left))
     if store:
-        _store(store, results)
+        _store(store, results, task.key)
     for name, r in results.items():
         obj = r['obj']
         r['summary'] = summary(r['success'], r['clearance'], grid=int(grid),
@@ -224,11 +233,19 @@ def _run(todo: list, collision: str, jobs: int, scheduler: Optional[str],
             done(*futures[future], future.result())
 
 
-def _store(path: str, results: Dict[str, Dict[str, Any]]) -> None:
+def _same_task(path: str, meta: Dict[str, str], task: str) -> None:
+    if meta.get('task', task) != task:
+        raise ValueError(f'store {path!r} holds experiences of task setting '
+                         f'{meta["task"]!r}, not {task!r}: use another store')
+
+
+def _store(path: str, results: Dict[str, Dict[str, Any]], task: str) -> None:
     from pegflex_learning.store import ExperienceArrays, ExperienceStore
     store = ExperienceStore(path)
     try:
         meta = store.metadata()
+        _same_task(path, meta, task)
+        store.set_metadata('task', task)
         for name, r in results.items():
             tag = f'pegflex_lab.sweep:{name}:{r["key"]}'
             if meta.get(tag) == 'stored':
@@ -245,6 +262,7 @@ def _store(path: str, results: Dict[str, Dict[str, Any]]) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the command line of ``sweep``."""
+    from pegflex_lab.task import DEFAULT_TASK, TASKS
     parser = argparse.ArgumentParser(
         prog='sweep', description='Exhaustive control-point sweep (paper Table 1): success and '
         'minimal clearance per cp, experiences into the pegflex_learning store.')
@@ -268,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='poses judged per trajectory')
     parser.add_argument('--chunk', type=int, default=500, help='cps per work unit')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--task', default=None, metavar='KEY',
+                        help=f'task setting (pegflex_lab.task: {", ".join(TASKS)}; default '
+                        f'{DEFAULT_TASK})')
     parser.add_argument('--max-chunks', type=int, default=0, metavar='N',
                         help='run at most N of the chunks still to do, then stop (resumable; '
                         'the table and the store are written by the run that finishes)')
@@ -293,7 +314,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         results = sweep(args.objects, args.grid, args.collision, args.store, args.state,
                         args.jobs, args.scheduler, settings, args.chunk,
-                        progress=not args.no_progress, max_chunks=args.max_chunks)
+                        progress=not args.no_progress, max_chunks=args.max_chunks,
+                        task=args.task)
     except Unfinished as stopped:
         print(f'sweep: stopped at --max-chunks: {stopped}')
         return 0

@@ -7,15 +7,21 @@ import subprocess
 import numpy as np
 from pegflex_common.cell_geometry import load
 from pegflex_executor.trajectory import TrajectoryLimits
-from pegflex_lab.settings import fixed_start, Setting, SETTINGS
+from pegflex_lab.settings import SETTINGS
+from pegflex_lab.task import task, TaskSetting
+import pytest
 
 
 def test_fixed_p0_puts_the_straight_tip_standoff_in_front_of_the_hole():
     geometry, limits = load(), TrajectoryLimits()
-    p0 = fixed_start(0.06, geometry, limits, Setting('x', start_pitch=0.5, start_dz=-0.02))
+    p0 = TaskSetting('x', 'x', start_pitch=0.5, start_dz=-0.02).start(0.06, geometry, limits)
     tip_x = p0[0] + 0.06 * np.cos(p0[2])
     assert abs(tip_x - (geometry.hole_x - limits.standoff * 0.06)) < 1e-12
     assert p0[1] == geometry.hole_z - 0.02 and p0[2] == 0.5
+    assert task('tip-levelled').start(0.06, geometry, limits) is None  # the planner's P0
+    assert task('hole-8mm').geometry(geometry).hole_height == 0.008
+    with pytest.raises(ValueError, match='fixed-p0-0.5-low'):  # the message lists the keys
+        task('fixed')
 
 
 def test_quick_settings_run_writes_every_setting(ros_exe, tmp_path):

@@ -95,12 +95,22 @@ def held_out_names() -> List[str]:
 
 
 def write_meshes(folder: str, names: List[str]) -> List[str]:
-    """Write study objects as STL files [m] into ``folder``; return the paths."""
+    """
+    Write study objects as STL files [m] into ``folder``; return the paths.
+
+    Each file gets its sidecar (``<name>.yaml``: unit, Young's modulus, density; read by
+    :func:`pegflex_sim.objects.resolve`), so the file is the same object as the name.
+    """
+    import yaml
     os.makedirs(folder, exist_ok=True)
     paths = []
     for name in names:
-        mesh = catalogue()[name][0]
+        mesh, material, _ = catalogue()[name]
         path = os.path.join(folder, f'{name}.stl')
         mesh.export(path)
+        with open(os.path.join(folder, f'{name}.yaml'), 'w') as f:
+            yaml.safe_dump({'unit': 'm', 'youngs_modulus': material.youngs_modulus,
+                            'density': material.density,
+                            'poisson_ratio': material.poisson_ratio}, f)
         paths.append(path)
     return paths

@@ -7,15 +7,26 @@ A name is looked up in ``pegflex_model.catalogue.CATALOGUE`` (the paper's strips
 (``train_NN_*``, ``held_NN_*``, :mod:`pegflex_model.study`); anything else is read as a mesh
 file (STL, OBJ, PLY) with trimesh, with the default material (silicone Shore A 60) and grasp
 depth unless given.
+
+A mesh file may carry a sidecar beside it with the same stem (``part.stl`` -> ``part.yaml``)
+that says what the file cannot: ``unit`` (of the mesh's coordinates: m, mm or inch; default m),
+``youngs_modulus`` [Pa], ``density`` [kg/m^3], ``poisson_ratio`` [-] and ``grasp_depth`` [m].
+Every key is optional; an unknown key or a bad value is refused with the file and key named.
+Arguments given to :func:`resolve` win over the sidecar.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+import math
 import os
-from typing import Any, Iterator, List, Optional
+from typing import Any, Dict, Iterator, List, Optional
 
 import numpy as np
 
 MESH_SUFFIXES = ('.stl', '.obj', '.ply')
+#: A mesh unit's length in metres (a sidecar's ``unit``).
+UNITS = {'m': 1.0, 'mm': 1e-3, 'inch': 0.0254}
+#: The keys a mesh's sidecar may hold (see the module docstring).
+SIDECAR_KEYS = ('unit', 'youngs_modulus', 'density', 'poisson_ratio', 'grasp_depth')
 
 
 class ObjectError(ValueError):
@@ -76,10 +87,58 @@ def resolve(name_or_path: str, material: Any = None,
                           f'({", ".join(sorted(CATALOGUE))}) and not a mesh file '
                           f'({"/".join(MESH_SUFFIXES)})')
     vertices, faces = read_mesh(name_or_path)
+    side = read_sidecar(name_or_path)
     object_id = os.path.splitext(os.path.basename(name_or_path))[0]
-    return SimObject(object_id, vertices, faces, material or SILICONE_SHORE_A60,
-                     DEFAULT_GRASP_DEPTH if grasp_depth is None else float(grasp_depth),
-                     os.path.abspath(name_or_path))
+    if material is None:
+        known = {k: side[k] for k in ('youngs_modulus', 'density', 'poisson_ratio') if k in side}
+        try:
+            material = replace(SILICONE_SHORE_A60, **known)
+        except ValueError as exc:
+            raise ObjectError(f'{sidecar_path(name_or_path)}: {exc}')
+    if grasp_depth is None:
+        grasp_depth = side.get('grasp_depth', DEFAULT_GRASP_DEPTH)
+    return SimObject(object_id, vertices * UNITS[side.get('unit', 'm')], faces, material,
+                     float(grasp_depth), os.path.abspath(name_or_path))
+
+
+def sidecar_path(mesh_path: str) -> str:
+    """Return the sidecar file of a mesh file (same folder and stem, ``.yaml``)."""
+    return os.path.splitext(mesh_path)[0] + '.yaml'
+
+
+def read_sidecar(mesh_path: str) -> Dict[str, Any]:
+    """
+    Return a mesh file's sidecar as a dict ({} without one), checked key by key.
+
+    :raises ObjectError: unreadable YAML, not a mapping, an unknown key or a bad value.
+    """
+    import yaml
+    path = sidecar_path(mesh_path)
+    if not os.path.isfile(path):
+        return {}
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ObjectError(f'sidecar {path!r} could not be read: {exc}')
+    if not isinstance(data, dict):
+        raise ObjectError(f'sidecar {path!r} must be a mapping of {", ".join(SIDECAR_KEYS)}')
+    unknown = sorted(set(data) - set(SIDECAR_KEYS))
+    if unknown:
+        raise ObjectError(f'sidecar {path!r}: unknown key(s) {", ".join(map(str, unknown))}; '
+                          f'expected {", ".join(SIDECAR_KEYS)}')
+    if 'unit' in data and data['unit'] not in UNITS:
+        raise ObjectError(f'sidecar {path!r}: unit must be one of {", ".join(UNITS)}, got '
+                          f'{data["unit"]!r}')
+    for key in SIDECAR_KEYS[1:]:
+        if key in data:
+            value = data[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value) or value <= 0:
+                raise ObjectError(f'sidecar {path!r}: {key} must be a finite number > 0, got '
+                                  f'{value!r}')
+            data[key] = float(value)
+    return data
 
 
 def read_mesh(path: str) -> tuple:
