@@ -83,17 +83,28 @@ def test_evaluate_refuses_bad_arguments_with_one_line(ros_exe, tmp_path):
 
 
 def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
-    proc = subprocess.run([ros_exe('pegflex_lab', 'study'), '--quick', '--out', str(tmp_path)],
+    proc = subprocess.run([ros_exe('pegflex_lab', 'study'), '--quick', '--out', str(tmp_path),
+                           '--task', 'fixed-p0-0.5-low'],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    page = (tmp_path / 'study.md').read_text()
+    page = (tmp_path / 'study-fixed-p0-0.5-low.md').read_text()
     assert '--quick' in page and '## Goals' in page and '${' not in page
-    results = json.loads((tmp_path / 'study' / 'results.json').read_text())
-    for truth in ('independent', 'model'):
+    assert 'fixed P0, pitch 0.5 rad' in page and 'Two-step learning on the independent' in page
+    results = json.loads((tmp_path / 'study' / 'fixed-p0-0.5-low' / 'results.json')
+                         .read_text())
+    assert results['meta']['task'] == 'fixed-p0-0.5-low'
+    two = results['two_step']  # 4 cps per training object (8 with --quick) on the truth
+    assert two['experiences'] == 4 * 8 and 0 <= two['successes'] <= two['experiences']
+    for truth, conditions in (('independent', CONDITIONS),
+                              ('model', set(CONDITIONS) - {'two_step'})):
         pooled = results[truth]['pooled']
-        for m in ('sim', 'fixed_cp', 'nearest', 'straight', 'camera'):
+        assert set(pooled) == set(conditions)
+        for m in conditions:
             r = pooled[m]
             assert r['trials'] == 2 * 3 and 0 <= r['successes'] <= r['trials']
             assert 0.0 <= r['low'] <= r['rate'] <= r['high'] <= 1.0
+        for obj in results[truth]['objects'].values():
+            assert obj['task'] == 'fixed-p0-0.5-low'
+            assert obj['source'].endswith('.stl')  # the held-out set is read from mesh files
     assert len(results['table2']) == 4 and results['table2'][2]['measured_mm'] == 29.25
     assert all(r['fem_sag_mm'] > 0.0 for r in results['gap'])

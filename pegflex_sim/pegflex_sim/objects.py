@@ -132,13 +132,19 @@ def read_sidecar(mesh_path: str) -> Dict[str, Any]:
                           f'{data["unit"]!r}')
     for key in SIDECAR_KEYS[1:]:
         if key in data:
-            value = data[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                    not math.isfinite(value) or value <= 0:
-                raise ObjectError(f'sidecar {path!r}: {key} must be a finite number > 0, got '
-                                  f'{value!r}')
-            data[key] = float(value)
+            data[key] = _positive(path, key, data[key])
     return data
+
+
+def _positive(path: str, key: str, value: Any) -> float:
+    # YAML 1.1 reads 4.2e6 (no dot before the exponent's sign) as a string: take it too
+    try:
+        number = float(value) if not isinstance(value, bool) else math.nan
+    except (TypeError, ValueError):
+        number = math.nan
+    if not math.isfinite(number) or number <= 0:
+        raise ObjectError(f'sidecar {path!r}: {key} must be a finite number > 0, got {value!r}')
+    return number
 
 
 def read_mesh(path: str) -> tuple:
