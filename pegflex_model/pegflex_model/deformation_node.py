@@ -9,7 +9,7 @@ from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
 from pegflex_model.conversions import deformation_to_msg, material_from_msg, mesh_from_msg
-from pegflex_model.geometry import GraspError, MeshError
+from pegflex_model.geometry import GraspError, MeshError, SizeBounds
 from pegflex_model.pipeline import model_mesh, NurbsOptions
 from pegflex_msgs.msg import DeformationModel, ScannedObject
 from pegflex_msgs.srv import ComputeDeformation
@@ -42,6 +42,14 @@ class DeformationNode(Node):
             description='[rad] gripper pitch for objects arriving on /pegflex/scan',
             floating_point_range=[FloatingPointRange(from_value=-math.pi / 2,
                                                      to_value=math.pi / 2)]))
+        for name, value, text in (
+                ('min_length', SizeBounds.min_length, '[m] shortest object the cell holds; '
+                 'shorter scans are refused (a unit error, mostly)'),
+                ('max_length', SizeBounds.max_length, '[m] longest object the cell holds; '
+                 'longer scans are refused, naming the likely unit')):
+            self.declare_parameter(name, value, ParameterDescriptor(
+                description=text, floating_point_range=[FloatingPointRange(
+                    from_value=1e-4, to_value=10.0)]))
         validate_start_parameters(self, self._validate_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
@@ -66,6 +74,13 @@ class DeformationNode(Node):
                 NurbsOptions(*merged)
             except ValueError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
+        if any(n in values for n in ('min_length', 'max_length')) and \
+                all(self.has_parameter(n) for n in ('min_length', 'max_length')):
+            try:
+                SizeBounds(*[values.get(n, self.get_parameter(n).value)
+                             for n in ('min_length', 'max_length')])
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def _model(self, obj: ScannedObject, pitch: float,
@@ -87,7 +102,8 @@ class DeformationNode(Node):
                                  p('nurbs_count_u').value, p('nurbs_count_v').value)
             result = model_mesh(vertices, faces, material, float(obj.grasp_depth), pitch, model,
                                 nurbs, p('centerline_samples').value,
-                                p('section_samples').value)
+                                p('section_samples').value,
+                                bounds=SizeBounds(p('min_length').value, p('max_length').value))
         except MeshError as exc:
             return Codes.INVALID_MESH, str(exc), None
         except GraspError as exc:

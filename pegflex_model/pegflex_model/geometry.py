@@ -21,7 +21,8 @@ with the section moments (:func:`slice_sections`).
 """
 
 from dataclasses import dataclass
-from typing import Tuple
+import math
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -31,6 +32,54 @@ from pegflex_model.section import Section
 
 class MeshError(ValueError):
     """The mesh cannot describe a solid object (empty, non-finite, degenerate, flat)."""
+
+
+@dataclass(frozen=True)
+class SizeBounds:
+    """
+    The object lengths the cell can hold [m]: a mesh outside them is refused, not modelled.
+
+    Most meshes outside them are in another unit (CAD saves millimetres): the refusal names the
+    unit that would put the length inside.
+    """
+
+    min_length: float = 0.005
+    max_length: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.min_length < self.max_length) or not math.isfinite(self.max_length):
+            raise ValueError(f'size bounds need 0 < min_length < max_length (finite) [m], got '
+                             f'{self.min_length}, {self.max_length}')
+
+
+#: A mesh unit's length in metres, for the refusal's hint.
+_UNITS = (('mm', 1e-3), ('inch', 0.0254))
+
+
+class SizeError(MeshError):
+    """The object's length lies outside the cell's :class:`SizeBounds` (a unit error, mostly)."""
+
+
+def check_size(length: float, bounds: SizeBounds) -> None:
+    """
+    Refuse a length [m] outside ``bounds``, naming the unit that would fit.
+
+    :raises SizeError: the length is outside the bounds.
+    """
+    if bounds.min_length <= length <= bounds.max_length:
+        return
+    text = (f"the object is {length:.4g} m long, outside the cell's {bounds.min_length:g} .. "
+            f'{bounds.max_length:g} m')
+    fits = [(unit, length * scale) for unit, scale in _UNITS
+            if bounds.min_length <= length * scale <= bounds.max_length]
+    if fits:
+        unit, metres = fits[0]
+        text += (f': the mesh looks like it is in {unit} ({1e3 * metres:.4g} mm long if so); '
+                 f"give its unit (the scanner's mesh_unit, or unit: {unit} in the mesh's "
+                 'sidecar .yaml)')
+    else:
+        text += '; expected a mesh in metres of an object the gripper can hold'
+    raise SizeError(text)
 
 
 class GraspError(ValueError):
@@ -266,7 +315,8 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
 
 
 def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
-                 n_sections: int = 41, n_across: int = 9) -> ObjectGeometry:
+                 n_sections: int = 41, n_across: int = 9,
+                 bounds: Optional[SizeBounds] = None) -> ObjectGeometry:
     """
     Return the object's geometry in frame gripper.
 
@@ -275,12 +325,16 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     :param grasp_depth: [m] length held between the jaws, from the grasped end.
     :param n_sections: cross-sections along the free length (>= 4).
     :param n_across: bottom-surface samples across the width per section (>= 2).
+    :param bounds: refuse a length outside these (None: any length).
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
+    :raises SizeError: the length lies outside ``bounds`` (the message names a likely unit).
     :raises GraspError: grasp_depth < 0 or >= the length.
     """
     v, f, normals = _validate(vertices, faces)
     rotation, centre, extents = _canonical_frame(v, f)
     length = float(extents[0])
+    if bounds is not None:
+        check_size(length, bounds)
     if extents[2] <= 1e-6 * length:
         raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
                         f'{length:.3g} m object); expected a closed solid')

@@ -7,12 +7,13 @@ The full core path: mesh + material + grasp -> geometry, section, beam, NURBS S_
 """
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
 from pegflex_model.beam import BeamSolution, solve_beam
 from pegflex_model.constants import DEFAULT_GRASP_DEPTH, GRAVITY, MODELS
-from pegflex_model.geometry import analyse_mesh, ObjectGeometry
+from pegflex_model.geometry import analyse_mesh, ObjectGeometry, SizeBounds
 from pegflex_model.material import Material
 from pegflex_model.nurbs import deform_surface, fit_surface, NurbsSurface
 from pegflex_model.section import Section
@@ -91,7 +92,8 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
                grasp_depth: float = DEFAULT_GRASP_DEPTH, pitch: float = 0.0,
                model: str = 'auto', nurbs: NurbsOptions = NurbsOptions(),
                centerline_samples: int = 51, section_samples: int = 41,
-               gravity: float = GRAVITY) -> Deformation:
+               gravity: float = GRAVITY, bounds: Optional[SizeBounds] = SizeBounds()
+               ) -> Deformation:
     """
     Model a scanned object held by the gripper.
 
@@ -104,10 +106,13 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
     :param nurbs: degree and control grid of S_u / S_d.
     :param centerline_samples: samples of the returned centerline.
     :param section_samples: cross-sections cut along the free length.
+    :param bounds: the lengths the cell can hold (None: any); a scan outside is refused.
+    :raises pegflex_model.geometry.SizeError: the length lies outside ``bounds``.
     :raises pegflex_model.geometry.MeshError: invalid mesh.
     :raises pegflex_model.geometry.GraspError: grasp_depth outside [0, length).
     :raises ValueError: unknown model or non-finite pitch.
     :raises pegflex_model.beam.SolverError: the elastica did not converge.
     """
-    geometry = analyse_mesh(vertices, faces, grasp_depth, n_sections=section_samples)
+    geometry = analyse_mesh(vertices, faces, grasp_depth, n_sections=section_samples,
+                            bounds=bounds)
     return deform(geometry, material, pitch, model, nurbs, centerline_samples, gravity)

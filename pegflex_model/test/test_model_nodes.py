@@ -40,11 +40,15 @@ def bad_scans():
     youngs.material.youngs_modulus = -3.6e6
     grasp = scanned()
     grasp.grasp_depth = 0.08
+    millimetres = scanned()  # saved in mm, as CAD does: an 80 m strip if read as metres
+    for p in millimetres.mesh.vertices:
+        p.x, p.y, p.z = 1e3 * p.x, 1e3 * p.y, 1e3 * p.z
     return [(empty, '', Codes.INVALID_MESH, 'empty'), (nan, '', Codes.INVALID_MESH, 'NaN'),
             (inf, '', Codes.INVALID_MESH, 'inf'), (flat, '', Codes.INVALID_MESH, 'thickness'),
             (density, '', Codes.INVALID_MATERIAL, 'density'),
             (youngs, '', Codes.INVALID_MATERIAL, 'Young'),
             (grasp, '', Codes.INVALID_GRASP, 'grasp_depth'),
+            (millimetres, '', Codes.INVALID_MESH, 'looks like it is in mm (80 mm long'),
             (scanned(), 'kirchhoff', Codes.INVALID_ARGUMENT, 'unknown beam model')]
 
 
@@ -194,3 +198,19 @@ def test_an_invalid_start_up_parameter_is_refused_like_a_param_set(spawn, ros_ex
     assert node.popen.wait(60) == 2, node.output()
     assert "invalid start-up parameter: unknown model 'bogus'" in node.output()
     assert 'Traceback' not in node.output()
+
+
+def test_the_size_bounds_are_parameters_and_refuse_with_the_bound(spawn, ros_exe, ros_client):
+    node = spawn(ros_exe('pegflex_model', 'deformation_node'), '--ros-args',
+                 '-p', 'max_length:=0.05')
+    node.wait_for_output('deformation_node ready')
+    compute = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    long = ros_client.call(compute, ComputeDeformation.Request(object=scanned('strip_80')))
+    assert not long.success and long.error_code == Codes.INVALID_MESH
+    assert '0.005 .. 0.05 m' in long.message and 'in metres' in long.message
+    short = ros_client.call(compute, ComputeDeformation.Request(object=scanned('strip_40')))
+    assert short.success, short.message
+    bad = spawn(ros_exe('pegflex_model', 'deformation_node'), '--ros-args',
+                '-p', 'min_length:=0.2', '-p', 'max_length:=0.1')
+    assert bad.popen.wait(60) == 2, bad.output()  # refused at start: one line, the rule
+    assert 'min_length < max_length' in bad.output() and 'Traceback' not in bad.output()

@@ -12,7 +12,8 @@ A mesh file may carry a sidecar beside it with the same stem (``part.stl`` -> ``
 that says what the file cannot: ``unit`` (of the mesh's coordinates: m, mm or inch; default m),
 ``youngs_modulus`` [Pa], ``density`` [kg/m^3], ``poisson_ratio`` [-] and ``grasp_depth`` [m].
 Every key is optional; an unknown key or a bad value is refused with the file and key named.
-Arguments given to :func:`resolve` win over the sidecar.
+Arguments given to :func:`resolve` win over the sidecar, except ``unit``: a file's own sidecar
+says more than a default for the whole queue (the scanner's ``mesh_unit``).
 """
 
 from dataclasses import dataclass, replace
@@ -57,9 +58,11 @@ def catalogue_names() -> List[str]:
 
 
 def resolve(name_or_path: str, material: Any = None,
-            grasp_depth: Optional[float] = None) -> SimObject:
+            grasp_depth: Optional[float] = None, unit: str = 'm') -> SimObject:
     """
     Return the object for a catalogue name or a mesh file path.
+
+    :param unit: the unit of a mesh file whose sidecar gives none (m, mm, inch).
 
     :raises ObjectError: unknown name, unreadable or empty mesh file.
     """
@@ -97,7 +100,9 @@ def resolve(name_or_path: str, material: Any = None,
             raise ObjectError(f'{sidecar_path(name_or_path)}: {exc}')
     if grasp_depth is None:
         grasp_depth = side.get('grasp_depth', DEFAULT_GRASP_DEPTH)
-    return SimObject(object_id, vertices * UNITS[side.get('unit', 'm')], faces, material,
+    if unit not in UNITS:
+        raise ObjectError(f'mesh unit must be one of {", ".join(UNITS)}, got {unit!r}')
+    return SimObject(object_id, vertices * UNITS[side.get('unit', unit)], faces, material,
                      float(grasp_depth), os.path.abspath(name_or_path))
 
 

@@ -12,7 +12,8 @@ from typing import List, Optional
 
 import numpy as np
 
-from pegflex_sim.objects import folder_meshes, ObjectError, resolve, scan_noise, SimObject
+from pegflex_sim.objects import (folder_meshes, ObjectError, resolve, scan_noise, SimObject,
+                                 UNITS)
 
 
 @dataclass(frozen=True)
@@ -33,12 +34,16 @@ class ScanQueue:
     :param loop: start again when the queue is done.
     :param noise: [m] standard deviation of the vertex noise (0 = exact meshes).
     :param seed: of the noise generator.
+    :param mesh_unit: the unit of mesh files without a sidecar ``unit`` (m, mm, inch).
     """
 
     def __init__(self, names: List[str], folder: str = '', loop: bool = False,
-                 noise: float = 0.0, seed: int = 0) -> None:
+                 noise: float = 0.0, seed: int = 0, mesh_unit: str = 'm') -> None:
         if not np.isfinite(noise) or noise < 0.0:
             raise ValueError(f'noise must be a finite sigma >= 0 m, got {noise}')
+        if mesh_unit not in UNITS:
+            raise ValueError(f'mesh_unit must be one of {", ".join(UNITS)}, got {mesh_unit!r}')
+        self.mesh_unit = mesh_unit
         self.entries = [n for n in names if n]
         self.problems: List[str] = []
         if folder:
@@ -66,7 +71,7 @@ class ScanQueue:
             self.position = 0
         entry = self.entries[self.position]
         self.position += 1
-        obj = resolve(entry)  # raises ObjectError, after advancing
+        obj = resolve(entry, unit=self.mesh_unit)  # raises ObjectError, after advancing
         self.count += 1
         vertices = scan_noise(obj.vertices, self.noise, self.rng)
         return Scan(f'{obj.object_id}-{self.count:04d}', obj, vertices)

@@ -10,7 +10,7 @@ success=false with that message.
 
 from typing import Optional
 
-from pegflex_common.executor import run_node
+from pegflex_common.executor import run_node, StartupRefused
 from pegflex_common.qos import STREAM_QOS
 from pegflex_msgs.msg import ScannedObject
 from pegflex_sim.conversions import scanned_object_msg
@@ -43,6 +43,9 @@ class Scanner(Node):
                                             floating_point_range=[FloatingPointRange(
                                                 from_value=0.0, to_value=0.01)]))
         d('seed', 0, ParameterDescriptor(description='seed of the scan noise', read_only=True))
+        d('mesh_unit', 'm', ParameterDescriptor(
+            description="unit of the mesh files: m | mm | inch (a mesh's sidecar unit wins)",
+            read_only=True))
         d('frame_id', 'scanner', ParameterDescriptor(description='frame of the mesh vertices',
                                                      read_only=True))
         d('wait_for_subscriber', True, ParameterDescriptor(
@@ -55,12 +58,15 @@ class Scanner(Node):
             integer_range=[IntegerRange(from_value=1, to_value=100)]))
         p = {n: self.get_parameter(n).value for n in
              ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id',
-              'wait_for_subscriber', 'min_subscribers')}
+              'wait_for_subscriber', 'min_subscribers', 'mesh_unit')}
         self._wait = p['wait_for_subscriber']
         self._min_subscribers = p['min_subscribers']
         self._frame = p['frame_id']
-        self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
-                                p['seed'])
+        try:
+            self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
+                                    p['seed'], p['mesh_unit'])
+        except ValueError as exc:
+            raise StartupRefused(f'scanner: {exc}')
         for problem in self._queue.problems:
             self.get_logger().error(problem)
         # reliable keep-last 100, as deformation_node's and the coordinator's subscriptions: a
@@ -127,9 +133,9 @@ class Scanner(Node):
             self.get_logger().info(scanned)
 
 
-def main(args=None) -> None:
-    """Run the scanner."""
-    run_node(Scanner, args=args)
+def main(args=None) -> int:
+    """Run the scanner (exit 2: a start-up parameter refused)."""
+    return run_node(Scanner, args=args)
 
 
 if __name__ == '__main__':

@@ -417,6 +417,25 @@ def test_scanner_periodic_from_a_folder(spawn, ros_exe, ros_client, tmp_path):
     assert {i.split('-')[0] for i in ids} == {'m0', 'm1'}
 
 
+def test_scanner_reads_meshes_in_the_unit_given(spawn, ros_exe, ros_client, tmp_path):
+    import trimesh
+    trimesh.creation.box(extents=(50.0, 15.0, 2.0)).export(tmp_path / 'cad.stl')  # mm
+    trimesh.creation.box(extents=(0.07, 0.015, 0.002)).export(tmp_path / 'own.stl')
+    (tmp_path / 'own.yaml').write_text('unit: m\n')  # the file's own sidecar wins
+    node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[""]',
+                 '-p', f'folder:={tmp_path}', '-p', 'period:=0.2', '-p', 'mesh_unit:=mm')
+    node.wait_for_output('scanner ready', timeout=60)
+    scans = {m.object_id.split('-')[0]: m for m in
+             Inbox(ros_client.node, ScannedObject, '/pegflex/scan').wait(2, timeout=30.0)}
+    for name, length in (('cad', 0.05), ('own', 0.07)):
+        x = [p.x for p in scans[name].mesh.vertices]
+        assert max(x) - min(x) == pytest.approx(length)
+    bad = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'mesh_unit:=cm')
+    assert bad.popen.wait(60) == 2, bad.output()
+    assert 'mesh_unit must be one of m, mm, inch' in bad.output()
+    assert 'Traceback' not in bad.output()
+
+
 def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_client):
     node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[strip_40]',
                  '-p', 'period:=0.2', '-p', 'loop:=false')
