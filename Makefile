@@ -44,7 +44,8 @@ test: build
 demo: build
 	$(ENV) && python tools/demo.py
 
-# docs/report.md: Tables 1 and 2, Fig. 7, the stand-in, two-step, transfer, closed loop (README).
+# docs/report.md: Tables 1 and 2, Fig. 7, the stand-in, two-step, transfer, closed loop, and
+# first the task settings and the learning studies (docs/settings.md, docs/study-*.md; README).
 report: build
 	$(ENV) && ros2run pegflex_lab report --out docs
 

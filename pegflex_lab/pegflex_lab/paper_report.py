@@ -396,6 +396,7 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     values.update(_closed_loop(results, sizes))
     values.update(_dynamic(results))
     values['benchmarks'] = _benchmarks(bench_dir, out)
+    values['learning'] = _learning(out)
     page = os.path.join(out, 'report.md')
     with open(page, 'w') as f:
         f.write(render(values))
@@ -652,6 +653,56 @@ def _dynamic(results: Dict[str, Any]) -> Dict[str, Any]:
             'dynamic_rows': '\n'.join(rows), 'agreement': '\n\n'.join(paragraphs)}
 
 
+#: The task settings whose learning study ``report`` runs (pegflex_lab.task keys).
+STUDY_TASKS = ('tip-levelled', 'fixed-p0-0.5-low')
+
+
+def _learning(out: str) -> str:
+    """
+    Return the learning studies' pooled held-out results, read from ``out``/study/*/results.json.
+
+    Every figure comes from those files (written by ``study``); a study's own page has the rest.
+    """
+    from pegflex_lab.evaluation import CONDITIONS
+    from pegflex_lab.study_run import goals, rate_text
+    found = sorted(glob.glob(os.path.join(out, 'study', '*', 'results.json')))
+    if not found:
+        return f'No learning study in `{out}/study/` (run `ros2run pegflex_lab study`).'
+    blocks = []
+    for path in found:
+        with open(path) as f:
+            r = json.load(f)
+        meta, ind = r['meta'], r['independent']
+        pooled = ind['pooled_inside'] or ind['pooled']
+        task = meta.get('task', 'tip-levelled')
+        rows = [f'| {m} | {rate_text(pooled.get(m))} |' for m in CONDITIONS if m in pooled]
+        blocks.append(
+            f'### Task setting `{task}` ([study-{task}.md](study-{task}.md))\n\n'
+            f'{meta.get("task_name", task)}; {len(ind["inside_objects"])} held-out objects '
+            f'inside the training range, {ind["trials"]} paired trials each, on the '
+            f'independent truth; commit `{meta["commit"]}`, {meta["date"]}'
+            f'{", --quick: no result" if meta.get("quick") else ""}.\n\n'
+            '| condition | inserted, pooled held-out (95 % Wilson) |\n|---|---:|\n' +
+            '\n'.join(rows) + '\n\n' + '\n'.join(goals(pooled)))
+    return '\n\n'.join(blocks)
+
+
+def run_studies(out: str, tasks: Sequence[str], quick: bool, jobs: int,
+                log: Any = print) -> None:
+    """Run ``settings`` and ``study`` for each task setting into ``out`` (pages, results)."""
+    from pegflex_lab import settings, study_run
+    if tasks:
+        log('report: settings')
+        if settings.main(['--out', out] + (['--quick'] if quick else [])) != 0:
+            raise RuntimeError('settings failed')
+    for task in tasks:
+        argv = ['--out', out, '--task', task, '--jobs', str(max(jobs, 1))] + \
+            (['--quick'] if quick else ['--fem', 'medium'])
+        log(f'report: study {" ".join(argv)}')
+        if study_run.main(argv) != 0:
+            raise RuntimeError(f'study {" ".join(argv)} failed')
+
+
 def _benchmarks(bench_dir: str, out: str) -> str:
     """Return the benchmark tables of ``bench_dir``, each under a heading of its own."""
     blocks = []
@@ -682,6 +733,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--dynamic-trials', type=int, default=None, metavar='N',
                         help='dynamic draws per unseen object inside the training range and per '
                         f'cp (default {DYNAMIC_TRIALS}, --quick 2)')
+    parser.add_argument('--studies', default=','.join(STUDY_TASKS), metavar='TASKS',
+                        help='task settings whose learning study (study) runs first, '
+                        f'comma-separated (default {",".join(STUDY_TASKS)}; none: none)')
     parser.add_argument('--render', action='store_true',
                         help='rewrite the page from <out>/report/results.json (no experiments): '
                         'e.g. after a benchmark table changed')
@@ -717,8 +771,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f'report: --dynamic-trials must be an integer >= 1, got {args.dynamic_trials}',
               file=sys.stderr)
         return 2
+    from pegflex_lab.task import task as task_setting
+    studies = [t for t in args.studies.split(',') if t and t != 'none']
+    try:
+        for t in studies:
+            task_setting(t)
+    except ValueError as exc:
+        print(f'report: --studies: {exc}', file=sys.stderr)
+        return 2
     sizes = Sizes(args.quick, args.dynamic_trials)
     start = time.monotonic()
+    run_studies(args.out, studies, args.quick, args.jobs or os.cpu_count() or 1,
+                log=lambda m: print(m, file=sys.stderr))
     results = run(jobs(sizes, dataset, args.seed), args.jobs or os.cpu_count() or 1,
                   log=lambda m: print(m, file=sys.stderr))
     meta = run_meta(argv, args.seed, args.quick, time.monotonic() - start, dataset)

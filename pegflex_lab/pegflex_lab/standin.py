@@ -175,14 +175,16 @@ class StandIn:
         self.settings = settings
         self.grasp_depth = obj.grasp_depth if grasp_depth is None else float(grasp_depth)
         self.material = material or obj.material
-        self.mesh_geometry = analyse_mesh(obj.vertices, obj.faces, self.grasp_depth)
+        self.mesh_geometry = analyse_mesh(obj.vertices, obj.faces, self.grasp_depth,
+                                          grasp_end=obj.grasp_end)
         self.section = self.mesh_geometry.section
         deformation = deform(self.mesh_geometry, self.material, 0.0, settings.model)
         self.features = np.asarray(feature_vector(deformation), dtype=np.float64)
         self.nominal = prepare(obj.object_id, self.section, self.material, geometry, settings,
                                features=self.features,
                                start=self.task.start(float(self.section.free_length), geometry))
-        self._true_geometry = analyse_mesh(obj.vertices, obj.faces, obj.grasp_depth) \
+        self._true_geometry = analyse_mesh(obj.vertices, obj.faces, obj.grasp_depth,
+                                           grasp_end=obj.grasp_end) \
             if self.grasp_depth != obj.grasp_depth else self.mesh_geometry
         self._fem = None
         if truth == 'independent':
@@ -198,7 +200,8 @@ class StandIn:
             return self._independent_truth(draw)
         if offset:
             section = analyse_mesh(self.obj.vertices, self.obj.faces,
-                                   self.obj.grasp_depth + offset).section
+                                   self.obj.grasp_depth + offset,
+                                   grasp_end=self.obj.grasp_end).section
         else:
             section = self._true_geometry.section
         material = replace(self.obj.material, youngs_modulus=self.obj.material.youngs_modulus *

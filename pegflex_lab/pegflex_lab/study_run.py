@@ -170,14 +170,14 @@ def two_step_summary(path: str) -> Dict[str, Any]:
             'successes_per_object': per}
 
 
-def _rate(r: Optional[Dict[str, Any]]) -> str:
+def rate_text(r: Optional[Dict[str, Any]]) -> str:
     if not r:
         return '-'
     return (f'{100 * r["rate"]:.1f} % [{100 * r["low"]:.1f}, {100 * r["high"]:.1f}] '
             f'({r["successes"]}/{r["trials"]})')
 
 
-def _goals(pooled: Dict[str, Any]) -> List[str]:
+def goals(pooled: Dict[str, Any]) -> List[str]:
     """Return the goals' verdicts in words, from the pooled held-out figures."""
     out = []
     learned = 'two_step' if 'two_step' in pooled else 'sim'
@@ -186,11 +186,12 @@ def _goals(pooled: Dict[str, Any]) -> List[str]:
         if a and b:
             won = a['low'] > b['high']
             out.append(f'- `{learned}` beats `{baseline}` with non-overlapping intervals: '
-                       f'**{"met" if won else "not met"}** ({_rate(a)} against {_rate(b)}).')
+                       f'**{"met" if won else "not met"}** ({rate_text(a)} against '
+                       f'{rate_text(b)}).')
     cam = pooled.get('camera')
     if cam:
         out.append(f'- `camera` at least {100 * CAMERA_GOAL:.0f} %: '
-                   f'**{"met" if cam["rate"] >= CAMERA_GOAL else "not met"}** ({_rate(cam)}).')
+                   f'**{"met" if cam["rate"] >= CAMERA_GOAL else "not met"}** ({rate_text(cam)}).')
     if 'two_step' not in pooled:
         out.append('- `two_step` (experiences on the independent truth, paper 3.3.3) was not '
                    'run by this command: the goal is stated on `sim` instead.')
@@ -208,14 +209,14 @@ def render(results: Dict[str, Any]) -> str:
     rows = [head]
     for name, r in ind['objects'].items():
         rows.append(f'| {name} | {"yes" if r["inside"] else "no"} | ' + ' | '.join(
-            _rate(r['conditions'].get(m)) for m in conditions) + ' |')
+            rate_text(r['conditions'].get(m)) for m in conditions) + ' |')
     pooled = [f'| pooled, independent truth | {len(ind["objects"])} | ' + ' | '.join(
-        _rate(ind['pooled'].get(m)) for m in conditions) + ' |',
+        rate_text(ind['pooled'].get(m)) for m in conditions) + ' |',
         f'| pooled inside the training range, independent truth | '
         f'{len(ind["inside_objects"])} | ' + ' | '.join(
-            _rate(ind['pooled_inside'].get(m)) for m in conditions) + ' |',
+            rate_text(ind['pooled_inside'].get(m)) for m in conditions) + ' |',
         ] + ([f'| pooled, model-consistent truth | {len(mod["objects"])} | ' + ' | '.join(
-            _rate(mod['pooled'].get(m)) for m in conditions) + ' |'] if mod else [])
+            rate_text(mod['pooled'].get(m)) for m in conditions) + ' |'] if mod else [])
     t2 = ['| strip | E [MPa] | measured | independent truth (FEM) | error | planner (auto) | '
           'error | FEM solve [s] |', '|---|---:|---:|---:|---:|---:|---:|---:|']
     for r in results['table2']:
@@ -275,7 +276,7 @@ def render(results: Dict[str, Any]) -> str:
         quick=' (**--quick: a coarse truth and few trials; no figure here is a result**)'
         if meta['quick'] else '',
         table2='\n'.join(t2), gap='\n'.join(gap), results='\n'.join(rows + pooled),
-        goals='\n'.join(_goals(ind['pooled_inside'] or ind['pooled'])))
+        goals='\n'.join(goals(ind['pooled_inside'] or ind['pooled'])))
 
 
 def _fem_text(settings: Any) -> str:

@@ -9,7 +9,7 @@ import pytest
 SECTIONS = ('## Table 2', '## Table 1', '## The stand-in for the real cell',
             '## Success against object length', '## Two-step learning',
             '## Transfer to objects never learned on', '## Closing the loop',
-            '## The dynamic chain', '## Benchmarks')
+            '## The dynamic chain', '## Does the learning matter?', '## Benchmarks')
 
 
 @pytest.fixture(scope='module')
@@ -20,8 +20,9 @@ def quick_report(tmp_path_factory):
     bench.mkdir()
     (bench / 'x.md').write_text('# X benchmark\n\nDate: today\n\n| a |\n|---|\n| 1 |\n')
     run = subprocess.run([ros_executable('pegflex_lab', 'report'), '--quick', '--out', str(out),
-                          '--benchmarks', str(bench), '--jobs', '2'],
-                         capture_output=True, text=True, timeout=280)
+                          '--benchmarks', str(bench), '--jobs', '2',
+                          '--studies', 'fixed-p0-0.5-low'],
+                         capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
     return out, json.loads((out / 'report' / 'results.json').read_text())
 
@@ -32,6 +33,11 @@ def test_report_writes_every_section_and_figure(quick_report):
     for section in SECTIONS:
         assert section in page, section
     assert 'QUICK run' in page and '### X benchmark' in page
+    # the learning study ran first; its pooled figures are read from its results.json
+    study = json.loads((out / 'study' / 'fixed-p0-0.5-low' / 'results.json').read_text())
+    assert '### Task setting `fixed-p0-0.5-low`' in page and '(study-fixed-p0-0.5-low.md)' in page
+    two = study['independent']['pooled_inside']['two_step']
+    assert f'({two["successes"]}/{two["trials"]})' in page
     for png in ('fig7.png', 'success_vs_length.png', 'systematic_e.png'):
         data = (out / 'report' / png).read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000, png

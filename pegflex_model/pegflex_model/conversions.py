@@ -3,7 +3,7 @@
 
 from typing import Optional, Tuple
 
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Pose, Quaternion
 import numpy as np
 from pegflex_model.constants import DEFAULT_POISSON_RATIO
 from pegflex_model.material import Material
@@ -99,6 +99,9 @@ def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> Deformat
     msg.beam_model = solution.model
     msg.length = geometry.length
     msg.free_length = geometry.free_length
+    msg.grasp_depth = geometry.grasp_depth
+    msg.grasp_end = geometry.grasp_end
+    msg.scan_pose = pose_msg(geometry.origin, geometry.rotation)
     msg.thickness = geometry.thickness
     msg.width = geometry.width
     msg.slenderness = geometry.slenderness
@@ -114,6 +117,16 @@ def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> Deformat
     msg.deformed = surface_to_msg(deformation.deformed)
     msg.material = material_to_msg(deformation.material)
     return msg
+
+
+def pose_msg(origin: np.ndarray, rotation: np.ndarray) -> Pose:
+    """Return the Pose of frame gripper in the mesh frame (origin (3,), rows = gripper axes)."""
+    from scipy.spatial.transform import Rotation
+    x, y, z = (float(v) for v in origin)
+    q = Rotation.from_matrix(np.asarray(rotation, dtype=np.float64).T).as_quat()
+    return Pose(position=Point(x=x, y=y, z=z),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]),
+                                       w=float(q[3])))
 
 
 def surfaces_from_model_msg(msg: DeformationModel) -> Tuple[NurbsSurface, NurbsSurface, float]:

@@ -4,6 +4,7 @@
 import math
 from typing import Optional, Tuple
 
+import numpy as np
 from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
@@ -103,7 +104,9 @@ class DeformationNode(Node):
             result = model_mesh(vertices, faces, material, float(obj.grasp_depth), pitch, model,
                                 nurbs, p('centerline_samples').value,
                                 p('section_samples').value,
-                                bounds=SizeBounds(p('min_length').value, p('max_length').value))
+                                bounds=SizeBounds(p('min_length').value, p('max_length').value),
+                                grasp_end=obj.grasp_end, grasp_point=np.array(
+                                    [obj.grasp_point.x, obj.grasp_point.y, obj.grasp_point.z]))
         except MeshError as exc:
             return Codes.INVALID_MESH, str(exc), None
         except GraspError as exc:

@@ -7,10 +7,12 @@ oriented bounding box) from the clamp line toward the tip, z along the thickness
 extent, the axis that bends under gravity when the object is held flat), y = z cross x across
 the width. Its origin is the centroid of the clamp section (on the neutral axis).
 
-Signs are fixed by the mass distribution so the result does not depend on the mesh pose: the
-grasped end is the heavier half along x (the volume centroid lies at x <= mid-length), and z
-points so that the volume centroid lies at or below mid-thickness (a one-sided notch is on
-top). Cross-sections are cut by planes x = const; the area A, first and second moments come
+Signs are fixed so the result does not depend on the mesh pose: the grasped end is an input
+(``grasp_end``, :data:`GRASP_ENDS`): ``heavier`` (the default) holds the heavier half along x
+(the volume centroid lies at x <= mid-length), ``min_x`` / ``max_x`` the end of the length
+lying toward the mesh frame's -x / +x, ``point`` the end nearer a given point of the mesh
+frame; z points so that the volume centroid lies at or below mid-thickness (a one-sided notch
+is on top). Cross-sections are cut by planes x = const; the area A, first and second moments come
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
 
@@ -82,6 +84,10 @@ def check_size(length: float, bounds: SizeBounds) -> None:
     raise SizeError(text)
 
 
+#: What ``grasp_end`` may say (see the module docstring); '' is ``heavier``.
+GRASP_ENDS = ('heavier', 'min_x', 'max_x', 'point')
+
+
 class GraspError(ValueError):
     """The grasp depth does not fit the object (< 0 or >= its length)."""
 
@@ -99,6 +105,7 @@ class ObjectGeometry:
     origin : (3,) float, [m], gripper origin in the mesh frame
     bottom_points : (m, 3) float, [m], samples of the undeformed bottom surface, frame gripper
     bottom_u, bottom_v : (m,) float, their surface parameters (u = x / free_length, v across)
+    grasp_end : str, the end held (:data:`GRASP_ENDS`, as asked for)
     """
 
     length: float
@@ -113,6 +120,7 @@ class ObjectGeometry:
     bottom_points: np.ndarray
     bottom_u: np.ndarray
     bottom_v: np.ndarray
+    grasp_end: str = 'heavier'
 
     def to_gripper(self, points: np.ndarray) -> np.ndarray:
         """Return mesh-frame points (n, 3) [m] expressed in frame gripper."""
@@ -316,7 +324,8 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
 
 def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                  n_sections: int = 41, n_across: int = 9,
-                 bounds: Optional[SizeBounds] = None) -> ObjectGeometry:
+                 bounds: Optional[SizeBounds] = None, grasp_end: str = 'heavier',
+                 grasp_point: Optional[np.ndarray] = None) -> ObjectGeometry:
     """
     Return the object's geometry in frame gripper.
 
@@ -326,10 +335,17 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     :param n_sections: cross-sections along the free length (>= 4).
     :param n_across: bottom-surface samples across the width per section (>= 2).
     :param bounds: refuse a length outside these (None: any length).
+    :param grasp_end: which end the jaws hold (:data:`GRASP_ENDS`; '' = heavier).
+    :param grasp_point: (3,) [m], mesh frame: with ``grasp_end='point'``, the held end is the
+        one nearer this point.
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
     :raises SizeError: the length lies outside ``bounds`` (the message names a likely unit).
-    :raises GraspError: grasp_depth < 0 or >= the length.
+    :raises GraspError: grasp_depth < 0 or >= the length; an unknown ``grasp_end``, a
+        ``point`` without a finite point, or an end the mesh axes cannot tell apart.
     """
+    grasp_end = grasp_end or 'heavier'
+    if grasp_end not in GRASP_ENDS:
+        raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
     v, f, normals = _validate(vertices, faces)
     rotation, centre, extents = _canonical_frame(v, f)
     length = float(extents[0])
@@ -347,7 +363,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
         normals = -normals
     centroid = rotation @ centroid
     tol = 1e-9 * length
-    if centroid[0] > tol:
+    if _flip_x(rotation[0], centroid[0], tol, grasp_end, grasp_point, centre):
         rotation[0] *= -1.0
     if centroid[2] > tol:
         rotation[2] *= -1.0
@@ -385,7 +401,32 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     return ObjectGeometry(length=length, width=width, thickness=thickness,
                           grasp_depth=grasp_depth, free_length=free_length,
                           slenderness=section.slenderness, section=section, rotation=rotation,
-                          origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv)
+                          origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv,
+                          grasp_end=grasp_end)
+
+
+def _flip_x(axis: np.ndarray, centroid_x: float, tol: float, grasp_end: str,
+            grasp_point: Optional[np.ndarray], centre: np.ndarray) -> bool:
+    """Return whether the length axis must flip so that x runs from the held end to the tip."""
+    if grasp_end == 'heavier':
+        return centroid_x > tol
+    if grasp_end == 'point':
+        point = np.asarray(grasp_point if grasp_point is not None else [np.nan] * 3,
+                           dtype=np.float64).reshape(-1)
+        if point.size != 3 or not np.all(np.isfinite(point)):
+            raise GraspError(f'grasp_end point needs a finite grasp_point (x, y, z) [m] in the '
+                             f'mesh frame, got {grasp_point!r}')
+        along = float((point - centre) @ axis)
+        if abs(along) <= tol:
+            raise GraspError('grasp_point lies at mid-length: it does not say which end is held')
+        return along > 0.0
+    along = float(axis[0])  # the length axis' component along the mesh frame's x
+    if abs(along) < 0.1:
+        off = float(np.degrees(np.arccos(min(abs(along), 1.0))))
+        raise GraspError(f"grasp_end {grasp_end} needs the object lying along the mesh frame's "
+                         f'x, but its length axis is {off:.0f} deg off it; use grasp_end point '
+                         'with a grasp_point')
+    return along < 0.0 if grasp_end == 'min_x' else along > 0.0
 
 
 def _bottom_samples(cut: dict, s: np.ndarray, x: np.ndarray, yc0: float, zc0: float,

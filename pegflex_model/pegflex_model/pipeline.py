@@ -92,7 +92,8 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
                grasp_depth: float = DEFAULT_GRASP_DEPTH, pitch: float = 0.0,
                model: str = 'auto', nurbs: NurbsOptions = NurbsOptions(),
                centerline_samples: int = 51, section_samples: int = 41,
-               gravity: float = GRAVITY, bounds: Optional[SizeBounds] = SizeBounds()
+               gravity: float = GRAVITY, bounds: Optional[SizeBounds] = SizeBounds(),
+               grasp_end: str = 'heavier', grasp_point: Optional[np.ndarray] = None
                ) -> Deformation:
     """
     Model a scanned object held by the gripper.
@@ -107,6 +108,8 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
     :param centerline_samples: samples of the returned centerline.
     :param section_samples: cross-sections cut along the free length.
     :param bounds: the lengths the cell can hold (None: any); a scan outside is refused.
+    :param grasp_end: which end the jaws hold (pegflex_model.geometry.GRASP_ENDS).
+    :param grasp_point: (3,) [m], mesh frame, with ``grasp_end='point'``.
     :raises pegflex_model.geometry.SizeError: the length lies outside ``bounds``.
     :raises pegflex_model.geometry.MeshError: invalid mesh.
     :raises pegflex_model.geometry.GraspError: grasp_depth outside [0, length).
@@ -114,5 +117,5 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
     :raises pegflex_model.beam.SolverError: the elastica did not converge.
     """
     geometry = analyse_mesh(vertices, faces, grasp_depth, n_sections=section_samples,
-                            bounds=bounds)
+                            bounds=bounds, grasp_end=grasp_end, grasp_point=grasp_point)
     return deform(geometry, material, pitch, model, nurbs, centerline_samples, gravity)

@@ -101,3 +101,48 @@ def test_bad_meshes_are_refused_with_a_reason():
     for depth in (0.08, 0.1, -0.001):
         with pytest.raises(GraspError, match='grasp_depth'):
             analyse_mesh(v, f, depth)
+
+
+def _notched_near_min_x():
+    """Return a 70 mm strip, half its thickness cut away 8-20 mm from its min-x end."""
+    from pegflex_model.catalogue import make_notched_mesh
+    return make_notched_mesh(0.07, 0.015, 0.002, 0.008, 0.012, 0.001)
+
+
+def test_the_grasped_end_is_an_input_and_changes_the_model():
+    mesh = _notched_near_min_x()
+    v, f = mesh.vertices, mesh.faces
+    material = CATALOGUE['strip_70'].material
+    held_at_notch = model_mesh(v, f, material, 0.0068, grasp_end='min_x')
+    held_far = model_mesh(v, f, material, 0.0068, grasp_end='max_x')
+    heavier = model_mesh(v, f, material, 0.0068)  # the notched half is the lighter one
+    assert heavier.solution.tip_deflection == held_far.solution.tip_deflection
+    # held as meant, the weak section sits near the clamp, where the moment is largest
+    assert held_at_notch.solution.tip_deflection > 2.0 * held_far.solution.tip_deflection
+    assert held_at_notch.geometry.grasp_end == 'min_x'
+    assert np.min(held_at_notch.section.inertia[:10]) < np.min(held_far.section.inertia[:10])
+    near = model_mesh(v, f, material, 0.0068, grasp_end='point',
+                      grasp_point=np.array([-0.01, 0.0, 0.0]))
+    assert near.solution.tip_deflection == held_at_notch.solution.tip_deflection
+    # x of frame gripper runs from the held end: the clamp line is grasp_depth in from min x
+    local = held_at_notch.geometry.to_gripper(v)
+    assert local[:, 0].min() == pytest.approx(-0.0068) and \
+        local[:, 0].max() == pytest.approx(0.07 - 0.0068)
+    for v_moved in (v + [0.3, -0.2, 0.1], v @ trimesh.transformations.rotation_matrix(
+            0.4, [0, 0, 1])[:3, :3].T):  # the same end, wherever the mesh lies
+        moved = model_mesh(v_moved, f, material, 0.0068, grasp_end='min_x')
+        assert moved.solution.tip_deflection == pytest.approx(
+            held_at_notch.solution.tip_deflection, rel=1e-9)
+
+
+def test_a_grasped_end_the_mesh_cannot_say_is_refused():
+    mesh = _notched_near_min_x()
+    material = CATALOGUE['strip_70'].material
+    upright = mesh.vertices @ trimesh.transformations.rotation_matrix(
+        np.pi / 2, [0, 0, 1])[:3, :3].T  # the length along the mesh's y
+    with pytest.raises(GraspError, match='deg off it; use grasp_end point'):
+        model_mesh(upright, mesh.faces, material, 0.0068, grasp_end='min_x')
+    with pytest.raises(GraspError, match='grasp_end must be one of heavier, min_x'):
+        model_mesh(mesh.vertices, mesh.faces, material, 0.0068, grasp_end='tip')
+    with pytest.raises(GraspError, match='needs a finite grasp_point'):
+        model_mesh(mesh.vertices, mesh.faces, material, 0.0068, grasp_end='point')

@@ -214,3 +214,42 @@ def test_the_size_bounds_are_parameters_and_refuse_with_the_bound(spawn, ros_exe
                 '-p', 'min_length:=0.2', '-p', 'max_length:=0.1')
     assert bad.popen.wait(60) == 2, bad.output()  # refused at start: one line, the rule
     assert 'min_length < max_length' in bad.output() and 'Traceback' not in bad.output()
+
+
+def test_the_grasped_end_travels_with_the_scan_and_the_model(nodes, ros_client):
+    from pegflex_model.catalogue import make_notched_mesh
+    from scipy.spatial.transform import Rotation
+    mesh = make_notched_mesh(0.07, 0.015, 0.002, 0.008, 0.012, 0.001)  # notch near min x
+    compute = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    models = {}
+    for end in ('', 'min_x', 'max_x', 'point'):
+        scan = ScannedObject(object_id=f'notched-{end}',
+                             mesh=mesh_to_msg(mesh.vertices, mesh.faces),
+                             material=Material(density=1150.0, youngs_modulus=3.6e6,
+                                               poisson_ratio=0.49),
+                             grasp_depth=0.0068, grasp_end=end)
+        scan.grasp_point.x = 0.075  # with point: the max-x end
+        answer = ros_client.call(compute, ComputeDeformation.Request(object=scan))
+        assert answer.success, answer.message
+        models[end] = answer.model
+    assert models[''].grasp_end == 'heavier' and models['min_x'].grasp_end == 'min_x'
+    assert models['min_x'].tip_deflection > 2.0 * models['max_x'].tip_deflection
+    assert models['point'].tip_deflection == models['max_x'].tip_deflection
+    assert models[''].tip_deflection == models['max_x'].tip_deflection  # the heavier half
+    m = models['min_x']
+    assert m.grasp_depth == pytest.approx(0.0068)
+    # scan_pose places the scanned mesh in frame gripper exactly as the model did
+    p, q = m.scan_pose.position, m.scan_pose.orientation
+    rotation = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    local = (mesh.vertices - [p.x, p.y, p.z]) @ rotation
+    assert local[:, 0].min() == pytest.approx(-0.0068, abs=1e-9)
+    assert local[:, 0].max() == pytest.approx(m.free_length, abs=1e-9)
+    # the held end is the mesh's min-x end: its vertices lie grasp_depth behind the clamp line
+    ends = mesh.vertices[:, 0] == mesh.vertices[:, 0].min()
+    assert local[ends, 0] == pytest.approx(-0.0068, abs=1e-9)
+    bad = ScannedObject(object_id='bad-end', mesh=mesh_to_msg(mesh.vertices, mesh.faces),
+                        material=Material(density=1150.0, youngs_modulus=3.6e6),
+                        grasp_depth=0.0068, grasp_end='tip')
+    answer = ros_client.call(compute, ComputeDeformation.Request(object=bad))
+    assert not answer.success and answer.error_code == Codes.INVALID_GRASP
+    assert 'grasp_end must be one of heavier, min_x, max_x, point' in answer.message

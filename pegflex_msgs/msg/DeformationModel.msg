@@ -11,6 +11,9 @@ string object_id
 string beam_model                 # euler_bernoulli | elastica | timoshenko (the model actually used)
 float64 length                    # [m] whole object length
 float64 free_length               # [m] length - grasp_depth, the cantilevered part
+float64 grasp_depth               # [m] held between the jaws, from the grasped end (length - free_length)
+string grasp_end                  # the scan's grasp_end as modelled: heavier | min_x | max_x | point
+geometry_msgs/Pose scan_pose      # frame gripper in the scan's mesh frame (header of the ScannedObject): places the scanned mesh as the model did
 float64 thickness                 # [m] extent along the bending axis (z of frame gripper)
 float64 width                     # [m] extent across (y of frame gripper)
 float64 slenderness               # [-] free_length / sqrt(I / A) at the clamp

@@ -30,12 +30,13 @@ def object_from_model(model: Any) -> Tuple[str, Any, Any]:
 
 
 def scanned_object_msg(object_id: str, vertices: np.ndarray, faces: np.ndarray, material: Any,
-                       grasp_depth: float, stamp: Time, frame_id: str) -> ScannedObject:
+                       grasp_depth: float, stamp: Time, frame_id: str,
+                       grasp_end: str = 'heavier') -> ScannedObject:
     """Return the ScannedObject message of a scan."""
     from pegflex_model.conversions import material_to_msg, mesh_to_msg
     return ScannedObject(header=Header(stamp=stamp, frame_id=frame_id), object_id=object_id,
                          mesh=mesh_to_msg(vertices, faces), material=material_to_msg(material),
-                         grasp_depth=float(grasp_depth))
+                         grasp_depth=float(grasp_depth), grasp_end=grasp_end)
 
 
 def joint_state_msg(names: Sequence[str], positions: Sequence[float], stamp: Time

@@ -10,6 +10,7 @@ depth unless given.
 
 A mesh file may carry a sidecar beside it with the same stem (``part.stl`` -> ``part.yaml``)
 that says what the file cannot: ``unit`` (of the mesh's coordinates: m, mm or inch; default m),
+``grasp_end`` (heavier, min_x or max_x: which end the jaws hold; default heavier),
 ``youngs_modulus`` [Pa], ``density`` [kg/m^3], ``poisson_ratio`` [-] and ``grasp_depth`` [m].
 Every key is optional; an unknown key or a bad value is refused with the file and key named.
 Arguments given to :func:`resolve` win over the sidecar, except ``unit``: a file's own sidecar
@@ -26,8 +27,11 @@ import numpy as np
 MESH_SUFFIXES = ('.stl', '.obj', '.ply')
 #: A mesh unit's length in metres (a sidecar's ``unit``).
 UNITS = {'m': 1.0, 'mm': 1e-3, 'inch': 0.0254}
+#: The ends a sidecar's ``grasp_end`` may name (a point needs the scanner's message).
+SIDECAR_GRASP_ENDS = ('heavier', 'min_x', 'max_x')
 #: The keys a mesh's sidecar may hold (see the module docstring).
-SIDECAR_KEYS = ('unit', 'youngs_modulus', 'density', 'poisson_ratio', 'grasp_depth')
+SIDECAR_KEYS = ('unit', 'grasp_end', 'youngs_modulus', 'density', 'poisson_ratio',
+                'grasp_depth')
 
 
 class ObjectError(ValueError):
@@ -41,6 +45,7 @@ class SimObject:
 
     vertices : (n, 3) float, [m], object frame; faces : (m, 3) int
     material : pegflex_model.material.Material; grasp_depth : [m]
+    grasp_end : which end the jaws hold (pegflex_model.geometry.GRASP_ENDS but ``point``)
     """
 
     object_id: str
@@ -49,6 +54,7 @@ class SimObject:
     material: Any
     grasp_depth: float
     source: str = ''
+    grasp_end: str = 'heavier'
 
 
 def catalogue_names() -> List[str]:
@@ -103,7 +109,8 @@ def resolve(name_or_path: str, material: Any = None,
     if unit not in UNITS:
         raise ObjectError(f'mesh unit must be one of {", ".join(UNITS)}, got {unit!r}')
     return SimObject(object_id, vertices * UNITS[side.get('unit', unit)], faces, material,
-                     float(grasp_depth), os.path.abspath(name_or_path))
+                     float(grasp_depth), os.path.abspath(name_or_path),
+                     side.get('grasp_end', 'heavier'))
 
 
 def sidecar_path(mesh_path: str) -> str:
@@ -135,7 +142,10 @@ def read_sidecar(mesh_path: str) -> Dict[str, Any]:
     if 'unit' in data and data['unit'] not in UNITS:
         raise ObjectError(f'sidecar {path!r}: unit must be one of {", ".join(UNITS)}, got '
                           f'{data["unit"]!r}')
-    for key in SIDECAR_KEYS[1:]:
+    if data.get('grasp_end', 'heavier') not in SIDECAR_GRASP_ENDS:
+        raise ObjectError(f'sidecar {path!r}: grasp_end must be one of '
+                          f'{", ".join(SIDECAR_GRASP_ENDS)}, got {data["grasp_end"]!r}')
+    for key in SIDECAR_KEYS[2:]:
         if key in data:
             data[key] = _positive(path, key, data[key])
     return data
@@ -181,7 +191,7 @@ def model(obj: SimObject, pitch: float = 0.0, beam_model: str = 'auto') -> Any:
     """Return the pegflex_model Deformation of an object (raises the model's ValueErrors)."""
     from pegflex_model.pipeline import model_mesh
     return model_mesh(obj.vertices, obj.faces, obj.material, obj.grasp_depth, pitch,
-                      beam_model)
+                      beam_model, grasp_end=obj.grasp_end)
 
 
 def scan_noise(vertices: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:

@@ -88,7 +88,8 @@ class Scanner(Node):
         obj = scan.obj
         self._pub.publish(scanned_object_msg(scan.object_id, scan.vertices, obj.faces,
                                              obj.material, obj.grasp_depth,
-                                             self.get_clock().now().to_msg(), self._frame))
+                                             self.get_clock().now().to_msg(), self._frame,
+                                             obj.grasp_end))
         return f'scanned {scan.object_id} ({len(scan.vertices)} vertices)'
 
     def _done(self) -> str:

@@ -58,3 +58,17 @@ def test_a_written_study_mesh_is_the_same_object_as_its_name(tmp_path):
     assert from_file.material == by_name.material
     assert sorted(map(tuple, from_file.vertices.round(7))) == \
         sorted(map(tuple, by_name.vertices.round(7)))
+
+
+def test_the_sidecar_says_which_end_is_held(tmp_path):
+    from pegflex_model.catalogue import make_notched_mesh
+    from pegflex_sim.objects import model
+    make_notched_mesh(0.07, 0.015, 0.002, 0.008, 0.012, 0.001).export(str(tmp_path / 'n.stl'))
+    plain = model(resolve(str(tmp_path / 'n.stl')))
+    (tmp_path / 'n.yaml').write_text('grasp_end: min_x\n')
+    held = resolve(str(tmp_path / 'n.stl'))
+    assert held.grasp_end == 'min_x'
+    assert model(held).solution.tip_deflection > 2.0 * plain.solution.tip_deflection
+    (tmp_path / 'n.yaml').write_text('grasp_end: point\n')
+    with pytest.raises(ObjectError, match='grasp_end must be one of heavier, min_x, max_x'):
+        resolve(str(tmp_path / 'n.stl'))
