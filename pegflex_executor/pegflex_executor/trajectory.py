@@ -73,6 +73,12 @@ class InvalidModel(PlanningError):
     code = 'invalid_model'
 
 
+class DoesNotFit(PlanningError):
+    """The object's section cannot pass the hole (checked before any motion is planned)."""
+
+    code = 'does_not_fit'
+
+
 class Unreachable(PlanningError):
     """No pitch levels the tip, or a pose lies outside the workspace or too close to the plate."""
 
@@ -522,6 +528,24 @@ def check_workspace(poses: np.ndarray, geometry: CellGeometry = CellGeometry(),
                           f'max_pitch={limits.max_pitch:.4f} rad')
 
 
+def check_fit(section, geometry: CellGeometry) -> None:
+    """
+    Refuse an object whose section cannot pass the hole, before anything moves.
+
+    The section's width (across, y) and thickness (z) at the clamp, as the model gives them,
+    must each be smaller than the hole's width and height.
+
+    :raises DoesNotFit: with both sizes.
+    """
+    width, thickness = float(section.width), float(section.thickness)
+    if width < geometry.hole_width and thickness < geometry.hole_height:
+        return
+    raise DoesNotFit(f'the object does not fit the hole: its section is {1e3 * width:.1f} x '
+                     f'{1e3 * thickness:.1f} mm (width x thickness, at the clamp), the hole '
+                     f'{1e3 * geometry.hole_width:.1f} x {1e3 * geometry.hole_height:.1f} mm '
+                     '(width x height); expected a section smaller than the hole both ways')
+
+
 def plan_insertion(section, material, cp: ArrayLike, geometry: CellGeometry = CellGeometry(),
                    limits: TrajectoryLimits = TrajectoryLimits(), model: str = 'auto',
                    start: Optional[ArrayLike] = None) -> Trajectory:
@@ -536,9 +560,11 @@ def plan_insertion(section, material, cp: ArrayLike, geometry: CellGeometry = Ce
     :param model: beam model ('auto' | 'euler_bernoulli' | 'elastica' | 'timoshenko').
     :param start: optional P0 to use instead of solving it (the beam is still solved at P0).
     :return: the timed trajectory from P0 to P1.
-    :raises InvalidControlPoint, InvalidModel, Unreachable: see :class:`PlanningError`.
+    :raises InvalidControlPoint, InvalidModel, DoesNotFit, Unreachable: see
+        :class:`PlanningError`.
     """
     c = _control_point(cp)
+    check_fit(section, geometry)
     if start is None:
         p0, sol = start_pose(section, material, geometry, limits, model)
     else:

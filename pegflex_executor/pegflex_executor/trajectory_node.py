@@ -11,8 +11,9 @@ from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import EVENT_QOS, LATCHED_SCENE
 from pegflex_executor.conversions import (control_point_from_msg, markers_msg, model_from_msg,
                                           path_msg, trajectory_to_msg)
-from pegflex_executor.trajectory import (InvalidControlPoint, InvalidModel, plan_insertion,
-                                         PlanningError, TrajectoryLimits, Unreachable)
+from pegflex_executor.trajectory import (DoesNotFit, InvalidControlPoint, InvalidModel,
+                                         plan_insertion, PlanningError, TrajectoryLimits,
+                                         Unreachable)
 from pegflex_msgs.msg import InsertionTrajectory
 from pegflex_msgs.srv import PlanInsertion
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -84,7 +85,8 @@ class TrajectoryNode(Node):
               response: PlanInsertion.Response) -> PlanInsertion.Response:
         codes = {InvalidControlPoint: PlanInsertion.Response.INVALID_CONTROL_POINT,
                  InvalidModel: PlanInsertion.Response.INVALID_MODEL,
-                 Unreachable: PlanInsertion.Response.UNREACHABLE}
+                 Unreachable: PlanInsertion.Response.UNREACHABLE,
+                 DoesNotFit: PlanInsertion.Response.DOES_NOT_FIT}
         object_id = request.model.object_id
         try:
             cp = control_point_from_msg(request.control_point)

@@ -142,6 +142,12 @@ def test_bad_input_is_refused_and_the_node_keeps_serving(node, ros_client):
     assert not too_soft.success and too_soft.error_code == codes.UNREACHABLE
     assert 'too soft' in too_soft.message
     assert len(too_soft.trajectory.poses) == 0
+    wide = _model()  # a 34 mm strip for the 30 mm hole: refused before any motion is planned
+    wide.width = 0.034
+    too_wide = ros_client.call(client, _request(wide))
+    assert not too_wide.success and too_wide.error_code == codes.DOES_NOT_FIT
+    assert '34.0 x 2.0 mm' in too_wide.message and '30.0 x 14.0 mm' in too_wide.message
+    assert len(too_wide.trajectory.poses) == 0
     good = ros_client.call(client, _request(_model(length=0.034, object_id='strip40')))
     assert good.success, good.message
     assert good.trajectory.object_id == 'strip40' and len(good.trajectory.poses) >= 12
