@@ -70,12 +70,15 @@ class Table1Setting:
                 f'{1e3 * self.height:+g} mm, box {self.box:g}, window {1e3 * self.window:+g} mm')
 
 
-#: The grid of the full study: every combination of these values (defaults included).
+#: The grid of the full study: every combination of these values (defaults included). Sized
+#: to about 10 min of one core at 20^3 cps (the cost is per (standoff, height, box) and per
+#: hole; windows are nearly free); a coarser exploratory look over wider ranges (holes 10-20
+#: mm, standoffs 0.1-1, heights -7.5 to +12.5 mm, boxes 0.5-2) put its closest settings here.
 GRID = {
-    'hole': (0.010, 0.012, 0.014, 0.016, 0.020),
+    'hole': (0.012, 0.014, 0.016),
     'standoff': (0.1, 0.25, 0.5),
-    'height': (-0.005, 0.0, 0.005, 0.010),
-    'box': (0.5, 1.0, 1.5),
+    'height': (0.0, 0.0075, 0.010),
+    'box': (1.0, 2.0),
     'window': (-0.005, 0.0, 0.005),
 }
 #: The grid of ``--quick`` (CI): two values per axis, defaults included.
