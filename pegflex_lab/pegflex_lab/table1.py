@@ -75,10 +75,10 @@ class Table1Setting:
 #: hole; windows are nearly free); a coarser exploratory look over wider ranges (holes 10-20
 #: mm, standoffs 0.1-1, heights -7.5 to +12.5 mm, boxes 0.5-2) put its closest settings here.
 GRID = {
-    'hole': (0.012, 0.014, 0.016),
+    'hole': (0.012, 0.014, 0.016, 0.020),
     'standoff': (0.1, 0.25, 0.5),
-    'height': (0.0, 0.0075, 0.010),
-    'box': (1.0, 2.0),
+    'height': (-0.005, 0.0, 0.005, 0.0075, 0.010, 0.0125),
+    'box': (1.0, 1.5, 2.0),
     'window': (-0.005, 0.0, 0.005),
 }
 #: The grid of ``--quick`` (CI): two values per axis, defaults included.
@@ -250,6 +250,20 @@ def closest(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
     return min(rows, key=lambda r: (r['distance'], r['bin_l1']))
 
 
+def closest_bins(rows: Sequence[Dict[str, Any]], goal: float = GOAL
+                 ) -> Optional[Dict[str, Any]]:
+    """Return, of the rows that meet the goal, the one with the smallest ``bin_l1`` (or None)."""
+    meeting = [r for r in rows if r['distance'] <= goal]
+    return min(meeting, key=lambda r: (r['bin_l1'], r['distance'])) if meeting else None
+
+
+def worst_bin(row: Dict[str, Any]) -> Tuple[str, str, float]:
+    """Return (strip, bin, residual bin fraction) of a row's largest absolute bin residual."""
+    res = residuals(row)
+    return max(((n, b, v) for n, e in res.items() for b, v in e['bins'].items()),
+               key=lambda x: abs(x[2]))
+
+
 def residuals(row: Dict[str, Any]) -> Dict[str, Dict[str, Any]]:
     """
     Return a row's residual against the paper, per strip.
@@ -371,8 +385,17 @@ def verdict(rows: Sequence[Dict[str, Any]], goal: float = GOAL) -> str:
     """Return the study's conclusion in a few sentences, every figure from ``rows``."""
     best, r = closest(rows), reach(rows, goal)
     if best['distance'] <= goal:
+        meeting = sum(x['distance'] <= goal for x in rows)
+        name, b, v = worst_bin(best)
+        fit = closest_bins(rows, goal)
+        n2, b2, v2 = worst_bin(fit)
         return (f"The goal is met: in the closest setting every strip's success fraction is "
-                f'within {goal} of the paper\'s (largest difference {best["distance"]:.3f}).')
+                f"within {goal} of the paper's (largest difference {best['distance']:.3f}); "
+                f'{meeting} of the {len(rows)} settings meet it. The clearance bins are matched '
+                f'less well: its largest bin residual is {v:+.3f} of the cps ({name}, {b}). '
+                f'Of the settings that meet the goal, the one closest per bin (sum of |bin '
+                f'fraction differences| {fit["bin_l1"]:.3f} against {best["bin_l1"]:.3f}) is '
+                f'{fit["label"]}, its largest bin residual {v2:+.3f} ({n2}, {b2}).')
     off = [n for n, e in best['strips'].items()
            if abs(e['success'] - r[n]['paper']) > goal]
     text = (f'The goal is not met: no setting of the grid brings all three strips within '
@@ -401,7 +424,7 @@ def write(out: str, rows: List[Dict[str, Any]], grid: Dict[str, Sequence[float]]
     """Write ``<out>/table1.md`` and ``<out>/table1/results.json``."""
     os.makedirs(os.path.join(out, 'table1'), exist_ok=True)
     date = datetime.date.today().isoformat()
-    best, r = closest(rows), reach(rows)
+    best, r, fit = closest(rows), reach(rows), closest_bins(rows)
     default = next(x for x in rows if x['default'])
     data = {'date': date, 'machine': machine, 'commit': commit, 'command': command,
             'seconds': seconds, 'cp_grid': cp_grid, 'grid': {k: list(v) for k, v in grid.items()},
@@ -412,6 +435,9 @@ def write(out: str, rows: List[Dict[str, Any]], grid: Dict[str, Sequence[float]]
             'closest': {'setting': best['setting'], 'distance': best['distance'],
                         'bin_l1': best['bin_l1'], 'goal_met': best['distance'] <= GOAL,
                         'residuals': residuals(best)},
+            'closest_bins': None if fit is None else {
+                'setting': fit['setting'], 'distance': fit['distance'], 'bin_l1': fit['bin_l1'],
+                'residuals': residuals(fit)},
             'reach': r, 'verdict': verdict(rows), 'rows': rows}
     with open(os.path.join(out, 'table1', 'results.json'), 'w') as f:
         json.dump(data, f, indent=1)
@@ -432,7 +458,13 @@ def write(out: str, rows: List[Dict[str, Any]], grid: Dict[str, Sequence[float]]
               f'<= {GOAL}: **{"met" if best["distance"] <= GOAL else "not met"}**; tie-break '
               f'sum of |bin fraction differences| {best["bin_l1"]:.3f}).', '']
     lines += _bins_table(best)
-    lines += ['', verdict(rows), '', "## The cell's default setting", '',
+    lines += ['', verdict(rows), '']
+    if fit is not None:
+        lines += [f'## Closest per bin of the settings within {GOAL}', '',
+                  f'**{fit["label"]}**: sum of |bin fraction differences| {fit["bin_l1"]:.3f}, '
+                  f'max |f - f_paper| = {fit["distance"]:.3f}.', '']
+        lines += _bins_table(fit) + ['']
+    lines += ["## The cell's default setting", '',
               f'{default["label"]}: max |f - f_paper| = {default["distance"]:.3f} (what '
               f'`sweep` gives at this cp grid).', '']
     lines += _bins_table(default)

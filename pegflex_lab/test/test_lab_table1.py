@@ -69,6 +69,12 @@ def test_quick_table1_run(ros_exe, tmp_path):
         assert res['success'] == pytest.approx(e['success'] - (1.0 - paper[name][0]))
         assert res['counts']['collision'] == round(8000 * e['collision'] / n) - \
             PAPER_TABLE1[name][0]
+    # of the rows that meet the goal, the per-bin choice has the smallest bin_l1
+    meeting = [r['bin_l1'] for r in rows if r['distance'] <= data['goal']]
+    assert (data['closest_bins'] is None) == (not meeting)
+    if meeting:
+        assert data['closest_bins']['bin_l1'] == pytest.approx(min(meeting))
+        assert data['closest_bins']['distance'] <= data['goal']
     # the reachable range is the rows' range
     for name, e in data['reach'].items():
         f = [r['strips'][name]['success'] for r in rows]
