@@ -8,11 +8,19 @@ The cell as separate processes (ROS install): the same nodes and the same YAML a
 store_path '' serves the shipped dataset (pegflex_learning's data/paper_strips.npz imported into
 a cache store, exactly as the one-process `cell` does). launch and launch_ros are not on PyPI: on
 the embedded path use `ros2run pegflex_bringup cell`.
+
+Fails safe:
+- every launch argument is checked (pegflex_bringup.launch_args) and the store prepared before
+  the first node action is returned: a refused launch prints one message naming each bad
+  argument, its value and what is allowed, exits 1 and has started nothing;
+- every node is required (the cell cannot work without any one of them, and none of them ends
+  on its own): each has ``on_exit=Shutdown``, so a node that exits for any reason (a crash, a
+  SIGKILL, a refused start) ends the launch, which stops the others (SIGINT, then SIGTERM and
+  SIGKILL after launch's sigterm/sigkill timeouts) instead of leaving them running.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
-from launch.conditions import IfCondition
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -28,37 +36,38 @@ NODES = [
 ]
 
 
+def _required(package: str, executable: str, parameters: list) -> Node:
+    return Node(package=package, executable=executable, parameters=parameters,
+                output='screen',
+                on_exit=Shutdown(reason=f'{executable} exited: every node of the cell is '
+                                        'required, the cell is stopped'))
+
+
 def _nodes(context):
+    # Everything that can refuse the launch runs here, before any node action exists.
+    from pegflex_bringup.launch_args import ARGUMENTS, check_launch_arguments
     from pegflex_bringup.store import prepare_store, share_file
     from pegflex_learning.shipped import dataset_path
+    args = check_launch_arguments({name: LaunchConfiguration(name).perform(context)
+                                   for name in ARGUMENTS})
     config = share_file('config', 'cell.yaml')
-    dataset = LaunchConfiguration('dataset').perform(context) or dataset_path()
-    store = prepare_store(LaunchConfiguration('store_path').perform(context), dataset)
-    objects = LaunchConfiguration('objects').perform(context)
+    store = prepare_store(args.store_path, args.dataset or dataset_path())
     actions = []
     for package, executable in NODES:
         params = [config]
         if executable == 'density_server':
             params.append({'store_path': store})
-        if executable == 'scanner' and objects:
-            params.append({'objects': [o.strip(" '\"") for o in objects.strip('[]').split(',')
-                                       if o.strip(" '\"")]})
-        actions.append(Node(package=package, executable=executable, parameters=params,
-                            output='screen'))
-    actions.append(Node(package='pegflex_executor', executable='recorder', output='screen',
-                        parameters=[config], condition=IfCondition(LaunchConfiguration('record'))))
+        if executable == 'scanner' and args.objects:
+            params.append({'objects': args.objects})
+        actions.append(_required(package, executable, params))
+    if args.record:
+        actions.append(_required('pegflex_executor', 'recorder', [config]))
     return actions
 
 
 def generate_launch_description() -> LaunchDescription:
-    return LaunchDescription([
-        DeclareLaunchArgument('objects', default_value='',
-                              description="scanner queue, e.g. \"['strip_40','strip_80']\""),
-        DeclareLaunchArgument('store_path', default_value='',
-                              description="experience store; '' = the shipped dataset"),
-        DeclareLaunchArgument('dataset', default_value='',
-                              description='dataset imported when store_path is empty'),
-        DeclareLaunchArgument('record', default_value='false',
-                              description='also record the cell to MCAP'),
-        OpaqueFunction(function=_nodes),
-    ])
+    from pegflex_bringup.launch_args import ARGUMENTS
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=description)
+         for name, (default, description) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])
