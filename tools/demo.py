@@ -45,6 +45,7 @@ class Observer:
     def __init__(self) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from pegflex_common.qos import LATCHED_EVENTS
         from rclpy.qos import qos_profile_sensor_data
         from pegflex_msgs.msg import CellStatus, InsertionOutcome
         from sensor_msgs.msg import Image
@@ -55,9 +56,11 @@ class Observer:
         self.done_at: Dict[str, float] = {}
         self.inserting = ''
         self.frames: Dict[str, object] = {}
+        # the cell's latched profile: outcomes published before this node matched arrive too
         self.node.create_subscription(InsertionOutcome, '/pegflex/outcome',
-                                      self.outcomes.append, 10)
-        self.node.create_subscription(CellStatus, '/pegflex/cell_status', self._on_status, 100)
+                                      self.outcomes.append, LATCHED_EVENTS)
+        self.node.create_subscription(CellStatus, '/pegflex/cell_status', self._on_status,
+                                      LATCHED_EVENTS)
         self.node.create_subscription(Image, '/pegflex/camera/image_raw', self._on_image,
                                       qos_profile_sensor_data)
         self.executor = SingleThreadedExecutor()

@@ -7,11 +7,15 @@ The QoS of the cell's topics and services: one definition, used by every publish
   more slowly than a burst of them arrives (a conveyor that stalled, a replayed bag), so the
   burst waits in this queue; a publisher must keep as many for a burst to survive a slow
   subscriber, and the coordinator keeps as many on these topics.
-- ``EVENT_QOS`` (reliable, volatile, keep last 10): every message is an event (/pegflex/plan).
-- ``LATCHED_EVENTS`` (reliable, transient local, keep last 100): /pegflex/outcome and
-  /pegflex/cell_status, so a monitor or a recorder that joins late (or whose discovery finishes
-  late) still gets the recent ones; subscribe with the same profile to receive them (a volatile
-  subscriber matches too, and gets what is published after it matched).
+- ``EVENT_QOS`` (reliable, volatile, keep last 10): every message is an event
+  (/pegflex/trajectory).
+- ``LATCHED_EVENTS`` (reliable, transient local, keep last ``LATCHED_EVENTS_DEPTH`` = 100):
+  /pegflex/outcome and /pegflex/cell_status, so a monitor or a recorder that joins late (or
+  whose discovery finishes late) still gets the last 100 of each; subscribe with the same
+  profile to receive them (a volatile subscriber matches too, and gets only what is published
+  after it matched). 100 outcomes are a long shift of the cell (one insertion takes seconds)
+  and a few hundred kilobytes of history kept by the coordinator; every publisher and
+  subscriber of the two topics (coordinator, recorder, replay, tests, tools) uses this profile.
 - ``LATCHED_SCENE`` (reliable, transient local, keep last 1): the latest picture, for late
   subscribers such as RViz (/pegflex/markers, published by trajectory_node and arm_sim alike,
   /pegflex/path), so one latched subscriber matches every publisher.
@@ -21,14 +25,20 @@ The QoS of the cell's topics and services: one definition, used by every publish
   server; with this depth a burst of 200 concurrent calls from one client (or five such clients)
   is queued, not dropped. Both ends need it: clients of /pegflex/get_control_point and
   /pegflex/add_experience that send bursts create their client with ``qos_profile=SERVICE_QOS``.
+
+``TOPIC_QOS`` / :func:`topic_qos` map each of these topics to its profile, for the tools that
+handle any topic by name (recorder, replay).
 """
+
+from typing import Dict, Optional
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 STREAM_DEPTH = 100
 STREAM_QOS = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 EVENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED_EVENTS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+LATCHED_EVENTS_DEPTH = 100
+LATCHED_EVENTS = QoSProfile(depth=LATCHED_EVENTS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_SCENE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -36,3 +46,24 @@ SERVICE_DEPTH = 1000
 SERVICE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE,
                          history=HistoryPolicy.KEEP_LAST, depth=SERVICE_DEPTH)
+
+#: The profile of each of the cell's topics that this module fixes, for the tools that handle
+#: any topic (the recorder subscribes, replay publishes, with the topic's own profile).
+TOPIC_QOS: Dict[str, QoSProfile] = {
+    '/pegflex/scan': STREAM_QOS,
+    '/pegflex/deformation': STREAM_QOS,
+    '/pegflex/features': STREAM_QOS,
+    '/pegflex/trajectory': EVENT_QOS,
+    '/pegflex/outcome': LATCHED_EVENTS,
+    '/pegflex/cell_status': LATCHED_EVENTS,
+    '/pegflex/markers': LATCHED_SCENE,
+    '/pegflex/trajectory_path': LATCHED_SCENE,
+}
+
+
+def topic_qos(topic: str) -> Optional[QoSProfile]:
+    """Return the cell's profile of ``topic`` (a copy), or None for a topic not in TOPIC_QOS."""
+    profile = TOPIC_QOS.get(topic)
+    return None if profile is None else QoSProfile(
+        history=profile.history, depth=profile.depth, reliability=profile.reliability,
+        durability=profile.durability)

@@ -5,6 +5,7 @@ import functools
 import time
 
 from conftest import subscribed, wait_until
+from pegflex_common.qos import LATCHED_EVENTS
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.conversions import material_to_msg, mesh_to_msg
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
@@ -40,8 +41,9 @@ def cell_without_density(spawn, ros_exe):
 def test_missing_density_server_fails_each_object_and_goes_on(cell_without_density, ros_client):
     outcomes, statuses = [], []
     ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
-                                        10)
-    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
+                                        LATCHED_EVENTS)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append,
+                                        LATCHED_EVENTS)
     pub = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
     # the deformation node listens too: wait for the coordinator's own subscription
     assert _wait_until(lambda: subscribed(ros_client.node, pub, 'coordinator', 'deformation_node'))
@@ -66,3 +68,17 @@ def test_missing_density_server_fails_each_object_and_goes_on(cell_without_densi
         assert seen[:1] == ['scan'] and seen[-1] == 'failed'
         assert {'model', 'features', 'plan'} <= set(seen)
     assert 'already queued or handled' in cell_without_density[2].output()
+
+    # a monitor that joins now, after every outcome was published, still gets them all
+    late_outcomes, late_statuses = [], []
+    ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome',
+                                        late_outcomes.append, LATCHED_EVENTS)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status',
+                                        late_statuses.append, LATCHED_EVENTS)
+    assert len(statuses) <= LATCHED_EVENTS.depth  # else the late one gets the last depth only
+    assert _wait_until(lambda: len(late_outcomes) >= 3 and len(late_statuses) >= len(statuses))
+    # as bytes: a failed outcome's min_clearance is NaN, which no message compares equal to
+    from rclpy.serialization import serialize_message
+    assert [serialize_message(m) for m in late_outcomes] == \
+        [serialize_message(m) for m in outcomes]
+    assert late_statuses == statuses
