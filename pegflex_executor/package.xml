@@ -25,6 +25,7 @@
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
 
+  <test_depend>std_srvs</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

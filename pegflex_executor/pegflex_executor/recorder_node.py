@@ -6,7 +6,10 @@ Topics are discovered on the graph every ``discovery_period`` and recorded when 
 matches one of the ``topics`` regular expressions. Subscriptions are raw: the CDR bytes go to
 the file untouched. The bag is closed with its summary on SIGINT; a killed recorder leaves a
 file readable up to the last chunk (closed at least every ``flush_period``), which ``recover``
-completes. A truncated bag found at ``output`` when the recorder starts is recovered to
+completes. Each topic's channel keeps its publishers' offered QoS as rosbag2 does
+(``offered_qos_profiles``), so replay (and ``ros2 bag play``) publish latched topics latched.
+The cell's topics are subscribed with the cell's profile of them (pegflex_common.qos). A
+truncated bag found at ``output`` when the recorder starts is recovered to
 ``<output>.recovered.mcap`` (see recover.py) before the output is written afresh.
 """
 
@@ -16,7 +19,9 @@ import time
 from typing import Dict, List, Optional
 
 from pegflex_common.executor import run_node
+from pegflex_common.qos import topic_qos
 from pegflex_executor.bag import BagWriter, message_class
+from pegflex_executor.bag_qos import offered_qos_yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -76,9 +81,10 @@ class Recorder(Node):
             if not self.get_publishers_info_by_topic(topic):
                 continue  # only subscribers so far: wait for a publisher to match its QoS
             type_name = types[0]
+            offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
             try:
                 cls = message_class(type_name)
-                self._writer.add_topic(topic, type_name)
+                self._writer.add_topic(topic, type_name, offered_qos_yaml(offered))
             except (ValueError, OSError) as err:
                 self.get_logger().warning(f'not recording {topic}: {err}')
                 self._recorded[topic] = None
@@ -89,7 +95,15 @@ class Recorder(Node):
             self.get_logger().info(f'recording {topic} [{type_name}]')
 
     def _qos_for(self, topic: str) -> QoSProfile:
-        """Match the publishers: transient-local when they all latch, best effort if any is."""
+        """
+        Return the cell's profile of a cell topic (pegflex_common.qos), else match the publishers.
+
+        Another topic is subscribed transient-local when its publishers all latch, best effort
+        if any of them is.
+        """
+        cell = topic_qos(topic)
+        if cell is not None:
+            return cell
         infos = self.get_publishers_info_by_topic(topic)
         qos = QoSProfile(depth=100)
         if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL

@@ -6,8 +6,20 @@ replay: play an MCAP bag onto the graph with its original timing.
 [--wait-subscribers TIMEOUT] [--quiet]``
 publishes each recorded CDR message on its topic at its recorded time offset divided by the
 rate, for bags written by ``recorder`` and by rosbag2 (or any writer of the ``ros2`` MCAP
-profile). Publishers take the recorded QoS where the bag has it (rosbag2's
-``offered_qos_profiles``), else reliable depth 100. Progress goes to the terminal (stderr).
+profile). Like ``ros2 bag play``:
+
+- QoS per topic, first found of: ``--qos-profile-overrides-path FILE`` (rosbag2's format, see
+  bag_qos.py), the profile the bag recorded as offered (``offered_qos_profiles``: latched topics
+  replay latched), the cell's profile of the topic (pegflex_common.qos.TOPIC_QOS), else
+  reliable, volatile, keep last 100;
+- topics whose message type is not installed are skipped, named in one warning, and the rest
+  plays;
+- service event topics (``<service>/_service_event``, ``pkg/srv/S_Event``) are played as the
+  topics they were recorded as (what ``ros2 bag play`` does without
+  ``--publish-service-requests``; no service is called), named in one INFO line.
+
+Progress goes to the terminal (stderr). Exit 0 played, 1 unreadable bag, 2 bad arguments (a
+bad overrides file included).
 """
 
 import argparse
@@ -16,41 +28,31 @@ import threading
 import time
 from typing import Dict, List, Optional
 
+from pegflex_common.qos import topic_qos
 from pegflex_executor.bag import Bag, BagMessage, message_class, read_bag
+from pegflex_executor.bag_qos import playback_qos, read_overrides
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.utilities import remove_ros_args
 
-
-def qos_from_bag(qos_yaml: str) -> QoSProfile:
-    """Return the QoS recorded by rosbag2 (first offered profile), else reliable depth 100."""
-    qos = QoSProfile(depth=100)
-    if not qos_yaml:
-        return qos
-    import yaml
-    try:
-        profiles = yaml.safe_load(qos_yaml) or []
-        first = profiles[0] if isinstance(profiles, list) and profiles else {}
-    except yaml.YAMLError:
-        return qos
-    durability = str(first.get('durability', '')).lower()
-    reliability = str(first.get('reliability', '')).lower()
-    if durability in ('1', 'transient_local'):
-        qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    if reliability in ('2', 'best_effort'):
-        qos.reliability = ReliabilityPolicy.BEST_EFFORT
-    return qos
+SERVICE_EVENT_SUFFIX = '/_service_event'
 
 
 class Replayer(Node):
 
-    def __init__(self, bag: Bag, **kwargs) -> None:
+    def __init__(self, bag: Bag, overrides: Optional[Dict[str, QoSProfile]] = None,
+                 **kwargs) -> None:
         super().__init__('replay', **kwargs)
+        overrides = overrides or {}
         self._topic_publishers: Dict[str, object] = {}
         #: topic -> type name of the topics skipped because their type is not installed
         self.skipped: Dict[str, str] = {}
+        #: topic -> the QoS it is published with
+        self.qos: Dict[str, QoSProfile] = {}
+        #: the service event topics played (as topics)
+        self.service_events: List[str] = []
         for message in bag.messages:
             if message.topic in self._topic_publishers or message.topic in self.skipped:
                 continue
@@ -59,8 +61,23 @@ class Replayer(Node):
             except ValueError:  # as ros2 bag play: skip the topic, play the rest
                 self.skipped[message.topic] = message.type_name
                 continue
+            try:
+                qos = playback_qos(message.topic, message.qos_yaml, overrides,
+                                   topic_qos(message.topic))
+            except ValueError as err:  # a bag's unreadable QoS record: say so, play anyway
+                qos = playback_qos(message.topic, '', overrides, topic_qos(message.topic))
+                self.get_logger().warning(f'{err}; playing {message.topic} with '
+                                          f'{qos.reliability.short_key}, '
+                                          f'{qos.durability.short_key}, depth {qos.depth}')
+            if message.topic.endswith(SERVICE_EVENT_SUFFIX):
+                self.service_events.append(message.topic)
+            self.qos[message.topic] = qos
             self._topic_publishers[message.topic] = self.create_publisher(
-                cls, message.topic, qos_from_bag(message.qos_yaml))
+                cls, message.topic, qos)
+        unused = sorted(set(overrides) - set(self.qos) - set(self.skipped))
+        if unused:
+            self.get_logger().warning('QoS overrides for topics this replay does not play: '
+                                      + ', '.join(unused))
 
     def wait_for_subscribers(self, timeout: float) -> bool:
         """Wait until every topic has a subscriber, at most ``timeout`` seconds."""
@@ -143,6 +160,9 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument('--wait-subscribers', type=float, default=0.0, metavar='TIMEOUT',
                         help='[s] after the delay, wait up to TIMEOUT until every topic has '
                              'a subscriber')
+    parser.add_argument('--qos-profile-overrides-path', metavar='FILE',
+                        help='YAML {topic: {reliability, durability, history, depth, ...}} '
+                             "(ros2 bag play's format): the QoS to publish those topics with")
     parser.add_argument('--quiet', action='store_true', help='no progress line')
     args = parser.parse_args(argv)
     if args.rate <= 0 or min(args.start_offset, args.delay, args.wait_subscribers) < 0:
@@ -154,6 +174,12 @@ def main(args=None) -> int:
     argv = remove_ros_args(args if args is not None else sys.argv)[1:]
     options = parse_args(argv)
     try:
+        overrides = read_overrides(options.qos_profile_overrides_path) \
+            if options.qos_profile_overrides_path else {}
+    except ValueError as err:
+        print(f'replay: {err}', file=sys.stderr)
+        return 2
+    try:
         bag = read_bag(options.bag, options.topics)
     except (OSError, ValueError) as err:
         print(f'replay: {err}', file=sys.stderr)
@@ -162,11 +188,14 @@ def main(args=None) -> int:
         print(f'replay: {options.bag} ends early (no summary, e.g. a killed recorder); '
               f'playing its {len(bag.messages)} readable messages', file=sys.stderr)
     rclpy.init(args=args)
-    node = Replayer(bag)
+    node = Replayer(bag, overrides)
     if node.skipped:
         node.get_logger().warning(
             'skipping topics whose message type is not installed: ' + ', '.join(
                 f'{topic} ({type_name})' for topic, type_name in sorted(node.skipped.items())))
+    if node.service_events:
+        node.get_logger().info('playing service event topics as topics (no service is '
+                               'called): ' + ', '.join(sorted(node.service_events)))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -16,9 +16,11 @@ import threading
 import time
 
 from conftest import wait_until
-from pegflex_executor import bag
+from pegflex_common.qos import LATCHED_EVENTS
+from pegflex_executor import bag, bag_qos
 from pegflex_msgs.msg import CellStatus, ScannedObject
 import pytest
+from rclpy.qos import DurabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
@@ -101,9 +103,9 @@ def test_rejects_a_file_that_is_not_a_bag(tmp_path):
         bag.read_bag(str(path))
 
 
-def _collect(ros_client, msg_type, topic):
+def _collect(ros_client, msg_type, topic, qos=100):
     received = []
-    ros_client.node.create_subscription(msg_type, topic, received.append, 100)
+    ros_client.node.create_subscription(msg_type, topic, received.append, qos)
     return received
 
 
@@ -115,7 +117,8 @@ def test_record_then_replay_message_by_message(spawn, ros_exe, ros_client, tmp_p
     recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
                      '-p', f'output:={path}', '-p', 'discovery_period:=0.1')
     recorder.wait_for_output('recorder ready')
-    publisher = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status', 100)
+    publisher = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status',
+                                                 LATCHED_EVENTS)
     assert _wait_until(lambda: publisher.get_subscription_count() > 0), recorder.output()
     sent = [CellStatus(object_id=f'obj-{i}', stage='plan', message=f'step {i}')
             for i in range(30)]
@@ -129,9 +132,12 @@ def test_record_then_replay_message_by_message(spawn, ros_exe, ros_client, tmp_p
     assert not recorded.truncated
     assert [deserialize_message(m.data, CellStatus) for m in recorded.messages
             if m.topic == '/pegflex/cell_status'] == sent
+    # the publisher's offered QoS is kept as rosbag2 keeps it: the topic replays latched
+    offered = bag_qos.offered_profiles(recorded.messages[0].qos_yaml, 'cell_status')
+    assert [p.durability for p in offered] == [DurabilityPolicy.TRANSIENT_LOCAL]
     ros_client.node.destroy_publisher(publisher)
 
-    received = _collect(ros_client, CellStatus, '/pegflex/cell_status')
+    received = _collect(ros_client, CellStatus, '/pegflex/cell_status', LATCHED_EVENTS)
     replay = spawn(ros_exe('pegflex_executor', 'replay'), str(path), '--rate', '4',
                    '--delay', '0.2', '--wait-subscribers', '30', '--quiet')
     assert _wait_until(lambda: len(received) >= len(sent)), replay.output()
@@ -206,6 +212,144 @@ def test_replay_skips_a_topic_whose_type_is_not_installed(spawn, ros_exe, ros_cl
     assert ('skipping topics whose message type is not installed: /pegflex/unknown '
             '(pegflex_nowhere/msg/Unknown)') in replay.output()
     assert 'Traceback' not in replay.output()
+
+
+def _write_mcap(path, channels, count=5, period_ns=100_000_000):
+    """
+    Write an MCAP bag as rosbag2 lays it out, with the mcap library alone.
+
+    ``channels``: (topic, type name, schema text, CDR bytes, offered_qos_profiles YAML); each
+    topic gets ``count`` messages ``period_ns`` apart. Types need not be installed here.
+    """
+    from mcap.writer import Writer
+    with open(path, 'wb') as f:
+        writer = Writer(f)
+        writer.start(profile='ros2', library='pegflex test')
+        ids = []
+        for topic, type_name, schema, _, qos_yaml in channels:
+            schema_id = writer.register_schema(type_name, 'ros2msg', schema.encode())
+            ids.append(writer.register_channel(topic, 'cdr', schema_id,
+                                               {'offered_qos_profiles': qos_yaml}))
+        for i in range(count):
+            for channel_id, (_, _, _, data, _) in zip(ids, channels):
+                t = 5_000_000_000 + i * period_ns + channel_id
+                writer.add_message(channel_id, log_time=t, data=data, publish_time=t,
+                                   sequence=i)
+        writer.finish()
+
+
+#: offered_qos_profiles as rosbag2 (Jazzy) writes them for a latched publisher
+LATCHED_OFFER = """- history: unknown
+  depth: 0
+  reliability: reliable
+  durability: transient_local
+  deadline:
+    sec: 9223372036
+    nsec: 854775807
+  lifespan:
+    sec: 9223372036
+    nsec: 854775807
+  liveliness: automatic
+  liveliness_lease_duration:
+    sec: 9223372036
+    nsec: 854775807
+  avoid_ros_namespace_conventions: false
+"""
+
+
+def test_replay_plays_like_ros2_bag_play(spawn, ros_exe, ros_client, tmp_path):
+    """
+    An uninstalled type is skipped with one warning; QoS from overrides and the bag's offers.
+
+    test_msgs is not installed here (the type of rosbag2's own test bags); /pegflex/latched
+    was recorded as offered transient local, /pegflex/plain with no QoS record and an override
+    to best effort + transient local; a service event topic plays as a topic.
+    """
+    import importlib.util
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import Trigger
+    assert importlib.util.find_spec('test_msgs') is None, 'the test needs an uninstalled type'
+    path = tmp_path / 'mixed.mcap'
+    _write_mcap(path, [
+        ('/pegflex/test_empty', 'test_msgs/msg/Empty', '', b'\x00\x01\x00\x00\x00', ''),
+        ('/pegflex/latched', 'std_msgs/msg/String', 'string data',
+         serialize_message(String(data='latched')), LATCHED_OFFER),
+        ('/pegflex/plain', 'std_msgs/msg/String', 'string data',
+         serialize_message(String(data='plain')), ''),
+        ('/pegflex/probe/_service_event', 'std_srvs/srv/Trigger_Event', '',
+         serialize_message(Trigger.Event()), ''),
+    ])
+    overrides = tmp_path / 'overrides.yaml'
+    overrides.write_text('/pegflex/plain:\n  reliability: best_effort\n'
+                         '  durability: transient_local\n  history: keep_last\n  depth: 5\n')
+    latched = _collect(ros_client, String, '/pegflex/latched',
+                       QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    plain = _collect(ros_client, String, '/pegflex/plain',
+                     QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    events = _collect(ros_client, Trigger.Event, '/pegflex/probe/_service_event')
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(path), '--loop', '--quiet',
+                   '--delay', '0.2', '--wait-subscribers', '30',
+                   '--qos-profile-overrides-path', str(overrides))
+    assert _wait_until(lambda: len(latched) >= 5 and len(events) >= 5 and plain), \
+        replay.output()
+    assert {m.data for m in latched} == {'latched'} and {m.data for m in plain} == {'plain'}
+
+    def offered(topic):
+        infos = [i for i in ros_client.node.get_publishers_info_by_topic(topic)
+                 if i.node_name == 'replay']
+        return infos[0].qos_profile if infos else None
+
+    assert _wait_until(lambda: offered('/pegflex/plain') is not None), replay.output()
+    assert offered('/pegflex/latched').durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert offered('/pegflex/latched').reliability == ReliabilityPolicy.RELIABLE
+    assert offered('/pegflex/plain').durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert offered('/pegflex/plain').reliability == ReliabilityPolicy.BEST_EFFORT
+    assert replay.stop() == 0
+    output = replay.output()
+    assert output.count('not installed') == 1, output
+    assert ('skipping topics whose message type is not installed: /pegflex/test_empty '
+            '(test_msgs/msg/Empty)') in output
+    assert 'playing service event topics as topics (no service is called): ' \
+           '/pegflex/probe/_service_event' in output
+    assert 'Traceback' not in output
+
+
+def test_replay_refuses_a_bad_qos_overrides_file(ros_exe, tmp_path):
+    path = tmp_path / 'one.mcap'
+    _write_mcap(path, [('/pegflex/plain', 'std_msgs/msg/String', 'string data',
+                        serialize_message(String(data='x')), '')], count=1)
+    overrides = tmp_path / 'bad.yaml'
+    overrides.write_text('/pegflex/plain:\n  durability: forever\n')
+    run = subprocess.run([ros_exe('pegflex_executor', 'replay'), str(path),
+                          '--qos-profile-overrides-path', str(overrides)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    assert f"replay: QoS overrides {overrides}: /pegflex/plain: durability 'forever' is not " \
+           'one of' in run.stderr
+    assert 'transient_local' in run.stderr and 'Traceback' not in run.stderr
+
+
+def test_qos_records_and_overrides_read_as_rosbag2_writes_them():
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    profile = QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    back, = bag_qos.offered_profiles(bag_qos.offered_qos_yaml([profile]), 'round trip')
+    assert (back.depth, back.reliability, back.durability) == \
+        (7, ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL)
+    # Humble's bags: the rmw enum integers (reliability 2 = best effort, durability 1 = latched)
+    humble, = bag_qos.offered_profiles('- {history: 3, depth: 0, reliability: 2, '
+                                       'durability: 1}', 'humble')
+    assert humble.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert humble.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    # precedence: override > the bag's offer (reliability, durability) > the cell's profile
+    played = bag_qos.playback_qos('/pegflex/cell_status', '', {}, LATCHED_EVENTS)
+    assert (played.durability, played.depth) == (DurabilityPolicy.TRANSIENT_LOCAL, 100)
+    played = bag_qos.playback_qos('/x', LATCHED_OFFER, {})
+    assert played.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert (played.history, played.depth) == (HistoryPolicy.KEEP_LAST, 100)  # not 'unknown'
+    assert bag_qos.playback_qos('/x', LATCHED_OFFER, {'/x': profile}) is profile
+    with pytest.raises(ValueError, match="unknown QoS policy 'durabilty'"):
+        bag_qos.profile_from_dict({'durabilty': 'volatile'}, 'typo')
 
 
 FEEDBACK_TOPIC = '/pegflex/execute_insertion/_action/feedback'
