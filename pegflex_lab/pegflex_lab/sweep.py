@@ -13,7 +13,10 @@ default ``<store>.sweep`` or ``.pegflex_sweep``), so an interrupted sweep run ag
 arguments continues where it stopped; an object's experiences are written to the store once all
 its chunks are done, and the store's metadata remembers that, so they are never written twice.
 Chunks run on local processes (``--jobs``, default all cores) or on a Dask distributed cluster
-(``--scheduler tcp://HOST:PORT``).
+(``--scheduler tcp://HOST:PORT``). On Dask every wait is bounded by ``--scheduler-timeout``
+(:data:`DASK_TIMEOUT`, 10 s): a scheduler not reached within it, or a cluster left without a
+single worker for that long while chunks are still to do (every worker died), ends the sweep
+with :class:`DaskFailure` (one line, exit 1); the chunks finished until then are saved.
 """
 
 import argparse
@@ -32,6 +35,14 @@ from pegflex_sim.evaluate import (control_points, CP_BOX, evaluate_fast, evaluat
                                   prepare, PreparedObject, SweepSettings)
 
 STATE_VERSION = 1
+#: [s] default bound of a Dask wait: reaching the scheduler, or a cluster without workers
+DASK_TIMEOUT = 10.0
+#: [s] how often a Dask sweep checks that its cluster still has workers
+DASK_POLL = 0.5
+
+
+class DaskFailure(RuntimeError):
+    """The Dask cluster cannot run the sweep (unreachable, no worker left); the message says."""
 
 
 def evaluate_chunk(obj: PreparedObject, cps: np.ndarray, collision: str
@@ -107,7 +118,8 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
           scheduler: Optional[str] = None, settings: SweepSettings = SweepSettings(),
           chunk: int = 500, geometry: Any = None, progress: bool = True,
           log: Callable[[str], None] = print,
-          max_chunks: int = 0) -> Dict[str, Dict[str, Any]]:
+          max_chunks: int = 0,
+          scheduler_timeout: float = DASK_TIMEOUT) -> Dict[str, Dict[str, Any]]:
     """
     Run the sweep; return ``{object_id: {'cps', 'success', 'clearance', 'summary'}}``.
 
@@ -120,6 +132,8 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
     :param scheduler: Dask scheduler address ``tcp://HOST:PORT`` (overrides ``jobs``).
     :param max_chunks: run at most this many of the chunks still to do (0 = all), e.g. to
         time-box a sweep on a shared machine; the rest is left for the next run.
+    :param scheduler_timeout: [s] bound of each Dask wait (see :data:`DASK_TIMEOUT`).
+    :raises DaskFailure: the scheduler not reached, or no worker left, within the bound.
     :raises Unfinished: ``max_chunks`` left chunks to do (nothing is stored then).
     :raises pegflex_sim.objects.ObjectError: an unknown name or unreadable mesh.
     :raises ValueError: bad grid or collision path.
@@ -168,7 +182,8 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
             f'({collision} path, ' + (f'Dask {scheduler})' if scheduler else
                                       f'{jobs or os.cpu_count()} local process(es))'))
     left = todo[max_chunks:] if max_chunks > 0 else []
-    _run(todo[:len(todo) - len(left)], collision, jobs, scheduler, results, bar)
+    _run(todo[:len(todo) - len(left)], collision, jobs, scheduler, results, bar,
+         scheduler_timeout)
     if left:
         raise Unfinished(len(todo) - len(left), len(left))
     if store:
@@ -190,8 +205,55 @@ def _save(path: str, success: np.ndarray, clearance: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
+def _run_dask(todo: list, collision: str, scheduler: str, cps: np.ndarray,
+              done: Callable[..., None], timeout: float) -> None:
+    """Run the chunks on a Dask cluster; every wait bounded by ``timeout`` (DaskFailure)."""
+    from distributed import Client, KilledWorker, wait
+    from distributed.comm.core import CommClosedError
+    try:
+        client = Client(scheduler, timeout=f'{timeout}s')
+    except (OSError, TimeoutError) as err:
+        raise DaskFailure(f'cannot reach the Dask scheduler {scheduler} within {timeout:g} s '
+                          f'({type(err).__name__}); is it running, and is the address '
+                          'right?') from None
+    with client:
+        futures = {}
+        for obj, _, lo, hi, path in todo:
+            future = client.submit(evaluate_chunk, obj, cps[lo:hi], collision, pure=False)
+            futures[future] = (obj, lo, hi, path)
+        pending = set(futures)
+        workerless_since: Optional[float] = None
+        try:
+            while pending:
+                try:
+                    finished, pending = wait(pending, timeout=DASK_POLL,
+                                             return_when='FIRST_COMPLETED')
+                except TimeoutError:
+                    finished = set()
+                for future in finished:
+                    done(*futures[future], future.result())
+                if not pending:
+                    break
+                if client.nthreads():
+                    workerless_since = None
+                elif workerless_since is None:
+                    workerless_since = time.monotonic()
+                elif time.monotonic() - workerless_since >= timeout:
+                    raise DaskFailure(
+                        f'no Dask worker left on {scheduler} for {timeout:g} s (did they all '
+                        f'die?); {len(pending)} chunk(s) not done, the finished ones are '
+                        'saved: run again to continue')
+        except KilledWorker as err:
+            raise DaskFailure(f'a chunk killed every Dask worker that ran it ({err}); the '
+                              'finished chunks are saved') from None
+        except (OSError, CommClosedError) as err:
+            raise DaskFailure(f'lost the Dask scheduler {scheduler} ({type(err).__name__}); '
+                              'the finished chunks are saved') from None
+
+
 def _run(todo: list, collision: str, jobs: int, scheduler: Optional[str],
-         results: Dict[str, Dict[str, Any]], bar: Progress) -> None:
+         results: Dict[str, Dict[str, Any]], bar: Progress,
+         scheduler_timeout: float = DASK_TIMEOUT) -> None:
     def done(obj: PreparedObject, lo: int, hi: int, path: str, value: tuple) -> None:
         success, clearance = value
         results[obj.object_id]['success'][lo:hi] = success
@@ -203,14 +265,7 @@ def _run(todo: list, collision: str, jobs: int, scheduler: Optional[str],
         return
     cps = next(iter(results.values()))['cps']
     if scheduler:
-        from distributed import as_completed as dask_completed, Client
-        with Client(scheduler, timeout='30s') as client:
-            futures = {}
-            for obj, _, lo, hi, path in todo:
-                future = client.submit(evaluate_chunk, obj, cps[lo:hi], collision, pure=False)
-                futures[future] = (obj, lo, hi, path)
-            for future in dask_completed(futures):
-                done(*futures[future], future.result())
+        _run_dask(todo, collision, scheduler, cps, done, scheduler_timeout)
         return
     workers = jobs or os.cpu_count() or 1
     if workers == 1 or len(todo) == 1:
@@ -262,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
                         '.pegflex_sweep)')
     parser.add_argument('--jobs', type=int, default=0, help='local processes (0 = all cores)')
     parser.add_argument('--scheduler', help='Dask distributed scheduler, tcp://HOST:PORT')
+    parser.add_argument('--scheduler-timeout', type=float, default=DASK_TIMEOUT, metavar='S',
+                        help='[s] give up when the scheduler is not reached, or the cluster '
+                        f'has no worker, for this long (default {DASK_TIMEOUT:g})')
     parser.add_argument('--links', type=int, default=SweepSettings.links,
                         help='revolute joints of the object chain')
     parser.add_argument('--samples', type=int, default=SweepSettings.samples,
@@ -275,13 +333,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run ``sweep`` (exit 0 on success, 2 on bad arguments or objects)."""
+    """Run ``sweep`` (exit 0 on success, 1 when Dask cannot run it, 2 on bad arguments)."""
     from pegflex_sim.objects import ObjectError
     args = build_parser().parse_args(argv)
     if args.grid < 1 or args.links < 1 or args.samples < 2 or args.chunk < 1 or \
-            args.max_chunks < 0:
-        print('sweep: --grid, --links, --chunk must be >= 1, --samples >= 2 and '
-              '--max-chunks >= 0',
+            args.max_chunks < 0 or not args.scheduler_timeout > 0:
+        print('sweep: --grid, --links, --chunk must be >= 1, --samples >= 2, '
+              '--max-chunks >= 0 and --scheduler-timeout > 0',
               file=sys.stderr)
         return 2
     if args.scheduler and not args.scheduler.startswith('tcp://'):
@@ -293,10 +351,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         results = sweep(args.objects, args.grid, args.collision, args.store, args.state,
                         args.jobs, args.scheduler, settings, args.chunk,
-                        progress=not args.no_progress, max_chunks=args.max_chunks)
+                        progress=not args.no_progress, max_chunks=args.max_chunks,
+                        scheduler_timeout=args.scheduler_timeout)
     except Unfinished as stopped:
         print(f'sweep: stopped at --max-chunks: {stopped}')
         return 0
+    except DaskFailure as failed:
+        print(f'sweep: {failed}', file=sys.stderr)
+        return 1
     except (ObjectError, ValueError) as exc:
         print(f'sweep: {exc}', file=sys.stderr)
         return 2

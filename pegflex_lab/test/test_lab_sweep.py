@@ -7,6 +7,7 @@ from pathlib import Path
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 from pegflex_learning.store import ExperienceStore
@@ -147,3 +148,37 @@ def test_sweep_on_a_dask_cluster_on_loopback(ros_exe, spawn, tmp_path):
         assert {k: d[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')} \
             == {k: l_[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')}
     assert os.path.isdir(tmp_path / 'dask')
+
+
+@pytest.mark.timeout(120)
+def test_sweep_with_a_wrong_scheduler_address_fails_in_one_line(ros_exe, tmp_path):
+    address = f'tcp://127.0.0.1:{_free_port()}'  # nothing listens there
+    result = run(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
+                 '--scheduler', address, '--scheduler-timeout', 2, '--no-progress',
+                 '--state', tmp_path / 'state', timeout=100)
+    assert result.returncode == 1, result.stderr
+    assert f'sweep: cannot reach the Dask scheduler {address} within 2 s' in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+@pytest.mark.timeout(180)
+def test_sweep_whose_workers_all_died_fails_in_one_line(ros_exe, tmp_path):
+    """A real scheduler (LocalCluster, in this process) whose only worker is gone."""
+    from distributed import Client, LocalCluster
+    # tcp on loopback, not the in-process default inproc://: the sweep is another process
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol='tcp://',
+                      host='127.0.0.1', scheduler_port=0, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        assert client.nthreads()  # it had a worker
+        cluster.scale(0)
+        deadline = time.monotonic() + 60
+        while client.nthreads() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not client.nthreads(), 'the worker did not leave'
+        result = run(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
+                     '--scheduler', cluster.scheduler_address, '--scheduler-timeout', 2,
+                     '--no-progress', '--state', tmp_path / 'state', timeout=150)
+    assert result.returncode == 1, result.stderr
+    assert (f'sweep: no Dask worker left on {cluster.scheduler_address} for 2 s (did they all '
+            'die?); 1 chunk(s) not done') in result.stderr
+    assert 'Traceback' not in result.stderr
