@@ -14,13 +14,14 @@ Fails safe:
   the first node action is returned: a refused launch prints one message naming each bad
   argument, its value and what is allowed, exits 1 and has started nothing;
 - every node is required (the cell cannot work without any one of them, and none of them ends
-  on its own): each has ``on_exit=Shutdown``, so a node that exits for any reason (a crash, a
-  SIGKILL, a refused start) ends the launch, which stops the others (SIGINT, then SIGTERM and
-  SIGKILL after launch's sigterm/sigkill timeouts) instead of leaving them running.
+  on its own): each has an ``on_exit`` that logs which node exited and emits ``Shutdown``, so a
+  node that exits for any reason (a crash, a SIGKILL, a refused start) ends the launch, which
+  stops the others (SIGINT, then SIGTERM and SIGKILL after launch's sigterm/sigkill timeouts)
+  instead of leaving them running.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -37,10 +38,14 @@ NODES = [
 
 
 def _required(package: str, executable: str, parameters: list) -> Node:
+    def ended(event, context):
+        if context.is_shutdown:
+            return None  # the launch ends anyway (SIGINT, or another node ended it)
+        reason = (f'{executable} exited (code {event.returncode}): every node of the cell is '
+                  'required, the cell is stopped')
+        return [LogInfo(msg=reason), Shutdown(reason=reason)]
     return Node(package=package, executable=executable, parameters=parameters,
-                output='screen',
-                on_exit=Shutdown(reason=f'{executable} exited: every node of the cell is '
-                                        'required, the cell is stopped'))
+                output='screen', on_exit=ended)
 
 
 def _nodes(context):

@@ -105,5 +105,5 @@ def test_a_node_that_dies_ends_the_launch_and_leaves_nothing_behind(spawn):
     os.kill(victim, signal.SIGKILL)
     launch.popen.wait(120)
     output = launch.output()
-    assert 'feature_node exited: every node of the cell is required' in output
+    assert 'feature_node exited (code -9): every node of the cell is required' in output
     assert wait_until(lambda: not _session(sid), 30), (_session(sid), output)
