@@ -21,13 +21,14 @@ depends on every other pegflex package and none depends on it.
 """
 
 import faulthandler
+import functools
 import os
 import sys
 import traceback
 from typing import List, Optional
 
 from pegflex_bringup.store import CellRefused, prepare_store, share_file
-from pegflex_common.executor import CellExecutor, StartupRefused
+from pegflex_common.executor import CellExecutor, construct_node, StartupRefused
 from pegflex_executor.coordinator_node import Coordinator
 from pegflex_executor.recorder_node import Recorder
 from pegflex_executor.trajectory_node import TrajectoryNode
@@ -96,12 +97,15 @@ def build_nodes(config: CellConfig) -> List[Node]:
     for cls in components:
         if cls is DensityServer:
             try:
-                nodes.append(cls(parameter_overrides=[Parameter('store_path', value=store)]))
+                nodes.append(construct_node(functools.partial(
+                    cls, parameter_overrides=[Parameter('store_path', value=store)])))
             except StoreRefused as err:   # e.g. its rows differ from its counter
                 raise CellRefused(str(err)) from None
+            except StartupRefused as err:
+                raise CellRefused(f'{cls.__name__}: {err}') from None
         else:
             try:
-                nodes.append(cls())
+                nodes.append(construct_node(cls))
             except StartupRefused as err:
                 raise CellRefused(f'{cls.__name__}: {err}') from None
     return nodes

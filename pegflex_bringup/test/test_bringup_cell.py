@@ -301,3 +301,16 @@ def test_launch_file_starts_the_same_nodes_as_the_cell(ros_exe):
     for (package, executable), cls in zip(nodes, COMPONENTS):
         assert cls.__module__.startswith(package + '.')
         assert os.access(ros_exe(package, executable), os.X_OK)
+
+
+@pytest.mark.parametrize('override, refusal', [
+    ('weighting:=bogus', "DensityServer: invalid start-up parameter: weighting 'bogus' is not "
+                         'one of clearance, equal'),
+    ('grid_u:=0', 'FeatureNode: invalid start-up parameter: Invalid parameter value (0)'),
+])
+def test_cell_refuses_a_bad_start_up_parameter_of_any_node(spawn, ros_exe, override, refusal):
+    cell = spawn(ros_exe('pegflex_bringup', 'cell'), '--ros-args', '-p', override)
+    assert cell.popen.wait(120) == 2, cell.output()
+    fatal = [line for line in cell.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and f'cell refused to start: {refusal}' in fatal[0], fatal
+    assert 'Traceback' not in cell.output()

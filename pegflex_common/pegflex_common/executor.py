@@ -175,6 +175,21 @@ class StartupRefused(ValueError):
     """A node cannot start (e.g. a start-up parameter is invalid); the message says why."""
 
 
+def construct_node(factory: Callable[[], Node]) -> Node:
+    """
+    Build a node; a start-up parameter rclpy itself refuses becomes :class:`StartupRefused`.
+
+    rclpy raises at ``declare_parameter`` for a value outside the descriptor's range or of
+    the wrong type (``-p grid_u:=0``, ``-p grid_u:=abc``); its message names the parameter,
+    the value and the range or type expected.
+    """
+    from rclpy.exceptions import ParameterException
+    try:
+        return factory()
+    except ParameterException as err:
+        raise StartupRefused(f'invalid start-up parameter: {err}') from None
+
+
 def validate_start_parameters(node: Node, validator: Callable) -> None:
     """
     Check a node's start-up parameters with the callback that checks ``param set``.
@@ -201,7 +216,8 @@ def run_node(factory: Callable[[], Node],
     :param on_stop: called with (node, executor) before the executor shuts down (e.g. stop
         a motion); then, as the one-process cell does, the node is closed (``close()``, when
         it has one) and destroyed.
-    :return: the exit code: 0, or 2 when the node refused to start (one FATAL line says why).
+    :return: the exit code: 0, or 2 when the node refused to start (one FATAL line says why:
+        its own validator's reason, or rclpy's for a value outside a declared range or type).
     """
     from rclpy.executors import SingleThreadedExecutor
     import rclpy
@@ -210,7 +226,7 @@ def run_node(factory: Callable[[], Node],
     spinner: Optional[Executor] = None
     code = 0
     try:
-        node = factory()
+        node = construct_node(factory)
         spinner = executor(node) if executor is not None else SingleThreadedExecutor()
         spinner.add_node(node)
         spinner.spin()

@@ -160,8 +160,8 @@ class BagWriter:
     """
     Append CDR messages to an MCAP file laid out as rosbag2 writes it.
 
-    ``flush_period`` [s]: the open chunk is closed and written at least this often, which
-    bounds what a killed process loses.
+    ``flush_period`` [s] (an attribute, may be changed at any time): the open chunk is closed
+    and written at least this often, which bounds what a killed process loses.
     """
 
     def __init__(self, path: str, chunk_size: int = 256 * 1024,
@@ -175,7 +175,7 @@ class BagWriter:
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
         self._sequence: Dict[int, int] = {}
-        self._flush_period = flush_period
+        self.flush_period = flush_period
         self._last_flush = time.monotonic()
         self._unflushed = False
         self.messages = 0
@@ -208,7 +208,7 @@ class BagWriter:
 
     def flush_if_due(self) -> None:
         """Flush when messages arrived and the last flush is ``flush_period`` old."""
-        if self._unflushed and time.monotonic() - self._last_flush >= self._flush_period:
+        if self._unflushed and time.monotonic() - self._last_flush >= self.flush_period:
             self.flush()
 
     def flush(self) -> None:

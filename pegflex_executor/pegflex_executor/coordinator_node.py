@@ -28,14 +28,14 @@ import time
 import traceback
 from typing import Dict, List, Optional, Set
 
-from pegflex_common.executor import CellExecutor, run_node
+from pegflex_common.executor import CellExecutor, run_node, validate_start_parameters
 from pegflex_common.qos import LATCHED_EVENTS, STREAM_QOS
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
                               ScannedObject)
 from pegflex_msgs.srv import (AddExperience, ComputeDeformation, ExtractFeatures,
                               GetControlPoint, GraspObject, PlanInsertion)
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -89,6 +89,10 @@ class SerialisedActionClient(ActionClient):
         await super().execute(taken_data)
 
 
+#: the sources the experience store accepts (pegflex_learning.store.SOURCES)
+EXPERIENCE_SOURCES = ('sim', 'real')
+
+
 class Coordinator(Node):
 
     def __init__(self, **kwargs) -> None:
@@ -113,6 +117,8 @@ class Coordinator(Node):
             description='send every outcome to /pegflex/add_experience'))
         self.declare_parameter('experience_source', 'sim', ParameterDescriptor(
             description='source recorded with online-learning experiences: sim | real'))
+        validate_start_parameters(self, self._validate_parameters)
+        self.add_on_set_parameters_callback(self._validate_parameters)
         self._clients_group = ReentrantCallbackGroup()
         self._stage_clients = {
             stage: self.create_client(srv, name, callback_group=self._clients_group)
@@ -309,6 +315,16 @@ class Coordinator(Node):
     def _param(self, name: str):
         return self.get_parameter(name).value
 
+    @staticmethod
+    def _validate_parameters(parameters) -> SetParametersResult:
+        """Check start-up values and ``param set`` values by one rule."""
+        for p in parameters:
+            if p.name == 'experience_source' and p.value not in EXPERIENCE_SOURCES:
+                return SetParametersResult(successful=False, reason=(
+                    f'experience_source {p.value!r} is not one of '
+                    f'{", ".join(EXPERIENCE_SOURCES)}'))
+        return SetParametersResult(successful=True)
+
     def _handle(self, scan: ScannedObject) -> None:
         oid = scan.object_id
         outcome = InsertionOutcome(object_id=oid, success=False, min_clearance=float('nan'))
@@ -423,10 +439,11 @@ class Coordinator(Node):
             self.get_logger().error(f'{outcome.object_id}: experience not stored: {err}')
 
 
-def main(args=None) -> None:
+def main(args=None) -> int:
     """Run the coordinator under a CellExecutor (its worker blocks on calls the pool answers)."""
-    run_node(Coordinator, lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
-             args=args, shutdown_timeout=5.0)
+    return run_node(Coordinator,
+                    lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
+                    args=args, shutdown_timeout=5.0)
 
 
 if __name__ == '__main__':

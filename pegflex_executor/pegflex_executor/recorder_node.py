@@ -18,11 +18,11 @@ import re
 import time
 from typing import Dict, List, Optional
 
-from pegflex_common.executor import run_node
+from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import topic_qos
 from pegflex_executor.bag import BagWriter, message_class
 from pegflex_executor.bag_qos import offered_qos_yaml
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -39,17 +39,18 @@ class Recorder(Node):
         self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
             description='regular expressions; a topic is recorded when one matches its '
                         'whole name', read_only=True))
+        period = FloatingPointRange(from_value=0.01, to_value=3600.0)
         self.declare_parameter('discovery_period', 0.5, ParameterDescriptor(
-            description='[s] how often the graph is scanned for new topics'))
+            description='[s] how often the graph is scanned for new topics (takes effect when '
+                        'set at run time)', floating_point_range=[period]))
         self.declare_parameter('flush_period', 1.0, ParameterDescriptor(
-            description='[s] the open chunk is written at least this often'))
+            description='[s] the open chunk is written at least this often (takes effect '
+                        'when set at run time)', floating_point_range=[period]))
+        validate_start_parameters(self, self._validate_parameters)
         output = self.get_parameter('output').value or \
             time.strftime('pegflex_%Y%m%dT%H%M%SZ.mcap', time.gmtime())
         patterns: List[str] = list(self.get_parameter('topics').value)
-        try:
-            self._patterns = [re.compile(p) for p in patterns]
-        except re.error as err:
-            raise ValueError(f'bad topic pattern in {patterns}: {err}') from err
+        self._patterns = [re.compile(p) for p in patterns]
         if os.path.exists(output):
             self._keep_previous(output)
         self._writer = BagWriter(output, flush_period=self.get_parameter('flush_period').value)
@@ -58,8 +59,40 @@ class Recorder(Node):
                                         self._discover)
         self._flush_timer = self.create_timer(self.get_parameter('flush_period').value / 2,
                                               self._writer.flush_if_due)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self._discover()
         self.get_logger().info(f'recorder ready: writing {output}, topics {patterns}')
+
+    @staticmethod
+    def _validate_parameters(parameters) -> SetParametersResult:
+        """Check that the topic patterns are regular expressions (the periods have ranges)."""
+        for p in parameters:
+            if p.name == 'topics':
+                for pattern in p.value:
+                    try:
+                        re.compile(pattern)
+                    except re.error as err:
+                        return SetParametersResult(successful=False, reason=(
+                            f'topics: {pattern!r} is not a regular expression: {err}'))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters) -> None:
+        """Run-time changes of the periods take effect at once (the next tick uses them)."""
+        # a new timer, whose first call is one new period from now (not one old period from
+        # the last call: 1 h -> 0.1 s must not wait out the hour)
+        for p in parameters:
+            if p.name == 'flush_period':
+                self._writer.flush_period = p.value
+                self.destroy_timer(self._flush_timer)
+                self._flush_timer = self.create_timer(p.value / 2, self._writer.flush_if_due)
+                self._writer.flush_if_due()
+            elif p.name == 'discovery_period':
+                self.destroy_timer(self._timer)
+                self._timer = self.create_timer(p.value, self._discover)
+        names = {p.name for p in parameters} & {'flush_period', 'discovery_period'}
+        if names:
+            self.get_logger().info('now ' + ', '.join(
+                f'{n} {self.get_parameter(n).value} s' for n in sorted(names)))
 
     def _keep_previous(self, path: str) -> None:
         """Recover a truncated bag left at ``path`` (a killed run) before it is overwritten."""
@@ -123,9 +156,9 @@ class Recorder(Node):
         return self._writer.path
 
 
-def main(args=None) -> None:
-    """Run the recorder until shutdown; the bag is finished on the way out."""
-    run_node(Recorder, args=args)
+def main(args=None) -> int:
+    """Run the recorder until shutdown; the bag is finished on the way out (2: refused)."""
+    return run_node(Recorder, args=args)
 
 
 if __name__ == '__main__':

@@ -79,10 +79,11 @@ class Replayer(Node):
             self.get_logger().warning('QoS overrides for topics this replay does not play: '
                                       + ', '.join(unused))
 
-    def wait_for_subscribers(self, timeout: float) -> bool:
-        """Wait until every topic has a subscriber, at most ``timeout`` seconds."""
+    def wait_for_subscribers(self, timeout: float,
+                             stop: Optional[threading.Event] = None) -> bool:
+        """Wait until every topic has a subscriber, at most ``timeout`` s or until ``stop``."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
             if all(p.get_subscription_count() > 0 for p in self._topic_publishers.values()):
                 return True
             time.sleep(0.05)
@@ -97,8 +98,13 @@ class Replayer(Node):
     def publish(self, message: BagMessage) -> None:
         """Publish one recorded message, CDR bytes as they are (skipped topics: nothing)."""
         publisher = self._topic_publishers.get(message.topic)
-        if publisher is not None:
+        if publisher is None:
+            return
+        try:
             publisher.publish(message.data)
+        except Exception:  # noqa: B902 - rclpy's RCLError once SIGINT shut the context down
+            if self.context.ok():
+                raise
 
 
 def _wait_until(due: float, stop: threading.Event) -> bool:
@@ -145,6 +151,16 @@ def play(node: Replayer, messages: List[BagMessage], rate: float, loop: bool,
     if not quiet:
         sys.stderr.write('\n')
     return published
+
+
+def _spin(executor: SingleThreadedExecutor, stop: threading.Event) -> None:
+    """Spin until the context is shut down (SIGINT: no traceback), then set ``stop``."""
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    finally:
+        stop.set()
 
 
 def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
@@ -198,22 +214,28 @@ def main(args=None) -> int:
                                'called): ' + ', '.join(sorted(node.service_events)))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    # rclpy's SIGINT handler shuts the context down, no KeyboardInterrupt: the spin ends, and
+    # with it the playing (the main thread waits on ``stop`` between messages)
     stop = threading.Event()
+    spinner = threading.Thread(target=_spin, args=(executor, stop), daemon=True)
+    spinner.start()
     published = 0
     try:
-        time.sleep(options.delay)
-        if options.wait_subscribers > 0 and \
-                not node.wait_for_subscribers(options.wait_subscribers):
+        stop.wait(options.delay)
+        if options.wait_subscribers > 0 and not stop.is_set() and \
+                not node.wait_for_subscribers(options.wait_subscribers, stop):
             node.get_logger().warning('not every topic has a subscriber; playing anyway')
-        node.get_logger().info(f'replay ready: {len(bag.messages)} messages on '
-                               f'{len(bag.topics())} topics from {options.bag}')
+        if not stop.is_set():
+            node.get_logger().info(f'replay ready: {len(bag.messages)} messages on '
+                                   f'{len(bag.topics())} topics from {options.bag}')
         published = play(node, bag.messages, options.rate, options.loop,
                          options.start_offset, options.quiet, stop)
-        if not node.wait_for_acks(5.0):
-            node.get_logger().warning('some subscribers did not acknowledge every message')
-        node.get_logger().info(f'replay done: published {published} messages')
+        if node.context.ok():
+            if not node.wait_for_acks(5.0):
+                node.get_logger().warning('some subscribers did not acknowledge every message')
+            node.get_logger().info(f'replay done: published {published} messages')
+        else:  # SIGINT: the context (and the logger's /rosout) is gone already
+            print(f'replay: stopped, published {published} messages', file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         stop.set()
     finally:

@@ -352,6 +352,56 @@ def test_qos_records_and_overrides_read_as_rosbag2_writes_them():
         bag_qos.profile_from_dict({'durabilty': 'volatile'}, 'typo')
 
 
+@pytest.mark.parametrize('override, reason', [
+    ('flush_period:=-1.0', 'Parameter flush_period out of range'),
+    ("topics:=['(unclosed']", "topics: '(unclosed' is not a regular expression"),
+])
+def test_recorder_refuses_a_bad_start_up_parameter_in_one_line(spawn, ros_exe, tmp_path,
+                                                               override, reason):
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={tmp_path / "r.mcap"}', '-p', override)
+    assert recorder.popen.wait(60) == 2, recorder.output()
+    fatal = [line for line in recorder.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and 'invalid start-up parameter: ' in fatal[0], fatal
+    assert reason in fatal[0]
+    assert 'Traceback' not in recorder.output()
+    assert not (tmp_path / 'r.mcap').exists()
+
+
+def test_recorder_flush_period_set_at_run_time_takes_effect(spawn, ros_exe, ros_client,
+                                                            tmp_path):
+    """Started with an hour between flushes, set to 0.1 s: the chunk reaches the disk."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    path = tmp_path / 'live.mcap'
+    recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
+                     '-p', f'output:={path}', '-p', 'discovery_period:=0.1',
+                     '-p', 'flush_period:=3600.0')
+    recorder.wait_for_output('recorder ready')
+    publisher = ros_client.node.create_publisher(String, '/pegflex/test_flush', 100)
+    assert _wait_until(lambda: publisher.get_subscription_count() > 0), recorder.output()
+    for i in range(5):
+        publisher.publish(String(data=str(i)))
+    from rclpy.duration import Duration
+    assert publisher.wait_for_all_acked(Duration(seconds=30))  # the recorder holds them
+
+    def on_disk():  # messages readable from the file (nothing at all is flushed at first)
+        return len(bag.read_bag(str(path)).messages) if path.stat().st_size else 0
+
+    assert on_disk() == 0  # in the open chunk, not on disk yet
+    client = ros_client.node.create_client(SetParameters, '/recorder/set_parameters')
+    result = ros_client.call(client, SetParameters.Request(parameters=[Parameter(
+        name='flush_period', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                  double_value=0.1))])).results[0]
+    assert result.successful, result.reason
+    assert _wait_until(lambda: on_disk() == 5), recorder.output()
+    assert 'now flush_period 0.1 s' in recorder.output()
+    refused = ros_client.call(client, SetParameters.Request(parameters=[Parameter(
+        name='flush_period', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                  double_value=-1.0))])).results[0]
+    assert not refused.successful and 'out of range' in refused.reason
+
+
 FEEDBACK_TOPIC = '/pegflex/execute_insertion/_action/feedback'
 FEEDBACK_TYPE = 'pegflex_msgs/action/ExecuteInsertion_FeedbackMessage'
 

@@ -82,3 +82,30 @@ def test_missing_density_server_fails_each_object_and_goes_on(cell_without_densi
     assert [serialize_message(m) for m in late_outcomes] == \
         [serialize_message(m) for m in outcomes]
     assert late_statuses == statuses
+
+
+def test_experience_source_is_checked_at_start_and_on_param_set(spawn, ros_exe, ros_client):
+    """One rule for -p and param set: sim | real; a bad start value is one FATAL line, exit 2."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    refused = spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                    '-p', 'experience_source:=bogus')
+    assert refused.popen.wait(60) == 2, refused.output()
+    fatal = [line for line in refused.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and "invalid start-up parameter: experience_source 'bogus' is not " \
+        'one of sim, real' in fatal[0], fatal
+    assert 'Traceback' not in refused.output()
+    coordinator = spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                        '-p', 'experience_source:=real')
+    coordinator.wait_for_output('coordinator ready')
+    client = ros_client.node.create_client(SetParameters, '/coordinator/set_parameters')
+
+    def set_source(value):
+        request = SetParameters.Request(parameters=[Parameter(
+            name='experience_source', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                           string_value=value))])
+        return ros_client.call(client, request).results[0]
+
+    result = set_source('bogus')
+    assert not result.successful and "experience_source 'bogus' is not one of" in result.reason
+    assert set_source('sim').successful

@@ -15,10 +15,12 @@ import sys
 import time
 from typing import Collection, Optional
 
-from pegflex_common.executor import CellExecutor
+from pegflex_common.executor import (CellExecutor, construct_node, StartupRefused,
+                                     validate_start_parameters)
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException
@@ -31,6 +33,22 @@ from .live import LiveDensity
 from .store import Bounds, Integrity, open_store, StoreRefused, validate
 
 DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
+
+
+def _validate_parameters(parameters) -> SetParametersResult:
+    """Check what the descriptors' ranges cannot: the weighting, the cp search box."""
+    values = {p.name: p.value for p in parameters}
+    if values.get('weighting', WEIGHTINGS[0]) not in WEIGHTINGS:
+        return SetParametersResult(successful=False, reason=(
+            f'weighting {values["weighting"]!r} is not one of {", ".join(WEIGHTINGS)}'))
+    lower, upper = values.get('cp_lower'), values.get('cp_upper')
+    if lower is not None and upper is not None:
+        try:
+            SearchBox(tuple(lower), tuple(upper))
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=(
+                f'cp_lower {list(lower)} / cp_upper {list(upper)}: {err}'))
+    return SetParametersResult(successful=True)
 
 
 class DensityServer(Node):
@@ -77,8 +95,7 @@ class DensityServer(Node):
             'store_path', 'create_store', 'accept_loss',
             'sigma_p', 'sigma_o', 'weighting', 'cp_lower',
             'cp_upper', 'max_clearance', 'max_feature', 'sparse', 'sparse_target')}
-        if p['weighting'] not in WEIGHTINGS:
-            raise ValueError(f'weighting must be one of {WEIGHTINGS}, got {p["weighting"]!r}')
+        validate_start_parameters(self, _validate_parameters)  # all read-only: once, here
         config = DensityConfig(p['sigma_p'], p['sigma_o'], p['weighting'],
                                SearchBox(tuple(p['cp_lower']), tuple(p['cp_upper'])))
         bounds = Bounds(config.box.lower, config.box.upper, p['max_clearance'],
@@ -202,18 +219,21 @@ class DensityServer(Node):
 
 
 def main(args: Optional[list] = None) -> int:
-    """Run the density_server node; return 1 (one FATAL line) when it refuses the store."""
+    """Run density_server; one FATAL line and exit 1 for a refused store, 2 a bad parameter."""
     rclpy.init(args=args)
     executor = None
     node = None
     try:
-        node = DensityServer()
+        node = construct_node(DensityServer)
         executor = CellExecutor(num_threads=4, inline=node.inline_services)
         executor.add_node(node)
         executor.spin()
     except StoreRefused as e:
         rclpy.logging.get_logger('density_server').fatal(f'refused the store {e}')
         return 1
+    except StartupRefused as e:
+        rclpy.logging.get_logger('density_server').fatal(str(e))
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -162,3 +162,22 @@ def test_rows_lost_behind_the_counter_are_reported_with_both_numbers(spawn, ros_
     errors = [x for x in server.output().splitlines() if '[ERROR]' in x]
     assert len(errors) == 1 and '100 experiences were acknowledged, 44 are stored' in errors[0]
     assert 'opened existing store; 44 experiences' in server.output()
+
+
+@pytest.mark.parametrize('override, reason', [
+    ('weighting:=bogus', "weighting 'bogus' is not one of clearance, equal"),
+    ('cp_lower:=[0.0, 0.0]',
+     'cp_lower [0.0, 0.0] / cp_upper [1.5, 1.5, 1.5]: search box bounds must be 3 values'),
+    ('sigma_p:=0.0', 'Parameter sigma_p out of range'),
+])
+def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_2(spawn, ros_exe, tmp_path,
+                                                               override, reason):
+    server = spawn(ros_exe('pegflex_learning', 'density_server'), '--ros-args',
+                   '-p', f'store_path:={tmp_path / "new.sqlite"}', '-p', 'create_store:=true',
+                   '-p', override)
+    assert server.popen.wait(60) == 2, server.output()
+    fatal = [line for line in server.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and 'invalid start-up parameter: ' in fatal[0], fatal
+    assert reason in fatal[0]
+    assert 'Traceback' not in server.output()
+    assert not (tmp_path / 'new.sqlite').exists()  # refused before the store is touched

@@ -68,9 +68,9 @@ class FeatureNode(Node):
         self._publisher.publish(msg)
 
 
-def main(args=None) -> None:
-    """Run feature_node until shutdown."""
-    run_node(FeatureNode, args=args)
+def main(args=None) -> int:
+    """Run feature_node until shutdown (exit 2: a start-up parameter refused)."""
+    return run_node(FeatureNode, args=args)
 
 
 if __name__ == '__main__':

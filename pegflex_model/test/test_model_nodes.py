@@ -194,3 +194,18 @@ def test_an_invalid_start_up_parameter_is_refused_like_a_param_set(spawn, ros_ex
     assert node.popen.wait(60) == 2, node.output()
     assert "invalid start-up parameter: unknown model 'bogus'" in node.output()
     assert 'Traceback' not in node.output()
+
+
+@pytest.mark.parametrize('value, reason', [
+    ('0', 'Parameter grid_u out of range. Min: 1, Max: 64, value: 0'),
+    ('abc', "Trying to set parameter 'grid_u' to 'abc' of type 'STRING', expecting type "
+            "'INTEGER'"),
+])
+def test_feature_node_refuses_a_bad_start_up_value_in_one_line(spawn, ros_exe, value, reason):
+    """Outside the declared range, or of the wrong type: one FATAL line, exit code 2."""
+    node = spawn(ros_exe('pegflex_model', 'feature_node'), '--ros-args',
+                 '-p', f'grid_u:={value}')
+    assert node.popen.wait(60) == 2, node.output()
+    fatal = [line for line in node.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0] and reason in fatal[0]
+    assert 'Traceback' not in node.output()

@@ -6,7 +6,7 @@ import threading
 import time
 from typing import Dict
 
-from pegflex_common.executor import CellExecutor, run_node
+from pegflex_common.executor import CellExecutor, run_node, StartupRefused
 from pegflex_common.qos import LATCHED_SCENE
 from pegflex_executor.conversions import trajectory_from_msg
 from pegflex_msgs.action import ExecuteInsertion
@@ -77,9 +77,15 @@ class ArmSim(Node):
               'idle_state_rate', 'geometry_file', 'gui', 'max_linear_speed',
               'max_angular_speed')}
         if p['mode'] not in ('kinematic', 'dynamic'):
-            raise ValueError(f"parameter mode must be 'kinematic' or 'dynamic', got {p['mode']!r}")
+            raise StartupRefused(f"invalid start-up parameter: mode must be 'kinematic' or "
+                                 f"'dynamic', got {p['mode']!r}")
         from pegflex_common.cell_geometry import load
-        self._cell = SimCell(load(p['geometry_file'] or None), p['mode'], p['links'],
+        try:
+            geometry = load(p['geometry_file'] or None)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise StartupRefused('invalid start-up parameter: geometry_file '
+                                 f"{p['geometry_file']!r}: {err}") from None
+        self._cell = SimCell(geometry, p['mode'], p['links'],
                              gui=p['gui'], limits=ArmLimits(p['max_linear_speed'],
                                                             p['max_angular_speed']))
         self._goal_lock = threading.Lock()
@@ -301,10 +307,11 @@ def _let_the_goal_end(node: ArmSim, executor: CellExecutor) -> None:
         executor.spin_once(timeout_sec=0.02)
 
 
-def main(args=None) -> None:
-    """Run arm_sim under the cell's multi-threaded executor (pegflex_common.executor)."""
-    run_node(ArmSim, lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
-             args=args, shutdown_timeout=5.0, on_stop=_let_the_goal_end)
+def main(args=None) -> int:
+    """Run arm_sim under the cell's multi-threaded executor (exit 2: a start-up refusal)."""
+    return run_node(ArmSim,
+                    lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
+                    args=args, shutdown_timeout=5.0, on_stop=_let_the_goal_end)
 
 
 if __name__ == '__main__':

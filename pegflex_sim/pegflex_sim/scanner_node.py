@@ -127,9 +127,9 @@ class Scanner(Node):
             self.get_logger().info(scanned)
 
 
-def main(args=None) -> None:
-    """Run the scanner."""
-    run_node(Scanner, args=args)
+def main(args=None) -> int:
+    """Run the scanner (exit 2: a start-up parameter refused)."""
+    return run_node(Scanner, args=args)
 
 
 if __name__ == '__main__':

@@ -492,3 +492,18 @@ def test_markers_are_latched_for_late_joiners_and_a_recorder(spawn, ros_exe, ros
     assert wait_until(lambda: any(any(k.ns == 'plate' for k in m.markers)
                                   for m in recorded()), 30.0), recorder.output()
     assert recorder.stop(signal.SIGINT) == 0, recorder.output()
+
+
+@pytest.mark.parametrize('executable, override, reason', [
+    ('arm_sim', 'mode:=bogus', "mode must be 'kinematic' or 'dynamic', got 'bogus'"),
+    ('arm_sim', 'geometry_file:=/no/such.yaml', "geometry_file '/no/such.yaml': [Errno 2]"),
+    ('scanner', 'period:=-1.0', 'Parameter period out of range'),
+])
+def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_2(spawn, ros_exe, executable,
+                                                               override, reason):
+    node = spawn(ros_exe('pegflex_sim', executable), '--ros-args', '-p', override)
+    assert node.popen.wait(60) == 2, node.output()
+    fatal = [line for line in node.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0], fatal
+    assert reason in fatal[0]
+    assert 'Traceback' not in node.output()
