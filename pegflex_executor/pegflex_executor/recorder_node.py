@@ -8,9 +8,10 @@ the file untouched. The bag is closed with its summary on SIGINT; a killed recor
 file readable up to the last chunk (closed at least every ``flush_period``), which ``recover``
 completes. Each topic's channel keeps its publishers' offered QoS as rosbag2 does
 (``offered_qos_profiles``), so replay (and ``ros2 bag play``) publish latched topics latched.
-The cell's topics are subscribed with the cell's profile of them (pegflex_common.qos). A
-truncated bag found at ``output`` when the recorder starts is recovered to
-``<output>.recovered.mcap`` (see recover.py) before the output is written afresh.
+The cell's topics are subscribed with the cell's history and depth of them
+(pegflex_common.qos), durability and reliability matched to their publishers. A truncated
+bag found at ``output`` when the recorder starts is recovered to ``<output>.recovered.mcap``
+(see recover.py) before the output is written afresh.
 """
 
 import os
@@ -129,16 +130,16 @@ class Recorder(Node):
 
     def _qos_for(self, topic: str) -> QoSProfile:
         """
-        Return the cell's profile of a cell topic (pegflex_common.qos), else match the publishers.
+        Return the subscription QoS: the cell's profile of the topic, matched to its publishers.
 
-        Another topic is subscribed transient-local when its publishers all latch, best effort
-        if any of them is.
+        History and depth are the cell's (pegflex_common.qos.TOPIC_QOS; else keep last 100).
+        Durability and reliability follow the publishers, as rosbag2 does: transient local
+        when they all latch (a latched subscriber would not match a volatile publisher), best
+        effort when any of them is.
         """
-        cell = topic_qos(topic)
-        if cell is not None:
-            return cell
+        base = topic_qos(topic) or QoSProfile(depth=100)
+        qos = QoSProfile(history=base.history, depth=base.depth)
         infos = self.get_publishers_info_by_topic(topic)
-        qos = QoSProfile(depth=100)
         if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
                          for i in infos):
             qos.durability = DurabilityPolicy.TRANSIENT_LOCAL

@@ -538,7 +538,8 @@ def test_recover_keeps_every_readable_message_of_a_killed_recorder(spawn, ros_ex
                      '-p', 'flush_period:=0.3')
     recorder.wait_for_output('recorder ready')
     chatter = ros_client.node.create_publisher(String, '/pegflex/test_chatter', 100)
-    status = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status', 100)
+    status = ros_client.node.create_publisher(CellStatus, '/pegflex/cell_status',
+                                              LATCHED_EVENTS)
     assert _wait_until(lambda: chatter.get_subscription_count() > 0 and
                        status.get_subscription_count() > 0), recorder.output()
     for i in range(80):  # 1.6 s: several closed chunks, then an open one when it is killed

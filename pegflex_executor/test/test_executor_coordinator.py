@@ -77,10 +77,16 @@ def test_missing_density_server_fails_each_object_and_goes_on(cell_without_densi
                                         late_statuses.append, LATCHED_EVENTS)
     assert len(statuses) <= LATCHED_EVENTS.depth  # else the late one gets the last depth only
     assert _wait_until(lambda: len(late_outcomes) >= 3 and len(late_statuses) >= len(statuses))
-    # as bytes: a failed outcome's min_clearance is NaN, which no message compares equal to
-    from rclpy.serialization import serialize_message
-    assert [serialize_message(m) for m in late_outcomes] == \
-        [serialize_message(m) for m in outcomes]
+
+    # field by field, NaN as 'nan': a failed outcome's min_clearance is NaN, which no message
+    # compares equal to; not as serialised bytes either: rclpy leaves CDR padding uninitialised
+    def fields(ms):
+        return [(m.object_id, m.header.stamp.sec, m.header.stamp.nanosec, m.success,
+                 repr(m.min_clearance), m.failure_reason,
+                 (m.control_point.x, m.control_point.z, m.control_point.pitch),
+                 tuple(m.features)) for m in ms]
+
+    assert fields(late_outcomes) == fields(outcomes)
     assert late_statuses == statuses
 
 
