@@ -161,24 +161,42 @@ def test_sweep_with_a_wrong_scheduler_address_fails_in_one_line(ros_exe, tmp_pat
     assert 'Traceback' not in result.stderr
 
 
-@pytest.mark.timeout(180)
-def test_sweep_whose_workers_all_died_fails_in_one_line(ros_exe, tmp_path):
-    """A real scheduler (LocalCluster, in this process) whose only worker is gone."""
+@pytest.mark.timeout(240)
+def test_sweep_whose_workers_all_died_fails_in_one_line(ros_exe, spawn, tmp_path):
+    """
+    The only worker of a real cluster is SIGKILLed while the sweep's chunk waits for it.
+
+    The scheduler is a LocalCluster in this process; the worker a `dask worker --no-nanny`
+    process (no nanny to restart it), its one thread held by a task of this test, so the
+    sweep's chunk is still queued, not done, when the worker dies.
+    """
+    import signal
     from distributed import Client, LocalCluster
-    # tcp on loopback, not the in-process default inproc://: the sweep is another process
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol='tcp://',
-                      host='127.0.0.1', scheduler_port=0, dashboard_address=None) as cluster, \
+    with LocalCluster(n_workers=0, processes=False, protocol='tcp://', host='127.0.0.1',
+                      scheduler_port=0, dashboard_address=None) as cluster, \
             Client(cluster) as client:
-        assert client.nthreads()  # it had a worker
-        cluster.scale(0)
-        deadline = time.monotonic() + 60
-        while client.nthreads() and time.monotonic() < deadline:
+        address = cluster.scheduler_address
+        worker = spawn(sys.executable, '-m', 'distributed.cli.dask_worker', address,
+                       '--no-nanny', '--nthreads', 1, '--no-dashboard',
+                       '--local-directory', tmp_path / 'w')
+        client.wait_for_workers(1, timeout=60)
+        busy = client.submit(time.sleep, 600, pure=False)  # holds the worker's one thread
+
+        def tasks():
+            return client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+
+        sweep = spawn(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
+                      '--scheduler', address, '--scheduler-timeout', 2, '--no-progress',
+                      '--state', tmp_path / 'state')
+        deadline = time.monotonic() + 120
+        while tasks() < 2 and time.monotonic() < deadline:  # the sweep's chunk is queued
             time.sleep(0.1)
-        assert not client.nthreads(), 'the worker did not leave'
-        result = run(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
-                     '--scheduler', cluster.scheduler_address, '--scheduler-timeout', 2,
-                     '--no-progress', '--state', tmp_path / 'state', timeout=150)
-    assert result.returncode == 1, result.stderr
-    assert (f'sweep: no Dask worker left on {cluster.scheduler_address} for 2 s (did they all '
-            'die?); 1 chunk(s) not done') in result.stderr
-    assert 'Traceback' not in result.stderr
+        assert tasks() >= 2, sweep.output()
+        worker.stop(signal.SIGKILL)
+        code = sweep.popen.wait(120)
+        busy.cancel()
+    output = sweep.output()
+    assert code == 1, output
+    assert (f'sweep: no Dask worker left on {address} for 2 s (did they all die?); 1 chunk(s) '
+            'not done, the finished ones are saved: run again to continue') in output
+    assert 'Traceback' not in output
