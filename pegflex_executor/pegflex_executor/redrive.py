@@ -366,7 +366,8 @@ def main(args=None) -> int:
     from pegflex_executor.bag import message_class, read_bag
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.qos import QoSProfile
+    from pegflex_common.qos import topic_qos
+    from rclpy.qos import DurabilityPolicy, QoSProfile
     from rclpy.serialization import deserialize_message
     from rclpy.utilities import remove_ros_args
 
@@ -393,10 +394,20 @@ def main(args=None) -> int:
     rclpy.init(args=args)
     node = rclpy.create_node('redrive')
     collector = _Collector(options.compare)
-    qos = QoSProfile(depth=100)
-    publishers = {t: node.create_publisher(classes[t], t, qos) for t in options.topics_in}
+
+    def qos(topic: str) -> QoSProfile:  # the cell's profile of the topic (pegflex_common.qos)
+        return topic_qos(topic) or QoSProfile(depth=100)
+
+    def live(topic: str) -> QoSProfile:
+        # volatile even for a latched topic (/pegflex/outcome): only the outputs the scans sent
+        # now cause may be compared, not the latched ones of earlier runs of the same object
+        profile = qos(topic)
+        profile.durability = DurabilityPolicy.VOLATILE
+        return profile
+
+    publishers = {t: node.create_publisher(classes[t], t, qos(t)) for t in options.topics_in}
     for t in options.compare:
-        node.create_subscription(classes[t], t, lambda msg, t=t: collector.add(t, msg), qos)
+        node.create_subscription(classes[t], t, lambda msg, t=t: collector.add(t, msg), live(t))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
