@@ -5,6 +5,7 @@ import functools
 import time
 
 from conftest import subscribed, wait_until
+from pegflex_common.qos import LATCHED_EVENTS
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.conversions import material_to_msg, mesh_to_msg
 from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
@@ -40,8 +41,9 @@ def cell_without_density(spawn, ros_exe):
 def test_missing_density_server_fails_each_object_and_goes_on(cell_without_density, ros_client):
     outcomes, statuses = [], []
     ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome', outcomes.append,
-                                        10)
-    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append, 100)
+                                        LATCHED_EVENTS)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status', statuses.append,
+                                        LATCHED_EVENTS)
     pub = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
     # the deformation node listens too: wait for the coordinator's own subscription
     assert _wait_until(lambda: subscribed(ros_client.node, pub, 'coordinator', 'deformation_node'))
@@ -66,3 +68,50 @@ def test_missing_density_server_fails_each_object_and_goes_on(cell_without_densi
         assert seen[:1] == ['scan'] and seen[-1] == 'failed'
         assert {'model', 'features', 'plan'} <= set(seen)
     assert 'already queued or handled' in cell_without_density[2].output()
+
+    # a monitor that joins now, after every outcome was published, still gets them all
+    late_outcomes, late_statuses = [], []
+    ros_client.node.create_subscription(InsertionOutcome, '/pegflex/outcome',
+                                        late_outcomes.append, LATCHED_EVENTS)
+    ros_client.node.create_subscription(CellStatus, '/pegflex/cell_status',
+                                        late_statuses.append, LATCHED_EVENTS)
+    assert len(statuses) <= LATCHED_EVENTS.depth  # else the late one gets the last depth only
+    assert _wait_until(lambda: len(late_outcomes) >= 3 and len(late_statuses) >= len(statuses))
+
+    # field by field, NaN as 'nan': a failed outcome's min_clearance is NaN, which no message
+    # compares equal to; not as serialised bytes either: rclpy leaves CDR padding uninitialised
+    def fields(ms):
+        return [(m.object_id, m.header.stamp.sec, m.header.stamp.nanosec, m.success,
+                 repr(m.min_clearance), m.failure_reason,
+                 (m.control_point.x, m.control_point.z, m.control_point.pitch),
+                 tuple(m.features)) for m in ms]
+
+    assert fields(late_outcomes) == fields(outcomes)
+    assert late_statuses == statuses
+
+
+def test_experience_source_is_checked_at_start_and_on_param_set(spawn, ros_exe, ros_client):
+    """One rule for -p and param set: sim | real; a bad start value is one FATAL line, exit 2."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    refused = spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                    '-p', 'experience_source:=bogus')
+    assert refused.popen.wait(60) == 2, refused.output()
+    fatal = [line for line in refused.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and "invalid start-up parameter: experience_source 'bogus' is not " \
+        'one of sim, real' in fatal[0], fatal
+    assert 'Traceback' not in refused.output()
+    coordinator = spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                        '-p', 'experience_source:=real')
+    coordinator.wait_for_output('coordinator ready')
+    client = ros_client.node.create_client(SetParameters, '/coordinator/set_parameters')
+
+    def set_source(value):
+        request = SetParameters.Request(parameters=[Parameter(
+            name='experience_source', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                           string_value=value))])
+        return ros_client.call(client, request).results[0]
+
+    result = set_source('bogus')
+    assert not result.successful and "experience_source 'bogus' is not one of" in result.reason
+    assert set_source('sim').successful

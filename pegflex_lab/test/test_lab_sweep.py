@@ -7,6 +7,7 @@ from pathlib import Path
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 from pegflex_learning.store import ExperienceStore
@@ -147,3 +148,55 @@ def test_sweep_on_a_dask_cluster_on_loopback(ros_exe, spawn, tmp_path):
         assert {k: d[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')} \
             == {k: l_[name][k] for k in ('collision', 'clear_0_2', 'clear_2_4', 'clear_gt_4')}
     assert os.path.isdir(tmp_path / 'dask')
+
+
+@pytest.mark.timeout(120)
+def test_sweep_with_a_wrong_scheduler_address_fails_in_one_line(ros_exe, tmp_path):
+    address = f'tcp://127.0.0.1:{_free_port()}'  # nothing listens there
+    result = run(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
+                 '--scheduler', address, '--scheduler-timeout', 2, '--no-progress',
+                 '--state', tmp_path / 'state', timeout=100)
+    assert result.returncode == 1, result.stderr
+    assert f'sweep: cannot reach the Dask scheduler {address} within 2 s' in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+@pytest.mark.timeout(240)
+def test_sweep_whose_workers_all_died_fails_in_one_line(ros_exe, spawn, tmp_path):
+    """
+    The only worker of a real cluster is SIGKILLed while the sweep's chunk waits for it.
+
+    The scheduler is a LocalCluster in this process; the worker a `dask worker --no-nanny`
+    process (no nanny to restart it), its one thread held by a task of this test, so the
+    sweep's chunk is still queued, not done, when the worker dies.
+    """
+    import signal
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=0, processes=False, protocol='tcp://', host='127.0.0.1',
+                      scheduler_port=0, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        address = cluster.scheduler_address
+        worker = spawn(sys.executable, '-m', 'distributed.cli.dask_worker', address,
+                       '--no-nanny', '--nthreads', 1, '--no-dashboard',
+                       '--local-directory', tmp_path / 'w')
+        client.wait_for_workers(1, timeout=60)
+        busy = client.submit(time.sleep, 600, pure=False)  # holds the worker's one thread
+
+        def tasks():
+            return client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+
+        sweep = spawn(ros_exe('pegflex_lab', 'sweep'), '--objects', 'strip_80', '--grid', 2,
+                      '--scheduler', address, '--scheduler-timeout', 2, '--no-progress',
+                      '--state', tmp_path / 'state')
+        deadline = time.monotonic() + 120
+        while tasks() < 2 and time.monotonic() < deadline:  # the sweep's chunk is queued
+            time.sleep(0.1)
+        assert tasks() >= 2, sweep.output()
+        worker.stop(signal.SIGKILL)
+        code = sweep.popen.wait(120)
+        busy.cancel()
+    output = sweep.output()
+    assert code == 1, output
+    assert (f'sweep: no Dask worker left on {address} for 2 s (did they all die?); 1 chunk(s) '
+            'not done, the finished ones are saved: run again to continue') in output
+    assert 'Traceback' not in output
