@@ -397,6 +397,7 @@ def write(out: str, results: Dict[str, Any], meta: Dict[str, Any],
     values.update(_dynamic(results))
     values['benchmarks'] = _benchmarks(bench_dir, out)
     values['learning'] = _learning(out)
+    values['table1_sensitivity'] = _table1_sensitivity(out)
     page = os.path.join(out, 'report.md')
     with open(page, 'w') as f:
         f.write(render(values))
@@ -687,14 +688,29 @@ def _learning(out: str) -> str:
     return '\n\n'.join(blocks)
 
 
+def _table1_sensitivity(out: str) -> str:
+    """Return the Table 1 sensitivity study's verdict, read from ``out``/table1/results.json."""
+    path = os.path.join(out, 'table1', 'results.json')
+    if not os.path.exists(path):
+        return f'No Table 1 sensitivity study in `{out}/table1/` (`ros2run pegflex_lab table1`).'
+    with open(path) as f:
+        r = json.load(f)
+    return (f'The settings the paper leaves open, searched ([table1.md](table1.md), '
+            f'{len(r["rows"])} settings, commit `{r["commit"]}`): {r["verdict"]} The closest '
+            "setting is found by search over those settings against the paper's three "
+            'fractions: a fit of the open settings, not a prediction.')
+
+
 def run_studies(out: str, tasks: Sequence[str], quick: bool, jobs: int,
                 log: Any = print) -> None:
-    """Run ``settings`` and ``study`` for each task setting into ``out`` (pages, results)."""
-    from pegflex_lab import settings, study_run
-    if tasks:
-        log('report: settings')
-        if settings.main(['--out', out] + (['--quick'] if quick else [])) != 0:
-            raise RuntimeError('settings failed')
+    """Run ``table1``, ``settings`` and each task setting's ``study`` into ``out``."""
+    from pegflex_lab import settings, study_run, table1
+    for name, command in (('table1', table1.main), ('settings', settings.main)):
+        if not tasks:
+            break
+        log(f'report: {name}')
+        if command(['--out', out] + (['--quick'] if quick else [])) != 0:
+            raise RuntimeError(f'{name} failed')
     for task in tasks:
         argv = ['--out', out, '--task', task, '--jobs', str(max(jobs, 1))] + \
             (['--quick'] if quick else ['--fem', 'medium'])
