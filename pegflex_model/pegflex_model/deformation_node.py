@@ -51,6 +51,10 @@ class DeformationNode(Node):
             self.declare_parameter(name, value, ParameterDescriptor(
                 description=text, floating_point_range=[FloatingPointRange(
                     from_value=1e-4, to_value=10.0)]))
+        self.declare_parameter('min_fill', SizeBounds.min_fill, ParameterDescriptor(
+            description='[-] a part filling less of its bounding box is refused (not strip-like: '
+                        'L-shaped, branched, bent)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.99)]))
         validate_start_parameters(self, self._validate_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
@@ -104,7 +108,8 @@ class DeformationNode(Node):
             result = model_mesh(vertices, faces, material, float(obj.grasp_depth), pitch, model,
                                 nurbs, p('centerline_samples').value,
                                 p('section_samples').value,
-                                bounds=SizeBounds(p('min_length').value, p('max_length').value),
+                                bounds=SizeBounds(p('min_length').value, p('max_length').value,
+                                                  p('min_fill').value),
                                 grasp_end=obj.grasp_end, grasp_point=np.array(
                                     [obj.grasp_point.x, obj.grasp_point.y, obj.grasp_point.z]))
         except MeshError as exc:

@@ -39,19 +39,25 @@ class MeshError(ValueError):
 @dataclass(frozen=True)
 class SizeBounds:
     """
-    The object lengths the cell can hold [m]: a mesh outside them is refused, not modelled.
+    The objects the cell can hold: a mesh outside these bounds is refused, not modelled.
 
-    Most meshes outside them are in another unit (CAD saves millimetres): the refusal names the
-    unit that would put the length inside.
+    min_length, max_length : [m]; most meshes outside them are in another unit (CAD saves
+        millimetres): the refusal names the unit that would put the length inside.
+    min_fill : [-], the part's volume over its oriented bounding box's: a strip, tapered,
+        notched or holed, fills most of its box (a round cable pi/4); an L-shaped or branched
+        part, or a bent one, fills little of it and is no cantilever the beam models describe.
     """
 
     min_length: float = 0.005
     max_length: float = 0.5
+    min_fill: float = 0.5
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_length < self.max_length) or not math.isfinite(self.max_length):
             raise ValueError(f'size bounds need 0 < min_length < max_length (finite) [m], got '
                              f'{self.min_length}, {self.max_length}')
+        if not 0.0 <= self.min_fill < 1.0:
+            raise ValueError(f'min_fill must be in [0, 1), got {self.min_fill}')
 
 
 #: A mesh unit's length in metres, for the refusal's hint.
@@ -60,6 +66,10 @@ _UNITS = (('mm', 1e-3), ('inch', 0.0254))
 
 class SizeError(MeshError):
     """The object's length lies outside the cell's :class:`SizeBounds` (a unit error, mostly)."""
+
+
+class NotAStrip(MeshError):
+    """The part is not strip-like (it fills too little of its bounding box)."""
 
 
 def check_size(length: float, bounds: SizeBounds) -> None:
@@ -340,6 +350,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
         one nearer this point.
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
     :raises SizeError: the length lies outside ``bounds`` (the message names a likely unit).
+    :raises NotAStrip: the part fills less than ``bounds.min_fill`` of its bounding box.
     :raises GraspError: grasp_depth < 0 or >= the length; an unknown ``grasp_end``, a
         ``point`` without a finite point, or an end the mesh axes cannot tell apart.
     """
@@ -358,6 +369,12 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if abs(volume) <= 1e-9 * float(np.prod(extents)):
         raise MeshError('the mesh encloses no volume (open or flat surface); expected a '
                         'closed solid')
+    if bounds is not None and abs(volume) < bounds.min_fill * float(np.prod(extents)):
+        raise NotAStrip(f'the part fills {100 * abs(volume) / float(np.prod(extents)):.0f} % of '
+                        f'its bounding box ({1e3 * extents[0]:.1f} x {1e3 * extents[1]:.1f} x '
+                        f'{1e3 * extents[2]:.1f} mm); expected a strip-like part filling at '
+                        f'least {100 * bounds.min_fill:.0f} % (an L-shaped, branched or bent part '
+                        'is not a cantilever the beam models describe)')
     if volume < 0.0:                                     # inward normals: flip the winding
         f = f[:, ::-1]
         normals = -normals

@@ -40,6 +40,14 @@ def bad_scans():
     youngs.material.youngs_modulus = -3.6e6
     grasp = scanned()
     grasp.grasp_depth = 0.08
+    l_part = scanned()  # an L-shaped part: 16 % of its bounding box, no cantilever
+    import trimesh
+    arm = trimesh.creation.box(extents=(0.06, 0.005, 0.002))
+    arm.apply_translation((0.03, 0.0025, 0.0))
+    leg = trimesh.creation.box(extents=(0.005, 0.06, 0.002))
+    leg.apply_translation((0.0025, 0.03, 0.0))
+    shape = trimesh.boolean.union([arm, leg], engine='manifold')
+    l_part.mesh = mesh_to_msg(shape.vertices, shape.faces)
     millimetres = scanned()  # saved in mm, as CAD does: an 80 m strip if read as metres
     for p in millimetres.mesh.vertices:
         p.x, p.y, p.z = 1e3 * p.x, 1e3 * p.y, 1e3 * p.z
@@ -49,6 +57,7 @@ def bad_scans():
             (youngs, '', Codes.INVALID_MATERIAL, 'Young'),
             (grasp, '', Codes.INVALID_GRASP, 'grasp_depth'),
             (millimetres, '', Codes.INVALID_MESH, 'looks like it is in mm (80 mm long'),
+            (l_part, '', Codes.INVALID_MESH, 'the part fills 16 % of its bounding box'),
             (scanned(), 'kirchhoff', Codes.INVALID_ARGUMENT, 'unknown beam model')]
 
 
