@@ -39,14 +39,17 @@ This module is the model: configuration, kernels, weights, feature groups and
 of both that callers use are importable from here too.
 """
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 import math
+import threading
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
-from .mode_search import merge_cells, search  # noqa: F401 (merge_cells: re-exported)
+from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
+                          moment_derivatives, moment_table, node_grids, refine_on_grid, search)
 
 WEIGHTINGS = ('clearance', 'equal')
 
@@ -268,6 +271,83 @@ class FeatureGroups:
                              f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
         return np.subtract(self.log_norm, e, out=e)
 
+    def subset_log_factor(self, f0: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Return log Nd(f0; f_g, t_g^2) for the groups ``idx`` (as :meth:`log_factor`)."""
+        f0c = np.asarray(f0, dtype=np.float64) - self.f_mean
+        e = (self.fn2[idx] - 2.0 * (self.fc[idx] @ f0c) + float(f0c @ f0c)) * self.inv2t2[idx]
+        np.maximum(e, 0.0, out=e)
+        return np.subtract(self.log_norm[idx], e, out=e)
+
+
+class FeatureIndex:
+    """
+    The groups carrying weight for f0, found through a k-d tree over the group features.
+
+    For groups of one feature bandwidth t (raw particles). The truncation rule stays that of
+    :meth:`CompoundKDE.query` (a group is kept when its mass ``W_g Nd(f0; f_g, t^2)`` exceeds
+    ``TOL.active_fraction`` times the mean group mass ``A / G``); the tree only avoids touching
+    the groups that cannot pass it. The nearest group j (Euclidean, = largest feature factor
+    for one t) has mass ``A_j <= A``; a group at distance r has mass at most
+    ``max_g(W_g) Nd(r)``, so every group with ``max_g(W_g) Nd(r) < TOL.active_fraction A_j / G``
+    is left out untouched (the weight cut-off: the ball of radius ``r_cut`` where equality
+    holds). Each of them weighs below ``TOL.active_fraction A / G``, so together with the
+    groups the rule drops inside the ball they carry less than ``TOL.active_fraction`` of the
+    total mass: the bound of the brute-force rule. Inside the ball the rule is applied to
+    exact masses with ``A`` summed over the ball, at most a fraction ``TOL.active_fraction``
+    below the full sum, so the kept groups are the brute-force rule's, plus any whose mass lies
+    within that relative margin of the threshold.
+    """
+
+    def __init__(self, groups: FeatureGroups) -> None:
+        from scipy.spatial import cKDTree
+        self.tree = cKDTree(groups.fc)
+        self.inv2t2 = float(groups.inv2t2[0])
+        self.log_norm = float(groups.log_norm[0])
+        self.groups = groups
+        finite = groups.log_mass[np.isfinite(groups.log_mass)]
+        self.log_w_max = float(finite.max()) if finite.size else -math.inf
+
+    def support(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (sorted group indices carrying weight, their log Nd(f0; f_g, t^2))."""
+        g = self.groups
+        f0c = np.asarray(f0, dtype=np.float64) - g.f_mean
+        dist, j = self.tree.query(f0c, k=1)
+        e_min = float(dist) ** 2 * self.inv2t2
+        if not e_min <= TOL.max_exponent * (1.0 + 1e-9):
+            raise QueryError('no_support', f'no particle carries weight near these features: '
+                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
+        size = g.log_mass.size
+        lm_j = float(g.log_mass[int(j)]) + self.log_norm - e_min
+        if not math.isfinite(lm_j):         # the nearest group weighs 0: no cut-off known
+            idx = np.arange(size)
+        else:
+            budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
+            radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
+            idx = np.sort(np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64))
+            if idx.size == 0:
+                idx = np.array([int(j)])
+        lf = g.subset_log_factor(f0, idx)
+        log_mass = g.log_mass[idx] + lf
+        top = float(log_mass.max())
+        if not math.isfinite(top):
+            raise QueryError('no_support', 'no particle carries weight near these features')
+        rel = np.exp(log_mass - top)
+        keep = rel > TOL.active_fraction * rel.sum() / size
+        return idx[keep], lf[keep]
+
+
+@dataclass(frozen=True)
+class _Merged:
+    """The positive-weight kernels of one set of active groups (cached per density)."""
+
+    ids: np.ndarray      # (n,) kernel indices
+    slot: np.ndarray     # (n,) position of each kernel's group in the active set
+    u: np.ndarray
+    u_over_s2: np.ndarray  # (3, n) (u / s^2)^T
+    base: np.ndarray     # (n,) log w + log N3 peak - |u|^2 / 2 s^2
+    table: np.ndarray    # (n, 11) moment_table(u, clearance)
+    particles: int
+
 
 class CompoundKDE:
     """
@@ -295,6 +375,12 @@ class CompoundKDE:
         self._buckets: Optional[Tuple[np.ndarray, np.ndarray, float, int]] = None
         self._groups: Optional[FeatureGroups] = None
         self._modes: Dict[int, Tuple] = {}
+        self._index: Optional[FeatureIndex] = None
+        self._ranges: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self._grids: Optional[Tuple[np.ndarray, int]] = None
+        self._merged: 'OrderedDict[bytes, _Merged]' = OrderedDict()
+        self._lock = threading.Lock()
+        self._log_w_max_cache: Optional[np.ndarray] = None
 
     def groups(self) -> 'FeatureGroups':
         """Return the kernels' feature grouping, built once per density on first use."""
@@ -302,6 +388,123 @@ class CompoundKDE:
         if g is None:
             g = self._groups = FeatureGroups.of(self.kernels, self.weights)
         return g
+
+    def feature_index(self) -> Optional[FeatureIndex]:
+        """
+        Return the k-d tree over the group features, or None where the groups are scanned.
+
+        Used for more than ``TOL.index_above`` groups of one feature bandwidth (raw
+        particles: many objects, or per-particle features); built once per density.
+        """
+        groups = self.groups()
+        if groups.log_mass.size <= TOL.index_above or \
+                float(groups.inv2t2.max()) != float(groups.inv2t2.min()):
+            return None
+        index = self._index
+        if index is None:
+            with self._lock:
+                index = self._index
+                if index is None:
+                    index = self._index = FeatureIndex(groups)
+        return index
+
+    def _active(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (sorted active group indices, their log feature factors) for checked f0."""
+        index = self.feature_index()
+        if index is not None:
+            return index.support(f0)
+        lf, active = self._support(f0)
+        gidx = np.flatnonzero(active)
+        return gidx, lf[gidx]
+
+    @property
+    def _log_w_max(self) -> np.ndarray:
+        """Return (G,) the largest log kernel weight of each group."""
+        r = self._log_w_max_cache
+        if r is None:
+            g = self.groups()
+            r = np.full(g.log_mass.size, -math.inf)
+            np.maximum.at(r, g.index, self._log_w)
+            self._log_w_max_cache = r
+        return r
+
+    @property
+    def _group_count(self) -> np.ndarray:
+        """Return (G,) the particles merged into each group's positive-weight kernels."""
+        g = self.groups()
+        return np.bincount(g.index, weights=np.where(self._positive, self.kernels.count, 0.0),
+                           minlength=g.log_mass.size)
+
+    def _group_ranges(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (kernels ordered by group, start of each group's run (G + 1,))."""
+        r = self._ranges
+        if r is None:
+            groups = self.groups()
+            order = np.argsort(groups.index, kind='stable')
+            start = np.zeros(groups.log_mass.size + 1, dtype=np.int64)
+            np.cumsum(np.bincount(groups.index, minlength=groups.log_mass.size),
+                      out=start[1:])
+            r = self._ranges = (order, start)
+        return r
+
+    def _merged_for(self, gidx: Optional[np.ndarray]) -> _Merged:
+        """Return the positive-weight kernels of the groups ``gidx`` (None: all; LRU cached)."""
+        key = b'all' if gidx is None else gidx.tobytes()
+        with self._lock:
+            m = self._merged.get(key)
+            if m is not None:
+                self._merged.move_to_end(key)
+                return m
+        if gidx is None:      # every kernel, slot = its group
+            ids = np.arange(len(self.kernels))
+            slot = self.groups().index
+        else:
+            order, start = self._group_ranges()
+            lo, hi = start[gidx], start[gidx + 1]
+            lengths = hi - lo
+            slot = np.repeat(np.arange(gidx.size), lengths)
+            pos = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths,
+                                                            lengths)
+            ids = order[lo[slot] + pos]
+        keep = self._positive[ids]
+        if not keep.all():
+            ids, slot = ids[keep], slot[keep]
+        k = self.kernels
+        u = k.u[ids]
+        s2 = float(self._s2[0])
+        base = self._log_w[ids] + np.log(self._norm[ids]) - np.einsum('ij,ij->i', u, u) * (
+            0.5 / s2)
+        m = _Merged(ids, slot, u, np.ascontiguousarray(u.T / s2), base,
+                    moment_table(u, self._mean_clear[ids]), int(round(float(k.count[ids].sum()))))
+        with self._lock:
+            self._merged[key] = m
+            while len(self._merged) > TOL.merged_cache:
+                self._merged.popitem(last=False)
+        return m
+
+    def _group_grids(self) -> Optional[Tuple[np.ndarray, int]]:
+        """
+        Return (per-group start grids (G, nodes), n) of the multi-group path, or None.
+
+        :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
+        (heights ``w_i N3`` peak), built once per density when ``G * nodes`` stays within
+        ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned
+        from the active kernels per query instead).
+        """
+        grids = self._grids
+        if grids is None and self._plateau:
+            s = float(self.kernels.s[0])
+            n = int(math.ceil(TOL.group_grid_cells / s))
+            size = self.groups().log_mass.size
+            if size * (n + 1) ** 3 > TOL.group_grid_values:
+                return None
+            with self._lock:
+                grids = self._grids
+                if grids is None:
+                    g = node_grids(self.kernels.u, self.weights * self._norm,
+                                   self.groups().index, size, s, n)
+                    grids = self._grids = (g.reshape(size, -1).astype(np.float32), n)
+        return grids
 
     def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
         """
@@ -361,6 +564,14 @@ class CompoundKDE:
         """Return (log Nd(f0; f_g, t_g^2) (G,), active (G,) bool): the groups carrying weight."""
         f0 = self.check_features(f0)
         groups = self.groups()
+        index = self.feature_index()
+        if index is not None:
+            gidx, lf_active = index.support(f0)
+            lf = np.full(groups.log_mass.size, -math.inf)
+            lf[gidx] = lf_active
+            active = np.zeros(lf.size, dtype=bool)
+            active[gidx] = True
+            return lf, active
         lf = groups.log_factor(f0)
         log_mass = groups.log_mass + lf
         top = float(log_mass.max())
@@ -428,10 +639,14 @@ class CompoundKDE:
             (a store whose every particle has its own features: queries search anyway).
         """
         count = len(self.groups().log_mass)
+        self.feature_index()
         if count > max_groups:
             return 0
         for group in range(count):
             self.group_mode(group)
+        if count > 1:
+            self._group_grids()
+            self.buckets()
         return count
 
     def query(self, f0: Sequence[float]) -> QueryResult:
@@ -442,18 +657,92 @@ class CompoundKDE:
         vector: the common case of a sweep), the conditional is that group's own mixture
         scaled by ``Nd(f0; f_g, t_g^2)``: cp* is :meth:`group_mode`, searched once per group
         (per density: a snapshot after an insert searches again), and the density is scaled
-        exactly (not approximated). Otherwise the mixture of the active groups' kernels is
-        searched.
+        exactly (not approximated). Several groups of raw particles with more than
+        ``TOL.merge_above`` kernels together take :meth:`_multi_query` (starts from cached
+        per-group grids, polish on the kernels near each start, exact evaluation over every
+        active kernel). Otherwise the mixture of the active groups' kernels is searched.
         """
-        lf, active = self._support(f0)
-        if int(active.sum()) == 1:
-            g = int(np.argmax(active))
+        f0 = self.check_features(f0)
+        gidx, lf = self._active(f0)
+        if gidx.size == 1:
+            g = int(gidx[0])
             u, log_d, clearance, particles, kernels, it = self.group_mode(g)
             return QueryResult(self.config.box.unstandardise(u), u.copy(),
-                               math.exp(log_d + float(lf[g])), clearance, particles, kernels, it)
+                               math.exp(log_d + float(lf[0])), clearance, particles, kernels, it)
+        if self._plateau and int(self.groups().size[gidx].sum()) > TOL.merge_above:
+            return self._multi_query(gidx, lf)
+        return self._general_query(gidx, lf)
+
+    def _general_query(self, gidx: np.ndarray, lf_active: np.ndarray) -> QueryResult:
+        """Search the conditional mixture of the active groups (the path before #16)."""
+        lf = np.full(self.groups().log_mass.size, -math.inf)
+        lf[gidx] = lf_active
+        active = np.zeros(lf.size, dtype=bool)
+        active[gidx] = True
         cond = self._conditional(lf, active)
         u, dens, csum, it = search(cond, self.config.sigma_p)
         clearance = float(csum / dens) if dens > 0 else 0.0
         return QueryResult(self.config.box.unstandardise(u), u,
                            float(dens) * math.exp(cond.log_scale), clearance,
                            int(round(float(cond.count.sum()))), len(cond), it)
+
+    def _multi_query(self, gidx: np.ndarray, lf: np.ndarray) -> QueryResult:
+        """
+        Return the argmax of a mixture of several groups of raw particles (one bandwidth s).
+
+        Starts: the local maxima of the conditional's smoothed grid
+        (:func:`~pegflex_learning.mode_search.node_grids`; those within
+        ``TOL.multi_ratio`` of the best, at most ``TOL.plateau_candidates``), combined from
+        the cached per-group grids (float32) of the groups whose mass reaches ``TOL.grid_mass``
+        of the heaviest (the others change the start grid by less than that fraction of its
+        best value, well inside ``TOL.multi_ratio``; they still enter the polish), or binned
+        from the active kernels when there are too many groups to keep grids; each moved to the
+        vertex of the grid's parabola (:func:`~pegflex_learning.mode_search.refine_on_grid`).
+        Polish: :func:`~pegflex_learning.mode_search.find_mode` as in
+        :func:`~pegflex_learning.mode_search.plateau_search`, on every active kernel
+        (:func:`~pegflex_learning.mode_search.one_bandwidth_derivatives`: no cut-off), so the
+        density and clearance it reports at the answer are exact.
+        """
+        groups = self.groups()
+        if 3 * int(groups.size[gidx].sum()) >= len(self.kernels):
+            m = self._merged_for(None)      # most kernels active: all of them, the rest at 0
+            lf_all = np.full(groups.log_mass.size, -math.inf)
+            lf_all[gidx] = lf
+            base = m.base + lf_all[m.slot]
+        else:
+            m = self._merged_for(gidx)
+            base = m.base + lf[m.slot]
+        top = float((lf + self._log_w_max[gidx]).max())  # log_a below this: no overflow
+        base -= top
+        s = float(self.kernels.s[0])
+        grids = self._group_grids()
+        if grids is not None:
+            table, n = grids
+            mass = groups.log_mass[gidx] + lf
+            heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
+            rel = np.exp(lf[heavy] - top).astype(np.float32)
+            grid = (rel @ table[gidx[heavy]]).reshape((n + 1,) * 3).astype(np.float64)
+        else:
+            n = int(math.ceil(TOL.group_grid_cells / s))
+            heights = np.exp(base + np.einsum('ij,ji->i', m.u, m.u_over_s2) * 0.5)
+            grid = node_grids(m.u, heights, np.zeros(len(base), dtype=np.int64), 1, s, n)[0]
+        starts = grid_maxima_starts(grid)
+        if starts is None:
+            starts = np.clip(m.u[int(np.argmax(base + np.einsum(
+                'ij,ji->i', m.u, m.u_over_s2) * 0.5))], 0.0, 1.0)[None]
+        else:
+            starts = refine_on_grid(grid, starts)
+        s2 = s * s
+
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return moment_derivatives(m.u_over_s2, base, m.table, s2, x)
+
+        u, dens, csum, it = find_mode(None, self.config.sigma_p, starts,
+                                      derivatives=derivatives,
+                                      max_iterations=TOL.polish_iterations, accelerate=True,
+                                      tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+        kernels = int(groups.size[gidx].sum())
+        particles = m.particles if len(base) == kernels else \
+            int(round(float(self._group_count[gidx].sum())))
+        return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
+                           float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)

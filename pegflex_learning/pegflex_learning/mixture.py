@@ -44,6 +44,12 @@ class Tolerances:
     polish_tolerance: float = 1e-5  # [box units] polish converged when every step is below
     polish_drop: float = 0.005      # polish: paths this fraction below the best stop early
     local_above: int = 20_000       # polish: larger conditionals use kernels near each point
+    index_above: int = 64           # more feature groups (one t): support via a k-d tree
+    group_grid_cells: float = 1.0   # multi-group path: start-grid cells per bandwidth s
+    group_grid_values: int = 4_000_000  # per-group start grids kept up to this many values
+    merged_cache: int = 8           # multi-group path: active sets whose kernels are kept
+    grid_mass: float = 1e-3         # multi-group path: lighter groups left out of the start grid
+    multi_ratio: float = 0.9        # multi-group path: grid maxima below this x the best: dropped
 
 
 TOL = Tolerances()

@@ -507,3 +507,170 @@ class _LocalSets:
             self._gather(rows[far])
         return _mixture_derivatives(self.u[rows], self.a[rows], self.s2[rows],
                                     self.clear[rows], x)
+
+
+def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: float,
+               n: int) -> np.ndarray:
+    """
+    Return (groups, n+1, n+1, n+1): each group's smoothed-grid density at the in-box nodes.
+
+    The construction of :func:`smoothed_grid_starts` (trilinear binning on nodes ``j / n``,
+    padded by ``TOL.grid_reach * s``, smoothed by a Gaussian of variance ``s^2 - h^2 / 6``
+    per axis) for every group at once: ``u (k, 3)`` box units, ``a (k,)`` peak heights,
+    ``group (k,)`` in ``0 .. groups - 1``. The grid is linear in ``a``, so the grid of a
+    mixture of groups weighted ``r_g`` is ``sum_g r_g grid_g`` (how the multi-group path
+    finds its starts without binning the kernels per query). Needs ``s * n >= 1``. Written
+    here (numpy has no batched binned Gaussian smoothing) to reuse the plateau grid's rule.
+    """
+    h = 1.0 / n
+    pad = int(math.ceil(TOL.grid_reach * s / h))
+    big = n + 1 + 2 * pad
+    t = u * n + pad
+    i0 = np.floor(t).astype(np.int64)
+    inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
+    t, i0, a, group = t[inside], i0[inside], a[inside], group[inside]
+    fr = (t - i0).T
+    rest = 1.0 - fr
+    g = np.zeros(groups * big ** 3)
+    base = group * big ** 3 + (i0[:, 0] * big + i0[:, 1]) * big + i0[:, 2]
+    for cx in range(2):
+        for cy in range(2):
+            for cz in range(2):
+                w = (fr[0] if cx else rest[0]) * (fr[1] if cy else rest[1]) \
+                    * (fr[2] if cz else rest[2]) * a
+                g += np.bincount(base + (cx * big + cy) * big + cz, weights=w,
+                                 minlength=g.size)
+    g = g.reshape(groups, big, big, big)
+    var = (s * n) ** 2 - 1.0 / 6.0
+    taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
+                  / var)                          # (nodes, bins)
+    g = np.matmul(g, taps.T)                      # axis 3
+    g = np.matmul(taps, g)                        # axis 2 (batched over groups and axis 1)
+    g = np.matmul(taps, g.transpose(0, 2, 1, 3)).transpose(0, 2, 1, 3)
+    return np.ascontiguousarray(g)
+
+
+def grid_maxima_starts(g: np.ndarray) -> Optional[np.ndarray]:
+    """
+    Return starts (k, 3) at the heaviest local maxima of a node grid over the box, or None.
+
+    Those reaching ``TOL.multi_ratio`` of the grid's best, at most ``TOL.plateau_candidates``.
+    """
+    nodes = _grid_maxima(g, TOL.multi_ratio, TOL.plateau_candidates)
+    return None if nodes is None else nodes / float(g.shape[0] - 1)
+
+
+class GatheredSets:
+    """
+    Per-candidate kernel subsets for the polish, gathered by a callback (the multi-group path).
+
+    As :class:`_LocalSets` (kernels within ``(TOL.cut_off + TOL.gather_margin) * s`` of each
+    candidate's centre, gathered again when the candidate moves farther than
+    ``TOL.gather_margin * s``), but ``gather(c)`` returns ``(u, a, s2, clear)`` near the point
+    ``c``, so the mixture never has to be materialised as one sorted array.
+    """
+
+    def __init__(self, gather: Callable, s: float, centres: np.ndarray) -> None:
+        self.gather = gather
+        self.margin = TOL.gather_margin * s
+        self.centres = np.array(centres, dtype=np.float64, ndmin=2)
+        self.u = self.a = self.s2 = self.clear = None
+        self._fill(np.arange(self.centres.shape[0]))
+
+    def _fill(self, rows: np.ndarray) -> None:
+        sets = [self.gather(self.centres[r]) for r in rows]
+        need = max(1, max(s[0].shape[0] for s in sets))
+        width = 0 if self.u is None else self.u.shape[1]
+        if need > width:
+            k = self.centres.shape[0]
+            grown = (np.zeros((k, need, 3)), np.zeros((k, need)), np.ones((k, need)),
+                     np.zeros((k, need)))
+            if width:
+                for new, old in zip(grown, (self.u, self.a, self.s2, self.clear)):
+                    new[:, :width] = old
+            self.u, self.a, self.s2, self.clear = grown
+        for r, (u, a, s2, clear) in zip(rows, sets):
+            m = u.shape[0]
+            self.u[r, :m], self.a[r, :m], self.s2[r, :m], self.clear[r, :m] = u, a, s2, clear
+            self.a[r, m:] = 0.0
+
+    def derivatives(self, rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+        """Return :func:`_derivatives`' tuple for candidates ``rows`` at x (len(rows), 3)."""
+        far = np.abs(x - self.centres[rows]).max(1) > self.margin
+        if far.any():
+            self.centres[rows[far]] = x[far]
+            self._fill(rows[far])
+        return _mixture_derivatives(self.u[rows], self.a[rows], self.s2[rows],
+                                    self.clear[rows], x)
+
+
+def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """
+    Return starts moved to the vertex of a parabola through each node and its axis neighbours.
+
+    ``g`` is a node grid over the box (nodes ``j / n``), ``starts`` (k, 3) lie on nodes; the
+    move is at most half a cell per axis and stays in the box. It only brings the Newton polish
+    closer (the answer is still polished on the exact kernels).
+    """
+    n = g.shape[0] - 1
+    idx = np.rint(starts * n).astype(np.int64)
+    out = starts.copy()
+    for r in range(idx.shape[0]):
+        for axis in range(3):
+            j = idx[r].copy()
+            if j[axis] <= 0 or j[axis] >= n:
+                continue
+            lo, hi = j.copy(), j.copy()
+            lo[axis] -= 1
+            hi[axis] += 1
+            gl, g0, gh = g[tuple(lo)], g[tuple(j)], g[tuple(hi)]
+            curv = gl - 2.0 * g0 + gh
+            if curv < 0.0:
+                out[r, axis] += float(np.clip(0.5 * (gl - gh) / curv, -0.5, 0.5)) / n
+    return np.clip(out, 0.0, 1.0)
+
+
+def moment_table(u: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """
+    Return (11, n) rows ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_derivatives`.
+
+    Stored row-wise (contiguous per quantity), so the moments are one matrix-vector product.
+    """
+    j, k = np.triu_indices(3)
+    return np.ascontiguousarray(np.vstack([np.ones(u.shape[0]), u.T, (u[:, j] * u[:, k]).T,
+                                           clear]))
+
+
+def moment_derivatives(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray, s2: float,
+                       x: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return :func:`_derivatives`' tuple at x (r, 3) for kernels of one bandwidth, by moments.
+
+    Kernel heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over every kernel, from
+    ``u_over_s2 = (u / s^2)^T (3, n)`` and ``base = log_a - |u|^2 / 2 s^2 (n,)``; one product
+    with :func:`moment_table` gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
+    u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x
+    M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``: two BLAS
+    products over the kernels instead of :func:`_mixture_derivatives`' (r, n, 3)
+    temporaries. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
+    """
+    e = x @ u_over_s2
+    e += base
+    e -= ((x * x).sum(1) * (0.5 / s2))[:, None]
+    # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value, so
+    # that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of the peak
+    np.maximum(e, -700.0, out=e)
+    np.exp(e, out=e)
+    mom = np.stack([table @ row for row in e])              # (r, 11)
+    m0, m1, csum = mom[:, 0], mom[:, 1:4], mom[:, 10]
+    j, k = np.triu_indices(3)
+    m2 = np.empty((x.shape[0], 3, 3))
+    m2[:, j, k] = mom[:, 4:10]
+    m2[:, k, j] = mom[:, 4:10]
+    grad = (m1 - m0[:, None] * x) / s2
+    outer = m1[:, :, None] * x[:, None, :]
+    hess = (m2 - outer - outer.transpose(0, 2, 1) + m0[:, None, None] * x[:, :, None]
+            * x[:, None, :]) / (s2 * s2) - (m0 / s2)[:, None, None] * np.eye(3)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        target = np.where(m0[:, None] > 0, m1 / m0[:, None], x)
+    return m0, csum, grad, hess, target

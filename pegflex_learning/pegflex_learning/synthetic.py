@@ -7,6 +7,7 @@ ellipsoid) of the cp grid, with clearance falling from the blob's centre to its 
 the simulated sweeps of paper section 4.1. Failures outside the blob carry clearance 0.
 """
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -85,3 +86,45 @@ def select(arr: ExperienceArrays, index: np.ndarray) -> ExperienceArrays:
     """Return the rows ``index`` (mask or integer array) of ``arr``."""
     return ExperienceArrays(*(getattr(arr, n)[index] for n in (
         'object_id', 'features', 'cp', 'success', 'min_clearance', 'source', 'created_at')))
+
+
+def many_objects(n: int, objects: int, dimension: int = 3, spacing: float = 0.0,
+                 seed: int = 0, jitter: float = 0.0) -> ExperienceArrays:
+    """
+    Return ``n`` successes of many objects with distinct features (production-scale stores).
+
+    :param n: successful experiences in all (objects drawn uniformly, sorted by object).
+    :param objects: number of objects; object o is ``obj-o``.
+    :param dimension: feature dimension d.
+    :param spacing: 0: features uniform in [0, 1]^d; > 0: on a cubic lattice of this spacing
+        (the first ``objects`` lattice points, row-major over the first three axes, the other
+        axes 0.5).
+    :param seed: random seed (deterministic for a seed).
+    :param jitter: per-particle feature noise N(0, jitter^2) per component (0: none), so that
+        no two particles share features; clipped to >= 0 (features are norms).
+    Each object's cps fill an ellipsoid (centre uniform in [0.1, 0.9]^3, radii in [0.1, 0.3],
+    normalised cp units) with clearance ``0.006 (1 - r) + U(0, 0.0005)``, as :func:`successes`.
+    """
+    rng = np.random.default_rng(seed)
+    if spacing > 0.0:
+        side = int(math.ceil(objects ** (1.0 / 3.0)))
+        lattice = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing='ij'),
+                           axis=-1).reshape(-1, 3)[:objects] * spacing
+        feats = np.full((objects, dimension), 0.5)
+        feats[:, :min(3, dimension)] = lattice[:, :min(3, dimension)]
+    else:
+        feats = rng.uniform(0.0, 1.0, (objects, dimension))
+    centres = rng.uniform(0.1, 0.9, (objects, 3))
+    radii = rng.uniform(0.1, 0.3, (objects, 3))
+    obj = np.sort(rng.integers(0, objects, n))
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    r = rng.uniform(0.0, 1.0, n) ** (1.0 / 3.0)
+    cp = centres[obj] + direction * r[:, None] * radii[obj]
+    clear = 0.006 * (1.0 - r) + rng.uniform(0.0, 0.0005, n)
+    f = feats[obj]
+    if jitter > 0.0:
+        f = np.maximum(f + rng.normal(0.0, jitter, f.shape), 0.0)
+    names = np.array([f'obj-{o}' for o in range(objects)])
+    return ExperienceArrays(names[obj], f, cp, np.ones(n, dtype=bool), clear,
+                            np.full(n, 'sim'), np.zeros(n))

@@ -1,0 +1,147 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Many feature groups (#16): the k-d tree support, the multi-group search, its caches."""
+
+import dataclasses
+
+from learning_oracle import brute_force_argmax
+import numpy as np
+from pegflex_learning import density as density_module
+from pegflex_learning.density import CompoundKDE, DensityConfig, QueryError, TOL
+from pegflex_learning.synthetic import many_objects
+import pytest
+
+CONFIG = DensityConfig(sigma_p=0.05, sigma_o=0.1)
+
+
+def _kde(n, objects, seed, spacing=0.0, jitter=0.0, dimension=3, config=CONFIG):
+    a = many_objects(n, objects, dimension=dimension, spacing=spacing, seed=seed, jitter=jitter)
+    return a, CompoundKDE.from_particles(a.object_id, a.features, a.cp, a.min_clearance, config)
+
+
+def _queries(a, rng, count):
+    """Return features at objects (+ small noise) and halfway between two objects."""
+    out = []
+    for q in range(count):
+        i, j = rng.integers(0, len(a), 2)
+        if q % 2:
+            out.append(0.5 * (a.features[i] + a.features[j]))
+        else:
+            out.append(a.features[i] + rng.normal(0.0, 0.01, a.features.shape[1]))
+    return out
+
+
+def _brute(monkeypatch):
+    """Make every density scan its groups (no k-d tree), as before #16."""
+    monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(TOL, index_above=10 ** 9))
+
+
+def _assert_exact(kde, f0, result, points=25):
+    grid_cp, grid_density, step = brute_force_argmax(kde, f0, points=points)
+    assert result.density >= grid_density * (1.0 - 1e-9)
+    shift = np.abs(kde.config.box.standardise(grid_cp) - result.u).max()
+    if shift > step + 1e-9:     # a near-tie of two modes only (see test_learning_density)
+        box = kde.config.box
+        near = np.clip(np.round(result.u / step) * step + step * np.stack(np.meshgrid(
+            *[[-1, 0, 1]] * 3, indexing='ij'), -1).reshape(-1, 3), 0.0, 1.0)
+        assert kde.density(box.unstandardise(near), f0).max() >= 0.97 * grid_density
+    assert result.density == pytest.approx(kde.density(result.cp[None], f0)[0], rel=1e-9)
+
+
+@pytest.mark.parametrize('case', [
+    {'n': 6000, 'objects': 150, 'seed': 1},                    # features uniform in [0, 1]^3
+    {'n': 6000, 'objects': 200, 'seed': 2, 'spacing': 0.15},   # lattice closer than 2 sigma_o
+    {'n': 3000, 'objects': 3, 'seed': 3, 'jitter': 0.01},      # per-particle features
+    {'n': 4000, 'objects': 100, 'seed': 4, 'dimension': 6, 'jitter': 0.002},
+])
+def test_tree_support_is_the_scan_support(case, monkeypatch):
+    a, kde = _kde(**case)
+    assert kde.feature_index() is not None
+    rng = np.random.default_rng(case['seed'])
+    feats = _queries(a, rng, 12)
+    got = [kde._active(kde.check_features(f0)) for f0 in feats]
+    _brute(monkeypatch)
+    _, scan = _kde(**case)
+    assert scan.feature_index() is None
+    for f0, (gidx, lf) in zip(feats, got):
+        lf_all, active = scan._support(f0)
+        np.testing.assert_array_equal(gidx, np.flatnonzero(active))
+        np.testing.assert_allclose(lf, lf_all[active], rtol=1e-12, atol=1e-12)
+        # the conditional other packages sample from is the same, kernel by kernel
+        monkeypatch.undo()
+        cond = kde.conditional(f0)
+        _brute(monkeypatch)
+        ref = scan.conditional(f0)
+        np.testing.assert_array_equal(cond.u, ref.u)
+        np.testing.assert_allclose(cond.a, ref.a, rtol=1e-12)
+
+
+def test_tree_support_refuses_far_features_like_the_scan():
+    a, kde = _kde(3000, 100, 5)
+    far = a.features[0] + 100.0
+    with pytest.raises(QueryError) as e:
+        kde.query(far)
+    assert e.value.code == 'no_support'
+    # the dropped groups carry less than the stated fraction of the mass (the bound)
+    f0 = 0.5 * (a.features[0] + a.features[-1])
+    gidx, _ = kde._active(f0)
+    g = kde.groups()
+    mass = np.exp(g.log_mass + g.log_factor(f0))
+    dropped = np.ones(mass.size, dtype=bool)
+    dropped[gidx] = False
+    assert dropped.any() and mass[dropped].sum() < TOL.active_fraction * mass.sum()
+
+
+@pytest.mark.parametrize('case', [
+    {'n': 5000, 'objects': 20, 'seed': 11},
+    {'n': 8000, 'objects': 200, 'seed': 12, 'spacing': 0.15},
+    {'n': 4000, 'objects': 3, 'seed': 13, 'jitter': 0.02},     # per-particle: no grids
+    {'n': 5000, 'objects': 40, 'seed': 14, 'jitter': 0.01},
+    {'n': 5000, 'objects': 20, 'seed': 15,
+     'config': DensityConfig(sigma_p=0.08, sigma_o=0.1, weighting='equal')},
+])
+def test_multi_group_answers_agree_with_brute_force(case):
+    a, kde = _kde(**case)
+    rng = np.random.default_rng(case['seed'])
+    ran = 0
+    for f0 in _queries(a, rng, 6):
+        gidx, _ = kde._active(kde.check_features(f0))
+        result = kde.query(f0)
+        if gidx.size > 1:
+            assert result.kernels == int(kde.groups().size[gidx].sum()) > TOL.merge_above
+            ran += 1
+        _assert_exact(kde, f0, result)
+    assert ran >= 3                     # most of the queries took the multi-group path
+    if case.get('jitter', 0) >= 0.02:
+        assert kde._group_grids() is None      # too many groups to keep grids: binned path
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_multi_group_path_keeps_the_previous_answers(seed):
+    # the previous search (one conditional, plateau search) and the new path find the same
+    # maximum: both stop when their steps fall below TOL.polish_tolerance (1e-5 box units),
+    # so the points agree within 10 tolerances and the densities within 1e-7 (a point 1e-5
+    # off a maximum of width s = 0.05 loses about (1e-5 / s)^2 / 2 = 2e-8 of its density)
+    a, kde = _kde(6000, 30, 20 + seed, spacing=0.12)
+    for f0 in _queries(a, np.random.default_rng(seed), 6):
+        f0 = kde.check_features(f0)
+        gidx, lf = kde._active(f0)
+        new, old = kde.query(f0), kde._general_query(gidx, lf)
+        assert new.density >= old.density * (1.0 - 1e-7)
+        if new.density <= old.density * (1.0 + 1e-6):   # not a better mode of a near-tie
+            assert np.abs(new.u - old.u).max() <= 1e-4
+        assert (new.particles, new.kernels) == (old.particles, old.kernels)
+        assert new.expected_clearance == pytest.approx(
+            old.expected_clearance, rel=1e-3 if np.abs(new.u - old.u).max() <= 1e-4 else 1.0)
+
+
+def test_cached_sets_give_the_same_answer_and_stay_bounded():
+    a, kde = _kde(5000, 40, 30)
+    feats = _queries(a, np.random.default_rng(30), 3 * TOL.merged_cache)
+    first = [kde.query(f0) for f0 in feats]
+    assert 0 < len(kde._merged) <= TOL.merged_cache
+    cold = _kde(5000, 40, 30)[1]
+    for f0, r in zip(feats[::-1], first[::-1]):      # hits and misses alike
+        again, fresh = kde.query(f0), cold.query(f0)
+        np.testing.assert_array_equal(again.u, r.u)
+        assert again.density == r.density
+        np.testing.assert_allclose(fresh.u, r.u, atol=1e-12)
