@@ -5,17 +5,21 @@ Benchmark: get_control_point round trip beside a bare Trigger round trip; durabl
 Run from the workspace root after ``source install/setup.bash``::
 
     python pegflex_learning/benchmarks/bench_learning.py [--million] [--calls 200]
+        [--sizes 10000,100000] [--cases sweep,lattice20,lattice200,jitter]
 
-For 1k, 10k, 100k (and with ``--million`` 1M, sparse on) particles it fills a store with a
-synthetic sweep (:mod:`pegflex_learning.synthetic`: the particles of an object share its
-feature vector, as in a sweep), and once more for 10k with every particle's features jittered
-by N(0, ``JITTER``) per component (no two particles share a feature vector, so no query takes
-the per-group mode of :meth:`CompoundKDE.query`: the general search path), starts
-density_server on it, and from one
-client (executor spinning in a background thread, caller waiting on the future) alternates
-get_control_point calls (a different f0 each call) with std_srvs/Trigger calls to a plain
-single-threaded rclpy node in another process. It also times sequential add_experience calls
-(each answered only after its commit). Figures go to docs/benchmarks/learning.md.
+For 10k and 100k (and with ``--million`` 1M) particles, four stores each (issue #16): ``sweep``,
+3 objects as a sweep makes them (:func:`~pegflex_learning.synthetic.successes`, d = 10, the
+particles of an object share its features, sigma_o 0.05); ``lattice20`` and ``lattice200``, 20
+and 200 objects whose features sit on a lattice spaced 0.15, closer than 2 sigma_o = 0.2
+(:func:`~pegflex_learning.synthetic.many_objects`, d = 3, sigma_o 0.1); ``jitter``, the sweep
+with every particle's features jittered by N(0, ``JITTER``) per component (no two particles
+share features). Each store is served by density_server (raw particles, sparse off); from one
+client (executor spinning in a background thread, caller waiting on the future) it alternates
+get_control_point calls with std_srvs/Trigger calls to a plain single-threaded rclpy node in
+another process, for queries "at" an object (a particle's features + N(0, 0.003)) and "between"
+two objects (the midpoint of two objects' features), a different f0 every call. It also times
+sequential add_experience calls (each answered only after its commit), alone and while a second
+thread keeps querying. Figures go to docs/benchmarks/learning.md.
 """
 
 import argparse
@@ -102,10 +106,44 @@ def _rtt(client, request, n):
     return np.array(times) * 1e3
 
 
+CASES = {
+    # name: (objects, dimension, lattice spacing, jitter, sigma_o, description)
+    'sweep': (3, 10, 0.0, 0.0, 0.05, '3 objects as a sweep makes them (d = 10)'),
+    'lattice20': (20, 3, 0.15, 0.0, 0.1, '20 objects, features on a lattice spaced 0.15 (d = 3)'),
+    'lattice200': (200, 3, 0.15, 0.0, 0.1,
+                   '200 objects, features on a lattice spaced 0.15 (d = 3)'),
+    'jitter': (3, 10, 0.0, JITTER, 0.05, f'sweep, per-particle features (jitter {JITTER})'),
+}
+
+
+def _data(n, case):
+    from pegflex_learning.synthetic import many_objects, successes
+    objects, d, spacing, jitter, _, _ = CASES[case]
+    if spacing > 0.0:
+        return many_objects(n, objects, dimension=d, spacing=spacing, seed=n)
+    data = successes(n, objects=objects, dimension=d, seed=n)
+    if jitter:
+        data.features[:] += np.random.default_rng(n + 1).normal(0.0, jitter, data.features.shape)
+    return data
+
+
+def _features(data, kind, count, rng):
+    """Return (count, d) query features "at" an object or "between" two objects."""
+    if kind == 'at':
+        f = data.features[rng.integers(0, len(data), count)]
+        return f + rng.normal(0.0, 0.003, f.shape)
+    names, first = np.unique(data.object_id, return_index=True)
+    mean = np.array([data.features[data.object_id == o].mean(0) for o in names])
+    pairs = np.array([rng.choice(len(names), 2, replace=False) for _ in range(count)])
+    return 0.5 * (mean[pairs[:, 0]] + mean[pairs[:, 1]])
+
+
 def main() -> int:
     """Run the benchmark and write docs/benchmarks/learning.md."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[1])
-    ap.add_argument('--million', action='store_true', help='also 1M particles (sparse on)')
+    ap.add_argument('--million', action='store_true', help='also 1M particles')
+    ap.add_argument('--sizes', default='10000,100000')
+    ap.add_argument('--cases', default=','.join(CASES))
     ap.add_argument('--calls', type=int, default=200)
     ap.add_argument('--out', default=str(HERE.parents[1] / 'docs' / 'benchmarks' / 'learning.md'))
     args = ap.parse_args()
@@ -114,7 +152,6 @@ def main() -> int:
     from ament_index_python.packages import get_package_prefix
     from pegflex_common.qos import SERVICE_QOS
     from pegflex_learning.store import ExperienceStore
-    from pegflex_learning.synthetic import successes
     from pegflex_msgs.msg import ControlPoint
     from pegflex_msgs.srv import AddExperience, GetControlPoint
     import rclpy
@@ -132,110 +169,154 @@ def main() -> int:
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
-    rows, insert_rate = [], None
+    rows, inserts = [], []
     load = os.getloadavg()
-    cases = [(1000, False, False), (10000, False, False), (10000, False, True),
-             (100000, False, False)] + ([(1000000, True, False)] if args.million else [])
+    sizes = [int(v) for v in args.sizes.split(',')] + ([1000000] if args.million else [])
+    cases = args.cases.split(',')
+    print(f'load average at the start (1, 5, 15 min): {load[0]:.1f} {load[1]:.1f} '
+          f'{load[2]:.1f} (the machine is shared: figures vary between runs)', flush=True)
     try:
         trig = node.create_client(Trigger, '/pegflex_bench/trigger')
         assert trig.wait_for_service(timeout_sec=30)
         _settle(trig, Trigger.Request())
         rng = np.random.default_rng(7)
-        for n, sparse, jitter in cases:
-            data = successes(n, objects=3, dimension=10, seed=n)
-            if jitter:
-                data.features[:] += np.random.default_rng(n + 1).normal(
-                    0.0, JITTER, data.features.shape)
-            store = tmp / f'store_{n}{"_jitter" if jitter else ""}.sqlite'
-            with ExperienceStore(str(store)) as s:
-                s.add_arrays(data)
-            t0 = time.perf_counter()
-            server = _start([server_exe, '--ros-args', '-p', f'store_path:={store}', '-p',
-                             f'sparse:={str(sparse).lower()}', '-p', 'sparse_target:=2000'],
-                            'density_server ready', tmp / f'server_{store.stem}.log')
-            startup = time.perf_counter() - t0
-            try:
-                query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
-                                           qos_profile=SERVICE_QOS)
-                assert query.wait_for_service(timeout_sec=30)
-                feats = data.features[rng.integers(0, n, args.calls + 10)]
-                feats = feats + rng.normal(0.0, 0.003, feats.shape)
+        for n in sizes:
+            for case in cases:
+                data = _data(n, case)
+                store = tmp / f'store_{n}_{case}.sqlite'
+                with ExperienceStore(str(store)) as st:
+                    st.add_arrays(data)
+                t0 = time.perf_counter()
+                server = _start([server_exe, '--ros-args', '-p', f'store_path:={store}',
+                                 '-p', f'sigma_o:={CASES[case][4]}'],
+                                'density_server ready', tmp / f'server_{store.stem}.log')
+                startup = time.perf_counter() - t0
+                try:
+                    query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
+                                               qos_profile=SERVICE_QOS)
+                    assert query.wait_for_service(timeout_sec=30)
+                    for kind in ('at', 'between'):
+                        feats = _features(data, kind, args.calls + 10, rng)
 
-                def q_req(i, feats=feats):
-                    return GetControlPoint.Request(features=feats[i].tolist())
-                _settle(query, q_req(0))
-                _rtt(query, q_req, 10)                           # warm-up
-                _rtt(trig, lambda i: Trigger.Request(), 10)
-                tq, tt = [], []
-                for i in range(args.calls):                      # interleaved, same client
-                    tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
-                    tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
-                tq, tt = np.array(tq), np.array(tt)
-                rows.append((n, sparse, jitter, np.percentile(tq, 50), np.percentile(tq, 99),
-                             np.percentile(tt, 50), np.percentile(tt, 99), startup))
-                print(f'{n} particles sparse={sparse} jitter={jitter}: get_control_point p50 '
-                      f'{rows[-1][3]:.2f} ms p99 {rows[-1][4]:.2f} ms; Trigger p50 '
-                      f'{rows[-1][5]:.2f} ms p99 {rows[-1][6]:.2f} ms', flush=True)
-                if n == 1000:
-                    add = node.create_client(AddExperience, '/pegflex/add_experience',
-                                             qos_profile=SERVICE_QOS)
-                    assert add.wait_for_service(timeout_sec=30)
-
-                    def a_req(i, d=data.features.shape[1]):
-                        return AddExperience.Request(
-                            object_id=f'bench-{i}', features=[0.1] * d, success=True,
-                            control_point=ControlPoint(x=0.5, z=0.5, pitch=0.5),
-                            min_clearance=0.001, source='sim')
-                    _settle(add, a_req(-1))
-                    ta = _rtt(add, a_req, 500)
-                    insert_rate = 1e3 / ta.mean()
-                    print(f'add_experience: {insert_rate:.0f} durable inserts/s sequential '
-                          f'(p50 {np.percentile(ta, 50):.2f} ms)', flush=True)
-                    node.destroy_client(add)
-                node.destroy_client(query)
-            finally:
-                _stop(server)
+                        def q_req(i, feats=feats):
+                            return GetControlPoint.Request(features=feats[i].tolist())
+                        _settle(query, q_req(0))
+                        _rtt(query, q_req, 10)                           # warm-up
+                        _rtt(trig, lambda i: Trigger.Request(), 10)
+                        tq, tt = [], []
+                        for i in range(args.calls):                      # interleaved
+                            tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
+                            tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
+                        tq, tt = np.array(tq), np.array(tt)
+                        rows.append((n, case, kind, np.percentile(tq, 50), np.percentile(tq, 99),
+                                     np.percentile(tt, 50), np.percentile(tt, 99), startup))
+                        r = rows[-1]
+                        print(f'{n} {case} {kind}: get_control_point p50 {r[3]:.2f} ms p99 '
+                              f'{r[4]:.2f} ms; Trigger p50 {r[5]:.2f} ms p99 {r[6]:.2f} ms; '
+                              f'{r[3] / r[5]:.1f}x; server start {startup:.1f} s', flush=True)
+                    if case == 'lattice200' and n == sizes[0]:
+                        inserts.append(_inserts(node, query, data, rng, AddExperience,
+                                                ControlPoint, GetControlPoint, SERVICE_QOS, n))
+                    node.destroy_client(query)
+                finally:
+                    _stop(server)
     finally:
         executor.shutdown()
         spin.join(10)
         node.destroy_node()
         rclpy.try_shutdown()
         _stop(trigger)
+    _write(args, rows, inserts, load, cases)
+    return 0
+
+
+def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoint, qos, n):
+    """Time 300 sequential add_experience calls alone, then 300 while a thread queries."""
+    add = node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=qos)
+    assert add.wait_for_service(timeout_sec=30)
+    d = data.features.shape[1]
+    obj = str(data.object_id[0])
+    f_obj = data.features[0].tolist()
+
+    def a_req(i):       # a new particle of an existing object (its group changes every time)
+        cp = 0.5 + 0.1 * rng.uniform(-1.0, 1.0, 3)
+        return AddExperience.Request(object_id=obj, features=f_obj, success=True,
+                                     control_point=ControlPoint(x=cp[0], z=cp[1], pitch=cp[2]),
+                                     min_clearance=0.001, source='sim')
+    _settle(add, a_req(-1))
+    alone = _rtt(add, a_req, 300)
+    feats = _features(data, 'between', 4000, rng)
+    stop = threading.Event()
+    answered = []
+
+    def querying():
+        i = 0
+        while not stop.is_set():
+            t = _rtt(query, lambda _i, i=i: GetControlPoint.Request(
+                features=feats[i % len(feats)].tolist()), 1)
+            answered.append(t[0])
+            i += 1
+    th = threading.Thread(target=querying)
+    th.start()
+    time.sleep(0.5)
+    t0 = time.perf_counter()
+    busy = _rtt(add, a_req, 300)
+    wall = time.perf_counter() - t0
+    stop.set()
+    th.join(60)
+    node.destroy_client(add)
+    res = (n, 1e3 / alone.mean(), np.percentile(alone, 50), 300 / wall,
+           np.percentile(busy, 50), len(answered), np.percentile(answered, 50), d)
+    print(f'add_experience ({n} particles, lattice200): {res[1]:.0f} durable inserts/s alone '
+          f'(p50 {res[2]:.2f} ms); {res[3]:.0f}/s while a thread queried (p50 {res[4]:.2f} ms, '
+          f'{res[5]} queries answered meanwhile, p50 {res[6]:.2f} ms)', flush=True)
+    return res
+
+
+def _write(args, rows, inserts, load, cases):
     lines = [
         '# pegflex_learning benchmark', '',
         f'Generated by `python pegflex_learning/benchmarks/bench_learning.py'
-        f'{" --million" if args.million else ""}` on '
+        f'{" --million" if args.million else ""}'
+        f'{"" if args.sizes == "10000,100000" else " --sizes " + args.sizes}'
+        f'{"" if args.cases == ",".join(CASES) else " --cases " + args.cases}` on '
         f'{datetime.datetime.now().isoformat(timespec="seconds")}.', '',
         f'- machine: `{" ".join(platform.uname())}`', f'- CPU: {_cpu()}',
         f'- load average (1, 5, 15 min) at the start: {load[0]:.1f}, {load[1]:.1f}, '
-        f'{load[2]:.1f} (other processes share the machine: figures vary between runs)',
-        f'- {args.calls} calls per case, interleaved from one client (executor spinning in a '
+        f'{load[2]:.1f} (the machine was shared with another long computation: figures vary '
+        'between runs)',
+        f'- {args.calls} calls per row, interleaved from one client (executor spinning in a '
         'background thread, caller waiting on the future); each get_control_point uses a '
-        'different f0; synthetic sweep of 3 objects, d = 10, sigma_p = sigma_o = 0.05, '
-        'clearance weights; Trigger served by a plain single-threaded rclpy node.', '',
-        '| particles | features | sparse | get_control_point p50 [ms] | p99 [ms] | '
-        'Trigger p50 [ms] | p99 [ms] | p50 ratio | server start [s] |',
-        '|---|---|---|---|---|---|---|---|---|']
-    for n, sparse, jitter, qp50, qp99, tp50, tp99, start in rows:
-        lines.append(f'| {n} | {f"per particle (jitter {JITTER})" if jitter else "per object"} | '
-                     f'{"on (2000 kernels)" if sparse else "off"} | {qp50:.2f} | '
-                     f'{qp99:.2f} | {tp50:.2f} | {tp99:.2f} | {qp50 / tp50:.1f}x | {start:.1f} |')
-    if insert_rate is not None:
-        lines += ['', f'add_experience, sequential calls, each answered after its SQLite commit '
-                  f'(WAL, synchronous=FULL): {insert_rate:.0f} durable inserts/s (1k store).']
-    lines += ['', 'Features "per object": every particle of an object carries its feature vector '
-              '(as in a sweep), so a query whose support is one object is answered from that '
-              "object's cp mixture, searched once per density (CompoundKDE.group_mode: exact, "
-              'the argmax of a single-group conditional does not depend on f0). "per particle": '
-              'no two particles share features, every query runs the full mode search. '
-              'density_server answers queries in its executor thread (CellExecutor, queries '
-              'inline), '
-              'inserts in a pool.', '',
-              'Goals (issue #4): 10k p50 <= 2x Trigger; 1M (sparse) p50 <= 20x Trigger.', '']
+        'different f0; raw particles (sparse off), sigma_p = 0.05, clearance weights; Trigger '
+        'served by a plain single-threaded rclpy node.', '',
+        'Stores: ' + '; '.join(f'`{c}`: {CASES[c][5]}, sigma_o {CASES[c][4]}' for c in cases)
+        + '. Queries "at": the features of a particle + N(0, 0.003); "between": the midpoint '
+        'of the features of two objects.', '',
+        '| particles | store | queries | get_control_point p50 [ms] | p99 [ms] | '
+        'Trigger p50 [ms] | p99 [ms] | p50 ratio | p99 ratio | server start [s] |',
+        '|---|---|---|---|---|---|---|---|---|---|']
+    for n, case, kind, qp50, qp99, tp50, tp99, start in rows:
+        lines.append(f'| {n} | {case} | {kind} | {qp50:.2f} | {qp99:.2f} | {tp50:.2f} | '
+                     f'{tp99:.2f} | {qp50 / tp50:.1f}x | {qp99 / tp50:.1f}x | {start:.1f} |')
+    for n, rate, p50, busy_rate, busy_p50, answered, q50, d in inserts:
+        lines += ['', f'add_experience ({n}-particle lattice200 store, each call a new particle '
+                  'of one existing object, answered after its SQLite commit, WAL, '
+                  f'synchronous=FULL): {rate:.0f} durable inserts/s sequential alone (p50 '
+                  f'{p50:.2f} ms); {busy_rate:.0f}/s while another thread of the client kept '
+                  f'querying between objects ({answered} queries answered meanwhile, p50 '
+                  f'{q50:.2f} ms).']
+    lines += ['', 'p99 ratio: get_control_point p99 over Trigger p50 (a round trip). '
+              'Paths (CompoundKDE.query): a query whose support is one feature group is '
+              'answered from the mode of that group, searched once per density; several groups of '
+              'raw particles take the multi-group path (start grid combined from cached '
+              'per-group grids, exact Newton polish over every active kernel); groups carrying '
+              'weight are found through a k-d tree over the group features above 64 groups.',
+              '', 'Goals (issue #16): p50 <= 2x Trigger for every 10k and 100k row, <= 5x at '
+              '1M; p99 <= 10x Trigger at 10k; server start < 5 s at 1M; >= 100 durable '
+              'inserts/s while queries run.', '']
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text('\n'.join(lines))
     print(f'wrote {args.out}')
-    return 0
 
 
 if __name__ == '__main__':

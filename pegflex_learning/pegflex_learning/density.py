@@ -298,12 +298,13 @@ class FeatureIndex:
     within that relative margin of the threshold.
     """
 
-    def __init__(self, groups: FeatureGroups) -> None:
+    def __init__(self, groups: FeatureGroups, tree: Optional[object] = None) -> None:
         from scipy.spatial import cKDTree
-        self.tree = cKDTree(groups.fc)
+        self.tree = cKDTree(groups.fc) if tree is None else tree
         self.inv2t2 = float(groups.inv2t2[0])
         self.log_norm = float(groups.log_norm[0])
         self.groups = groups
+        self.tail = np.arange(self.tree.n, groups.log_mass.size)   # groups not in the tree
         finite = groups.log_mass[np.isfinite(groups.log_mass)]
         self.log_w_max = float(finite.max()) if finite.size else -math.inf
 
@@ -312,20 +313,27 @@ class FeatureIndex:
         g = self.groups
         f0c = np.asarray(f0, dtype=np.float64) - g.f_mean
         dist, j = self.tree.query(f0c, k=1)
+        j = int(j)
         e_min = float(dist) ** 2 * self.inv2t2
+        if self.tail.size:             # groups added after the tree was built: scanned
+            d2 = ((g.fc[self.tail] - f0c) ** 2).sum(1)
+            t = int(np.argmin(d2))
+            if float(d2[t]) * self.inv2t2 < e_min:
+                e_min, j = float(d2[t]) * self.inv2t2, int(self.tail[t])
         if not e_min <= TOL.max_exponent * (1.0 + 1e-9):
             raise QueryError('no_support', f'no particle carries weight near these features: '
                              f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
         size = g.log_mass.size
-        lm_j = float(g.log_mass[int(j)]) + self.log_norm - e_min
+        lm_j = float(g.log_mass[j]) + self.log_norm - e_min
         if not math.isfinite(lm_j):         # the nearest group weighs 0: no cut-off known
             idx = np.arange(size)
         else:
             budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
             radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
-            idx = np.sort(np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64))
-            if idx.size == 0:
-                idx = np.array([int(j)])
+            idx = np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64)
+            if self.tail.size:
+                idx = np.concatenate([idx, self.tail])
+            idx = np.sort(idx) if idx.size else np.array([j])
         lf = g.subset_log_factor(f0, idx)
         log_mass = g.log_mass[idx] + lf
         top = float(log_mass.max())
@@ -381,6 +389,7 @@ class CompoundKDE:
         self._merged: 'OrderedDict[bytes, _Merged]' = OrderedDict()
         self._lock = threading.Lock()
         self._log_w_max_cache: Optional[np.ndarray] = None
+        self._keymap: Optional[Dict[bytes, int]] = None
 
     def groups(self) -> 'FeatureGroups':
         """Return the kernels' feature grouping, built once per density on first use."""
@@ -388,6 +397,101 @@ class CompoundKDE:
         if g is None:
             g = self._groups = FeatureGroups.of(self.kernels, self.weights)
         return g
+
+    def extended(self, kernels: Kernels) -> 'CompoundKDE':
+        """
+        Return the density of ``kernels``: this density's kernels plus rows appended after them.
+
+        The result equals ``CompoundKDE(kernels, config)`` (up to rounding: its groups are
+        numbered in another order and its features centred on this density's mean), but keeps
+        what the appended rows leave valid: the feature groups (a new row joins the group of
+        equal features and t, or opens one), the k-d tree (new groups are scanned until they
+        are a quarter of the tree's), the kernel order by group, and the mode and start grid
+        of every group whose kernels' weights only scaled. Eq. 14 weights ``w_i = c_i / (C_o
+        N)`` change, for an object o that got rows, by more than a common factor (``C_o``
+        changes, or its rule between clearance and count flips), and for every object by the
+        common factor of N; ``'equal'`` weights change by a common factor alone. So a group
+        keeps its cache unless it got rows or (clearance weighting) holds a kernel of an
+        object that got rows. Caches of the multi-group path (kernels of active sets) are
+        not kept.
+        """
+        m0 = len(self.kernels)
+        if len(kernels) < m0 or self._groups is None or m0 == 0:
+            return CompoundKDE(kernels, self.config)
+        new = CompoundKDE(kernels, self.config)
+        old_g = self._groups
+        rows = np.column_stack([kernels.f[m0:].reshape(len(kernels) - m0, -1), kernels.t[m0:]])
+        keymap = self._keys()
+        size0 = old_g.log_mass.size
+        added = []
+        tail_index = np.empty(rows.shape[0], dtype=np.int64)
+        for r in range(rows.shape[0]):
+            key = rows[r].tobytes()
+            g = keymap.get(key)
+            if g is None:
+                g = keymap[key] = size0 + len(added)
+                added.append(r)
+            tail_index[r] = g
+        size = size0 + len(added)
+        d = old_g.fc.shape[1]
+        f_add = rows[added, :d] - old_g.f_mean
+        t_add = rows[added, d]
+        index = np.concatenate([old_g.index, tail_index])
+        with np.errstate(divide='ignore'):
+            log_mass = np.log(np.bincount(index, weights=new.weights, minlength=size))
+        new._groups = FeatureGroups(
+            index, old_g.f_mean, np.vstack([old_g.fc, f_add]),
+            np.concatenate([old_g.fn2, np.einsum('ij,ij->i', f_add, f_add)]),
+            np.concatenate([old_g.inv2t2, 0.5 / (t_add * t_add)]),
+            np.concatenate([old_g.log_norm, -0.5 * d * np.log(2.0 * np.pi * t_add * t_add)]),
+            log_mass, np.bincount(index, weights=new.weights > 0, minlength=size))
+        new._keymap = keymap
+        # kernels by group: the appended rows go to the end of their groups' runs
+        if self._ranges is not None:
+            order, start = self._ranges
+            at = np.append(start[1:], np.full(len(added), start[-1]))[tail_index]
+            sort = np.argsort(at, kind='stable')
+            order = np.insert(order, at[sort], np.arange(m0, len(kernels))[sort])
+            counts = np.bincount(index, minlength=size)
+            start = np.zeros(size + 1, dtype=np.int64)
+            np.cumsum(counts, out=start[1:])
+            new._ranges = (order, start)
+        changed = np.zeros(size, dtype=bool)
+        changed[tail_index] = True
+        if self.config.weighting == 'clearance':
+            touched = np.unique(kernels.obj[m0:])
+            changed[np.unique(index[np.isin(kernels.obj, touched)])] = True
+        delta = log_mass[:size0] - old_g.log_mass
+        for g, mode in list(self._modes.items()):
+            if not changed[g] and math.isfinite(float(delta[g])):
+                u, log_d, clearance, particles, count, it = mode
+                new._modes[g] = (u, log_d + float(delta[g]), clearance, particles, count, it)
+        if self._grids is not None:
+            rows_old, n = self._grids
+            if size * (n + 1) ** 3 <= TOL.group_grid_values:
+                redo = np.flatnonzero(changed)
+                grid_rows = list(rows_old) + [None] * len(added)
+                for g, row in zip(redo, new._grid_rows(redo, n)):
+                    grid_rows[g] = row
+                new._grids = (grid_rows, n)
+        if self._index is not None:
+            tree = self._index
+            if size - tree.tree.n <= max(64, tree.tree.n // 4):
+                new._index = FeatureIndex(new._groups, tree.tree)
+        return new
+
+    def _keys(self) -> Dict[bytes, int]:
+        """Return (built once) the map from a kernel's (features, t) bytes to its group."""
+        keymap = self._keymap
+        if keymap is None:
+            g = self.groups()
+            k = self.kernels
+            m = len(k)
+            rows = np.column_stack([k.f.reshape(m, -1), k.t])
+            first = np.zeros(g.log_mass.size, dtype=np.int64)
+            first[g.index[::-1]] = np.arange(m)[::-1]
+            keymap = self._keymap = {rows[i].tobytes(): int(j) for j, i in enumerate(first)}
+        return keymap
 
     def feature_index(self) -> Optional[FeatureIndex]:
         """
@@ -422,10 +526,8 @@ class CompoundKDE:
         """Return (G,) the largest log kernel weight of each group."""
         r = self._log_w_max_cache
         if r is None:
-            g = self.groups()
-            r = np.full(g.log_mass.size, -math.inf)
-            np.maximum.at(r, g.index, self._log_w)
-            self._log_w_max_cache = r
+            order, start = self._group_ranges()
+            r = self._log_w_max_cache = np.maximum.reduceat(self._log_w[order], start[:-1])
         return r
 
     @property
@@ -482,14 +584,16 @@ class CompoundKDE:
                 self._merged.popitem(last=False)
         return m
 
-    def _group_grids(self) -> Optional[Tuple[np.ndarray, int]]:
+    def _group_grids(self) -> Optional[Tuple[list, int]]:
         """
-        Return (per-group start grids (G, nodes), n) of the multi-group path, or None.
+        Return (per-group start grids, n) of the multi-group path, or None.
 
         :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
-        (heights ``w_i N3`` peak), built once per density when ``G * nodes`` stays within
-        ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned
-        from the active kernels per query instead).
+        (heights ``w_i N3`` peak) divided by the group's mass (float32 rows of ``(n + 1)^3``
+        nodes, so that a group whose weights only scale keeps its row across densities, see
+        :meth:`extended`), built once per density when ``G * nodes`` stays within
+        ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned from
+        the active kernels per query instead).
         """
         grids = self._grids
         if grids is None and self._plateau:
@@ -501,10 +605,22 @@ class CompoundKDE:
             with self._lock:
                 grids = self._grids
                 if grids is None:
-                    g = node_grids(self.kernels.u, self.weights * self._norm,
-                                   self.groups().index, size, s, n)
-                    grids = self._grids = (g.reshape(size, -1).astype(np.float32), n)
+                    grids = self._grids = (self._grid_rows(np.arange(size), n), n)
         return grids
+
+    def _grid_rows(self, gidx: np.ndarray, n: int) -> list:
+        """Return the start-grid rows (float32, divided by the group mass) of groups ``gidx``."""
+        order, start = self._group_ranges()
+        lengths = start[gidx + 1] - start[gidx]
+        slot = np.repeat(np.arange(gidx.size), lengths)
+        ids = order[start[gidx][slot] + np.arange(int(lengths.sum()))
+                    - np.repeat(np.cumsum(lengths) - lengths, lengths)]
+        g = node_grids(self.kernels.u[ids], self.weights[ids] * self._norm[ids], slot,
+                       gidx.size, float(self.kernels.s[0]), n).reshape(gidx.size, -1)
+        mass = np.exp(self.groups().log_mass[gidx])
+        with np.errstate(divide='ignore', invalid='ignore'):
+            g = np.where(mass[:, None] > 0, g / mass[:, None], 0.0).astype(np.float32)
+        return list(g)
 
     def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
         """
@@ -717,11 +833,12 @@ class CompoundKDE:
         s = float(self.kernels.s[0])
         grids = self._group_grids()
         if grids is not None:
-            table, n = grids
+            rows, n = grids
             mass = groups.log_mass[gidx] + lf
             heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
-            rel = np.exp(lf[heavy] - top).astype(np.float32)
-            grid = (rel @ table[gidx[heavy]]).reshape((n + 1,) * 3).astype(np.float64)
+            rel = np.exp(mass[heavy] - top).astype(np.float32)
+            grid = (rel @ np.stack([rows[g] for g in gidx[heavy]])).reshape(
+                (n + 1,) * 3).astype(np.float64)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
             heights = np.exp(base + np.einsum('ij,ji->i', m.u, m.u_over_s2) * 0.5)

@@ -6,9 +6,13 @@ Writers (:meth:`LiveDensity.record`) are serialised by a lock: the experience is
 the store first, then appended to growable particle buffers. Readers take :meth:`snapshot`,
 an immutable :class:`~pegflex_learning.density.CompoundKDE` over views of the buffers' filled
 prefix (appends never touch that prefix), so queries run concurrently with inserts and never
-see a half-written particle. With ``sparse_target > 0`` the snapshot is the compressed density
-of the particles up to the last :meth:`recompress` plus the newer particles raw; the server
-recompresses in the background when the raw tail grows.
+see a half-written particle. The first snapshot after an insert is built by
+:meth:`~pegflex_learning.density.CompoundKDE.extended` from the previous one (raw particles), so
+the feature groups, the k-d tree and the modes and start grids of the groups the insert left
+alone carry over; every particle committed before :meth:`snapshot` is called is in it. With
+``sparse_target > 0`` the snapshot is the compressed density of the particles up to the last
+:meth:`recompress` plus the newer particles raw (built anew each time); the server recompresses
+in the background when the raw tail grows.
 """
 
 import threading
@@ -46,6 +50,7 @@ class LiveDensity:
         self._compressed: Optional[Kernels] = None
         self._compressed_upto = 0
         self._snapshot: Optional[CompoundKDE] = None
+        self._previous: Optional[CompoundKDE] = None   # the last raw snapshot, to extend
         self.experiences = store.count()
         arr = store.arrays(success_only=True)
         self._append_arrays(arr)
@@ -131,9 +136,13 @@ class LiveDensity:
                 if self._compressed is not None:
                     kernels = Kernels.concat([self._compressed,
                                               self._raw(self._compressed_upto, self._n)])
+                    snap = CompoundKDE(kernels, self.config)
+                elif self._previous is not None:
+                    snap = self._previous.extended(self._raw(0, self._n))
                 else:
-                    kernels = self._raw(0, self._n)
-                snap = self._snapshot = CompoundKDE(kernels, self.config)
+                    snap = CompoundKDE(self._raw(0, self._n), self.config)
+                self._snapshot = snap
+                self._previous = None if self._compressed is not None else snap
             return snap
 
     @property

@@ -145,3 +145,58 @@ def test_cached_sets_give_the_same_answer_and_stay_bounded():
         np.testing.assert_array_equal(again.u, r.u)
         assert again.density == r.density
         np.testing.assert_allclose(fresh.u, r.u, atol=1e-12)
+
+
+def _append(a, b):
+    from pegflex_learning.store import ExperienceArrays
+    return ExperienceArrays(*(np.concatenate([getattr(a, k), getattr(b, k)]) for k in (
+        'object_id', 'features', 'cp', 'success', 'min_clearance', 'source', 'created_at')))
+
+
+@pytest.mark.parametrize('weighting', ['clearance', 'equal'])
+def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
+    from pegflex_learning.live import LiveDensity
+    from pegflex_learning.store import Experience, ExperienceStore
+    config = DensityConfig(sigma_p=0.05, sigma_o=0.1, weighting=weighting)
+    a = many_objects(6000, 100, spacing=0.15, seed=40)
+    store = ExperienceStore(str(tmp_path / 'x.sqlite'))
+    store.add_arrays(a)
+    live = LiveDensity(store, config)
+    snap = live.snapshot()
+    snap.warm(1000)
+    feats = _queries(a, np.random.default_rng(40), 8)
+    for f0 in feats:
+        snap.query(f0)
+    rng = np.random.default_rng(41)
+    # into an existing object, a new object with new features, an existing object at zero
+    # clearance, a new object sharing an existing object's features
+    adds = [Experience('obj-0', a.features[0], [0.5, 0.5, 0.5], True, 0.004),
+            Experience('new-1', [0.31, 0.29, 0.33], [0.2, 0.8, 0.4], True, 0.002),
+            Experience(str(a.object_id[-1]), a.features[-1], [0.7, 0.3, 0.6], True, 0.0),
+            Experience('new-2', a.features[len(a) // 2], [0.4, 0.4, 0.9], True, 0.003),
+            Experience('obj-5', a.features[0], [0.1, 0.1, 0.1], False, 0.0)]
+    rows = a
+    for exp in adds:
+        live.record(exp)
+        if exp.success:
+            rows = _append(rows, ExperienceArrays_from(exp))
+        ext = live.snapshot()
+        assert (ext is not snap) == exp.success and ext.particles == int(rows.success.sum())
+        fresh = CompoundKDE.from_particles(rows.object_id[rows.success],
+                                           rows.features[rows.success], rows.cp[rows.success],
+                                           rows.min_clearance[rows.success], config)
+        probe = feats + [np.asarray(exp.features) + rng.normal(0.0, 0.01, 3)]
+        for f0 in probe:
+            got, want = ext.query(f0), fresh.query(f0)
+            assert got.density == pytest.approx(want.density, rel=1e-9)
+            np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+            assert (got.particles, got.kernels) == (want.particles, want.kernels)
+        snap = ext
+    kept = len(ext._modes)
+    assert kept > 0                       # modes of untouched groups carried over
+    store.close()
+
+
+def ExperienceArrays_from(exp):  # noqa: N802 - a column view of one experience
+    from pegflex_learning.store import ExperienceArrays
+    return ExperienceArrays.from_experiences([exp])
