@@ -10,7 +10,7 @@ import numpy as np
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_learning.density import CompoundKDE, DensityConfig
 from pegflex_learning.store import ExperienceStore
-from pegflex_learning.synthetic import sweep
+from pegflex_learning.synthetic import many_objects, sweep
 from pegflex_msgs.msg import ControlPoint
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
 import pytest
@@ -99,6 +99,50 @@ def test_server_answers_and_rejects(spawn, ros_exe, ros_client, tmp_path):
     assert (inf.experiences, inf.particles, inf.objects, inf.feature_dimension) == \
         (len(data), particles, 2, D)
     assert inf.weighting == 'clearance' and inf.kernels == particles
+
+
+def test_a_query_after_an_acknowledged_add_sees_it(spawn, ros_exe, ros_client, tmp_path):
+    # 100 objects: the k-d tree support, the multi-group path and its caches are all in use
+    store = tmp_path / 'm.sqlite'
+    data = many_objects(3000, 100, dimension=D, spacing=0.15, seed=3)
+    with ExperienceStore(str(store)) as s:
+        s.add_arrays(data)
+    _server(spawn, ros_exe, store, 'sigma_o:=0.1')
+    query, add, _ = _clients(ros_client)
+    rows = {k: list(getattr(data, k)) for k in ('object_id', 'features', 'cp', 'min_clearance')}
+    config = DensityConfig(sigma_o=0.1)
+
+    def ask(f):
+        return ros_client.call(query, GetControlPoint.Request(features=[float(v) for v in f]))
+
+    def expected(f):
+        kde = CompoundKDE.from_particles(rows['object_id'], np.array(rows['features']),
+                                         np.array(rows['cp']), np.array(rows['min_clearance']),
+                                         config)
+        return kde.query(f)
+    between = 0.5 * (data.features[0] + data.features[-1])
+    near = data.features[0] + 0.01
+    far = np.full(D, 3.0)
+    for f in (between, near, between + 0.01, near - 0.01):       # warm every cache
+        assert ask(f).success
+    assert ask(far).error_code == GetControlPoint.Response.NO_SUPPORT
+    sent = [('new-far', far, (0.3, 0.7, 0.2), 0.002)] + [
+        (str(data.object_id[0]), data.features[0], tuple(cp), 0.0065)
+        for cp in np.random.default_rng(5).uniform(0.0, 1.0, (6, 3))]
+    for object_id, f, cp, clearance in sent:
+        ack = ros_client.call(add, _add(object_id, f, cp=cp, clearance=clearance))
+        assert ack.accepted
+        for k, v in zip(('object_id', 'features', 'cp', 'min_clearance'),
+                        (object_id, np.asarray(f, float), np.asarray(cp, float), clearance)):
+            rows[k].append(v)
+        for f0 in (far, near, between):   # every answer is the density with the new particle
+            got, want = ask(f0), expected(f0)
+            assert got.success and got.particles == want.particles
+            assert got.density == pytest.approx(want.density, rel=1e-6)
+            np.testing.assert_allclose(
+                [got.control_point.x, got.control_point.z, got.control_point.pitch], want.cp,
+                atol=1e-6)
+    assert ask(far).particles == 1
 
 
 def test_burst_of_200_concurrent_calls_is_answered_in_full(spawn, ros_exe, ros_client, tmp_path):
