@@ -517,7 +517,7 @@ class CompoundKDE:
         index = self.feature_index()
         if index is not None:
             return index.support(f0)
-        lf, active = self._support(f0)
+        lf, active = self._support_checked(f0)
         gidx = np.flatnonzero(active)
         return gidx, lf[gidx]
 
@@ -678,7 +678,10 @@ class CompoundKDE:
 
     def _support(self, f0: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
         """Return (log Nd(f0; f_g, t_g^2) (G,), active (G,) bool): the groups carrying weight."""
-        f0 = self.check_features(f0)
+        return self._support_checked(self.check_features(f0))
+
+    def _support_checked(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return :meth:`_support` for features already checked."""
         groups = self.groups()
         index = self.feature_index()
         if index is not None:
