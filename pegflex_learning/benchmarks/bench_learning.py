@@ -171,7 +171,7 @@ def main() -> int:
     spin.start()
     rows, inserts = [], []
     load = os.getloadavg()
-    sizes = [int(v) for v in args.sizes.split(',')] + ([1000000] if args.million else [])
+    sizes = [int(v) for v in args.sizes.split(',') if v] + ([1000000] if args.million else [])
     cases = args.cases.split(',')
     print(f'load average at the start (1, 5, 15 min): {load[0]:.1f} {load[1]:.1f} '
           f'{load[2]:.1f} (the machine is shared: figures vary between runs)', flush=True)

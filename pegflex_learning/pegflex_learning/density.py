@@ -330,11 +330,17 @@ class FeatureIndex:
         else:
             budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
             radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
-            idx = np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64)
-            if self.tail.size:
-                idx = np.concatenate([idx, self.tail])
-            idx = np.sort(idx) if idx.size else np.array([j])
-        lf = g.subset_log_factor(f0, idx)
+            inside = int(self.tree.query_ball_point(f0c, radius, return_length=True))
+            if inside * TOL.scan_fraction > self.tree.n:
+                # most groups are inside the ball (per-particle features of a few objects):
+                # scanning them all is cheaper than listing them (same rule, same result)
+                idx = np.arange(size)
+            else:
+                idx = np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64)
+                if self.tail.size:
+                    idx = np.concatenate([idx, self.tail])
+                idx = np.sort(idx) if idx.size else np.array([j])
+        lf = g.log_factor(f0) if idx.size == size else g.subset_log_factor(f0, idx)
         log_mass = g.log_mass[idx] + lf
         top = float(log_mass.max())
         if not math.isfinite(top):

@@ -45,6 +45,7 @@ class Tolerances:
     polish_drop: float = 0.005      # polish: paths this fraction below the best stop early
     local_above: int = 20_000       # polish: larger conditionals use kernels near each point
     index_above: int = 64           # more feature groups (one t): support via a k-d tree
+    scan_fraction: float = 8.0      # k-d tree: more than 1 / this of the groups in the ball: scan
     group_grid_cells: float = 1.0   # multi-group path: start-grid cells per bandwidth s
     group_grid_values: int = 4_000_000  # per-group start grids kept up to this many values
     merged_cache: int = 8           # multi-group path: active sets whose kernels are kept
