@@ -371,18 +371,28 @@ class CompoundKDE:
     :param config: bandwidths (used for candidates), weighting and box.
     """
 
-    def __init__(self, kernels: Kernels, config: DensityConfig) -> None:
+    def __init__(self, kernels: Kernels, config: DensityConfig,
+                 _prefix: Optional['CompoundKDE'] = None) -> None:
         self.kernels = kernels
         self.config = config
         k = kernels
         self.weights = kernel_weights(k.obj, k.count, k.csum, config.weighting)
         with np.errstate(divide='ignore'):
             self._log_w = np.log(self.weights)
-        self._mean_clear = np.where(k.count > 0, k.csum / np.maximum(k.count, 1e-300), 0.0)
         self._positive = self.weights > 0
         self.particles = int(round(float(k.count.sum()))) if len(k) else 0
-        self._s2 = k.s * k.s
-        self._norm = (2.0 * np.pi * self._s2) ** -1.5
+        # per-kernel values of the rows a previous density already had (see extended)
+        m0 = 0 if _prefix is None else len(_prefix.kernels)
+        tail = slice(m0, len(k))
+        s2 = k.s[tail] * k.s[tail]
+        mean_clear = np.where(k.count[tail] > 0,
+                              k.csum[tail] / np.maximum(k.count[tail], 1e-300), 0.0)
+        norm = (2.0 * np.pi * s2) ** -1.5
+        if m0:
+            s2 = np.concatenate([_prefix._s2, s2])
+            mean_clear = np.concatenate([_prefix._mean_clear, mean_clear])
+            norm = np.concatenate([_prefix._norm, norm])
+        self._s2, self._mean_clear, self._norm = s2, mean_clear, norm
         # the smoothed-grid search needs one bandwidth s for all kernels (raw particles)
         self._plateau = bool(len(k)) and float(k.s.max()) <= float(k.s.min()) * (1 + 1e-9) \
             and float(k.s.min()) * TOL.plateau_cells * TOL.plateau_max_cells >= 1.0
@@ -424,7 +434,7 @@ class CompoundKDE:
         m0 = len(self.kernels)
         if len(kernels) < m0 or self._groups is None or m0 == 0:
             return CompoundKDE(kernels, self.config)
-        new = CompoundKDE(kernels, self.config)
+        new = CompoundKDE(kernels, self.config, _prefix=self)
         old_g = self._groups
         rows = np.column_stack([kernels.f[m0:].reshape(len(kernels) - m0, -1), kernels.t[m0:]])
         keymap = self._keys()

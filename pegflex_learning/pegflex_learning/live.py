@@ -16,7 +16,7 @@ in the background when the raw tail grows.
 """
 
 import threading
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 import numpy as np
 
@@ -52,23 +52,28 @@ class LiveDensity:
         self._snapshot: Optional[CompoundKDE] = None
         self._previous: Optional[CompoundKDE] = None   # the last raw snapshot, to extend
         self.experiences = store.count()
-        arr = store.arrays(success_only=True)
-        self._append_arrays(arr)
+        self._append_columns(*store.particles())
 
     # -- writers --------------------------------------------------------------------------
 
     def _append_arrays(self, arr: ExperienceArrays) -> None:
-        n = len(arr)
+        self._append_columns([str(o) for o in arr.object_id], arr.features, arr.cp,
+                             arr.min_clearance)
+
+    def _append_columns(self, object_id: List[str], features: np.ndarray, cp: np.ndarray,
+                        clearance: np.ndarray) -> None:
+        n = len(object_id)
         if n == 0:
             return
-        obj = np.array([self._objects.setdefault(str(o), len(self._objects))
-                        for o in arr.object_id], dtype=np.int64)
-        self._reserve(self._n + n, arr.features.shape[1])
+        objects = self._objects
+        obj = np.array([objects.setdefault(o, len(objects)) for o in object_id],
+                       dtype=np.int64)
+        self._reserve(self._n + n, features.shape[1])
         s = slice(self._n, self._n + n)
-        self._u[s] = self.config.box.standardise(arr.cp)
-        self._f[s] = arr.features
+        self._u[s] = self.config.box.standardise(cp)
+        self._f[s] = features
         self._obj[s] = obj
-        self._c[s] = arr.min_clearance
+        self._c[s] = clearance
         self._n += n
         self._snapshot = None
 

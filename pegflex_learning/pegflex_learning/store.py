@@ -594,6 +594,27 @@ class ExperienceStore:
             d = self._dimension or 0
         return _rows_to_arrays(rows, d)
 
+    def particles(self) -> Tuple[List[str], np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return the successes' (object ids, features (n, d), cp (n, 3), min_clearance (n,)).
+
+        In insertion order; what a density is built from, read with only the columns it needs
+        (a server's start at 1M rows: about half the time of :meth:`arrays`).
+        """
+        with self._lock:
+            rows = self._db.execute(
+                'SELECT object_id, features, cp_x, cp_z, cp_pitch, min_clearance FROM '
+                'experiences WHERE success=1 ORDER BY id').fetchall()
+            d = self._dimension or 0
+        n = len(rows)
+        if n == 0:
+            return [], np.zeros((0, d)), np.zeros((0, 3)), np.zeros(0)
+        ids, feats, x, z, pitch, clear = zip(*rows)
+        features = np.frombuffer(b''.join(feats), dtype='<f8').reshape(n, d).astype(np.float64)
+        cp = np.column_stack([np.array(x, dtype=np.float64), np.array(z, dtype=np.float64),
+                              np.array(pitch, dtype=np.float64)])
+        return list(ids), features, cp, np.array(clear, dtype=np.float64)
+
     def experiences(self) -> List[Experience]:
         """Return every stored experience, in insertion order."""
         return self.arrays().experiences()
