@@ -27,6 +27,7 @@ import datetime
 import os
 from pathlib import Path
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -226,6 +227,7 @@ def main() -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         _stop(trigger)
+        shutil.rmtree(tmp, ignore_errors=True)        # the stores (about 150 MB per 1M)
     _write(args, rows, inserts, load, cases)
     return 0
 
@@ -262,14 +264,32 @@ def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoin
     t0 = time.perf_counter()
     busy = _rtt(add, a_req, 300)
     wall = time.perf_counter() - t0
+    before = len(answered)
+    t0 = time.perf_counter()
+    pending, sent, done = [], 0, 0
+    while done < 400:                 # 8 calls in flight (several inserters), still querying
+        while len(pending) < 8 and sent < 400:
+            pending.append(add.call_async(a_req(sent)))
+            sent += 1
+        for fut in [f for f in pending if f.done()]:
+            if not fut.result().accepted:
+                raise RuntimeError(f'add_experience: {fut.result().message}')
+            pending.remove(fut)
+            done += 1
+        if time.perf_counter() - t0 > 300:
+            raise RuntimeError('add_experience: 400 calls not answered within 300 s')
+        time.sleep(0.0005)
+    wall8 = time.perf_counter() - t0
     stop.set()
     th.join(60)
     node.destroy_client(add)
     res = (n, 1e3 / alone.mean(), np.percentile(alone, 50), 300 / wall,
-           np.percentile(busy, 50), len(answered), np.percentile(answered, 50), d)
+           np.percentile(busy, 50), before, np.percentile(answered[:before], 50), d,
+           400 / wall8, len(answered) - before)
     print(f'add_experience ({n} particles, lattice200): {res[1]:.0f} durable inserts/s alone '
           f'(p50 {res[2]:.2f} ms); {res[3]:.0f}/s while a thread queried (p50 {res[4]:.2f} ms, '
-          f'{res[5]} queries answered meanwhile, p50 {res[6]:.2f} ms)', flush=True)
+          f'{res[5]} queries answered meanwhile, p50 {res[6]:.2f} ms); {res[8]:.0f}/s with 8 '
+          f'calls in flight while querying ({res[9]} queries meanwhile)', flush=True)
     return res
 
 
@@ -298,13 +318,15 @@ def _write(args, rows, inserts, load, cases):
     for n, case, kind, qp50, qp99, tp50, tp99, start in rows:
         lines.append(f'| {n} | {case} | {kind} | {qp50:.2f} | {qp99:.2f} | {tp50:.2f} | '
                      f'{tp99:.2f} | {qp50 / tp50:.1f}x | {qp99 / tp50:.1f}x | {start:.1f} |')
-    for n, rate, p50, busy_rate, busy_p50, answered, q50, d in inserts:
+    for n, rate, p50, busy_rate, busy_p50, answered, q50, d, rate8, answered8 in inserts:
         lines += ['', f'add_experience ({n}-particle lattice200 store, each call a new particle '
                   'of one existing object, answered after its SQLite commit, WAL, '
                   f'synchronous=FULL): {rate:.0f} durable inserts/s sequential alone (p50 '
-                  f'{p50:.2f} ms); {busy_rate:.0f}/s while another thread of the client kept '
-                  f'querying between objects ({answered} queries answered meanwhile, p50 '
-                  f'{q50:.2f} ms).']
+                  f'{p50:.2f} ms); {busy_rate:.0f}/s sequential while another thread of the '
+                  f'client kept querying between objects ({answered} queries answered '
+                  f'meanwhile, p50 {q50:.2f} ms); {rate8:.0f}/s with 8 calls in flight while '
+                  f'querying ({answered8} queries meanwhile; concurrent inserts share one '
+                  'commit, LiveDensity.record).']
     lines += ['', 'p99 ratio: get_control_point p99 over Trigger p50 (a round trip). '
               'Paths (CompoundKDE.query): a query whose support is one feature group is '
               'answered from the mode of that group, searched once per density; several groups of '

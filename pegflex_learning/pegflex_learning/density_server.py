@@ -7,7 +7,8 @@ Executor (standalone process): pegflex_common's :class:`CellExecutor` with the q
 because handing a call to a pool thread (two thread wake-ups and the GIL passed between them)
 costs about as much as a query itself; add_experience and the recompression timer run in the
 pool. An insert that arrives while a query is answered waits for that one query at most, then
-commits in the pool while further queries are answered (a snapshot is immutable).
+commits in the pool while further queries are answered (a snapshot is immutable); inserts
+arriving together are committed in one transaction (LiveDensity.record's group commit).
 """
 
 import os
@@ -106,7 +107,8 @@ class DensityServer(Node):
             f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]}); '
             f'modes of {warmed} feature group(s) searched in {warm_ms:.0f} ms')
         queries = ReentrantCallbackGroup()
-        self._insert_group = MutuallyExclusiveCallbackGroup()
+        # reentrant: concurrent inserts wait in LiveDensity.record for one group commit
+        self._insert_group = ReentrantCallbackGroup()
         self._srv_query = self.create_service(
             GetControlPoint, '/pegflex/get_control_point', self._on_query,
             qos_profile=SERVICE_QOS, callback_group=queries)
@@ -160,6 +162,9 @@ class DensityServer(Node):
                                       self._store.feature_dimension)
         try:
             response.particles = self._live.record(exp)
+        except ValueError as e:        # found invalid at commit (a concurrent first insert)
+            return fill_add_rejection(response, e, len(request.features),
+                                      self._store.feature_dimension)
         except Exception as e:  # noqa: B902 - sqlite3 errors of any kind: not committed
             self.get_logger().error(f'store could not commit: {e}')
             response.accepted = False

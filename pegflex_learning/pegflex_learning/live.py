@@ -3,7 +3,8 @@
 The density a server keeps up to date while experiences arrive (ROS-free, thread-safe).
 
 Writers (:meth:`LiveDensity.record`) are serialised by a lock: the experience is committed to
-the store first, then appended to growable particle buffers. Readers take :meth:`snapshot`,
+the store first (concurrent writers in one group commit), then appended to growable particle
+buffers. Readers take :meth:`snapshot`,
 an immutable :class:`~pegflex_learning.density.CompoundKDE` over views of the buffers' filled
 prefix (appends never touch that prefix), so queries run concurrently with inserts and never
 see a half-written particle. The first snapshot after an insert is built by
@@ -25,6 +26,18 @@ from .sparse import compress
 from .store import Experience, ExperienceArrays, ExperienceStore
 
 
+class _Ticket:
+    """One experience waiting for a group commit, and its answer."""
+
+    __slots__ = ('exp', 'done', 'error', 'particles')
+
+    def __init__(self, exp: Experience) -> None:
+        self.exp = exp
+        self.done = False
+        self.error: Optional[BaseException] = None
+        self.particles = 0
+
+
 class LiveDensity:
     """
     Store plus density for one server.
@@ -40,6 +53,8 @@ class LiveDensity:
         self.config = config
         self.sparse_target = int(sparse_target)
         self._lock = threading.Lock()
+        self._queue_lock = threading.Lock()
+        self._queue: List[_Ticket] = []
         self._objects: Dict[str, int] = {}
         self._n = 0
         d = store.feature_dimension or 0
@@ -95,13 +110,59 @@ class LiveDensity:
             setattr(self, name, new)
 
     def record(self, exp: Experience) -> int:
-        """Commit ``exp`` to the store, then (if successful) add it; return the particles."""
+        """
+        Commit ``exp`` to the store, then (if successful) add it; return the particles after it.
+
+        Group commit: calls that arrive while another call commits wait for it, then the first
+        of them commits every waiting experience in one transaction (one WAL fsync and one
+        ``.acks`` append for all), so concurrent inserters are not limited to one fsync each.
+        Each call returns only after its own experience is committed (durable before the
+        answer, as before) and appended, and reports the particle count right after its own
+        experience. When the batch is refused as invalid (ValueError, e.g. two first
+        experiences of different dimension), its experiences are committed one by one, so
+        each call gets its own answer; a storage error fails the whole batch (none committed).
+        """
+        ticket = _Ticket(exp)
+        with self._queue_lock:
+            self._queue.append(ticket)
         with self._lock:
-            self.store.add(exp)
-            self.experiences += 1
-            if exp.success:
-                self._append_arrays(ExperienceArrays.from_experiences([exp]))
-            return self._n
+            if not ticket.done:
+                with self._queue_lock:
+                    batch, self._queue = self._queue, []
+                self._commit(batch)
+        if ticket.error is not None:
+            raise ticket.error
+        return ticket.particles
+
+    def _commit(self, batch: List['_Ticket']) -> None:
+        """Commit a batch (writer lock held) and set every ticket's answer."""
+        try:
+            try:
+                self.store.add_many([t.exp for t in batch])
+                groups = [batch]
+            except ValueError:
+                if len(batch) == 1:
+                    raise
+                groups = []
+                for t in batch:              # one by one: each gets its own answer
+                    try:
+                        self.store.add(t.exp)
+                        groups.append([t])
+                    except Exception as e:  # noqa: B902 - this one is not committed
+                        t.error, t.done = e, True
+        except BaseException as e:  # noqa: B902 - the callers see the error and nothing commits
+            for t in batch:
+                t.error, t.done = e, True
+            return
+        for group in groups:
+            self.experiences += len(group)
+            ok = [t.exp for t in group if t.exp.success]
+            if ok:
+                self._append_arrays(ExperienceArrays.from_experiences(ok))
+            n = self._n - len(ok)
+            for t in group:
+                n += int(t.exp.success)
+                t.particles, t.done = n, True
 
     def recompress(self) -> bool:
         """Compress every particle so far into the sparse density (no-op without sparse)."""

@@ -269,3 +269,46 @@ def test_unusable_files_are_refused_with_the_reason(tmp_path):
             open_store(str(tmp_path / name))
     assert not (tmp_path / 'nodir').exists()
     assert (tmp_path / 'empty.sqlite').stat().st_size == 0   # never initialised over
+
+
+def test_concurrent_records_commit_together_and_each_sees_its_own_count(tmp_path):
+    import threading
+    from pegflex_learning.density import DensityConfig
+    from pegflex_learning.live import LiveDensity
+    store = ExperienceStore(str(tmp_path / 'g.sqlite'))
+    live = LiveDensity(store, DensityConfig())
+    commits = []
+    add_many = store.add_many
+
+    def counting(exps):
+        exps = list(exps)
+        commits.append(len(exps))
+        return add_many(exps)
+    store.add_many = counting
+    answers, errors = [], []
+    gate = threading.Barrier(8)
+
+    def worker(k):
+        gate.wait()
+        for i in range(25):
+            try:
+                answers.append(live.record(_exp(k * 100 + i, success=i % 5 != 0)))
+            except ValueError as e:
+                errors.append(e)
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors and len(answers) == 200
+    assert store.count() == 200 and live.experiences == 200
+    assert live.particles == store.count(success=True) == 160
+    assert sum(commits) == 200               # every experience in exactly one commit
+    # each call reports the particle count right after its own experience: successes get
+    # distinct counts 1..160, a failure repeats the count before it
+    assert sorted(set(answers)) == list(range(1 if answers.count(0) == 0 else 0, 161))
+    bad = Experience('x', np.zeros(5), np.full(3, 0.5), True, 0.001)   # wrong dimension
+    with pytest.raises(ValueError):
+        live.record(bad)
+    assert store.count() == 200
+    store.close()
