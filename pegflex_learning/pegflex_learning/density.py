@@ -654,6 +654,7 @@ class CompoundKDE:
             c = np.clip(np.floor(self.kernels.u / edge).astype(np.int64) + 1, 0, cells - 1)
             keys = (c[:, 0] * cells + c[:, 1]) * cells + c[:, 2]
             order = np.argsort(keys, kind='stable')
+            self._bucket_keys = keys
             b = self._buckets = (order, keys[order], edge, cells)
         return b
 
@@ -735,6 +736,32 @@ class CompoundKDE:
         return Conditional(k.u[idx], self._s2[idx], rel[idx] * self._norm[idx],
                            self._mean_clear[idx], k.count[idx], top)
 
+    def _group_conditional(self, group: int) -> Conditional:
+        """
+        Return one group's own cp mixture (f0 factor 1): :meth:`_conditional` of that group.
+
+        Gathered from the group's run of kernels (not a mask over every kernel), in the same
+        order and with the same values as ``_conditional(zeros, only this group)``: ascending
+        kernel index, or, on the bucketed path, by bucket key with ties by index (the order of
+        :meth:`buckets`' stable sort), so the group's mode is the one searched before.
+        """
+        order, start = self._group_ranges()
+        ids = order[start[group]:start[group + 1]]
+        ids = ids[self._positive[ids]]
+        loga = self._log_w[ids]
+        top = float(loga.max())
+        rel = np.exp(loga - top)
+        k = self.kernels
+        if self._plateau and ids.size > TOL.merge_above:
+            _, _, edge, cells = self.buckets()
+            key = self._bucket_keys[ids]
+            sort = np.argsort(key, kind='stable')
+            ids, rel, key = ids[sort], rel[sort], key[sort]
+            return Conditional(k.u[ids], self._s2[ids], rel * self._norm[ids],
+                               self._mean_clear[ids], k.count[ids], top, key, edge, cells)
+        return Conditional(k.u[ids], self._s2[ids], rel * self._norm[ids],
+                           self._mean_clear[ids], k.count[ids], top)
+
     def conditional(self, f0: Sequence[float]) -> Conditional:
         """Return the density conditioned on f0, restricted to the kernels carrying weight."""
         return self._conditional(*self._support(f0))
@@ -756,9 +783,7 @@ class CompoundKDE:
         """
         mode = self._modes.get(group)
         if mode is None:
-            only = np.zeros(len(self.groups().log_mass), dtype=bool)
-            only[group] = True
-            cond = self._conditional(np.zeros(only.size), only)
+            cond = self._group_conditional(group)
             u, dens, csum, it = search(cond, self.config.sigma_p)
             mode = (u, math.log(dens) + cond.log_scale if dens > 0 else -math.inf,
                     float(csum / dens) if dens > 0 else 0.0,
@@ -770,18 +795,21 @@ class CompoundKDE:
         """
         Search every feature group's mode now, so that no query pays for it.
 
-        :return: the groups searched; 0 (nothing done) when there are more than ``max_groups``
-            (a store whose every particle has its own features: queries search anyway).
+        Also builds the k-d tree over the group features and the multi-group path's per-group
+        start grids (where they are used), whatever the number of groups.
+
+        :return: the groups searched; 0 (no mode searched) when there are more than
+            ``max_groups`` (a store whose every particle has its own features: queries search
+            anyway).
         """
         count = len(self.groups().log_mass)
         self.feature_index()
+        if count > 1:                       # the multi-group path's grids (when kept)
+            self._group_grids()
         if count > max_groups:
             return 0
         for group in range(count):
             self.group_mode(group)
-        if count > 1:
-            self._group_grids()
-            self.buckets()
         return count
 
     def query(self, f0: Sequence[float]) -> QueryResult:

@@ -599,7 +599,8 @@ class ExperienceStore:
         Return the successes' (object ids, features (n, d), cp (n, 3), min_clearance (n,)).
 
         In insertion order; what a density is built from, read with only the columns it needs
-        (a server's start at 1M rows: about half the time of :meth:`arrays`).
+        (at 1M rows on the shared benchmark machine: 4.6-5.4 s against 5.6-6.8 s for
+        :meth:`arrays`; SQLite's row-by-row fetch is most of either).
         """
         with self._lock:
             rows = self._db.execute(
