@@ -33,6 +33,15 @@ mixture is that group's own cp mixture times the constant ``Nd(f0; f_g, t_g^2)``
 and expected clearance do not depend on f0, so :meth:`CompoundKDE.group_mode` searches it once
 per group and every query of that group scales its density exactly (not an approximation).
 
+At production scale (issue #16): above ``TOL.index_above`` groups of one bandwidth t the groups
+carrying weight are found through a k-d tree over the group features (:class:`FeatureIndex`:
+the same truncation rule, a documented cut-off radius and the same bound on the dropped mass),
+and a query carried by several groups of raw particles takes :meth:`CompoundKDE._multi_query`
+(starts from per-group grids cached per density, an exact Newton polish over every active
+kernel). Caches live on the density (an immutable snapshot): the group modes, the per-group
+grids, the kernels of recent active sets. :meth:`CompoundKDE.extended` builds the density after
+an insert from the previous one and keeps what the insert left valid.
+
 This module is the model: configuration, kernels, weights, feature groups and
 :class:`CompoundKDE`. The conditional mixture and the tolerances :data:`TOL` live in
 :mod:`pegflex_learning.mixture`, the searches in :mod:`pegflex_learning.mode_search`; the names
@@ -295,7 +304,13 @@ class FeatureIndex:
     total mass: the bound of the brute-force rule. Inside the ball the rule is applied to
     exact masses with ``A`` summed over the ball, at most a fraction ``TOL.active_fraction``
     below the full sum, so the kept groups are the brute-force rule's, plus any whose mass lies
-    within that relative margin of the threshold.
+    within that relative margin of the threshold. On the density: every cp kernel peaks at
+    ``(2 pi s^2)^-3/2``, so leaving the dropped groups out lowers ``d(cp, f0)`` at any cp by
+    less than ``TOL.active_fraction * A * (2 pi s_min^2)^-3/2`` (1e-6 of the total mass, spread
+    as the narrowest kernel at its peak). When more than ``1 / TOL.scan_fraction`` of the
+    groups lie inside the ball (per-particle features of a few objects), every group is scanned
+    instead (listing them costs more; same rule, same result). Groups added after the tree was
+    built (:meth:`CompoundKDE.extended`) are scanned always (``tail``).
     """
 
     def __init__(self, groups: FeatureGroups, tree: Optional[object] = None) -> None:

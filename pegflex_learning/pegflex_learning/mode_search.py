@@ -21,9 +21,15 @@ bandwidths:
   on the exact kernels from the best binned modes.
 
 Every path ends on the exact kernels, so the answer is a maximum of the exact mixture and its
-density and clearance are exact. :func:`find_mode` is bound-constrained weighted mean-shift,
-switched to a Newton step wherever the Hessian is negative definite and the step stays within a
-trust radius, with an ascent check. With ``d_i = u_i - x`` and ``k_i = a_i exp(-|d_i|^2 / 2
+density and clearance are exact. The density's multi-group path (several feature groups of raw
+particles, :meth:`~pegflex_learning.density.CompoundKDE._multi_query`) uses the helpers at the
+end: :func:`node_grids` (per-group start grids), :func:`grid_maxima_starts`,
+:func:`refine_on_grid`, and :func:`moment_derivatives` over :func:`moment_table` (the
+derivatives of a one-bandwidth mixture by moments) for :func:`find_mode`.
+
+:func:`find_mode` is bound-constrained weighted mean-shift, switched to a Newton step wherever
+the Hessian is negative definite and the step stays within a trust radius, with an ascent
+check. With ``d_i = u_i - x`` and ``k_i = a_i exp(-|d_i|^2 / 2
 s_i^2)``, the derivatives it takes are::
 
     g = sum_i k_i,   grad g = sum_i k_i d_i / s_i^2,
@@ -558,50 +564,6 @@ def grid_maxima_starts(g: np.ndarray) -> Optional[np.ndarray]:
     """
     nodes = _grid_maxima(g, TOL.multi_ratio, TOL.plateau_candidates)
     return None if nodes is None else nodes / float(g.shape[0] - 1)
-
-
-class GatheredSets:
-    """
-    Per-candidate kernel subsets for the polish, gathered by a callback (the multi-group path).
-
-    As :class:`_LocalSets` (kernels within ``(TOL.cut_off + TOL.gather_margin) * s`` of each
-    candidate's centre, gathered again when the candidate moves farther than
-    ``TOL.gather_margin * s``), but ``gather(c)`` returns ``(u, a, s2, clear)`` near the point
-    ``c``, so the mixture never has to be materialised as one sorted array.
-    """
-
-    def __init__(self, gather: Callable, s: float, centres: np.ndarray) -> None:
-        self.gather = gather
-        self.margin = TOL.gather_margin * s
-        self.centres = np.array(centres, dtype=np.float64, ndmin=2)
-        self.u = self.a = self.s2 = self.clear = None
-        self._fill(np.arange(self.centres.shape[0]))
-
-    def _fill(self, rows: np.ndarray) -> None:
-        sets = [self.gather(self.centres[r]) for r in rows]
-        need = max(1, max(s[0].shape[0] for s in sets))
-        width = 0 if self.u is None else self.u.shape[1]
-        if need > width:
-            k = self.centres.shape[0]
-            grown = (np.zeros((k, need, 3)), np.zeros((k, need)), np.ones((k, need)),
-                     np.zeros((k, need)))
-            if width:
-                for new, old in zip(grown, (self.u, self.a, self.s2, self.clear)):
-                    new[:, :width] = old
-            self.u, self.a, self.s2, self.clear = grown
-        for r, (u, a, s2, clear) in zip(rows, sets):
-            m = u.shape[0]
-            self.u[r, :m], self.a[r, :m], self.s2[r, :m], self.clear[r, :m] = u, a, s2, clear
-            self.a[r, m:] = 0.0
-
-    def derivatives(self, rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
-        """Return :func:`_derivatives`' tuple for candidates ``rows`` at x (len(rows), 3)."""
-        far = np.abs(x - self.centres[rows]).max(1) > self.margin
-        if far.any():
-            self.centres[rows[far]] = x[far]
-            self._fill(rows[far])
-        return _mixture_derivatives(self.u[rows], self.a[rows], self.s2[rows],
-                                    self.clear[rows], x)
 
 
 def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
