@@ -33,20 +33,32 @@ mixture is that group's own cp mixture times the constant ``Nd(f0; f_g, t_g^2)``
 and expected clearance do not depend on f0, so :meth:`CompoundKDE.group_mode` searches it once
 per group and every query of that group scales its density exactly (not an approximation).
 
+At production scale (issue #16): above ``TOL.index_above`` groups of one bandwidth t the groups
+carrying weight are found through a k-d tree over the group features (:class:`FeatureIndex`:
+the same truncation rule, a documented cut-off radius and the same bound on the dropped mass),
+and a query carried by several groups of raw particles takes :meth:`CompoundKDE._multi_query`
+(starts from per-group grids cached per density, an exact Newton polish over every active
+kernel). Caches live on the density (an immutable snapshot): the group modes, the per-group
+grids, the kernels of recent active sets. :meth:`CompoundKDE.extended` builds the density after
+an insert from the previous one and keeps what the insert left valid.
+
 This module is the model: configuration, kernels, weights, feature groups and
 :class:`CompoundKDE`. The conditional mixture and the tolerances :data:`TOL` live in
 :mod:`pegflex_learning.mixture`, the searches in :mod:`pegflex_learning.mode_search`; the names
 of both that callers use are importable from here too.
 """
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 import math
+import threading
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
-from .mode_search import merge_cells, search  # noqa: F401 (merge_cells: re-exported)
+from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
+                          moment_derivatives, moment_table, node_grids, refine_on_grid, search)
 
 WEIGHTINGS = ('clearance', 'equal')
 
@@ -268,6 +280,103 @@ class FeatureGroups:
                              f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
         return np.subtract(self.log_norm, e, out=e)
 
+    def subset_log_factor(self, f0: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Return log Nd(f0; f_g, t_g^2) for the groups ``idx`` (as :meth:`log_factor`)."""
+        f0c = np.asarray(f0, dtype=np.float64) - self.f_mean
+        e = (self.fn2[idx] - 2.0 * (self.fc[idx] @ f0c) + float(f0c @ f0c)) * self.inv2t2[idx]
+        np.maximum(e, 0.0, out=e)
+        return np.subtract(self.log_norm[idx], e, out=e)
+
+
+class FeatureIndex:
+    """
+    The groups carrying weight for f0, found through a k-d tree over the group features.
+
+    For groups of one feature bandwidth t (raw particles). The truncation rule stays that of
+    :meth:`CompoundKDE.query` (a group is kept when its mass ``W_g Nd(f0; f_g, t^2)`` exceeds
+    ``TOL.active_fraction`` times the mean group mass ``A / G``); the tree only avoids touching
+    the groups that cannot pass it. The nearest group j (Euclidean, = largest feature factor
+    for one t) has mass ``A_j <= A``; a group at distance r has mass at most
+    ``max_g(W_g) Nd(r)``, so every group with ``max_g(W_g) Nd(r) < TOL.active_fraction A_j / G``
+    is left out untouched (the weight cut-off: the ball of radius ``r_cut`` where equality
+    holds). Each of them weighs below ``TOL.active_fraction A / G``, so together with the
+    groups the rule drops inside the ball they carry less than ``TOL.active_fraction`` of the
+    total mass: the bound of the brute-force rule. Inside the ball the rule is applied to
+    exact masses with ``A`` summed over the ball, at most a fraction ``TOL.active_fraction``
+    below the full sum, so the kept groups are the brute-force rule's, plus any whose mass lies
+    within that relative margin of the threshold. On the density: every cp kernel peaks at
+    ``(2 pi s^2)^-3/2``, so leaving the dropped groups out lowers ``d(cp, f0)`` at any cp by
+    less than ``TOL.active_fraction * A * (2 pi s_min^2)^-3/2`` (1e-6 of the total mass, spread
+    as the narrowest kernel at its peak). When more than ``1 / TOL.scan_fraction`` of the
+    groups lie inside the ball (per-particle features of a few objects), every group is scanned
+    instead (listing them costs more; same rule, same result). Groups added after the tree was
+    built (:meth:`CompoundKDE.extended`) are scanned always (``tail``).
+    """
+
+    def __init__(self, groups: FeatureGroups, tree: Optional[object] = None) -> None:
+        from scipy.spatial import cKDTree
+        self.tree = cKDTree(groups.fc) if tree is None else tree
+        self.inv2t2 = float(groups.inv2t2[0])
+        self.log_norm = float(groups.log_norm[0])
+        self.groups = groups
+        self.tail = np.arange(self.tree.n, groups.log_mass.size)   # groups not in the tree
+        finite = groups.log_mass[np.isfinite(groups.log_mass)]
+        self.log_w_max = float(finite.max()) if finite.size else -math.inf
+
+    def support(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (sorted group indices carrying weight, their log Nd(f0; f_g, t^2))."""
+        g = self.groups
+        f0c = np.asarray(f0, dtype=np.float64) - g.f_mean
+        dist, j = self.tree.query(f0c, k=1)
+        j = int(j)
+        e_min = float(dist) ** 2 * self.inv2t2
+        if self.tail.size:             # groups added after the tree was built: scanned
+            d2 = ((g.fc[self.tail] - f0c) ** 2).sum(1)
+            t = int(np.argmin(d2))
+            if float(d2[t]) * self.inv2t2 < e_min:
+                e_min, j = float(d2[t]) * self.inv2t2, int(self.tail[t])
+        if not e_min <= TOL.max_exponent * (1.0 + 1e-9):
+            raise QueryError('no_support', f'no particle carries weight near these features: '
+                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
+        size = g.log_mass.size
+        lm_j = float(g.log_mass[j]) + self.log_norm - e_min
+        if not math.isfinite(lm_j):         # the nearest group weighs 0: no cut-off known
+            idx = np.arange(size)
+        else:
+            budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
+            radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
+            inside = int(self.tree.query_ball_point(f0c, radius, return_length=True))
+            if inside * TOL.scan_fraction > self.tree.n:
+                # most groups are inside the ball (per-particle features of a few objects):
+                # scanning them all is cheaper than listing them (same rule, same result)
+                idx = np.arange(size)
+            else:
+                idx = np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64)
+                if self.tail.size:
+                    idx = np.concatenate([idx, self.tail])
+                idx = np.sort(idx) if idx.size else np.array([j])
+        lf = g.log_factor(f0) if idx.size == size else g.subset_log_factor(f0, idx)
+        log_mass = g.log_mass[idx] + lf
+        top = float(log_mass.max())
+        if not math.isfinite(top):
+            raise QueryError('no_support', 'no particle carries weight near these features')
+        rel = np.exp(log_mass - top)
+        keep = rel > TOL.active_fraction * rel.sum() / size
+        return idx[keep], lf[keep]
+
+
+@dataclass(frozen=True)
+class _Merged:
+    """The positive-weight kernels of one set of active groups (cached per density)."""
+
+    ids: np.ndarray      # (n,) kernel indices
+    slot: np.ndarray     # (n,) position of each kernel's group in the active set
+    u: np.ndarray
+    u_over_s2: np.ndarray  # (3, n) (u / s^2)^T
+    base: np.ndarray     # (n,) log w + log N3 peak - |u|^2 / 2 s^2
+    table: np.ndarray    # (n, 11) moment_table(u, clearance)
+    particles: int
+
 
 class CompoundKDE:
     """
@@ -277,24 +386,41 @@ class CompoundKDE:
     :param config: bandwidths (used for candidates), weighting and box.
     """
 
-    def __init__(self, kernels: Kernels, config: DensityConfig) -> None:
+    def __init__(self, kernels: Kernels, config: DensityConfig,
+                 _prefix: Optional['CompoundKDE'] = None) -> None:
         self.kernels = kernels
         self.config = config
         k = kernels
         self.weights = kernel_weights(k.obj, k.count, k.csum, config.weighting)
         with np.errstate(divide='ignore'):
             self._log_w = np.log(self.weights)
-        self._mean_clear = np.where(k.count > 0, k.csum / np.maximum(k.count, 1e-300), 0.0)
         self._positive = self.weights > 0
         self.particles = int(round(float(k.count.sum()))) if len(k) else 0
-        self._s2 = k.s * k.s
-        self._norm = (2.0 * np.pi * self._s2) ** -1.5
+        # per-kernel values of the rows a previous density already had (see extended)
+        m0 = 0 if _prefix is None else len(_prefix.kernels)
+        tail = slice(m0, len(k))
+        s2 = k.s[tail] * k.s[tail]
+        mean_clear = np.where(k.count[tail] > 0,
+                              k.csum[tail] / np.maximum(k.count[tail], 1e-300), 0.0)
+        norm = (2.0 * np.pi * s2) ** -1.5
+        if m0:
+            s2 = np.concatenate([_prefix._s2, s2])
+            mean_clear = np.concatenate([_prefix._mean_clear, mean_clear])
+            norm = np.concatenate([_prefix._norm, norm])
+        self._s2, self._mean_clear, self._norm = s2, mean_clear, norm
         # the smoothed-grid search needs one bandwidth s for all kernels (raw particles)
         self._plateau = bool(len(k)) and float(k.s.max()) <= float(k.s.min()) * (1 + 1e-9) \
             and float(k.s.min()) * TOL.plateau_cells * TOL.plateau_max_cells >= 1.0
         self._buckets: Optional[Tuple[np.ndarray, np.ndarray, float, int]] = None
         self._groups: Optional[FeatureGroups] = None
         self._modes: Dict[int, Tuple] = {}
+        self._index: Optional[FeatureIndex] = None
+        self._ranges: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self._grids: Optional[Tuple[np.ndarray, int]] = None
+        self._merged: 'OrderedDict[bytes, _Merged]' = OrderedDict()
+        self._lock = threading.Lock()
+        self._log_w_max_cache: Optional[np.ndarray] = None
+        self._keymap: Optional[Dict[bytes, int]] = None
 
     def groups(self) -> 'FeatureGroups':
         """Return the kernels' feature grouping, built once per density on first use."""
@@ -302,6 +428,230 @@ class CompoundKDE:
         if g is None:
             g = self._groups = FeatureGroups.of(self.kernels, self.weights)
         return g
+
+    def extended(self, kernels: Kernels) -> 'CompoundKDE':
+        """
+        Return the density of ``kernels``: this density's kernels plus rows appended after them.
+
+        The result equals ``CompoundKDE(kernels, config)`` (up to rounding: its groups are
+        numbered in another order and its features centred on this density's mean), but keeps
+        what the appended rows leave valid: the feature groups (a new row joins the group of
+        equal features and t, or opens one), the k-d tree (new groups are scanned until they
+        are a quarter of the tree's), the kernel order by group, and the mode and start grid
+        of every group whose kernels' weights only scaled. Eq. 14 weights ``w_i = c_i / (C_o
+        N)`` change, for an object o that got rows, by more than a common factor (``C_o``
+        changes, or its rule between clearance and count flips), and for every object by the
+        common factor of N; ``'equal'`` weights change by a common factor alone. So a group
+        keeps its cache unless it got rows or (clearance weighting) holds a kernel of an
+        object that got rows. Caches of the multi-group path (kernels of active sets) are
+        not kept.
+        """
+        m0 = len(self.kernels)
+        if len(kernels) < m0 or self._groups is None or m0 == 0:
+            return CompoundKDE(kernels, self.config)
+        new = CompoundKDE(kernels, self.config, _prefix=self)
+        old_g = self._groups
+        rows = np.column_stack([kernels.f[m0:].reshape(len(kernels) - m0, -1), kernels.t[m0:]])
+        keymap = self._keys()
+        size0 = old_g.log_mass.size
+        added = []
+        tail_index = np.empty(rows.shape[0], dtype=np.int64)
+        for r in range(rows.shape[0]):
+            key = rows[r].tobytes()
+            g = keymap.get(key)
+            if g is None:
+                g = keymap[key] = size0 + len(added)
+                added.append(r)
+            tail_index[r] = g
+        size = size0 + len(added)
+        d = old_g.fc.shape[1]
+        f_add = rows[added, :d] - old_g.f_mean
+        t_add = rows[added, d]
+        index = np.concatenate([old_g.index, tail_index])
+        with np.errstate(divide='ignore'):
+            log_mass = np.log(np.bincount(index, weights=new.weights, minlength=size))
+        new._groups = FeatureGroups(
+            index, old_g.f_mean, np.vstack([old_g.fc, f_add]),
+            np.concatenate([old_g.fn2, np.einsum('ij,ij->i', f_add, f_add)]),
+            np.concatenate([old_g.inv2t2, 0.5 / (t_add * t_add)]),
+            np.concatenate([old_g.log_norm, -0.5 * d * np.log(2.0 * np.pi * t_add * t_add)]),
+            log_mass, np.bincount(index, weights=new.weights > 0, minlength=size))
+        new._keymap = keymap
+        # kernels by group: the appended rows go to the end of their groups' runs
+        if self._ranges is not None:
+            order, start = self._ranges
+            at = np.append(start[1:], np.full(len(added), start[-1]))[tail_index]
+            sort = np.argsort(at, kind='stable')
+            order = np.insert(order, at[sort], np.arange(m0, len(kernels))[sort])
+            counts = np.bincount(index, minlength=size)
+            start = np.zeros(size + 1, dtype=np.int64)
+            np.cumsum(counts, out=start[1:])
+            new._ranges = (order, start)
+        changed = np.zeros(size, dtype=bool)
+        changed[tail_index] = True
+        if self.config.weighting == 'clearance':
+            touched = np.unique(kernels.obj[m0:])
+            changed[np.unique(index[np.isin(kernels.obj, touched)])] = True
+        delta = log_mass[:size0] - old_g.log_mass
+        for g, mode in list(self._modes.items()):
+            if not changed[g] and math.isfinite(float(delta[g])):
+                u, log_d, clearance, particles, count, it = mode
+                new._modes[g] = (u, log_d + float(delta[g]), clearance, particles, count, it)
+        if self._grids is not None:
+            rows_old, n = self._grids
+            if size * (n + 1) ** 3 <= TOL.group_grid_values:
+                redo = np.flatnonzero(changed)
+                grid_rows = list(rows_old) + [None] * len(added)
+                for g, row in zip(redo, new._grid_rows(redo, n)):
+                    grid_rows[g] = row
+                new._grids = (grid_rows, n)
+        if self._index is not None:
+            tree = self._index
+            if size - tree.tree.n <= max(64, tree.tree.n // 4):
+                new._index = FeatureIndex(new._groups, tree.tree)
+        return new
+
+    def _keys(self) -> Dict[bytes, int]:
+        """Return (built once) the map from a kernel's (features, t) bytes to its group."""
+        keymap = self._keymap
+        if keymap is None:
+            g = self.groups()
+            k = self.kernels
+            m = len(k)
+            rows = np.column_stack([k.f.reshape(m, -1), k.t])
+            first = np.zeros(g.log_mass.size, dtype=np.int64)
+            first[g.index[::-1]] = np.arange(m)[::-1]
+            keymap = self._keymap = {rows[i].tobytes(): int(j) for j, i in enumerate(first)}
+        return keymap
+
+    def feature_index(self) -> Optional[FeatureIndex]:
+        """
+        Return the k-d tree over the group features, or None where the groups are scanned.
+
+        Used for more than ``TOL.index_above`` groups of one feature bandwidth (raw
+        particles: many objects, or per-particle features); built once per density.
+        """
+        groups = self.groups()
+        if groups.log_mass.size <= TOL.index_above or \
+                float(groups.inv2t2.max()) != float(groups.inv2t2.min()):
+            return None
+        index = self._index
+        if index is None:
+            with self._lock:
+                index = self._index
+                if index is None:
+                    index = self._index = FeatureIndex(groups)
+        return index
+
+    def _active(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (sorted active group indices, their log feature factors) for checked f0."""
+        index = self.feature_index()
+        if index is not None:
+            return index.support(f0)
+        lf, active = self._support_checked(f0)
+        gidx = np.flatnonzero(active)
+        return gidx, lf[gidx]
+
+    @property
+    def _log_w_max(self) -> np.ndarray:
+        """Return (G,) the largest log kernel weight of each group."""
+        r = self._log_w_max_cache
+        if r is None:
+            order, start = self._group_ranges()
+            r = self._log_w_max_cache = np.maximum.reduceat(self._log_w[order], start[:-1])
+        return r
+
+    @property
+    def _group_count(self) -> np.ndarray:
+        """Return (G,) the particles merged into each group's positive-weight kernels."""
+        g = self.groups()
+        return np.bincount(g.index, weights=np.where(self._positive, self.kernels.count, 0.0),
+                           minlength=g.log_mass.size)
+
+    def _group_ranges(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (kernels ordered by group, start of each group's run (G + 1,))."""
+        r = self._ranges
+        if r is None:
+            groups = self.groups()
+            order = np.argsort(groups.index, kind='stable')
+            start = np.zeros(groups.log_mass.size + 1, dtype=np.int64)
+            np.cumsum(np.bincount(groups.index, minlength=groups.log_mass.size),
+                      out=start[1:])
+            r = self._ranges = (order, start)
+        return r
+
+    def _merged_for(self, gidx: Optional[np.ndarray]) -> _Merged:
+        """Return the positive-weight kernels of the groups ``gidx`` (None: all; LRU cached)."""
+        key = b'all' if gidx is None else gidx.tobytes()
+        with self._lock:
+            m = self._merged.get(key)
+            if m is not None:
+                self._merged.move_to_end(key)
+                return m
+        if gidx is None:      # every kernel, slot = its group
+            ids = np.arange(len(self.kernels))
+            slot = self.groups().index
+        else:
+            order, start = self._group_ranges()
+            lo, hi = start[gidx], start[gidx + 1]
+            lengths = hi - lo
+            slot = np.repeat(np.arange(gidx.size), lengths)
+            pos = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths,
+                                                            lengths)
+            ids = order[lo[slot] + pos]
+        keep = self._positive[ids]
+        if not keep.all():
+            ids, slot = ids[keep], slot[keep]
+        k = self.kernels
+        u = k.u[ids]
+        s2 = float(self._s2[0])
+        base = self._log_w[ids] + np.log(self._norm[ids]) - np.einsum('ij,ij->i', u, u) * (
+            0.5 / s2)
+        m = _Merged(ids, slot, u, np.ascontiguousarray(u.T / s2), base,
+                    moment_table(u, self._mean_clear[ids]), int(round(float(k.count[ids].sum()))))
+        with self._lock:
+            self._merged[key] = m
+            while len(self._merged) > TOL.merged_cache:
+                self._merged.popitem(last=False)
+        return m
+
+    def _group_grids(self) -> Optional[Tuple[list, int]]:
+        """
+        Return (per-group start grids, n) of the multi-group path, or None.
+
+        :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
+        (heights ``w_i N3`` peak) divided by the group's mass (float32 rows of ``(n + 1)^3``
+        nodes, so that a group whose weights only scale keeps its row across densities, see
+        :meth:`extended`), built once per density when ``G * nodes`` stays within
+        ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned from
+        the active kernels per query instead).
+        """
+        grids = self._grids
+        if grids is None and self._plateau:
+            s = float(self.kernels.s[0])
+            n = int(math.ceil(TOL.group_grid_cells / s))
+            size = self.groups().log_mass.size
+            if size * (n + 1) ** 3 > TOL.group_grid_values:
+                return None
+            with self._lock:
+                grids = self._grids
+                if grids is None:
+                    grids = self._grids = (self._grid_rows(np.arange(size), n), n)
+        return grids
+
+    def _grid_rows(self, gidx: np.ndarray, n: int) -> list:
+        """Return the start-grid rows (float32, divided by the group mass) of groups ``gidx``."""
+        order, start = self._group_ranges()
+        lengths = start[gidx + 1] - start[gidx]
+        slot = np.repeat(np.arange(gidx.size), lengths)
+        ids = order[start[gidx][slot] + np.arange(int(lengths.sum()))
+                    - np.repeat(np.cumsum(lengths) - lengths, lengths)]
+        g = node_grids(self.kernels.u[ids], self.weights[ids] * self._norm[ids], slot,
+                       gidx.size, float(self.kernels.s[0]), n).reshape(gidx.size, -1)
+        mass = np.exp(self.groups().log_mass[gidx])
+        with np.errstate(divide='ignore', invalid='ignore'):
+            g = np.where(mass[:, None] > 0, g / mass[:, None], 0.0).astype(np.float32)
+        return list(g)
 
     def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
         """
@@ -319,6 +669,7 @@ class CompoundKDE:
             c = np.clip(np.floor(self.kernels.u / edge).astype(np.int64) + 1, 0, cells - 1)
             keys = (c[:, 0] * cells + c[:, 1]) * cells + c[:, 2]
             order = np.argsort(keys, kind='stable')
+            self._bucket_keys = keys
             b = self._buckets = (order, keys[order], edge, cells)
         return b
 
@@ -359,8 +710,19 @@ class CompoundKDE:
 
     def _support(self, f0: Sequence[float]) -> Tuple[np.ndarray, np.ndarray]:
         """Return (log Nd(f0; f_g, t_g^2) (G,), active (G,) bool): the groups carrying weight."""
-        f0 = self.check_features(f0)
+        return self._support_checked(self.check_features(f0))
+
+    def _support_checked(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return :meth:`_support` for features already checked."""
         groups = self.groups()
+        index = self.feature_index()
+        if index is not None:
+            gidx, lf_active = index.support(f0)
+            lf = np.full(groups.log_mass.size, -math.inf)
+            lf[gidx] = lf_active
+            active = np.zeros(lf.size, dtype=bool)
+            active[gidx] = True
+            return lf, active
         lf = groups.log_factor(f0)
         log_mass = groups.log_mass + lf
         top = float(log_mass.max())
@@ -389,6 +751,32 @@ class CompoundKDE:
         return Conditional(k.u[idx], self._s2[idx], rel[idx] * self._norm[idx],
                            self._mean_clear[idx], k.count[idx], top)
 
+    def _group_conditional(self, group: int) -> Conditional:
+        """
+        Return one group's own cp mixture (f0 factor 1): :meth:`_conditional` of that group.
+
+        Gathered from the group's run of kernels (not a mask over every kernel), in the same
+        order and with the same values as ``_conditional(zeros, only this group)``: ascending
+        kernel index, or, on the bucketed path, by bucket key with ties by index (the order of
+        :meth:`buckets`' stable sort), so the group's mode is the one searched before.
+        """
+        order, start = self._group_ranges()
+        ids = order[start[group]:start[group + 1]]
+        ids = ids[self._positive[ids]]
+        loga = self._log_w[ids]
+        top = float(loga.max())
+        rel = np.exp(loga - top)
+        k = self.kernels
+        if self._plateau and ids.size > TOL.merge_above:
+            _, _, edge, cells = self.buckets()
+            key = self._bucket_keys[ids]
+            sort = np.argsort(key, kind='stable')
+            ids, rel, key = ids[sort], rel[sort], key[sort]
+            return Conditional(k.u[ids], self._s2[ids], rel * self._norm[ids],
+                               self._mean_clear[ids], k.count[ids], top, key, edge, cells)
+        return Conditional(k.u[ids], self._s2[ids], rel * self._norm[ids],
+                           self._mean_clear[ids], k.count[ids], top)
+
     def conditional(self, f0: Sequence[float]) -> Conditional:
         """Return the density conditioned on f0, restricted to the kernels carrying weight."""
         return self._conditional(*self._support(f0))
@@ -410,9 +798,7 @@ class CompoundKDE:
         """
         mode = self._modes.get(group)
         if mode is None:
-            only = np.zeros(len(self.groups().log_mass), dtype=bool)
-            only[group] = True
-            cond = self._conditional(np.zeros(only.size), only)
+            cond = self._group_conditional(group)
             u, dens, csum, it = search(cond, self.config.sigma_p)
             mode = (u, math.log(dens) + cond.log_scale if dens > 0 else -math.inf,
                     float(csum / dens) if dens > 0 else 0.0,
@@ -424,10 +810,17 @@ class CompoundKDE:
         """
         Search every feature group's mode now, so that no query pays for it.
 
-        :return: the groups searched; 0 (nothing done) when there are more than ``max_groups``
-            (a store whose every particle has its own features: queries search anyway).
+        Also builds the k-d tree over the group features and the multi-group path's per-group
+        start grids (where they are used), whatever the number of groups.
+
+        :return: the groups searched; 0 (no mode searched) when there are more than
+            ``max_groups`` (a store whose every particle has its own features: queries search
+            anyway).
         """
         count = len(self.groups().log_mass)
+        self.feature_index()
+        if count > 1:                       # the multi-group path's grids (when kept)
+            self._group_grids()
         if count > max_groups:
             return 0
         for group in range(count):
@@ -442,18 +835,93 @@ class CompoundKDE:
         vector: the common case of a sweep), the conditional is that group's own mixture
         scaled by ``Nd(f0; f_g, t_g^2)``: cp* is :meth:`group_mode`, searched once per group
         (per density: a snapshot after an insert searches again), and the density is scaled
-        exactly (not approximated). Otherwise the mixture of the active groups' kernels is
-        searched.
+        exactly (not approximated). Several groups of raw particles with more than
+        ``TOL.merge_above`` kernels together take :meth:`_multi_query` (starts from cached
+        per-group grids, polish on the kernels near each start, exact evaluation over every
+        active kernel). Otherwise the mixture of the active groups' kernels is searched.
         """
-        lf, active = self._support(f0)
-        if int(active.sum()) == 1:
-            g = int(np.argmax(active))
+        f0 = self.check_features(f0)
+        gidx, lf = self._active(f0)
+        if gidx.size == 1:
+            g = int(gidx[0])
             u, log_d, clearance, particles, kernels, it = self.group_mode(g)
             return QueryResult(self.config.box.unstandardise(u), u.copy(),
-                               math.exp(log_d + float(lf[g])), clearance, particles, kernels, it)
+                               math.exp(log_d + float(lf[0])), clearance, particles, kernels, it)
+        if self._plateau and int(self.groups().size[gidx].sum()) > TOL.merge_above:
+            return self._multi_query(gidx, lf)
+        return self._general_query(gidx, lf)
+
+    def _general_query(self, gidx: np.ndarray, lf_active: np.ndarray) -> QueryResult:
+        """Search the conditional mixture of the active groups (the path before #16)."""
+        lf = np.full(self.groups().log_mass.size, -math.inf)
+        lf[gidx] = lf_active
+        active = np.zeros(lf.size, dtype=bool)
+        active[gidx] = True
         cond = self._conditional(lf, active)
         u, dens, csum, it = search(cond, self.config.sigma_p)
         clearance = float(csum / dens) if dens > 0 else 0.0
         return QueryResult(self.config.box.unstandardise(u), u,
                            float(dens) * math.exp(cond.log_scale), clearance,
                            int(round(float(cond.count.sum()))), len(cond), it)
+
+    def _multi_query(self, gidx: np.ndarray, lf: np.ndarray) -> QueryResult:
+        """
+        Return the argmax of a mixture of several groups of raw particles (one bandwidth s).
+
+        Starts: the local maxima of the conditional's smoothed grid
+        (:func:`~pegflex_learning.mode_search.node_grids`; those within
+        ``TOL.multi_ratio`` of the best, at most ``TOL.plateau_candidates``), combined from
+        the cached per-group grids (float32) of the groups whose mass reaches ``TOL.grid_mass``
+        of the heaviest (the others change the start grid by less than that fraction of its
+        best value, well inside ``TOL.multi_ratio``; they still enter the polish), or binned
+        from the active kernels when there are too many groups to keep grids; each moved to the
+        vertex of the grid's parabola (:func:`~pegflex_learning.mode_search.refine_on_grid`).
+        Polish: :func:`~pegflex_learning.mode_search.find_mode` as in
+        :func:`~pegflex_learning.mode_search.plateau_search`, on every active kernel
+        (:func:`~pegflex_learning.mode_search.one_bandwidth_derivatives`: no cut-off), so the
+        density and clearance it reports at the answer are exact.
+        """
+        groups = self.groups()
+        if 3 * int(groups.size[gidx].sum()) >= len(self.kernels):
+            m = self._merged_for(None)      # most kernels active: all of them, the rest at 0
+            lf_all = np.full(groups.log_mass.size, -math.inf)
+            lf_all[gidx] = lf
+            base = m.base + lf_all[m.slot]
+        else:
+            m = self._merged_for(gidx)
+            base = m.base + lf[m.slot]
+        top = float((lf + self._log_w_max[gidx]).max())  # log_a below this: no overflow
+        base -= top
+        s = float(self.kernels.s[0])
+        grids = self._group_grids()
+        if grids is not None:
+            rows, n = grids
+            mass = groups.log_mass[gidx] + lf
+            heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
+            rel = np.exp(mass[heavy] - top).astype(np.float32)
+            grid = (rel @ np.stack([rows[g] for g in gidx[heavy]])).reshape(
+                (n + 1,) * 3).astype(np.float64)
+        else:
+            n = int(math.ceil(TOL.group_grid_cells / s))
+            heights = np.exp(base + np.einsum('ij,ji->i', m.u, m.u_over_s2) * 0.5)
+            grid = node_grids(m.u, heights, np.zeros(len(base), dtype=np.int64), 1, s, n)[0]
+        starts = grid_maxima_starts(grid)
+        if starts is None:
+            starts = np.clip(m.u[int(np.argmax(base + np.einsum(
+                'ij,ji->i', m.u, m.u_over_s2) * 0.5))], 0.0, 1.0)[None]
+        else:
+            starts = refine_on_grid(grid, starts)
+        s2 = s * s
+
+        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return moment_derivatives(m.u_over_s2, base, m.table, s2, x)
+
+        u, dens, csum, it = find_mode(None, self.config.sigma_p, starts,
+                                      derivatives=derivatives,
+                                      max_iterations=TOL.polish_iterations, accelerate=True,
+                                      tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+        kernels = int(groups.size[gidx].sum())
+        particles = m.particles if len(base) == kernels else \
+            int(round(float(self._group_count[gidx].sum())))
+        return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
+                           float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)
