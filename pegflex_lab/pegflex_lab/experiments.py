@@ -24,7 +24,9 @@ per object, so a run is repeatable and an object's trials do not depend on the o
 """
 
 from dataclasses import dataclass, field
+import functools
 import math
+import os
 import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -198,11 +200,18 @@ def standin(name: str, geometry: Any, perturbation: Perturbation, seed: int,
                    task=task)
 
 
+@functools.lru_cache(maxsize=2)
+def _loaded(path: str) -> 'Density':
+    return Density.load(path)
+
+
 def _learn_object(name: str, kde: Any, geometry: Any, learn: int, perturbation: Perturbation,
                   seed: int, bias: Optional[float], truth: str, fem_settings: Any,
                   task: Any) -> Tuple[List[Any], Dict[str, float]]:
-    """Step 2 for one object: ``learn`` cps sampled from the density, each tried once."""
+    """Step 2 for one object: ``learn`` cps sampled from the density (or its file), each once."""
     from pegflex_learning.store import Experience
+    if isinstance(kde, str):
+        kde = _loaded(kde).kde
     si = standin(name, geometry, perturbation, seed, bias, truth, fem_settings, task)
     rng = object_rng(seed, si.obj.object_id, LEARNING)
     cps = sample_cps(kde, si.features, learn, rng)
@@ -243,9 +252,12 @@ def two_step(density: Density, names: Sequence[str], geometry: Any, learn: int =
     from pegflex_learning.density import CompoundKDE, QueryError
     from pegflex_learning.store import ExperienceStore
     from pegflex_sim.evaluate import evaluate_fast
-    args = [(name, density.kde, geometry, learn, perturbation, seed, bias, truth,
-             fem_settings, task) for name in names]
-    if jobs > 1 and len(args) > 1:
+    # the density's caches hold locks (not picklable): worker processes load it from its file
+    parallel = jobs > 1 and len(names) > 1 and os.path.exists(density.source)
+    kde = density.source if parallel else density.kde
+    args = [(name, kde, geometry, learn, perturbation, seed, bias, truth, fem_settings, task)
+            for name in names]
+    if parallel:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             outcomes = list(pool.map(_learn_object, *zip(*args)))
     else:
