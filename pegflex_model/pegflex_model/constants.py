@@ -17,6 +17,8 @@ DEFAULT_GRASP_DEPTH = 0.0068
 
 #: The beam model names, in the order ``validate`` prints them.
 MODELS = ('euler_bernoulli', 'elastica', 'timoshenko')
+#: A mesh unit's length in metres (the scanner's mesh_unit, a sidecar's unit, the size hint).
+MESH_UNITS = {'m': 1.0, 'mm': 1e-3, 'inch': 0.0254}
 
 
 @dataclass(frozen=True)

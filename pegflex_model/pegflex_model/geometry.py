@@ -28,7 +28,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from pegflex_model.constants import TOL
+from pegflex_model.constants import MESH_UNITS, TOL
 from pegflex_model.section import Section
 
 
@@ -60,10 +60,6 @@ class SizeBounds:
             raise ValueError(f'min_fill must be in [0, 1), got {self.min_fill}')
 
 
-#: A mesh unit's length in metres, for the refusal's hint.
-_UNITS = (('mm', 1e-3), ('inch', 0.0254))
-
-
 class SizeError(MeshError):
     """The object's length lies outside the cell's :class:`SizeBounds` (a unit error, mostly)."""
 
@@ -82,7 +78,7 @@ def check_size(length: float, bounds: SizeBounds) -> None:
         return
     text = (f"the object is {length:.4g} m long, outside the cell's {bounds.min_length:g} .. "
             f'{bounds.max_length:g} m')
-    fits = [(unit, length * scale) for unit, scale in _UNITS
+    fits = [(unit, length * scale) for unit, scale in MESH_UNITS.items() if unit != 'm'
             if bounds.min_length <= length * scale <= bounds.max_length]
     if fits:
         unit, metres = fits[0]

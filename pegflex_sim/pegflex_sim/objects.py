@@ -23,12 +23,14 @@ import os
 from typing import Any, Dict, Iterator, List, Optional
 
 import numpy as np
+from pegflex_model.constants import MESH_UNITS
+from pegflex_model.geometry import GRASP_ENDS
 
 MESH_SUFFIXES = ('.stl', '.obj', '.ply')
-#: A mesh unit's length in metres (a sidecar's ``unit``).
-UNITS = {'m': 1.0, 'mm': 1e-3, 'inch': 0.0254}
+#: A mesh unit's length in metres (pegflex_model's one definition).
+UNITS = MESH_UNITS
 #: The ends a sidecar's ``grasp_end`` may name (a point needs the scanner's message).
-SIDECAR_GRASP_ENDS = ('heavier', 'min_x', 'max_x')
+SIDECAR_GRASP_ENDS = tuple(end for end in GRASP_ENDS if end != 'point')
 #: The keys a mesh's sidecar may hold (see the module docstring).
 SIDECAR_KEYS = ('unit', 'grasp_end', 'youngs_modulus', 'density', 'poisson_ratio',
                 'grasp_depth')
