@@ -76,8 +76,11 @@ class CellExecutor(Executor):
         except (ShutdownException, ExternalShutdownException, TimeoutException,
                 ConditionReachedException):
             return
-        except Exception:  # noqa: B902 - rclpy's wait set meeting guards freed by shutdown()
-            if self._stopping:
+        except Exception:  # noqa: B902 - rclpy's RCLError on a wait set it cannot build
+            # after shutdown() freed the guards, or once the context went down under the wait:
+            # rclpy's SIGINT handler shuts the context down from its own thread, so it can
+            # happen between wait_for_ready_callbacks' check of the context and its wait set
+            if self._stopping or not self._context.ok():
                 return
             raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '

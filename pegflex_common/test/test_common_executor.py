@@ -154,3 +154,19 @@ def test_a_task_waiting_for_a_pool_thread_is_submitted_once(context):
         assert executor.shutdown(timeout_sec=5.0)
         spinner.join(5.0)
         node.destroy_node()
+
+
+def test_spin_once_returns_quietly_once_the_context_is_down(context):
+    # rclpy's SIGINT handler shuts the context down from its own thread, so a node's on_stop
+    # (arm_sim letting its goal end) can find it down between its check and its spin_once:
+    # rclpy then fails building the wait set (RCLError), which must not become the node's exit
+    node = Node('late', context=context)
+    node.create_timer(0.001, lambda: None)
+    executor = CellExecutor(2, context=context)
+    executor.add_node(node)
+    executor.spin_once(timeout_sec=0.05)
+    context.shutdown()
+    for _ in range(3):
+        executor.spin_once(timeout_sec=0.01)  # raised RCLError before the fix
+    assert executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
