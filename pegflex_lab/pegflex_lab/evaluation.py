@@ -11,6 +11,10 @@ planner's own beam with perturbed parameters, the "model-consistent" condition):
 - ``sim``: the argmax of the simulation density at the object's features;
 - ``two_step``: the argmax of a density of experiences on the truth (``--two-step FILE``, the
   paper's 3.3.3), when given;
+- ``two_step_supported``: ``two_step`` where its experiences support the object (a training
+  object with a success on the truth lies within one sigma_o of its features), else ``sim``:
+  the two-step density alone knows an object only through the few experiences of its nearest
+  neighbours, and beyond one bandwidth they are a guess the simulation density makes better;
 - ``fixed_cp``: the one control point that succeeds on the most training objects of the
   density's own sweep (ties: the larger mean clearance), the same for every object: the
   strongest baseline that ignores the features;
@@ -38,7 +42,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 #: Every condition, in the order of the tables.
-CONDITIONS = ('sim', 'two_step', 'fixed_cp', 'nearest', 'straight', 'camera')
+CONDITIONS = ('sim', 'two_step', 'two_step_supported', 'fixed_cp', 'nearest', 'straight',
+              'camera')
 #: Truths a trial can be judged on.
 TRUTHS = ('independent', 'model')
 #: ``--quick``'s finite-element settings (coarse: for checking the path in CI, not figures).
@@ -174,8 +179,15 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
             refused[label] = str(exc)
 
     query('sim', density, si.features)
+    supported = None
     if real is not None:
         query('two_step', real, si.features)
+        supporter, support_distance = real.nearest(si.features)
+        supported = support_distance <= real.config.sigma_o
+        chosen = 'two_step' if supported else 'sim'
+        cps['two_step_supported'] = cps[chosen]
+        if chosen in refused:
+            refused['two_step_supported'] = refused[chosen]
     cps['fixed_cp'] = np.array(fixed)
     cps['nearest'] = density.best_cp(density.training[nearest])
     cps['straight'] = np.array(STRAIGHT)
@@ -211,6 +223,10 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
             conditions[m]['refused'] = refused[m]
     if camera:
         conditions['camera']['refused_trials'] = camera_refused
+    if supported is not None:
+        conditions['two_step_supported'].update(
+            density='two_step' if supported else 'sim', supporter=supporter,
+            supporter_distance=support_distance)
     return {'object': si.obj.object_id, 'source': si.obj.source, 'truth': truth,
             'task': si.task.key,
             'features': si.features.tolist(), 'inside': bool(density.inside(si.features)),

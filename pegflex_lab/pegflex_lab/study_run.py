@@ -180,14 +180,15 @@ def rate_text(r: Optional[Dict[str, Any]]) -> str:
 def goals(pooled: Dict[str, Any]) -> List[str]:
     """Return the goals' verdicts in words, from the pooled held-out figures."""
     out = []
-    learned = 'two_step' if 'two_step' in pooled else 'sim'
-    for baseline in ('fixed_cp', 'nearest'):
-        a, b = pooled.get(learned), pooled.get(baseline)
-        if a and b:
-            won = a['low'] > b['high']
-            out.append(f'- `{learned}` beats `{baseline}` with non-overlapping intervals: '
-                       f'**{"met" if won else "not met"}** ({rate_text(a)} against '
-                       f'{rate_text(b)}).')
+    learned = ['two_step', 'two_step_supported'] if 'two_step' in pooled else ['sim']
+    for method in learned:
+        for baseline in ('fixed_cp', 'nearest'):
+            a, b = pooled.get(method), pooled.get(baseline)
+            if a and b:
+                won = a['low'] > b['high']
+                out.append(f'- `{method}` beats `{baseline}` with non-overlapping intervals: '
+                           f'**{"met" if won else "not met"}** ({rate_text(a)} against '
+                           f'{rate_text(b)}).')
     cam = pooled.get('camera')
     if cam:
         out.append(f'- `camera` at least {100 * CAMERA_GOAL:.0f} %: '
@@ -204,18 +205,20 @@ def render(results: Dict[str, Any]) -> str:
     meta = results['meta']
     ind, mod = results['independent'], results.get('model')
     conditions = [m for m in CONDITIONS if m in ind['pooled']]
-    head = '| object | inside | ' + ' | '.join(conditions) + ' |\n|---|---|' + \
-        '---:|' * len(conditions)
+    head = '| object | inside | nearest | ' + ' | '.join(conditions) + \
+        ' |\n|---|---|---:|' + '---:|' * len(conditions)
     rows = [head]
+    sigma = results['spacing']['sigma_o']
     for name, r in ind['objects'].items():
-        rows.append(f'| {name} | {"yes" if r["inside"] else "no"} | ' + ' | '.join(
-            rate_text(r['conditions'].get(m)) for m in conditions) + ' |')
-    pooled = [f'| pooled, independent truth | {len(ind["objects"])} | ' + ' | '.join(
+        rows.append(f'| {name} | {"yes" if r["inside"] else "no"} | '
+                    f'{r["nearest_distance"] / sigma:.1f} | ' + ' | '.join(
+                        rate_text(r['conditions'].get(m)) for m in conditions) + ' |')
+    pooled = [f'| pooled, independent truth | {len(ind["objects"])} | | ' + ' | '.join(
         rate_text(ind['pooled'].get(m)) for m in conditions) + ' |',
         f'| pooled inside the training range, independent truth | '
-        f'{len(ind["inside_objects"])} | ' + ' | '.join(
+        f'{len(ind["inside_objects"])} | | ' + ' | '.join(
             rate_text(ind['pooled_inside'].get(m)) for m in conditions) + ' |',
-        ] + ([f'| pooled, model-consistent truth | {len(mod["objects"])} | ' + ' | '.join(
+        ] + ([f'| pooled, model-consistent truth | {len(mod["objects"])} | | ' + ' | '.join(
             rate_text(mod['pooled'].get(m)) for m in conditions) + ' |'] if mod else [])
     t2 = ['| strip | E [MPa] | measured | independent truth (FEM) | error | planner (auto) | '
           'error | FEM solve [s] |', '|---|---:|---:|---:|---:|---:|---:|---:|']
@@ -263,6 +266,7 @@ def render(results: Dict[str, Any]) -> str:
     return template.substitute(
         date=meta['date'], machine=meta['machine'], commit=meta['commit'],
         task=chosen.key, task_name=chosen.name, task_text=task_text, two_step=two_text,
+        held_seed=meta.get('held_out_seed', 23),  # 23: the first draw, before it was named
         held_varying=sum(not n.split('_', 2)[-1].startswith('uniform')
                          for n in ind['objects']),
         seconds=f'{meta["seconds"]:.0f}', command=meta['command'], seed=meta['seed'],
@@ -381,6 +385,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'),
         'machine': machine(), 'commit': commit() or '-', 'seed': args.seed, 'grid': grid,
         'task': task.key, 'task_name': task.name, 'learn': learn,
+        'held_out_seed': study.HELD_OUT_SEED,
         'quick': args.quick, 'seconds': time.monotonic() - start,
         'fem': _fem_text(settings),
         'command': 'ros2run pegflex_lab study ' + ' '.join(

@@ -96,7 +96,7 @@ def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
     two = results['two_step']  # 4 cps per training object (8 with --quick) on the truth
     assert two['experiences'] == 4 * 8 and 0 <= two['successes'] <= two['experiences']
     for truth, conditions in (('independent', CONDITIONS),
-                              ('model', set(CONDITIONS) - {'two_step'})):
+                              ('model', set(CONDITIONS) - {'two_step', 'two_step_supported'})):
         pooled = results[truth]['pooled']
         assert set(pooled) == set(conditions)
         for m in conditions:
@@ -106,5 +106,13 @@ def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
         for obj in results[truth]['objects'].values():
             assert obj['task'] == 'fixed-p0-0.5-low'
             assert obj['source'].endswith('.stl')  # the held-out set is read from mesh files
+    sigma = results['spacing']['sigma_o']
+    for obj in results['independent']['objects'].values():
+        # two-step where a training object with a success on the truth is within sigma_o,
+        # the simulation density elsewhere: the same cp, so the same paired trials' outcome
+        sup = obj['conditions']['two_step_supported']
+        assert sup['density'] == ('two_step' if sup['supporter_distance'] <= sigma else 'sim')
+        assert sup['cp'] == obj['conditions'][sup['density']]['cp']
+        assert sup['successes'] == obj['conditions'][sup['density']]['successes']
     assert len(results['table2']) == 4 and results['table2'][2]['measured_mm'] == 29.25
     assert all(r['fem_sag_mm'] > 0.0 for r in results['gap'])

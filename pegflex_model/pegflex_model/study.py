@@ -13,7 +13,9 @@ draw. Names are ``train_NN_<shape>`` and
 set's varying sections are evaluated from such files).
 
 Nothing here is tuned: the sizes and ranges are chosen before any result is seen, and no
-setting or bandwidth is chosen on the held-out set.
+setting or bandwidth is chosen on the held-out set. A held-out draw judges once: the first
+(seed 23, evaluated 2026-12-17) was seen when the ``two_step_supported`` condition was
+chosen (pegflex_lab.evaluation), so it is retired and :data:`HELD_OUT_SEED` is a new draw.
 """
 
 import os
@@ -27,7 +29,9 @@ RANGES = {'length': (0.040, 0.080), 'width': (0.010, 0.020), 'thickness': (0.001
 DENSITY = 1150.0  # [kg/m^3] silicone
 TRAINING_SIZE, HELD_OUT_SIZE = 48, 24
 SHAPES = ('tapered', 'notched', 'holed', 'stepped')
-_SEEDS = {'train': 11, 'held': 23}
+#: The held-out set's Sobol seed (the study pages name it); 23 was the retired first draw.
+HELD_OUT_SEED = 31
+_SEEDS = {'train': 11, 'held': HELD_OUT_SEED}
 _VARYING_EVERY = {'train': 5, 'held': 3}
 
 
