@@ -7,8 +7,10 @@ The `make demo` job: the paper's Table 2, then the whole cell on seven objects.
 2. The one-process ``cell`` (scanner, deformation_node, feature_node, density_server with the
    shipped density of the paper's strips, trajectory_node, arm_sim, coordinator, recorder) on the
    paper's three strips and four objects the density was never learned on; a table of the
-   outcomes (features, control point, success, minimal clearance, cycle time), the recorded bag
-   and a pybullet camera snapshot (PNG) of each insertion, all under ``log/demo/``.
+   outcomes (features, control point, success, minimal clearance, cycle time), the recorded bag,
+   a side view of each insertion drawn from the bag (``pegflex_sim plot_insertion``: the plate
+   and hole, the modelled object at P0, along the path and at depth, the minimal clearance
+   where it occurs) and a pybullet camera snapshot (PNG) of each, all under ``log/demo/``.
 """
 
 import os
@@ -157,10 +159,15 @@ def run_cell() -> int:
     print(f'\n{len(observer.outcomes) - failed} of {len(OBJECTS)} inserted'
           + (f', {missing} without an outcome' if missing else ''))
     print(f'bag: {bag}  (replay: ros2run pegflex_executor replay {bag})')
+    views = os.path.join(OUT, 'insertion')
+    drawn = subprocess.run([ros_executable('pegflex_sim', 'plot_insertion'), bag,
+                            '--out', views], capture_output=True, text=True)
+    print(f'side views: {views}/<object_id>.png' if drawn.returncode == 0 else
+          f'side views failed: {drawn.stderr.strip()}')
     shots = [o.object_id for o in observer.outcomes if o.object_id in observer.frames]
     print(f'snapshots: {len(shots)} of {len(observer.outcomes)} in {OUT}/<object>.png   '
           f'cell log: {OUT}/cell.log (per-stage latency of each object)')
-    return 0 if not missing else 1
+    return 0 if not missing and drawn.returncode == 0 else 1
 
 
 def main() -> int:
