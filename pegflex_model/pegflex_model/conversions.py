@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """The one module that converts pegflex_msgs messages to core types and back."""
 
+from array import array
 from typing import Optional, Tuple
 
 from geometry_msgs.msg import Point, Pose, Quaternion
@@ -46,6 +47,46 @@ def mesh_from_msg(mesh) -> Tuple[np.ndarray, np.ndarray]:
     vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=np.float64)
     faces = np.array([t.vertex_indices for t in mesh.triangles], dtype=np.int64)
     return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def scan_mesh(scan) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (vertices (n, 3) float [m], faces (m, 3) int) of a ScannedObject, packed or not.
+
+    The packed fields (``mesh_vertices``, ``mesh_triangles``) are read without a copy per
+    element; a scan with both encodings, or packed fields whose lengths are not whole
+    vertices and triangles, is refused.
+
+    :raises ValueError: with what was found and what is expected.
+    """
+    packed_v, packed_t = scan.mesh_vertices, scan.mesh_triangles
+    if len(packed_v) == 0 and len(packed_t) == 0:
+        return mesh_from_msg(scan.mesh)
+    if len(scan.mesh.vertices) or len(scan.mesh.triangles):
+        raise ValueError(f'the scan carries its mesh twice ({len(scan.mesh.vertices)} vertices '
+                         f'in mesh and {len(packed_v) // 3} in mesh_vertices): expected either '
+                         'shape_msgs/Mesh mesh or the packed mesh_vertices / mesh_triangles')
+    if len(packed_v) % 3 or len(packed_t) % 3:
+        raise ValueError(f'packed mesh of {len(packed_v)} vertex coordinates and '
+                         f'{len(packed_t)} triangle indices: expected multiples of 3 (x, y, z '
+                         'per vertex; three indices per triangle)')
+    vertices = np.frombuffer(packed_v, dtype=np.float64) if isinstance(packed_v, array) \
+        else np.asarray(packed_v, dtype=np.float64)
+    faces = np.frombuffer(packed_t, dtype=np.uint32) if isinstance(packed_t, array) \
+        else np.asarray(packed_t, dtype=np.uint32)
+    return vertices.reshape(-1, 3), faces.astype(np.int64).reshape(-1, 3)
+
+
+def pack_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[array, array]:
+    """Return (mesh_vertices, mesh_triangles) of a ScannedObject's packed mesh."""
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1)
+    f = np.asarray(faces)
+    if f.size and (f.min() < 0 or f.max() > np.iinfo(np.uint32).max):
+        raise ValueError('face indices must lie in [0, 2^32)')
+    packed_v, packed_t = array('d'), array('I')
+    packed_v.frombytes(v.tobytes())
+    packed_t.frombytes(np.ascontiguousarray(f, dtype=np.uint32).reshape(-1).tobytes())
+    return packed_v, packed_t
 
 
 def mesh_to_msg(vertices: np.ndarray, faces: np.ndarray):

@@ -9,7 +9,7 @@ from pegflex_common.executor import run_node, validate_start_parameters
 from pegflex_common.qos import STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
-from pegflex_model.conversions import deformation_to_msg, material_from_msg, mesh_from_msg
+from pegflex_model.conversions import deformation_to_msg, material_from_msg, scan_mesh
 from pegflex_model.geometry import GraspError, MeshError, SizeBounds
 from pegflex_model.pipeline import model_mesh, NurbsOptions
 from pegflex_msgs.msg import DeformationModel, ScannedObject
@@ -101,7 +101,10 @@ class DeformationNode(Node):
             material = material_from_msg(obj.material)
         except ValueError as exc:
             return Codes.INVALID_MATERIAL, str(exc), None
-        vertices, faces = mesh_from_msg(obj.mesh)
+        try:
+            vertices, faces = scan_mesh(obj)
+        except ValueError as exc:
+            return Codes.INVALID_MESH, str(exc), None
         try:
             nurbs = NurbsOptions(p('nurbs_degree_u').value, p('nurbs_degree_v').value,
                                  p('nurbs_count_u').value, p('nurbs_count_v').value)

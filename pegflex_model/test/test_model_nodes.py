@@ -277,3 +277,34 @@ def test_feature_node_refuses_a_bad_start_up_value_in_one_line(spawn, ros_exe, v
     fatal = [line for line in node.output().splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0] and reason in fatal[0]
     assert 'Traceback' not in node.output()
+
+
+def test_a_packed_scan_is_the_same_object_as_a_shape_msgs_one(nodes, ros_client):
+    from pegflex_model.conversions import pack_mesh
+    compute = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    obj = CATALOGUE['strip_60']
+    plain = scanned('strip_60')
+    packed = scanned('strip_60')
+    packed.mesh = type(packed.mesh)()
+    packed.mesh_vertices, packed.mesh_triangles = pack_mesh(obj.mesh.vertices, obj.mesh.faces)
+    a = ros_client.call(compute, ComputeDeformation.Request(object=plain, pitch=0.1))
+    b = ros_client.call(compute, ComputeDeformation.Request(object=packed, pitch=0.1))
+    assert a.success and b.success, (a.message, b.message)
+    assert b.model.tip_deflection == a.model.tip_deflection
+    assert list(b.model.section_inertia) == list(a.model.section_inertia)
+    assert list(b.model.centerline_z) == list(a.model.centerline_z)
+    both = scanned('strip_60')
+    both.mesh_vertices, both.mesh_triangles = packed.mesh_vertices, packed.mesh_triangles
+    ragged = scanned('strip_60')
+    ragged.mesh = type(ragged.mesh)()
+    ragged.mesh_vertices = list(packed.mesh_vertices)[:-1]
+    ragged.mesh_triangles = packed.mesh_triangles
+    outside = scanned('strip_60')
+    outside.mesh = type(outside.mesh)()
+    outside.mesh_vertices = packed.mesh_vertices
+    outside.mesh_triangles = [0, 1, 10_000] + list(packed.mesh_triangles)[3:]
+    for scan, text in ((both, 'carries its mesh twice'), (ragged, 'expected multiples of 3'),
+                       (outside, '')):
+        answer = ros_client.call(compute, ComputeDeformation.Request(object=scan, pitch=0.0))
+        assert not answer.success and answer.error_code == Codes.INVALID_MESH, answer.message
+        assert text in answer.message

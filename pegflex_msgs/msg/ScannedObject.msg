@@ -2,7 +2,9 @@
 
 std_msgs/Header header            # frame of the mesh vertices (any rigid frame; the model finds the axes)
 string object_id                  # unique per physical object
-shape_msgs/Mesh mesh              # [m] closed triangle mesh of the object
+shape_msgs/Mesh mesh              # [m] closed triangle mesh of the object (or empty, with the packed fields below)
+float64[] mesh_vertices           # [m] the mesh packed (dense scans: no Python object per vertex): x, y, z of each vertex in turn; when non-empty it is the mesh, and `mesh` must be empty
+uint32[] mesh_triangles           # with mesh_vertices: three vertex indices (0-based) per triangle
 Material material
 float64 grasp_depth               # [m] length held between the jaws, measured from the grasped end (>= 0, < length)
 string grasp_end                  # the end the jaws hold: heavier (or empty: the heavier half) | min_x | max_x (the end toward the mesh frame's -x / +x) | point

@@ -29,14 +29,26 @@ def object_from_model(model: Any) -> Tuple[str, Any, Any]:
     return model.object_id, section_from_model_msg(model), material_from_msg(model.material)
 
 
+#: How a scan's mesh goes into ScannedObject: packed arrays, or a shape_msgs/Mesh.
+MESH_ENCODINGS = ('packed', 'shape_msgs')
+
+
 def scanned_object_msg(object_id: str, vertices: np.ndarray, faces: np.ndarray, material: Any,
                        grasp_depth: float, stamp: Time, frame_id: str,
-                       grasp_end: str = 'heavier') -> ScannedObject:
-    """Return the ScannedObject message of a scan."""
-    from pegflex_model.conversions import material_to_msg, mesh_to_msg
-    return ScannedObject(header=Header(stamp=stamp, frame_id=frame_id), object_id=object_id,
-                         mesh=mesh_to_msg(vertices, faces), material=material_to_msg(material),
-                         grasp_depth=float(grasp_depth), grasp_end=grasp_end)
+                       grasp_end: str = 'heavier', encoding: str = 'packed') -> ScannedObject:
+    """Return the ScannedObject message of a scan (its mesh in ``encoding``)."""
+    from pegflex_model.conversions import material_to_msg, mesh_to_msg, pack_mesh
+    msg = ScannedObject(header=Header(stamp=stamp, frame_id=frame_id), object_id=object_id,
+                        material=material_to_msg(material), grasp_depth=float(grasp_depth),
+                        grasp_end=grasp_end)
+    if encoding == 'packed':
+        msg.mesh_vertices, msg.mesh_triangles = pack_mesh(vertices, faces)
+    elif encoding == 'shape_msgs':
+        msg.mesh = mesh_to_msg(vertices, faces)
+    else:
+        raise ValueError(f'mesh encoding must be one of {", ".join(MESH_ENCODINGS)}, got '
+                         f'{encoding!r}')
+    return msg
 
 
 def joint_state_msg(names: Sequence[str], positions: Sequence[float], stamp: Time

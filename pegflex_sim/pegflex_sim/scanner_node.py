@@ -13,7 +13,7 @@ from typing import Optional
 from pegflex_common.executor import run_node, StartupRefused
 from pegflex_common.qos import STREAM_QOS
 from pegflex_msgs.msg import ScannedObject
-from pegflex_sim.conversions import scanned_object_msg
+from pegflex_sim.conversions import MESH_ENCODINGS, scanned_object_msg
 from pegflex_sim.objects import ObjectError
 from pegflex_sim.scanner import ScanQueue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -48,6 +48,10 @@ class Scanner(Node):
             read_only=True))
         d('frame_id', 'scanner', ParameterDescriptor(description='frame of the mesh vertices',
                                                      read_only=True))
+        d('mesh_encoding', 'packed', ParameterDescriptor(
+            description='how the mesh goes into ScannedObject: packed (mesh_vertices, '
+                        'mesh_triangles: no Python object per vertex) | shape_msgs (mesh)',
+            read_only=True))
         d('wait_for_subscriber', True, ParameterDescriptor(
             description='periodic scans wait until /pegflex/scan has a subscriber, so the '
                         'first objects are not published into the void', read_only=True))
@@ -58,7 +62,11 @@ class Scanner(Node):
             integer_range=[IntegerRange(from_value=1, to_value=100)]))
         p = {n: self.get_parameter(n).value for n in
              ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id',
-              'wait_for_subscriber', 'min_subscribers', 'mesh_unit')}
+              'wait_for_subscriber', 'min_subscribers', 'mesh_unit', 'mesh_encoding')}
+        if p['mesh_encoding'] not in MESH_ENCODINGS:
+            raise StartupRefused(f'scanner: mesh_encoding must be one of '
+                                 f'{", ".join(MESH_ENCODINGS)}, got {p["mesh_encoding"]!r}')
+        self._encoding = p['mesh_encoding']
         self._wait = p['wait_for_subscriber']
         self._min_subscribers = p['min_subscribers']
         self._frame = p['frame_id']
@@ -89,7 +97,7 @@ class Scanner(Node):
         self._pub.publish(scanned_object_msg(scan.object_id, scan.vertices, obj.faces,
                                              obj.material, obj.grasp_depth,
                                              self.get_clock().now().to_msg(), self._frame,
-                                             obj.grasp_end))
+                                             obj.grasp_end, self._encoding))
         return f'scanned {scan.object_id} ({len(scan.vertices)} vertices)'
 
     def _done(self) -> str:

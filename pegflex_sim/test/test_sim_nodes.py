@@ -23,7 +23,7 @@ from pegflex_executor.conversions import trajectory_to_msg
 # pegflex_executor/test/test_executor_action_client.py); the coordinator's does not
 from pegflex_executor.coordinator_node import SerialisedActionClient as ActionClient
 from pegflex_executor.trajectory import plan_insertion
-from pegflex_model.conversions import deformation_to_msg, material_to_msg, mesh_to_msg
+from pegflex_model.conversions import deformation_to_msg, material_to_msg, mesh_to_msg, scan_mesh
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import DeformationModel, ScannedObject
 from pegflex_msgs.srv import GraspObject
@@ -399,10 +399,12 @@ def test_scanner_on_request_with_bad_entries(spawn, ros_exe, ros_client, tmp_pat
     first, second = scans.wait(2)[:2]
     assert first.object_id == 'strip_40-0001' and second.object_id == 'part-0002'
     assert first.material.density == pytest.approx(1150.0)
-    v = np.array([(p.x, p.y, p.z) for p in first.mesh.vertices])
+    # packed by default: no shape_msgs/Mesh, the vertices as one float64 array
+    assert len(first.mesh.vertices) == 0 and len(first.mesh_vertices) > 0
+    v, faces = scan_mesh(first)
     exact = objects.resolve('strip_40').vertices
     assert 0.0 < np.max(np.abs(v - exact)) < 0.001  # noisy, but close
-    assert first.grasp_depth > 0.0 and len(first.mesh.triangles) >= 12
+    assert first.grasp_depth > 0.0 and len(faces) >= 12
 
 
 def test_scanner_periodic_from_a_folder(spawn, ros_exe, ros_client, tmp_path):
@@ -428,7 +430,7 @@ def test_scanner_reads_meshes_in_the_unit_given(spawn, ros_exe, ros_client, tmp_
     scans = {m.object_id.split('-')[0]: m for m in
              Inbox(ros_client.node, ScannedObject, '/pegflex/scan').wait(2, timeout=30.0)}
     for name, length in (('cad', 0.05), ('own', 0.07)):
-        x = [p.x for p in scans[name].mesh.vertices]
+        x = scan_mesh(scans[name])[0][:, 0]
         assert max(x) - min(x) == pytest.approx(length)
     bad = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'mesh_unit:=cm')
     assert bad.popen.wait(60) == 2, bad.output()
