@@ -20,6 +20,8 @@
   <exec_depend>pegflex_sim</exec_depend>
 
   <test_depend>python3-numpy</test_depend>
+  <test_depend>sensor_msgs</test_depend>
+  <test_depend>trajectory_msgs</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

@@ -18,10 +18,6 @@
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
-  <exec_depend>python3-ngsolve-pip</exec_depend>
-  <exec_depend>python3-manifold3d-pip</exec_depend>
-  <exec_depend>python3-dask</exec_depend>
-  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -24,15 +24,21 @@ KEYS = {
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib', 'trimesh': 'python3-trimesh-pip',
     'pybullet': 'python3-pybullet-pip', 'pybullet_data': 'python3-pybullet-pip',
-    'zstandard': 'python3-zstandard', 'ngsolve': 'python3-ngsolve-pip',
-    'netgen': 'python3-ngsolve-pip', 'manifold3d': 'python3-manifold3d-pip',
-    'dask': 'python3-dask', 'distributed': 'python3-distributed', 'mcap': 'python3-mcap-pip',
-    'mcap_ros2': 'python3-mcap-pip', 'rosbags': 'python3-rosbags-pip', 'pytest': 'python3-pytest',
+    'pytest': 'python3-pytest',
     'catkin_pkg': 'python3-catkin-pkg-modules', 'rclpy': 'rclpy', 'launch': 'launch',
     'launch_ros': 'launch_ros', 'ament_flake8': 'ament_flake8', 'ament_pep257': 'ament_pep257',
 }
+#: imports with no rosdep key on Ubuntu 24.04 + Jazzy (test/rosdep_keys.txt says where that was
+#: checked) -> their PyPI requirement: not declared in package.xml (rosdep would stop on an
+#: unknown key), installed by the README's pip line of the ROS install path
+PIP_ONLY = {
+    'mcap': 'mcap', 'mcap_ros2': 'mcap', 'zstandard': 'zstandard', 'rosbags': 'rosbags',
+    'dask': 'dask', 'distributed': 'distributed', 'ngsolve': 'ngsolve', 'netgen': 'ngsolve',
+    'manifold3d': 'manifold3d',
+}
 #: modules of the test tree itself (conftest and helpers next to the tests)
 LOCAL = {'conftest'}
+ROSDEP_KEYS = WORKSPACE / 'test' / 'rosdep_keys.txt'
 
 
 def _depends(package: str) -> Tuple[Set[str], Set[str]]:
@@ -63,7 +69,8 @@ def _undeclared(package: str) -> Dict[str, str]:
         # tests and benchmarks may use their test_depends too
         in_test = bool({'test', 'benchmarks'} & set(path.relative_to(root).parts))
         for name, line in _imports(path):
-            if name in sys.stdlib_module_names or name == package or name in local:
+            if name in sys.stdlib_module_names or name == package or name in local or \
+                    name in PIP_ONLY:
                 continue
             key = KEYS.get(name, name)
             if key not in (test if in_test else run):
@@ -124,7 +131,7 @@ ROS_FREE = (['pegflex_common.cell_geometry']
                                               'study', 'validate')]
             + [f'pegflex_learning.{m}' for m in ('density', 'live', 'sparse', 'store',
                                                  'shipped')]
-            + ['pegflex_executor.trajectory']
+            + ['pegflex_executor.trajectory', 'pegflex_executor.panda']
             + [f'pegflex_sim.{m}' for m in ('arm', 'cell', 'chain', 'clearance', 'evaluate',
                                             'objects', 'scanner', 'world')]
             + sorted(f'pegflex_lab.{p.stem}'
@@ -142,3 +149,35 @@ def test_the_cores_and_the_lab_import_without_ros():
     run = subprocess.run([sys.executable, '-c', code, *ROS_FREE], capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
+
+
+def _pinned_keys() -> Set[str]:
+    return {line.strip() for line in ROSDEP_KEYS.read_text().splitlines()
+            if line.strip() and not line.startswith('#')}
+
+
+@pytest.mark.linter
+@pytest.mark.parametrize('package', sorted(PACKAGES))
+def test_every_package_xml_key_is_a_known_rosdep_key(package):
+    from catkin_pkg.package import parse_package
+    pkg = parse_package(str(PACKAGES[package] / 'package.xml'))
+    keys = {d.name for d in pkg.build_depends + pkg.buildtool_depends + pkg.exec_depends
+            + pkg.build_export_depends + pkg.test_depends + pkg.doc_depends}
+    unknown = sorted(keys - _pinned_keys() - set(PACKAGES))
+    assert not unknown, (f'{package}/package.xml uses {unknown}, not in {ROSDEP_KEYS.name} '
+                         '(rosdep install would stop on a key rosdistro does not define: '
+                         'find the key in rosdistro, or install it by pip, PIP_ONLY)')
+
+
+@pytest.mark.linter
+def test_the_pip_only_imports_are_in_the_readme_ros_path_and_the_lock():
+    readme = (WORKSPACE / 'README.md').read_text()
+    section = readme.split('## ROS install path', 1)[1].split('\n## ', 1)[0]
+    block = section.split('```bash', 1)[1].split('```', 1)[0]
+    pip = ' '.join(line for line in block.replace('\\\n', ' ').splitlines()
+                   if 'pip install' in line)
+    requirements = (WORKSPACE / 'requirements.txt').read_text()
+    for requirement in sorted(set(PIP_ONLY.values())):
+        assert requirement in pip.split() or any(w.startswith(requirement + '==')
+                                                 for w in pip.split()), (requirement, pip)
+        assert f'\n{requirement}==' in requirements, requirement

@@ -41,6 +41,7 @@ coordinator:
     insert_timeout_margin: 60.0   # [s]
     online_learning: false
     experience_source: sim
+    arm_backend: action      # action | joint_trajectory (README: a real arm under ros2_control)
 recorder:
   ros__parameters:
     output: ''               # '' = pegflex_<UTC time>.mcap in the working directory

@@ -22,14 +22,21 @@ callback group), so the executor is never blocked. ``close()`` (or destroying th
 a wait in progress at once and stops the worker.
 """
 
+import math
 import queue
 import threading
 import time
 import traceback
 from typing import Dict, List, Optional, Set
 
-from pegflex_common.executor import CellExecutor, run_node, validate_start_parameters
+from pegflex_common.executor import (CellExecutor, run_node, StartupRefused,
+                                     validate_start_parameters)
 from pegflex_common.qos import LATCHED_EVENTS, STREAM_QOS
+from pegflex_executor import panda
+from pegflex_executor.joint_backend import (BACKENDS, check_joint_names,
+                                            DEFAULT_JOINT_TRAJECTORY_TOPIC,
+                                            DEFAULT_VERDICT_TOPIC, JointTrajectoryBackend,
+                                            valid_topic as _valid_topic)
 from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import (CellStatus, DeformationModel, InsertionOutcome, ObjectFeatures,
                               ScannedObject)
@@ -117,9 +124,41 @@ class Coordinator(Node):
             description='send every outcome to /pegflex/add_experience'))
         self.declare_parameter('experience_source', 'sim', ParameterDescriptor(
             description='source recorded with online-learning experiences: sim | real'))
+        self.declare_parameter('arm_backend', 'action', ParameterDescriptor(
+            description='how the insertion is executed: action (/pegflex/execute_insertion, '
+                        'arm_sim) | joint_trajectory (a trajectory_msgs/JointTrajectory on '
+                        'joint_trajectory_topic, for a ros2_control joint_trajectory_controller '
+                        'or arm_sim, followed on /joint_states)', read_only=True))
+        self.declare_parameter('joint_trajectory_topic', DEFAULT_JOINT_TRAJECTORY_TOPIC,
+                               ParameterDescriptor(
+                                   description="joint_trajectory back end: the controller's "
+                                               '~/joint_trajectory topic', read_only=True))
+        self.declare_parameter('joint_names', list(panda.JOINT_NAMES), ParameterDescriptor(
+            description='joint_trajectory back end: the arm joints in the order panda_joint1 '
+                        '.. panda_joint7, as the controller and /joint_states name them',
+            read_only=True))
+        self.declare_parameter('verdict_topic', DEFAULT_VERDICT_TOPIC, ParameterDescriptor(
+            description='joint_trajectory back end: the insertion judge (InsertionOutcome; '
+                        "arm_sim publishes one per JointTrajectory); '' = none, success is "
+                        'then the motion reaching its end and min_clearance NaN',
+            read_only=True))
+        self.declare_parameter('goal_tolerance', 0.01, ParameterDescriptor(
+            description='[rad] joint_trajectory back end: every joint within this of the last '
+                        'point on /joint_states ends the motion',
+            floating_point_range=[FloatingPointRange(from_value=1e-5, to_value=1.0)]))
+        self.declare_parameter('approach_time', 2.0, ParameterDescriptor(
+            description='[s] joint_trajectory back end: time_from_start of P0 (the controller '
+                        'moves the arm from where it is to P0 in this time)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
+        self.declare_parameter('geometry_file', '', ParameterDescriptor(
+            description="cell geometry YAML ('' = pegflex_common's): the arm base and the "
+                        'insertion plane of the joint_trajectory back end', read_only=True))
         validate_start_parameters(self, self._validate_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._clients_group = ReentrantCallbackGroup()
+        self._joint_backend: Optional[JointTrajectoryBackend] = None
+        if self._param('arm_backend') == 'joint_trajectory':
+            self._joint_backend = self._make_joint_backend()
         self._stage_clients = {
             stage: self.create_client(srv, name, callback_group=self._clients_group)
             for stage, (srv, name) in STAGE_SERVICES.items()}
@@ -323,7 +362,39 @@ class Coordinator(Node):
                 return SetParametersResult(successful=False, reason=(
                     f'experience_source {p.value!r} is not one of '
                     f'{", ".join(EXPERIENCE_SOURCES)}'))
+            if p.name == 'arm_backend' and p.value not in BACKENDS:
+                return SetParametersResult(successful=False, reason=(
+                    f'arm_backend {p.value!r} is not one of {", ".join(BACKENDS)}'))
+            if p.name == 'joint_names':
+                problem = check_joint_names(p.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
         return SetParametersResult(successful=True)
+
+    def _make_joint_backend(self) -> JointTrajectoryBackend:
+        from pegflex_common.cell_geometry import load
+        path = self._param('geometry_file')
+        try:
+            geometry = load(path or None)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise StartupRefused(f'invalid start-up parameter: geometry_file {path!r}: {err}') \
+                from None
+        topic = self._param('joint_trajectory_topic')
+        verdict = self._param('verdict_topic')
+        for name, value in (('joint_trajectory_topic', topic), ('verdict_topic', verdict)):
+            if value and not _valid_topic(value):
+                raise StartupRefused(f'invalid start-up parameter: {name} {value!r} is not a '
+                                     'valid ROS topic name')
+        if not topic:
+            raise StartupRefused("invalid start-up parameter: joint_trajectory_topic '' is "
+                                 'empty; expected the controller topic, e.g. '
+                                 f'{DEFAULT_JOINT_TRAJECTORY_TOPIC}')
+        backend = JointTrajectoryBackend(self, topic, self._param('joint_names'), geometry,
+                                         verdict, callback_group=self._clients_group)
+        self.get_logger().info(f'arm back end: joint_trajectory on {topic}, joints '
+                               f"{self._param('joint_names')}, verdicts from "
+                               f"{verdict or '(none)'}")
+        return backend
 
     def _handle(self, scan: ScannedObject) -> None:
         oid = scan.object_id
@@ -390,6 +461,16 @@ class Coordinator(Node):
             self._learn(outcome)
 
     def _execute(self, trajectory, model):
+        if self._joint_backend is not None:
+            try:
+                return self._joint_backend.execute(
+                    trajectory, model.object_id, approach_time=self._param('approach_time'),
+                    goal_tolerance=self._param('goal_tolerance'),
+                    wait_timeout=self._param('service_timeout'),
+                    margin=self._param('insert_timeout_margin'), stopped=self._stop.is_set)
+            except RuntimeError as err:
+                self._check_stop()
+                raise StageFailed(f'insert: {err}') from None
         if not self._insert.server_is_ready():
             raise StageFailed('insert: action /pegflex/execute_insertion is not available')
         goal = ExecuteInsertion.Goal(trajectory=trajectory, model=model)
@@ -426,6 +507,10 @@ class Coordinator(Node):
                                 f'clearance {fb.clearance * 1e3:.2f} mm')
 
     def _learn(self, outcome: InsertionOutcome) -> None:
+        if outcome.success and not math.isfinite(outcome.min_clearance):
+            self.get_logger().warning(f'{outcome.object_id}: experience not stored: the '
+                                      'clearance was not measured (no insertion judge)')
+            return
         request = AddExperience.Request(
             object_id=outcome.object_id, features=outcome.features,
             control_point=outcome.control_point, success=outcome.success,

@@ -115,3 +115,20 @@ def test_experience_source_is_checked_at_start_and_on_param_set(spawn, ros_exe, 
     result = set_source('bogus')
     assert not result.successful and "experience_source 'bogus' is not one of" in result.reason
     assert set_source('sim').successful
+
+
+@pytest.mark.parametrize('override, reason', [
+    ('joint_names:=[panda_joint1, panda_joint2]',
+     "joint_names has 2 names ['panda_joint1', 'panda_joint2']; expected 7 distinct"),
+    ("joint_names:=[j1, j2, j3, j4, j5, j6, '']", 'an empty name or one with spaces'),
+    ('arm_backend:=moveit', "arm_backend 'moveit' is not one of action, joint_trajectory"),
+])
+def test_a_bad_arm_back_end_parameter_is_one_fatal_line_and_exit_2(spawn, ros_exe, override,
+                                                                   reason):
+    refused = spawn(ros_exe('pegflex_executor', 'coordinator'), '--ros-args',
+                    '-p', 'arm_backend:=joint_trajectory', '-p', override)
+    assert refused.popen.wait(60) == 2, refused.output()
+    fatal = [line for line in refused.output().splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0], fatal
+    assert reason in fatal[0], fatal
+    assert 'Traceback' not in refused.output()

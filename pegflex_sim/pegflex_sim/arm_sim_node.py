@@ -9,7 +9,12 @@ from typing import Dict
 from pegflex_common.executor import CellExecutor, run_node, StartupRefused
 from pegflex_common.qos import LATCHED_SCENE
 from pegflex_executor.conversions import trajectory_from_msg
+from pegflex_executor.joint_backend import (check_joint_names, DEFAULT_JOINT_TRAJECTORY_TOPIC,
+                                            DEFAULT_VERDICT_TOPIC, JOINT_TRAJECTORY_QOS,
+                                            points_of, valid_topic, VERDICT_QOS)
+from pegflex_executor.panda import JOINT_NAMES
 from pegflex_msgs.action import ExecuteInsertion
+from pegflex_msgs.msg import InsertionOutcome
 from pegflex_msgs.srv import GraspObject
 from pegflex_sim.cell import ArmLimits, SimCell
 from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_model
@@ -20,6 +25,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 
@@ -72,13 +78,31 @@ class ArmSim(Node):
             description='[rad/s] fastest pitch rate a goal may ask for (finite difference per '
                         'step; default 1.5 x the planner default 0.5)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=100.0)]))
+        d('joint_names', list(JOINT_NAMES), ParameterDescriptor(
+            description='the names of the arm joints panda_joint1 .. panda_joint7 on '
+                        '/joint_states and in a JointTrajectory (as a real arm names them)',
+            read_only=True))
+        d('joint_trajectory_topic', DEFAULT_JOINT_TRAJECTORY_TOPIC, ParameterDescriptor(
+            description='JointTrajectory topic served as a joint_trajectory_controller serves '
+                        "its ~/joint_trajectory ('' = none)", read_only=True))
+        d('verdict_topic', DEFAULT_VERDICT_TOPIC, ParameterDescriptor(
+            description='where the outcome of each JointTrajectory goes (InsertionOutcome)',
+            read_only=True))
         p = {n: self.get_parameter(n).value for n in
              ('mode', 'links', 'real_time_factor', 'camera', 'camera_rate', 'state_rate',
               'idle_state_rate', 'geometry_file', 'gui', 'max_linear_speed',
-              'max_angular_speed')}
+              'max_angular_speed', 'joint_names', 'joint_trajectory_topic', 'verdict_topic')}
         if p['mode'] not in ('kinematic', 'dynamic'):
             raise StartupRefused(f"invalid start-up parameter: mode must be 'kinematic' or "
                                  f"'dynamic', got {p['mode']!r}")
+        problem = check_joint_names(p['joint_names'])
+        if problem:
+            raise StartupRefused(f'invalid start-up parameter: {problem}')
+        for name in ('joint_trajectory_topic', 'verdict_topic'):
+            if p[name] and not valid_topic(p[name]):
+                raise StartupRefused(f'invalid start-up parameter: {name} {p[name]!r} is not '
+                                     'a valid ROS topic name')
+        self._joint_names = list(p['joint_names'])
         from pegflex_common.cell_geometry import load
         try:
             geometry = load(p['geometry_file'] or None)
@@ -107,6 +131,13 @@ class ArmSim(Node):
                                     self._execute, goal_callback=self._accept,
                                     handle_accepted_callback=self._accepted,
                                     cancel_callback=self._cancel, callback_group=group)
+        self._verdicts = self.create_publisher(InsertionOutcome, p['verdict_topic'],
+                                               VERDICT_QOS) if p['verdict_topic'] else None
+        self._joint_stop = threading.Event()
+        if p['joint_trajectory_topic']:
+            self.create_subscription(JointTrajectory, p['joint_trajectory_topic'],
+                                     self._on_joint_trajectory, JOINT_TRAJECTORY_QOS,
+                                     callback_group=group)
         self._moving_period = int(1e9 / p['state_rate'])
         self._idle_period = int(1e9 / p['idle_state_rate'])
         self._state_lock = threading.Lock()
@@ -173,6 +204,7 @@ class ArmSim(Node):
 
     def stop_motion(self) -> None:
         """Stop every motion under way and every goal still to come (shutdown)."""
+        self._joint_stop.set()
         with self._stops_lock:
             self._stopping = True
             for stop in self._stops.values():
@@ -241,6 +273,63 @@ class ArmSim(Node):
         self.get_logger().info(f'execute_insertion: {result.message}')
         return result
 
+    def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
+        """
+        Execute a JointTrajectory as a joint_trajectory_controller would; say the outcome.
+
+        An empty one stops a running joint motion (the arm holds where it is). One that
+        arrives while the arm is busy is refused (a controller would replace the running one:
+        not done here), with its outcome published as for any other.
+        """
+        if not msg.points:
+            self._joint_stop.set()
+            self.get_logger().info('empty JointTrajectory: stopping the joint motion')
+            return
+        with self._accept_lock:
+            busy = self._cell.busy
+            if not busy:
+                self._cell.busy = True
+                self._joint_stop = stop = threading.Event()
+        if busy:
+            self._verdict(False, float('nan'), 'JointTrajectory refused: the arm is busy with '
+                          'another motion')
+            return
+        self._moving()
+        with self._stops_lock:
+            if self._stopping:
+                stop.set()
+        try:
+            try:
+                joints, times = points_of(msg, self._joint_names)
+            except ValueError as err:
+                out = None
+                self._verdict(False, float('nan'), f'JointTrajectory refused: {err}')
+            else:
+                out = self._cell.execute_joints(joints, times,
+                                                self.get_parameter('real_time_factor').value,
+                                                stop)
+        except Exception as exc:  # noqa: B902 - the trajectory must always get an outcome
+            out = None
+            self._verdict(False, float('nan'), f'JointTrajectory execution failed: {exc}')
+        finally:
+            self._cell.busy = False
+            with self._state_lock:
+                self._moved = True
+                self._scene_changed = True
+        if out is not None:
+            self._verdict(out.success, out.min_clearance, '' if out.success else out.message)
+            self.get_logger().info(f'joint trajectory: {out.message}')
+
+    def _verdict(self, success: bool, clearance: float, reason: str) -> None:
+        if not success:
+            self.get_logger().error(reason)
+        if self._verdicts is None or not self.context.ok():
+            return
+        msg = InsertionOutcome(object_id=self._cell.object_id, success=bool(success),
+                               min_clearance=float(clearance), failure_reason=reason)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._verdicts.publish(msg)
+
     def _moving(self) -> None:
         """Publish the state at state_rate from now on, until the cell is idle again."""
         with self._state_lock:
@@ -251,7 +340,7 @@ class ArmSim(Node):
                 self._state_timer.reset()  # the new period starts now, not after the idle one
 
     def _publish_state(self) -> None:
-        from pegflex_sim.arm import ARM_JOINTS, GRIPPER_JOINT
+        from pegflex_sim.arm import GRIPPER_JOINT
         with self._state_lock:  # after this state, idle_state_rate unless something moves
             moving, self._moved = self._cell.busy or self._moved, False
             period = self._moving_period if moving else self._idle_period
@@ -260,7 +349,7 @@ class ArmSim(Node):
         stamp = self.get_clock().now().to_msg()
         with self._cell.lock:
             q = list(self._cell.arm.joints()) + [0.5 * self._cell.arm.gripper()]
-        self._joints.publish(joint_state_msg(list(ARM_JOINTS) + [GRIPPER_JOINT], q, stamp))
+        self._joints.publish(joint_state_msg(self._joint_names + [GRIPPER_JOINT], q, stamp))
         self._markers.publish(markers_msg(self._cell.geometry, self._cell.chain_bodies(),
                                           stamp))
 

@@ -36,6 +36,8 @@ SETTLE_TIME = 0.3
 
 #: [-] dynamic time steps integrated between two looks at the stop event
 DYNAMIC_CHUNK = 50
+#: [s] wall-clock step of a joint trajectory's approach to its first point
+APPROACH_STEP = 0.02
 #: [-] the arm's speed limits over the planner's (pegflex_executor TrajectoryLimits defaults,
 #: the values of trajectory_node.yaml): room for the planner's rounding and a faster planner
 #: configuration, while a jump (0.3 m in 1 ms) stays far outside
@@ -246,18 +248,125 @@ class SimCell:
         refused = self.check_goal(poses, times, object_ids)
         if refused is not None:
             return refused
-        stop = stop if stop is not None else threading.Event()
         poses = np.asarray(poses, dtype=np.float64)
         times = np.asarray(times, dtype=np.float64)
+        return self._follow(poses, times, real_time_factor, stop, feedback,
+                            lambda i: self.arm.solve(poses[i]), time.monotonic())
+
+    def check_joints(self, joints: Any, times: Any) -> tuple:
+        """
+        Check a joint trajectory before the arm moves; return (refusing Outcome or None, poses).
+
+        Besides the grasp, the joints must be finite and within the arm's limits, the times
+        from 0 on and strictly increasing, every point's clamp line in the insertion plane with
+        the hand in a planar gripper orientation (within the IK tolerance), and the clamp-line
+        poses (forward kinematics) within the speed limits, as a goal's poses are.
+
+        :param joints: (n, 7) arm joint angles [rad]; ``times`` (n,) [s] from the arrival.
+        :return: the poses (n, 3) (x, z, pitch) of the points, frame cell.
+        """
+        from pegflex_sim.arm import gripper_matrix, IK_TOLERANCE
+        import pybullet as p
+        joints = np.asarray(joints, dtype=np.float64)
+        times = np.asarray(times, dtype=np.float64)
+        none = np.zeros((0, 3))
+        if not self.grasped:
+            return Outcome(False, float('nan'), NOT_GRASPED,
+                           'no object in the gripper: call /pegflex/grasp first'), none
+        if joints.ndim != 2 or joints.shape[1] != 7 or len(joints) < 2:
+            return Outcome(False, float('nan'), INVALID_GOAL, 'the joint trajectory needs at '
+                           f'least 2 points of 7 arm joints, got shape {joints.shape}'), none
+        if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(times))):
+            return Outcome(False, float('nan'), INVALID_GOAL,
+                           'the joint trajectory holds NaN or inf; expected finite'), none
+        lower, upper = self.arm.arm_limits
+        outside = (joints < lower - 1e-6) | (joints > upper + 1e-6)
+        if np.any(outside):
+            i, j = (int(v[0]) for v in np.nonzero(outside))
+            return Outcome(False, float('nan'), INVALID_GOAL,
+                           f'point {i}: joint {j + 1} at {joints[i, j]:.4f} rad is outside its '
+                           f'limits [{lower[j]:.4f}, {upper[j]:.4f}] rad'), none
+        if times[0] < 0.0 or np.any(np.diff(times) <= 0.0):
+            return Outcome(False, float('nan'), INVALID_GOAL, 'time_from_start must be >= 0 '
+                           'and increase strictly from point to point'), none
+        poses = np.empty((len(joints), 3))
+        with self.lock:
+            now = self.arm.joints()
+            try:
+                for i, q in enumerate(joints):
+                    self.arm.set_joints(q)
+                    poses[i] = self.arm_pose()
+                    pos, quat = self.arm.tool_pose()
+                    rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+                    goal = gripper_matrix(poses[i][2])
+                    angle = math.acos(float(np.clip(0.5 * (np.trace(rot.T @ goal) - 1.0),
+                                                    -1.0, 1.0)))
+                    off = abs(float(pos[1]) - self.arm.y)
+                    if off > IK_TOLERANCE.position or angle > IK_TOLERANCE.orientation:
+                        return Outcome(False, float('nan'), INVALID_GOAL, (
+                            f'point {i}: the clamp line is {off * 1e3:.2f} mm off the '
+                            f'insertion plane y = {self.arm.y:g} m and the hand '
+                            f'{math.degrees(angle):.2f} deg off a planar gripper orientation; '
+                            f'expected within {IK_TOLERANCE.position * 1e3:.2f} mm / '
+                            f'{math.degrees(IK_TOLERANCE.orientation):.2f} deg')), none
+            finally:
+                self.arm.set_joints(now)
+        problem = self.check_trajectory(poses, times - times[0], self.limits)
+        if problem:
+            return Outcome(False, float('nan'), INVALID_GOAL, problem), none
+        return None, poses
+
+    def execute_joints(self, joints: Any, times: Any, real_time_factor: float = 1.0,
+                       stop: Optional[threading.Event] = None,
+                       feedback: Callable[[float, float, float], None] = lambda p, c, m: None
+                       ) -> Outcome:
+        """
+        Follow a joint trajectory (what a joint_trajectory_controller takes) with the object.
+
+        As a controller does, the arm moves from where it stands to the first point over its
+        time_from_start (joint-linear; this approach is not judged: the insertion starts at
+        P0, as a goal's does); from there every point is set when due and judged exactly as a
+        goal's pose, at the clamp-line pose of its joints (forward kinematics). A contact stops
+        the arm where it is (COLLISION).
+
+        :param joints: (n, 7) arm joint angles [rad]; ``times`` (n,) [s] from now.
+        """
+        refused, poses = self.check_joints(joints, times)
+        if refused is not None:
+            return refused
+        joints = np.asarray(joints, dtype=np.float64)
+        times = np.asarray(times, dtype=np.float64)
+        stop = stop if stop is not None else threading.Event()
+        start = time.monotonic()
+        with self.lock:
+            now = self.arm.joints()
+        if real_time_factor > 0.0 and times[0] > 0.0:
+            span = times[0] / real_time_factor
+            while not stop.is_set():
+                s = min(1.0, (time.monotonic() - start) / span)
+                with self.lock:
+                    self.arm.set_joints(now + s * (joints[0] - now))
+                    pose = self.arm_pose()
+                    self.world.set_chain_pose(pose, self.angles(pose[2]))
+                if s >= 1.0:
+                    break
+                stop.wait(APPROACH_STEP)
+        return self._follow(poses, times, real_time_factor, stop, feedback,
+                            lambda i: self.arm.set_joints(joints[i]), start)
+
+    def _follow(self, poses: np.ndarray, times: np.ndarray, real_time_factor: float,
+                stop: Optional[threading.Event], feedback: Callable[[float, float, float], None],
+                place: Callable[[int], Any], start: float) -> Outcome:
+        """Set pose i with ``place(i)`` when times[i] (scaled) has passed since ``start``."""
+        stop = stop if stop is not None else threading.Event()
         if self.mode == 'dynamic':  # hang the chain at the start and let it settle
             with self.lock:
                 try:
-                    self.arm.solve(poses[0])
+                    place(0)
                 except IkError as exc:
                     return Outcome(False, float('nan'), IK_FAILED, f'pose 0: {exc}')
                 self.world.set_chain_pose(poses[0], self.angles(poses[0][2]))
                 self.world.settle(SETTLE_TIME, 1e-6)
-        start = time.monotonic()
         judge = Judge(self.target_x)
         for i, pose in enumerate(poses):
             if real_time_factor > 0.0:  # pose i is due at times[i] (scaled)
@@ -269,7 +378,7 @@ class SimCell:
                                f'canceled at pose {i} of {len(poses)}')
             with self.lock:
                 try:
-                    self.arm.solve(pose)
+                    place(i)
                 except IkError as exc:
                     return Outcome(False, _finite(judge.min_distance), IK_FAILED,
                                    f'pose {i}: {exc}')

@@ -59,3 +59,57 @@ def test_gripper_is_one_dof(arm):
     assert arm.set_gripper(0.002) == pytest.approx(0.002)
     assert arm.gripper() == pytest.approx(0.002)
     assert arm.set_gripper(1.0) == pytest.approx(0.08)  # clipped to the finger range
+
+
+def test_the_executors_panda_kinematics_are_the_simulated_arms(arm):
+    """pegflex_executor.panda (numpy, no pybullet): the same forward kinematics as pybullet's."""
+    from pegflex_executor import panda
+    g = load()
+    base = (g.arm_base_x, g.arm_base_y, g.arm_base_z)
+    rng = np.random.default_rng(3)
+    lower, upper = arm.arm_limits
+    np.testing.assert_allclose(lower, panda.LOWER)
+    np.testing.assert_allclose(upper, panda.UPPER)
+    for _ in range(30):
+        q = rng.uniform(lower, upper)
+        arm.set_joints(q)
+        pos, quat = arm.tool_pose()
+        import pybullet as p
+        rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        fk_pos, fk_rot = panda.forward(q, base)
+        np.testing.assert_allclose(fk_pos, pos, atol=1e-6)
+        np.testing.assert_allclose(fk_rot, rot, atol=1e-6)
+    np.testing.assert_allclose(panda.gripper_matrix(0.3), gripper_matrix(0.3))
+
+
+@pytest.mark.parametrize('name', ['strip_80', 'strip_40'])
+def test_the_joint_path_of_an_insertion_puts_the_clamp_line_on_the_planned_poses(arm, name):
+    """The joint-trajectory back end's IK, checked by pybullet's forward kinematics."""
+    from pegflex_executor import panda
+    from pegflex_executor.trajectory import plan_insertion
+    g = load()
+    base = (g.arm_base_x, g.arm_base_y, g.arm_base_z)
+    obj = objects.resolve(name)
+    d = objects.model(obj)
+    traj = plan_insertion(d.section, obj.material, (0.5, 0.5, 0.5), g)
+    joints = panda.joint_path(traj.poses, traj.times, g.hole_y, base, panda.REST)
+    assert joints.shape == (len(traj.poses), 7)
+    assert np.all(joints >= panda.LOWER) and np.all(joints <= panda.UPPER)
+    rate = np.abs(np.diff(joints, axis=0)) / np.diff(traj.times)[:, None]
+    assert np.all(rate <= panda.VELOCITY)
+    import pybullet as p
+    for q, pose in zip(joints[::7], traj.poses[::7]):
+        arm.set_joints(q)
+        pos, quat = arm.tool_pose()
+        rot = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        # pybullet's quaternions carry some 1e-7 of rounding: compare the matrices (for a small
+        # angle a, |R - G| is sqrt(2) a)
+        np.testing.assert_allclose(pos, [pose[0], g.hole_y, pose[1]], atol=2e-5)
+        assert np.linalg.norm(rot - gripper_matrix(pose[2])) <= 3e-4
+
+
+def test_the_joint_path_refuses_an_unreachable_pose():
+    from pegflex_executor import panda
+    with pytest.raises(panda.IkError, match='pose 1 of 2'):
+        panda.joint_path(np.array([[0.5, 0.35, 0.0], [1.6, 0.35, 0.0]]), np.array([0.0, 1.0]),
+                         0.0, (0.0, -0.4, 0.0))

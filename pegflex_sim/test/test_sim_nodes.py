@@ -515,6 +515,9 @@ def test_markers_are_latched_for_late_joiners_and_a_recorder(spawn, ros_exe, ros
 
 @pytest.mark.parametrize('executable, override, reason', [
     ('arm_sim', 'mode:=bogus', "mode must be 'kinematic' or 'dynamic', got 'bogus'"),
+    ('arm_sim', 'joint_names:=[a, b, c]', "joint_names has 3 names ['a', 'b', 'c']; expected 7"),
+    ('arm_sim', 'joint_names:=[a, b, c, d, e, f, a]', 'names a joint twice'),
+    ('arm_sim', 'joint_trajectory_topic:=no spaces', "'no spaces' is not a valid ROS topic"),
     ('arm_sim', 'geometry_file:=/no/such.yaml', "geometry_file '/no/such.yaml': [Errno 2]"),
     ('scanner', 'period:=-1.0', 'Parameter period out of range'),
 ])
