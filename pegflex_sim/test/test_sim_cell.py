@@ -91,3 +91,59 @@ def test_another_object_is_refused_naming_both(strip_60_cell):
                                      object_ids={'the trajectory': 'strip_40'})
     assert out.error_code == INVALID_GOAL
     assert "'strip_40'" in out.message and "'strip_60'" in out.message
+
+
+def _grasped(name):
+    from pegflex_sim.cell import SimCell
+    obj = objects.resolve(name)
+    d = objects.model(obj)
+    cell = SimCell(load(), links=10)
+    cell.grasp(name, d.section, obj.material)
+    return cell, d, obj
+
+
+def test_a_joint_trajectory_ends_as_the_same_goal_does_collisions_included():
+    """execute_joints (the JointTrajectory interface) against execute (the action's goal)."""
+    from pegflex_executor import panda
+    from pegflex_sim.cell import COLLISION, NONE
+    g = load()
+    base = (g.arm_base_x, g.arm_base_y, g.arm_base_z)
+    cell, d, obj = _grasped('strip_80')
+    codes = set()
+    try:
+        for cp in [(0.5, 0.5, 0.5)] + list(itertools.product((-0.5, 1.5), repeat=3)):
+            try:
+                traj = plan_insertion(d.section, obj.material, cp, g)
+            except PlanningError:
+                continue
+            goal = cell.execute(traj.poses, traj.times, 0.0)
+            joints = panda.joint_path(traj.poses, traj.times, g.hole_y, base, cell.arm.joints())
+            via_joints = cell.execute_joints(joints, traj.times + 0.5, 0.0)
+            assert via_joints.error_code == goal.error_code, (cp, goal, via_joints)
+            assert via_joints.success == goal.success
+            assert abs(via_joints.min_clearance - goal.min_clearance) <= 5e-5, cp
+            codes.add(goal.error_code)
+    finally:
+        cell.close()
+    assert {NONE, COLLISION} <= codes  # both kinds of end were compared
+
+
+def test_a_joint_trajectory_off_the_insertion_plane_or_too_fast_is_refused():
+    from pegflex_executor import panda
+    g = load()
+    base = (g.arm_base_x, g.arm_base_y, g.arm_base_z)
+    cell, d, obj = _grasped('strip_60')
+    try:
+        traj = plan_insertion(d.section, obj.material, (0.5, 0.5, 0.5), g)
+        joints = panda.joint_path(traj.poses, traj.times, g.hole_y, base, panda.REST)
+        off = panda.joint_path(traj.poses[:3], traj.times[:3], g.hole_y + 0.01, base, joints[0])
+        out = cell.execute_joints(off, traj.times[:3], 0.0)
+        assert out.error_code == INVALID_GOAL and 'off the insertion plane' in out.message
+        out = cell.execute_joints(joints, traj.times * 0.1, 0.0)
+        assert out.error_code == INVALID_GOAL and 'max_linear_speed' in out.message
+        bad = joints.copy()
+        bad[1, 3] = 1.0  # panda_joint4 only goes to 0 rad
+        out = cell.execute_joints(bad, traj.times, 0.0)
+        assert out.error_code == INVALID_GOAL and 'outside its limits' in out.message
+    finally:
+        cell.close()
