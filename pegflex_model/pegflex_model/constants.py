@@ -40,6 +40,17 @@ class Tolerances:
     degenerate_area: float = 1e-12
     #: Slicing planes stay this fraction of the length inside the end faces.
     slice_inset: float = 1e-4
+    #: A mesh is treated as a noisy scan (section method ``robust``) when it has at least this
+    #: many triangles (enough to average over: a coarse mesh has nothing to average) ...
+    rough_min_faces: int = 2000
+    #: ... and the median angle between neighbouring triangles exceeds this [deg]: on a clean
+    #: mesh most neighbours are coplanar (0) or follow a smooth curvature (a few degrees); vertex
+    #: noise of 0.05 mm on a 0.5 mm tessellation already gives about 20 deg.
+    rough_angle: float = 10.0
+    #: Stations of the whole-length profile that finds the ends, volume and centreline.
+    profile_stations: int = 201
+    #: Slices averaged per section of the robust method (evenly over its band along x).
+    band_slices: int = 7
     #: Relative weight of the second-difference smoothing in the NURBS least squares.
     nurbs_smoothing: float = 1e-6
 

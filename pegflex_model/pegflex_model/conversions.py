@@ -116,6 +116,15 @@ def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> Deformat
     msg.undeformed = surface_to_msg(deformation.undeformed)
     msg.deformed = surface_to_msg(deformation.deformed)
     msg.material = material_to_msg(deformation.material)
+    quality = geometry.quality
+    if quality is not None:
+        msg.section_method = quality.method
+        msg.scan_watertight = bool(quality.watertight)
+        msg.scan_open_edges = int(quality.open_edges)
+        msg.scan_fill = float(quality.fill)
+        msg.scan_section_variation = float(quality.section_variation)
+        msg.scan_noise = float(quality.noise)
+        msg.scan_verdict = quality.summary()
     return msg
 
 

@@ -122,7 +122,8 @@ class DeformationNode(Node):
             return Codes.INVALID_ARGUMENT, str(exc), None
         msg = deformation_to_msg(result, obj.object_id, self.get_clock().now().to_msg())
         text = (f'{obj.object_id}: {result.solution.model}, tip deflection '
-                f'{result.solution.tip_deflection * 1e3:.2f} mm at pitch {pitch:.3f} rad')
+                f'{result.solution.tip_deflection * 1e3:.2f} mm at pitch {pitch:.3f} rad; scan '
+                f'{msg.scan_verdict}')
         return Codes.NONE, text, msg
 
     def _on_compute(self, request: ComputeDeformation.Request,
@@ -141,7 +142,10 @@ class DeformationNode(Node):
             self.get_logger().error(f'scan {obj.object_id!r} not modelled: {text}')
             return
         self._publisher.publish(msg)
-        self.get_logger().info(text)
+        if msg.section_method == 'slice':
+            self.get_logger().info(text)
+        else:  # modelled, but from a scan that is open or noisy: say so
+            self.get_logger().warning(text)
 
 
 def main(args=None) -> int:

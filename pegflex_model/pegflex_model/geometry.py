@@ -46,11 +46,22 @@ class SizeBounds:
     min_fill : [-], the part's volume over its oriented bounding box's: a strip, tapered,
         notched or holed, fills most of its box (a round cable pi/4); an L-shaped or branched
         part, or a bent one, fills little of it and is no cantilever the beam models describe.
+    max_offset_width : [-], the section centroids may depart from their straight line across
+        the part by at most this fraction of the median width, peak to peak (an L's leg, a
+        side branch or an in-plane curve moves them; a taper, a notch or a centred hole does
+        not; a 60 x 15 mm strip bent to 3 mm of sagitta is refused).
+    max_offset_thickness : [-], the same through the thickness, in median thicknesses (a
+        notch or a step moves the centroid by half its depth at most; a part bent out of its
+        plane by its thickness is refused).
+    A part whose section falls into separate pieces near an end (a fork, a branch) is refused
+    too; see :func:`_check_strip`.
     """
 
     min_length: float = 0.005
     max_length: float = 0.5
     min_fill: float = 0.5
+    max_offset_width: float = 0.2
+    max_offset_thickness: float = 1.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.min_length < self.max_length) or not math.isfinite(self.max_length):
@@ -65,7 +76,44 @@ class SizeError(MeshError):
 
 
 class NotAStrip(MeshError):
-    """The part is not strip-like (it fills too little of its bounding box)."""
+    """The part is not strip-like (too little fill, a centreline not straight, branches)."""
+
+
+#: How the sections were found (:attr:`ScanQuality.method`): see :func:`analyse_mesh`.
+SECTION_METHODS = ('slice', 'slice_closed', 'robust')
+
+
+@dataclass(frozen=True)
+class ScanQuality:
+    """
+    The verdict on one scan, published with its model (DeformationModel ``scan_*`` fields).
+
+    watertight : bool, no open edge: every edge is shared by two or more triangles (a union
+        of closed shells counts)
+    open_edges : int, edges used by one triangle only (holes, an unseen underside)
+    fill : float, [-], the part's volume over its bounding box's (for a noisy scan the box of
+        its robust length and its widest and thickest section)
+    section_variation : float, [-], std / mean of the section area along the free length
+    noise : float, [m], the estimated vertex noise (sigma; 0 unless the method is robust)
+    method : str, one of :data:`SECTION_METHODS`
+    """
+
+    watertight: bool
+    open_edges: int
+    fill: float
+    section_variation: float
+    noise: float
+    method: str
+
+    def summary(self) -> str:
+        """Return the one-line verdict: what the scan is and how it was modelled."""
+        shell = 'watertight' if self.watertight else f'open ({self.open_edges} open edges)'
+        how = {'slice': 'exact slices',
+               'slice_closed': 'slices with the open chains closed (unseen underside or holes '
+                               'bridged)',
+               'robust': f'robust sections (noise ~{1e3 * self.noise:.2f} mm)'}[self.method]
+        return (f'{shell}, fills {100 * self.fill:.0f} % of its box, section area varies '
+                f'{100 * self.section_variation:.0f} %: {how}')
 
 
 def check_size(length: float, bounds: SizeBounds) -> None:
@@ -112,6 +160,7 @@ class ObjectGeometry:
     bottom_points : (m, 3) float, [m], samples of the undeformed bottom surface, frame gripper
     bottom_u, bottom_v : (m,) float, their surface parameters (u = x / free_length, v across)
     grasp_end : str, the end held (:data:`GRASP_ENDS`, as asked for)
+    quality : ScanQuality or None, the verdict on the scan and the section method used
     """
 
     length: float
@@ -127,6 +176,7 @@ class ObjectGeometry:
     bottom_u: np.ndarray
     bottom_v: np.ndarray
     grasp_end: str = 'heavier'
+    quality: Optional[ScanQuality] = None
 
     def to_gripper(self, points: np.ndarray) -> np.ndarray:
         """Return mesh-frame points (n, 3) [m] expressed in frame gripper."""
@@ -266,9 +316,16 @@ def _volume_centroid(v: np.ndarray, f: np.ndarray,
 
 
 def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
-                   normals: np.ndarray = None) -> dict:
+                   normals: np.ndarray = None, open_edges: np.ndarray = None) -> dict:
     """
     Cut the mesh (already in the object frame, x = length) by planes x = stations.
+
+    With ``open_edges`` ((m, 3) bool: edge i of a face, from its vertex i to i + 1, is used by
+    no other face), an open mesh's section chains are closed: each chain end (where the plane
+    crosses an open edge) is joined by a straight segment to the nearest chain start
+    (scipy's ``linear_sum_assignment``). For a scan from above, whose underside was never seen,
+    that segment is the chord between the walls' lower rims, on the support plane; across a
+    small hole it bridges the gap. On a closed mesh nothing changes.
 
     trimesh does not serve: ``intersections.mesh_multiplane`` loops over the planes in Python
     (measured ~150x slower on the catalogue meshes, 4x on 54k faces) and gives unoriented
@@ -307,8 +364,23 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     swap = (y2 - y1) * (-normal[:, 2]) + (z2 - z1) * normal[:, 1] < 0.0
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
     z1, z2 = np.where(swap, z2, z1), np.where(swap, z1, z2)
-    c = y1 * z2 - y2 * z1
     k = stations.size
+    out_open = np.zeros(k, dtype=np.int64)
+    if open_edges is not None:
+        flags = open_edges[face[:, None], edges]          # (P, 2): endpoint on an open edge
+        f1 = np.where(swap, flags[:, 1], flags[:, 0])
+        f2 = np.where(swap, flags[:, 0], flags[:, 1])
+        out_open = np.bincount(station, f1.astype(np.int64) + f2, k)
+        closing = _closing_segments(station, y1, z1, y2, z2, f1, f2)
+        if closing[0].size:
+            station = np.concatenate([station, closing[0]])
+            pairs = zip((y1, z1, y2, z2), closing[1:])
+            y1, z1, y2, z2 = (np.concatenate([a, b]) for a, b in pairs)
+            d = np.stack([closing[4] - closing[2], -(closing[3] - closing[1])], axis=1)
+            extra = np.zeros((d.shape[0], 3))
+            extra[:, 1:] = d                                # outward normal (dz, -dy)
+            normal = np.concatenate([normal, extra])
+    c = y1 * z2 - y2 * z1
     out = {
         'area': np.bincount(station, 0.5 * c, k),
         'sy': np.bincount(station, (y1 + y2) * c / 6.0, k),
@@ -322,10 +394,43 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         arr = np.full(k, init)
         fn.at(arr, station, values)
         out[name] = arr
-    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    norm = np.linalg.norm(normal, axis=1, keepdims=True)
+    unit = normal / np.where(norm > 0.0, norm, 1.0)
     down = unit[:, 2] < -0.5
     out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
+    out['open_ends'] = out_open
+    out['segments'] = (station, y1, z1, y2, z2)
     return out
+
+
+def _closing_segments(station: np.ndarray, y1: np.ndarray, z1: np.ndarray, y2: np.ndarray,
+                      z2: np.ndarray, f1: np.ndarray, f2: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return (station, y1, z1, y2, z2) of segments from each open chain end to a chain start.
+
+    A chain starts at a segment's first point lying on an open edge (``f1``) and ends at a
+    last point on one (``f2``); per station the ends are matched to the starts at the least
+    total distance (scipy's ``linear_sum_assignment``), the segment runs end -> start so that
+    the closed contour keeps the orientation of the rest.
+    """
+    from scipy.optimize import linear_sum_assignment
+    parts = []
+    for k in np.unique(station[f1 | f2]):
+        ends = np.nonzero((station == k) & f2)[0]
+        starts = np.nonzero((station == k) & f1)[0]
+        if not ends.size or not starts.size:
+            continue
+        pe = np.stack([y2[ends], z2[ends]], axis=1)
+        ps = np.stack([y1[starts], z1[starts]], axis=1)
+        cost = np.linalg.norm(pe[:, None, :] - ps[None, :, :], axis=2)
+        ie, js = linear_sum_assignment(cost)
+        parts.append(np.stack([np.full(ie.size, k, dtype=np.float64), pe[ie, 0], pe[ie, 1],
+                               ps[js, 0], ps[js, 1]], axis=1))
+    if not parts:
+        empty = np.zeros(0)
+        return np.zeros(0, dtype=np.int64), empty, empty, empty, empty
+    rows = np.concatenate(parts)
+    return (rows[:, 0].astype(np.int64), rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4])
 
 
 def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
@@ -333,20 +438,28 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                  bounds: Optional[SizeBounds] = None, grasp_end: str = 'heavier',
                  grasp_point: Optional[np.ndarray] = None) -> ObjectGeometry:
     """
-    Return the object's geometry in frame gripper.
+    Return the object's geometry in frame gripper, with the scan's :class:`ScanQuality`.
+
+    The sections come from one of :data:`SECTION_METHODS`, chosen from the mesh: ``slice``
+    (closed and smooth: exact, as it always was), ``slice_closed`` (open and smooth, e.g. a
+    scan from above without its underside, or with small holes: the section chains closed by
+    straight segments, see :func:`slice_sections`) or ``robust`` (a noisy scan: ends where the
+    section area falls to half, areas averaged over a band, the thickness from medians; see
+    :func:`_robust_sections`).
 
     :param vertices: (n, 3) float, [m], any rigid frame.
     :param faces: (m, 3) int, triangles (either winding; inverted meshes are flipped).
     :param grasp_depth: [m] length held between the jaws, from the grasped end.
     :param n_sections: cross-sections along the free length (>= 4).
     :param n_across: bottom-surface samples across the width per section (>= 2).
-    :param bounds: refuse a length outside these (None: any length).
+    :param bounds: refuse a length outside these, and a part that is no strip (None: any).
     :param grasp_end: which end the jaws hold (:data:`GRASP_ENDS`; '' = heavier).
     :param grasp_point: (3,) [m], mesh frame: with ``grasp_end='point'``, the held end is the
         one nearer this point.
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
     :raises SizeError: the length lies outside ``bounds`` (the message names a likely unit).
-    :raises NotAStrip: the part fills less than ``bounds.min_fill`` of its bounding box.
+    :raises NotAStrip: the part fills less than ``bounds.min_fill`` of its bounding box, its
+        centreline is not straight, or it branches (see :class:`SizeBounds`).
     :raises GraspError: grasp_depth < 0 or >= the length; an unknown ``grasp_end``, a
         ``point`` without a finite point, or an end the mesh axes cannot tell apart.
     """
@@ -354,46 +467,219 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
     v, f, normals = _validate(vertices, faces)
-    rotation, centre, extents = _canonical_frame(v, f)
+    open_mask, angle = _inspect(v, f, normals)
+    n_open = int(open_mask.sum())
+    rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
+    method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
+    if rough:
+        rotation, centre, extents = _robust_frame(v)
+    else:
+        rotation, centre, extents = _canonical_frame(v, f)
     length = float(extents[0])
     if bounds is not None:
         check_size(length, bounds)
     if extents[2] <= 1e-6 * length:
         raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
                         f'{length:.3g} m object); expected a closed solid')
-    volume, centroid = _volume_centroid(v - centre, f, normals)
-    if abs(volume) <= 1e-9 * float(np.prod(extents)):
-        raise MeshError('the mesh encloses no volume (open or flat surface); expected a '
-                        'closed solid')
-    if bounds is not None and abs(volume) < bounds.min_fill * float(np.prod(extents)):
-        raise NotAStrip(f'the part fills {100 * abs(volume) / float(np.prod(extents)):.0f} % of '
-                        f'its bounding box ({1e3 * extents[0]:.1f} x {1e3 * extents[1]:.1f} x '
-                        f'{1e3 * extents[2]:.1f} mm); expected a strip-like part filling at '
-                        f'least {100 * bounds.min_fill:.0f} % (an L-shaped, branched or bent part '
-                        'is not a cantilever the beam models describe)')
+    local = (v - centre) @ rotation.T
+    x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
+    noise = 0.0
+    if method == 'slice':
+        volume, centroid = _volume_centroid(v - centre, f, normals)
+        if abs(volume) <= 1e-9 * float(np.prod(extents)):
+            raise MeshError('the mesh encloses no volume (open or flat surface); expected a '
+                            'closed solid')
+        centroid = rotation @ centroid
+        box = float(np.prod(extents))
+    else:
+        profile = _profile(local, f, normals @ rotation.T, open_mask, x_ends)
+        volume = profile['volume']
+        if abs(volume) <= 1e-9 * float(np.prod(extents)):
+            raise MeshError('the mesh encloses no volume, even with its open section chains '
+                            'closed (a bare surface?); expected a solid, or a scan from above '
+                            'whose walls reach the support')
+        if rough:
+            noise = _noise_estimate(local)
+            x_ends = _half_area_ends(profile, 3.0 * noise)
+            length = x_ends[1] - x_ends[0]
+        centroid = profile['centroid'] - np.array([0.5 * sum(x_ends), 0.0, 0.0])
+        if rough:  # mid-thickness from robust quantiles (the PCA centre is the vertex mean)
+            centroid[2] -= 0.5 * float(np.sum(np.quantile(local[:, 2], [0.01, 0.99])))
+        box = length * float(extents[1] * extents[2])
+    if bounds is not None and not rough and abs(volume) < bounds.min_fill * box:
+        raise _not_filled(abs(volume) / box, length, extents, bounds)
     if volume < 0.0:                                     # inward normals: flip the winding
         f = f[:, ::-1]
         normals = -normals
-    centroid = rotation @ centroid
+        open_mask = open_mask[:, [1, 0, 2]]
     tol = 1e-9 * length
     if _flip_x(rotation[0], centroid[0], tol, grasp_end, grasp_point, centre):
         rotation[0] *= -1.0
+        x_ends = (-x_ends[1], -x_ends[0])
     if centroid[2] > tol:
         rotation[2] *= -1.0
     rotation[1] = np.cross(rotation[2], rotation[0])
     local = (v - centre) @ rotation.T
+    normals_local = normals @ rotation.T
     grasp_depth = float(grasp_depth)
     if not np.isfinite(grasp_depth) or grasp_depth < 0.0 or grasp_depth >= length:
         raise GraspError(f'grasp_depth must be in [0, length = {length:.6g} m), got '
                          f'{grasp_depth:.6g} m')
-    x_min = float(local[:, 0].min())
-    x_max = float(local[:, 0].max())
+    if not rough:
+        x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
+    x_min, x_max = x_ends
     clamp = x_min + grasp_depth
     free_length = x_max - clamp
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
-    inset = TOL.slice_inset * length
-    stations = np.clip(clamp + s, x_min + inset, x_max - inset)
-    cut = slice_sections(local, f, stations, normals @ rotation.T)
+    if rough:
+        sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise)
+    else:
+        inset = TOL.slice_inset * length
+        stations = np.clip(clamp + s, x_min + inset, x_max - inset)
+        cut = slice_sections(local, f, stations, normals_local,
+                             open_mask if n_open else None)
+        sec = _sliced_sections(cut, s)
+    area, inertia = sec['area'], sec['inertia']
+    section = Section(s=s, area=area, inertia=inertia, width=float(sec['width'][0]),
+                      thickness=float(sec['thickness'][0]))
+    yc0, zc0 = float(sec['yc'][0]), float(sec['zc'][0])
+    origin_local = np.array([clamp, yc0, zc0])
+    origin = centre + rotation.T @ origin_local
+    n_across = max(int(n_across), 2)
+    if rough:
+        points, u, vv = _flat_bottom(sec, s, yc0, zc0, n_across)
+    else:
+        points, u, vv = _bottom_samples(cut, s, stations - clamp, yc0, zc0, n_across)
+    fill = abs(volume) / box
+    if rough:  # the robust box: the length between the ends, the widest and thickest section
+        from scipy.ndimage import median_filter  # one noisy band does not make the box
+        wide = float(np.max(median_filter(sec['width'], size=3, mode='nearest')))
+        thick = float(np.max(median_filter(sec['thickness'], size=3, mode='nearest')))
+        fill = abs(volume) / (length * wide * thick)
+        if bounds is not None and fill < bounds.min_fill:
+            raise _not_filled(fill, length, (length, wide, thick), bounds)
+    if bounds is not None:
+        _check_strip(local, f, normals_local, open_mask if n_open else None, x_ends, sec,
+                     bounds, smooth=not rough)
+    quality = ScanQuality(watertight=n_open == 0, open_edges=n_open, fill=float(min(fill, 1.0)),
+                          section_variation=float(np.std(area) / np.mean(area)),
+                          noise=float(noise), method=method)
+    return ObjectGeometry(length=length, width=section.width, thickness=section.thickness,
+                          grasp_depth=grasp_depth, free_length=free_length,
+                          slenderness=section.slenderness, section=section, rotation=rotation,
+                          origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv,
+                          grasp_end=grasp_end, quality=quality)
+
+
+def _not_filled(fill: float, length: float, extents, bounds: SizeBounds) -> 'NotAStrip':
+    """Return the NotAStrip refusal of a part filling ``fill`` of its box."""
+    return NotAStrip(f'the part fills {100 * fill:.0f} % of its bounding box '
+                     f'({1e3 * length:.1f} x {1e3 * extents[1]:.1f} x {1e3 * extents[2]:.1f} '
+                     f'mm); expected a strip-like part filling at least '
+                     f'{100 * bounds.min_fill:.0f} % (an L-shaped, branched or bent part is not '
+                     'a cantilever the beam models describe)')
+
+
+def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndarray, float]:
+    """
+    Return ((m, 3) bool open-edge mask, median angle between neighbouring faces [deg]).
+
+    Edge i of face j runs from f[j, i] to f[j, (i + 1) % 3]; it is open when no other face
+    uses it (trimesh's ``edges_sorted`` and ``grouping.group_rows``); the angles are trimesh's
+    ``face_adjacency_angles`` (faces sharing an edge).
+    """
+    import trimesh
+    mesh = trimesh.Trimesh(vertices=v, faces=f, face_normals=normals / np.linalg.norm(
+        normals, axis=1, keepdims=True), process=False, validate=False)
+    single = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    mask = np.zeros(f.size, dtype=bool)
+    mask[single] = True
+    angles = mesh.face_adjacency_angles
+    angle = float(np.degrees(np.median(angles))) if angles.size else 0.0
+    return mask.reshape(-1, 3), angle
+
+
+def _robust_frame(v: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return (rotation rows l, w, t; centre; extents) of a noisy scan from its vertices.
+
+    Principal axes (numpy's ``eigh`` of the vertex covariance): isotropic noise adds sigma^2 to
+    every eigenvalue and leaves the axes alone, whereas the convex hull the exact path boxes
+    is made of the noise's outliers. Extents are the 0.5 .. 99.5 % quantiles (only a first
+    guess for the size check: the ends are found from the section areas).
+    """
+    mean = v.mean(axis=0)
+    spread, axes = np.linalg.eigh(np.cov((v - mean).T))
+    rotation = axes[:, np.argsort(-spread)].T.copy()
+    rotation[1] = np.cross(rotation[2], rotation[0])
+    local = (v - mean) @ rotation.T
+    lo, hi = np.quantile(local, [0.005, 0.995], axis=0)
+    return rotation, mean + rotation.T @ ((lo + hi) / 2.0), hi - lo
+
+
+def _profile(local: np.ndarray, f: np.ndarray, normals: np.ndarray, open_mask: np.ndarray,
+             x_ends: Tuple[float, float]) -> dict:
+    """Return the closed-chain section profile over the whole length: x, area, volume."""
+    inset = TOL.slice_inset * (x_ends[1] - x_ends[0])
+    x = np.linspace(x_ends[0] + inset, x_ends[1] - inset, TOL.profile_stations)
+    cut = slice_sections(local, f, x, normals, open_mask if open_mask.any() else None)
+    area = cut['area']
+    volume = float(np.trapezoid(area, x))
+    centroid = np.array([np.trapezoid(x * area, x), np.trapezoid(cut['sy'], x),
+                         np.trapezoid(cut['sz'], x)]) / (volume if volume != 0.0 else 1.0)
+    return {'x': x, 'area': area, 'volume': volume, 'centroid': centroid, 'cut': cut}
+
+
+def _noise_estimate(local: np.ndarray) -> float:
+    """
+    Return the vertex noise sigma [m] of a noisy strip: 1.4826 MAD of its top face's heights.
+
+    Taken over the middle half of the length and of the width, above the median height.
+    """
+    x, y, z = local[:, 0], local[:, 1], local[:, 2]
+    xq = np.quantile(x, [0.25, 0.75])
+    yq = np.quantile(y, [0.25, 0.75])
+    mid = (x > xq[0]) & (x < xq[1]) & (y > yq[0]) & (y < yq[1])
+    zm = z[mid]
+    top = zm[zm > np.median(zm)]
+    if top.size < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(top - np.median(top))))
+
+
+def _half_area_ends(profile: dict, margin: float) -> Tuple[float, float]:
+    """
+    Return (x_start, x_end): where the section area falls to half its value inside each end.
+
+    Noise smears an end face symmetrically about its plane, so the area drops from its value
+    just inside to zero over a few sigma, and passes half of it at the face. The reference is
+    the median area over the 3 .. 10 % of the profile next to each end, past ``margin``.
+    """
+    x, area = profile['x'], profile['area']
+    n = x.size
+    ends = []
+    for order in (np.arange(n), np.arange(n)[::-1]):
+        xs, a = x[order], area[order]
+        depth = np.abs(xs - xs[0])
+        ref_band = (depth >= max(margin, 0.03 * depth[-1])) & (depth <= max(
+            margin + 0.07 * depth[-1], 0.10 * depth[-1]))
+        ref = float(np.median(a[ref_band])) if np.any(ref_band) else float(np.median(a))
+        above = np.nonzero(a >= 0.5 * ref)[0]
+        if not above.size or ref <= 0.0:
+            raise MeshError('no section of the scan carries material (area <= 0 everywhere); '
+                            'expected a solid strip')
+        i = int(above[0])
+        if i == 0:
+            ends.append(float(xs[0]))
+            continue
+        a0, a1 = a[i - 1], a[i]
+        t = (0.5 * ref - a0) / (a1 - a0) if a1 != a0 else 0.0
+        ends.append(float(xs[i - 1] + t * (xs[i] - xs[i - 1])))
+    return ends[0], ends[1]
+
+
+def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
+    """Return the section arrays of an exact (or chain-closed) slice; refuse an empty one."""
     area = cut['area']
     if np.any(area <= 0.0):
         bad = int(np.nonzero(area <= 0.0)[0][0])
@@ -403,19 +689,189 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     inertia = cut['izz'] - area * zc ** 2
     if np.any(inertia <= 0.0):
         raise MeshError('a cross-section has zero second moment of area (zero thickness)')
-    yc0 = float(cut['sy'][0] / area[0])
-    zc0 = float(zc[0])
-    width = float(cut['ymax'][0] - cut['ymin'][0])
-    thickness = float(cut['zmax'][0] - cut['zmin'][0])
-    section = Section(s=s, area=area, inertia=inertia, width=width, thickness=thickness)
-    origin_local = np.array([clamp, yc0, zc0])
-    origin = centre + rotation.T @ origin_local
-    points, u, vv = _bottom_samples(cut, s, stations - clamp, yc0, zc0, max(int(n_across), 2))
-    return ObjectGeometry(length=length, width=width, thickness=thickness,
-                          grasp_depth=grasp_depth, free_length=free_length,
-                          slenderness=section.slenderness, section=section, rotation=rotation,
-                          origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv,
-                          grasp_end=grasp_end)
+    return {'area': area, 'inertia': inertia, 'yc': cut['sy'] / area, 'zc': zc,
+            'width': cut['ymax'] - cut['ymin'], 'thickness': cut['zmax'] - cut['zmin']}
+
+
+def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
+                     open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
+                     noise: float) -> dict:
+    """
+    Return the sections of a noisy scan: band-averaged areas, median thicknesses.
+
+    Written here: no library gives a noise-tolerant section. Per station a band of the station
+    spacing along x (at least 4 sigma wide; kept 3 sigma inside the ends, where noise smears
+    the end faces) gives:
+
+    - area A and centroid: the mean of ``TOL.band_slices`` chain-closed slices over the band;
+      an area is linear in the surface, so zero-mean noise leaves it unbiased;
+    - thickness h (median-filtered over 3 sections): the median height of the band's
+      top-face vertices minus that of its bottom-face ones, each vertex told by its normal on
+      the smoothed mesh
+      (:func:`_smoothed_normal_z`: walls, outer or a hole's, do not count); an open scan with
+      nothing below (seen from above) takes the median height of its open-edge vertices (the
+      walls' rim on the support) as its bottom;
+    - width: between the median positions of the outer walls' vertices (normals sideways),
+      else A / h;
+    - I = b (h^3 - 3 h var h) / 12: full-height material across the section (exact for a
+      rectangle, a through-hole, a notch or step across the width, a taper) of the solid
+      width b = A / h median-filtered over 5 sections (scipy ``median_filter``: a sliced
+      area's noise is larger than the medians'), h^3 debiased by the variance of the
+      medians ((pi / 2) sigma^2 / n each). I itself is never sliced from the noisy surface:
+      the noise enters it squared (+50 % at 0.5 mm on a 2 mm strip).
+    """
+    n = stations.size
+    spacing = (stations[-1] - stations[0]) / max(n - 1, 1)
+    half = max(spacing / 2.0, 2.0 * noise)
+    lo_end, hi_end = x_ends[0] + 3.0 * noise + half, x_ends[1] - 3.0 * noise - half
+    centres = np.clip(stations, lo_end, hi_end) if lo_end < hi_end else \
+        np.full(n, 0.5 * (x_ends[0] + x_ends[1]))
+    offsets = np.linspace(-half, half, TOL.band_slices + 2)[1:-1]
+    sub = (centres[:, None] + offsets[None, :]).reshape(-1)
+    order = np.argsort(sub)
+    cut = slice_sections(local, f, sub[order], normals, open_mask if open_mask.any() else None)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    mean = {key: cut[key][back].reshape(n, -1).mean(axis=1) for key in ('area', 'sy', 'sz')}
+    area = mean['area']
+    if np.any(area <= 0.0):
+        bad = int(np.nonzero(area <= 0.0)[0][0])
+        raise MeshError(f'the noisy scan has no material at s = {stations[bad] - stations[0]:.4g}'
+                        f' m (band-averaged area {area[bad]:.3g} m^2); expected a solid strip')
+    rim = np.zeros(local.shape[0], dtype=bool)
+    for i in range(3):
+        rim[f[open_mask[:, i], i]] = True
+        rim[f[open_mask[:, i], (i + 1) % 3]] = True
+    up = _smoothed_normal_z(local, f)
+    sort = np.argsort(local[:, 0])
+    xs = local[sort, 0]
+    thickness = np.empty(n)
+    variance = np.empty(n)
+    bottom = np.empty(n)
+    width = np.full(n, np.nan)
+    for k in range(n):
+        a, b = np.searchsorted(xs, [centres[k] - half, centres[k] + half])
+        idx = sort[a:b]
+        z = local[idx, 2]
+        top, low = z[up[idx] > 0.9], z[up[idx] < -0.9]
+        if top.size < 10:
+            raise MeshError(f'the noisy scan has {top.size} vertices on its top face at s = '
+                            f'{stations[k] - stations[0]:.4g} m; expected a dense scan (10 or '
+                            'more per section) to average its noise over')
+        floor = rim[idx]
+        if low.size < 0.3 * top.size and np.count_nonzero(floor) >= 3:
+            low = z[floor]                              # seen from above: the walls' rim
+        if low.size < 3:
+            raise MeshError(f'the noisy scan has no underside at s = '
+                            f'{stations[k] - stations[0]:.4g} m ({low.size} vertices facing '
+                            'down, no open rim); expected a closed scan or one from above')
+        t, bt = float(np.median(top)), float(np.median(low))
+        sigma_t = 1.4826 * float(np.median(np.abs(top - t)))
+        sigma_b = 1.4826 * float(np.median(np.abs(low - bt)))
+        thickness[k] = t - bt
+        bottom[k] = bt
+        y = local[idx, 1]
+        side = np.abs(up[idx]) < 0.5
+        left = y[side & (y < np.quantile(y, 0.15))]
+        right = y[side & (y > np.quantile(y, 0.85))]
+        if left.size >= 5 and right.size >= 5:   # the outer walls' median positions
+            width[k] = float(np.median(right) - np.median(left))
+        variance[k] = 0.5 * np.pi * (sigma_t ** 2 / top.size + sigma_b ** 2 / low.size)
+    from scipy.ndimage import median_filter
+    thickness = median_filter(thickness, size=3, mode='nearest')
+    solid = median_filter(area / thickness, size=5, mode='nearest')
+    h3 = np.maximum(thickness ** 3 - 3.0 * thickness * variance, 0.25 * thickness ** 3)
+    inertia = solid * h3 / 12.0
+    width = np.where(np.isfinite(width), width, area / thickness)
+    return {'area': area, 'inertia': inertia, 'yc': mean['sy'] / area,
+            'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
+            'bottom': bottom}
+
+
+def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """
+    Return the z of each vertex normal of the mesh smoothed (trimesh ``filter_laplacian``).
+
+    The noisy normals point anywhere; after smoothing over a few millimetres, a top face's
+    point up (> 0.9), a bottom face's down and a wall's (an outer one or a hole's) sideways,
+    so a vertex's own, noisy height is counted on the face it belongs to.
+    """
+    import trimesh
+    mesh = trimesh.Trimesh(vertices=local.copy(), faces=f, process=False, validate=False)
+    trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
+                                       volume_constraint=False)
+    return np.asarray(mesh.vertex_normals)[:, 2]
+
+
+def _flat_bottom(sec: dict, s: np.ndarray, yc0: float, zc0: float,
+                 n_across: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return bottom samples of a noisy scan: its robust bottom, flat across each section."""
+    v = np.linspace(0.0, 1.0, n_across)
+    k = s.size
+    x = np.repeat(s, n_across)
+    y = (sec['yc'][:, None] + (v[None, :] - 0.5) * sec['width'][:, None]).reshape(-1) - yc0
+    z = np.repeat(sec['bottom'], n_across) - zc0
+    return np.stack([x, y, z], axis=1), np.repeat(s / s[-1], n_across), np.tile(v, k)
+
+
+def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
+                 open_mask: Optional[np.ndarray], x_ends: Tuple[float, float], sec: dict,
+                 bounds: SizeBounds, smooth: bool) -> None:
+    """
+    Refuse a part that is no cantilever-like strip (:class:`SizeBounds`' thresholds).
+
+    Over the whole length (41 section centroids, 5 % in from each end): the peak-to-peak
+    distance of the centroids from their straight line (numpy's least-squares ``polyfit``)
+    across (y) against ``max_offset_width`` of the median width, and along the thickness (z)
+    against ``max_offset_thickness`` of the median thickness; and, on a smooth mesh, the
+    pieces a section falls into along its centroid's height (crossings of the contour with
+    z = z_c, halved): more than one within 15 % of either end is a branch (a through-hole's
+    two pieces rejoin on both sides).
+    """
+    length = x_ends[1] - x_ends[0]
+    x = np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
+    cut = slice_sections(local, f, x, normals, open_mask)
+    area = cut['area']
+    keep = area > 0.0
+    if np.count_nonzero(keep) < 4:
+        return
+    xk = x[keep]
+    width = float(np.median(sec['width']))
+    thickness = float(np.median(sec['thickness']))
+    for axis, name, ref, limit, word in (
+            ('sy', 'across', width, bounds.max_offset_width, 'width'),
+            ('sz', 'through the thickness', thickness, bounds.max_offset_thickness,
+             'thickness')):
+        c = cut[axis][keep] / area[keep]
+        if not smooth:  # one noisy slice is no bend
+            from scipy.ndimage import median_filter
+            c = median_filter(c, size=5, mode='nearest')
+        residual = c - np.polyval(np.polyfit(xk, c, 1), xk)
+        off = float(np.ptp(residual))
+        if off > limit * ref:
+            worst = int(np.argmax(np.abs(residual)))
+            raise NotAStrip(f'the centreline is not straight: the section centroids depart '
+                            f'from their straight line by {1e3 * off:.2f} mm {name} (peak to '
+                            f'peak; farthest {1e3 * (xk[worst] - x_ends[0]):.1f} mm from an '
+                            f'end), {100 * off / ref:.0f} % of the median {word} '
+                            f'({1e3 * ref:.2f} mm); expected a straight strip (at most '
+                            f'{100 * limit:.0f} %): an L-shaped, branched or curved part is not '
+                            'a cantilever the beam models describe')
+    if not smooth:
+        return
+    station, y1, z1, y2, z2 = cut['segments']
+    zc = cut['sz'] / np.where(area != 0.0, area, 1.0)
+    level = zc[station]
+    crossing = (z1 - level) * (z2 - level) < 0.0
+    pieces = np.bincount(station[crossing], minlength=x.size) // 2
+    ends = np.concatenate([np.arange(0, 5), np.arange(x.size - 5, x.size)])
+    worst = int(ends[np.argmax(pieces[ends])])
+    if pieces[worst] > 1:
+        raise NotAStrip(f'the part branches: its section {1e3 * (x[worst] - x_ends[0]):.1f} mm '
+                        f'from an end falls into {pieces[worst]} separate pieces that do not '
+                        'join again before that end; expected one strip (a hole through it is '
+                        'fine): a forked or branched part is not a cantilever the beam models '
+                        'describe')
 
 
 def _flip_x(axis: np.ndarray, centroid_x: float, tol: float, grasp_end: str,

@@ -1,0 +1,107 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Issue #12 items 3 and 4 measured: the sag of scans as scanners make them against the clean mesh.
+
+Objects: the paper's strips (40/60/80 x 15 x 2 mm, pegflex_model.validate) and the four shipped
+meshes (pegflex_lab/data/meshes), silicone Shore A 60, grasp depth 6.8 mm, pitch 0, beam model
+auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
+  dense        its outer surface (scans.outer_surface) subdivided to ~50k faces, no noise
+  noise        dense + isotropic Gaussian vertex noise sigma (default 0.5 mm), seeds 0..N-1
+  one-sided    the clean mesh without its downward faces (scanned from above)
+  one-sided-d  the same, dense
+  holes        dense, 5 patches of faces of radius 1 mm deleted (seeded)
+Prints one row per object and condition: sag [mm], error [%], section method, verdict; then the
+largest error per condition against the goals (5 % for noise, 10 % for one-sided) and the
+non-strips' refusals. Nothing here is tuned; run: python bench_scans.py [--sigma 0.0005]
+[--seeds 3] [--faces 50000]
+"""
+
+import argparse
+import glob
+import os
+import time
+
+from pegflex_model.catalogue import CATALOGUE, make_strip_mesh
+from pegflex_model.constants import DEFAULT_GRASP_DEPTH
+from pegflex_model.geometry import MeshError
+from pegflex_model.pipeline import model_mesh
+from pegflex_model.scans import dense, holed, noisy, non_strips, one_sided, outer_surface
+from pegflex_model.validate import THICKNESS, WIDTH
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SHIPPED = os.path.join(HERE, '..', '..', 'pegflex_lab', 'data', 'meshes')
+
+
+def objects() -> dict:
+    """Return {name: (vertices, faces)} of the paper's strips and the shipped meshes [m]."""
+    import trimesh
+    out = {}
+    for length in (40, 60, 80):
+        mesh = make_strip_mesh(length * 1e-3, WIDTH, THICKNESS)
+        out[f'strip_{length}'] = (mesh.vertices, mesh.faces)
+    for path in sorted(glob.glob(os.path.join(SHIPPED, '*.stl'))):
+        mesh = trimesh.load(path)
+        out[os.path.basename(path)[:-4]] = (mesh.vertices, mesh.faces)
+    return out
+
+
+def sag(mesh) -> tuple:
+    """Return (tip deflection [mm], method, verdict) of a mesh, or (None, '-', refusal)."""
+    material = CATALOGUE['strip_60'].material
+    try:
+        result = model_mesh(mesh[0], mesh[1], material, DEFAULT_GRASP_DEPTH)
+    except MeshError as exc:
+        return None, '-', f'refused: {exc}'
+    quality = result.geometry.quality
+    return result.solution.tip_deflection * 1e3, quality.method, quality.summary()
+
+
+def main() -> int:
+    """Print the table; exit 0."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--sigma', type=float, default=0.0005, help='[m] vertex noise')
+    parser.add_argument('--seeds', type=int, default=3, help='noise draws per object')
+    parser.add_argument('--faces', type=int, default=50000, help='faces of the dense mesh')
+    args = parser.parse_args()
+    worst = {}
+    print(f'{"object":<12} {"condition":<14} {"faces":>6} {"sag mm":>8} {"error":>7} '
+          f'{"method":<12} {"s":>5}  verdict')
+    for name, clean in objects().items():
+        reference, _, _ = sag(clean)
+        thick = dense(*outer_surface(*clean), target_faces=args.faces)
+        cases = [('dense', thick), ('one-sided', one_sided(*clean)),
+                 ('one-sided-d', one_sided(*thick)),
+                 ('holes', holed(*thick, holes=5, radius=0.001, seed=1))]
+        cases += [(f'noise s{seed}', noisy(*thick, args.sigma, seed))
+                  for seed in range(args.seeds)]
+        print(f'{name:<12} {"clean":<14} {len(clean[1]):>6} {reference:8.3f} {"":>7}')
+        for condition, mesh in cases:
+            started = time.perf_counter()
+            value, method, verdict = sag(mesh)
+            took = time.perf_counter() - started
+            key = condition.split()[0]
+            if value is None:
+                worst[key] = max(worst.get(key, 0.0), float('inf'))
+                print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {"-":>8} {"-":>7} '
+                      f'{method:<12} {took:5.2f}  {verdict}')
+                continue
+            error = value / reference - 1.0
+            worst[key] = max(worst.get(key, 0.0), abs(error))
+            print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {value:8.3f} '
+                  f'{100 * error:+6.2f}% {method:<12} {took:5.2f}  {verdict}')
+    print()
+    goals = {'noise': 0.05, 'one-sided': 0.10, 'one-sided-d': 0.10}
+    for key, value in worst.items():
+        goal = goals.get(key)
+        text = f' (goal {100 * goal:.0f} %: {"met" if value <= goal else "MISSED"})' \
+            if goal else ''
+        print(f'largest |error| {key:<12} {100 * value:6.2f} %{text}')
+    print()
+    for name, mesh in non_strips().items():
+        value, _, verdict = sag(mesh)
+        print(f'{name:<14} {"modelled" if value is not None else ""} {verdict}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,111 @@
+# SPDX-License-Identifier: Apache-2.0
+"""Scans as scanners make them (issue #12 items 3, 4): noisy, one-sided, holed; non-strips."""
+
+import numpy as np
+from pegflex_model.catalogue import CATALOGUE
+from pegflex_model.geometry import analyse_mesh, NotAStrip, SizeBounds
+from pegflex_model.pipeline import model_mesh
+from pegflex_model.scans import dense, holed, noisy, non_strips, one_sided, outer_surface
+import pytest
+
+
+def _sag(v, f, name):
+    obj = CATALOGUE[name]
+    result = model_mesh(v, f, obj.material, obj.grasp_depth)
+    return result.solution.tip_deflection, result.geometry
+
+
+def _clean(name):
+    mesh = CATALOGUE[name].mesh
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+@pytest.mark.parametrize('name, goal', [
+    ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips: the goal
+    # varying sections: measured up to 8 % on some draws (bench_scans.py), not yet the goal
+    ('strip_80_tapered', 0.10), ('strip_80_holed', 0.10), ('strip_80_notched', 0.10)])
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name, goal, seed):
+    reference, clean = _sag(*_clean(name), name)
+    scan = noisy(*dense(*outer_surface(*_clean(name))), 0.0005, seed)
+    assert 15000 <= scan[1].shape[0] <= 70000
+    value, geometry = _sag(*scan, name)
+    assert abs(value / reference - 1.0) < goal
+    quality = geometry.quality
+    assert quality.method == 'robust' and quality.watertight
+    assert quality.noise == pytest.approx(0.0005, rel=0.3)
+    # the length is the part's, not its outermost noisy vertices' (57.9 mm for 55 before)
+    assert abs(geometry.length - clean.length) < 0.0005
+    assert np.ptp(scan[0] @ geometry.rotation[0]) > clean.length + 0.002
+    assert geometry.thickness == pytest.approx(clean.thickness, rel=0.1)
+
+
+@pytest.mark.parametrize('name', ['strip_40', 'strip_60', 'strip_80', 'strip_80_notched',
+                                  'strip_80_holed', 'strip_80_tapered'])
+def test_a_scan_from_above_without_its_underside_sags_within_10_percent(name):
+    reference, clean = _sag(*_clean(name), name)
+    for v, f in (one_sided(*_clean(name)), one_sided(*dense(*_clean(name), 20000))):
+        value, geometry = _sag(v, f, name)
+        assert abs(value / reference - 1.0) < 0.10
+        assert geometry.quality.method == 'slice_closed'
+        assert not geometry.quality.watertight and geometry.quality.open_edges > 0
+        assert np.allclose(geometry.section.area, clean.section.area, rtol=0.02)
+        assert geometry.thickness == pytest.approx(clean.thickness, rel=0.02)
+
+
+def test_small_holes_are_bridged_and_flagged():
+    reference, clean = _sag(*_clean('strip_60'), 'strip_60')
+    v, f = holed(*dense(*_clean('strip_60'), 30000), holes=6, radius=0.001, seed=4)
+    value, geometry = _sag(v, f, 'strip_60')
+    assert geometry.quality.method == 'slice_closed' and not geometry.quality.watertight
+    assert abs(value / reference - 1.0) < 0.02
+    assert np.allclose(geometry.section.area, clean.section.area, rtol=0.03)
+    assert np.allclose(geometry.section.inertia, clean.section.inertia, rtol=0.08)
+
+
+def test_clean_meshes_keep_the_exact_slices_and_say_so():
+    for name in ('strip_80', 'strip_80_notched', 'strip_80_holed'):
+        geometry = analyse_mesh(*_clean(name), 0.0068, bounds=SizeBounds())
+        quality = geometry.quality
+        assert quality.method == 'slice' and quality.watertight and quality.open_edges == 0
+        assert quality.noise == 0.0 and 0.8 < quality.fill <= 1.0
+        assert 'watertight' in quality.summary() and 'exact slices' in quality.summary()
+    box = analyse_mesh(*_clean('strip_80'), 0.0068).quality
+    assert box.fill == pytest.approx(1.0) and box.section_variation < 1e-9
+
+
+@pytest.mark.parametrize('name, text', [
+    ('L thin', 'fills 16 % of its bounding box'),
+    ('L thick', 'the centreline is not straight'),
+    ('T branch', 'the centreline is not straight'),
+    ('fork', 'the part branches'),
+    ('bent', 'the centreline is not straight'),
+])
+def test_parts_that_are_no_strips_are_refused_with_what_was_found(name, text):
+    v, f = non_strips()[name]
+    with pytest.raises(NotAStrip, match=text):
+        analyse_mesh(v, f, 0.0068, bounds=SizeBounds())
+    analyse_mesh(v, f, 0.0068)  # without bounds (a study's own use) it is modelled
+
+
+def test_the_non_strip_thresholds_are_bounds():
+    v, f = non_strips()['bent']
+    analyse_mesh(v, f, 0.0068, bounds=SizeBounds(max_offset_width=0.5))
+    with pytest.raises(NotAStrip, match=r'across .* expected a straight strip \(at most 10 %'):
+        analyse_mesh(v, f, 0.0068, bounds=SizeBounds(max_offset_width=0.1))
+
+
+def test_a_noisy_l_part_is_refused_too():
+    v, f = noisy(*dense(*non_strips()['L thick'], 40000), 0.0003, 0)
+    with pytest.raises(NotAStrip, match='centreline is not straight'):
+        analyse_mesh(v, f, 0.0068, bounds=SizeBounds())
+
+
+def test_a_bare_surface_is_refused_with_what_was_expected():
+    import trimesh
+    box = trimesh.Trimesh(*dense(*_clean('strip_60'), 5000))
+    box.update_faces(box.face_normals[:, 2] > 0.5)  # the top face alone: no walls, no support
+    box.remove_unreferenced_vertices()
+    from pegflex_model.geometry import MeshError
+    with pytest.raises(MeshError, match='zero thickness.*expected a closed solid'):
+        analyse_mesh(box.vertices, box.faces, 0.0068, bounds=SizeBounds())
