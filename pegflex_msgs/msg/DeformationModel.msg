@@ -29,3 +29,16 @@ float64[] section_inertia         # [m^4] second moment of area I(s) about the n
 NurbsSurface undeformed           # [m] bottom surface S_u, frame gripper
 NurbsSurface deformed             # [m] bottom surface S_d, frame gripper (same knots and weights as S_u)
 Material material
+
+# The scan's quality verdict (issue #12), filled by deformation_node: what the mesh was and how
+# its sections were found (README "Your own parts").
+string section_method             # slice: closed, smooth mesh, exact slices | slice_closed: open
+                                  # smooth mesh (unseen underside, holes), section chains closed by
+                                  # straight segments | robust: noisy scan, band-averaged areas and
+                                  # median thicknesses, ends where the area falls to half
+bool scan_watertight              # no open edge: every edge shared by >= 2 triangles
+uint32 scan_open_edges            # edges used by one triangle only (holes, an unseen underside)
+float64 scan_fill                 # [-] volume over the bounding box (robust box for a noisy scan)
+float64 scan_section_variation    # [-] std / mean of section_area along the free length
+float64 scan_noise                # [m] estimated vertex noise sigma (0 unless section_method robust)
+string scan_verdict               # one line summarising the above
