@@ -277,3 +277,38 @@ def test_feature_node_refuses_a_bad_start_up_value_in_one_line(spawn, ros_exe, v
     fatal = [line for line in node.output().splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0] and reason in fatal[0]
     assert 'Traceback' not in node.output()
+
+
+def test_noisy_and_one_sided_scans_are_modelled_with_their_verdict_and_non_strips_refused(
+        nodes, ros_client):
+    """Issue #12 items 3, 4 over real DDS: the goals hold through deformation_node."""
+    from pegflex_model.scans import dense, noisy, non_strips, one_sided
+    compute = ros_client.node.create_client(ComputeDeformation, '/pegflex/compute_deformation')
+    obj = CATALOGUE['strip_60']
+
+    def ask(vertices, faces, object_id):
+        scan = scanned('strip_60', object_id)
+        scan.mesh = mesh_to_msg(vertices, faces)
+        return ros_client.call(compute, ComputeDeformation.Request(object=scan), timeout=60.0)
+    clean = ask(obj.mesh.vertices, obj.mesh.faces, 'clean')
+    assert clean.success and clean.model.section_method == 'slice', clean.message
+    assert clean.model.scan_watertight and clean.model.scan_open_edges == 0
+    reference = clean.model.tip_deflection
+    rough = ask(*noisy(*dense(obj.mesh.vertices, obj.mesh.faces), 0.0005, 0), 'noisy')
+    assert rough.success, rough.message
+    m = rough.model
+    assert abs(m.tip_deflection / reference - 1.0) < 0.05
+    assert m.section_method == 'robust' and m.scan_watertight
+    assert abs(m.scan_noise - 0.0005) < 0.00015 and 'robust sections' in m.scan_verdict
+    assert abs(m.length - 0.06) < 0.0005  # not the outermost noisy vertices
+    above = ask(*one_sided(obj.mesh.vertices, obj.mesh.faces), 'one-sided')
+    assert above.success, above.message
+    m = above.model
+    assert abs(m.tip_deflection / reference - 1.0) < 0.10
+    assert m.section_method == 'slice_closed' and not m.scan_watertight
+    assert m.scan_open_edges > 0 and 'open (' in m.scan_verdict
+    for name, text in (('L thick', 'the centreline is not straight'),
+                       ('fork', 'the part branches')):
+        refused = ask(*non_strips()[name], name)
+        assert not refused.success and refused.error_code == Codes.INVALID_MESH
+        assert text in refused.message and 'expected' in refused.message
