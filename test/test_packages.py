@@ -28,14 +28,13 @@ KEYS = {
     'catkin_pkg': 'python3-catkin-pkg-modules', 'rclpy': 'rclpy', 'launch': 'launch',
     'launch_ros': 'launch_ros', 'ament_flake8': 'ament_flake8', 'ament_pep257': 'ament_pep257',
 }
-#: imports with no rosdep key on Ubuntu 24.04 + Jazzy (test/rosdep_keys.txt says where that was
-#: checked) -> their PyPI requirement: not declared in package.xml (rosdep would stop on an
-#: unknown key), installed by the README's pip line of the ROS install path
-PIP_ONLY = {
-    'mcap': 'mcap', 'mcap_ros2': 'mcap', 'zstandard': 'zstandard', 'rosbags': 'rosbags',
-    'dask': 'dask', 'distributed': 'distributed', 'ngsolve': 'ngsolve', 'netgen': 'ngsolve',
-    'manifold3d': 'manifold3d',
-}
+#: imports whose PyPI package rosdistro has no key for: their keys are defined by the
+#: workspace's own rosdep source (tools/rosdep.yaml, added to rosdep by the README's ROS path)
+KEYS.update({'mcap': 'python3-mcap-pip', 'zstandard': 'python3-zstandard-pip',
+             'rosbags': 'python3-rosbags-pip', 'dask': 'python3-dask-pip',
+             'distributed': 'python3-distributed-pip', 'ngsolve': 'python3-ngsolve-pip',
+             'netgen': 'python3-ngsolve-pip', 'manifold3d': 'python3-manifold3d-pip'})
+OWN_ROSDEP = WORKSPACE / 'tools' / 'rosdep.yaml'
 #: modules of the test tree itself (conftest and helpers next to the tests)
 LOCAL = {'conftest'}
 ROSDEP_KEYS = WORKSPACE / 'test' / 'rosdep_keys.txt'
@@ -69,8 +68,7 @@ def _undeclared(package: str) -> Dict[str, str]:
         # tests and benchmarks may use their test_depends too
         in_test = bool({'test', 'benchmarks'} & set(path.relative_to(root).parts))
         for name, line in _imports(path):
-            if name in sys.stdlib_module_names or name == package or name in local or \
-                    name in PIP_ONLY:
+            if name in sys.stdlib_module_names or name == package or name in local:
                 continue
             key = KEYS.get(name, name)
             if key not in (test if in_test else run):
@@ -156,6 +154,12 @@ def _pinned_keys() -> Set[str]:
             if line.strip() and not line.startswith('#')}
 
 
+def _own_keys() -> Dict[str, list]:
+    import yaml
+    rules = yaml.safe_load(OWN_ROSDEP.read_text())
+    return {key: rule['ubuntu']['pip']['packages'] for key, rule in rules.items()}
+
+
 @pytest.mark.linter
 @pytest.mark.parametrize('package', sorted(PACKAGES))
 def test_every_package_xml_key_is_a_known_rosdep_key(package):
@@ -163,21 +167,20 @@ def test_every_package_xml_key_is_a_known_rosdep_key(package):
     pkg = parse_package(str(PACKAGES[package] / 'package.xml'))
     keys = {d.name for d in pkg.build_depends + pkg.buildtool_depends + pkg.exec_depends
             + pkg.build_export_depends + pkg.test_depends + pkg.doc_depends}
-    unknown = sorted(keys - _pinned_keys() - set(PACKAGES))
-    assert not unknown, (f'{package}/package.xml uses {unknown}, not in {ROSDEP_KEYS.name} '
-                         '(rosdep install would stop on a key rosdistro does not define: '
-                         'find the key in rosdistro, or install it by pip, PIP_ONLY)')
+    unknown = sorted(keys - _pinned_keys() - set(_own_keys()) - set(PACKAGES))
+    assert not unknown, (f'{package}/package.xml uses {unknown}, neither in '
+                         f'{ROSDEP_KEYS.name} (rosdistro) nor in tools/rosdep.yaml (rosdep '
+                         'install would stop on a key it cannot locate)')
 
 
 @pytest.mark.linter
-def test_the_pip_only_imports_are_in_the_readme_ros_path_and_the_lock():
+def test_the_own_rosdep_keys_are_pinned_in_the_lock_and_not_in_rosdistro():
+    requirements = (WORKSPACE / 'requirements.txt').read_text()
+    own = _own_keys()
+    assert not set(own) & _pinned_keys()  # a key rosdistro has is taken from rosdistro
+    for key, packages in own.items():
+        for name in packages:
+            assert f'\n{name}==' in requirements, (key, name)
     readme = (WORKSPACE / 'README.md').read_text()
     section = readme.split('## ROS install path', 1)[1].split('\n## ', 1)[0]
-    block = section.split('```bash', 1)[1].split('```', 1)[0]
-    pip = ' '.join(line for line in block.replace('\\\n', ' ').splitlines()
-                   if 'pip install' in line)
-    requirements = (WORKSPACE / 'requirements.txt').read_text()
-    for requirement in sorted(set(PIP_ONLY.values())):
-        assert requirement in pip.split() or any(w.startswith(requirement + '==')
-                                                 for w in pip.split()), (requirement, pip)
-        assert f'\n{requirement}==' in requirements, requirement
+    assert 'tools/rosdep.yaml' in section and 'PIP_CONSTRAINT' in section

@@ -52,7 +52,7 @@ import zlib
 
 import numpy as np
 
-from pegflex_sim.chain import body_angles, Chain, joint_inertia
+from pegflex_sim.chain import body_angles, Chain, joint_inertia, section_extents
 from pegflex_sim.evaluate import evaluate_fast, prepare, PreparedObject, SweepSettings
 
 #: Truths a stand-in can use (see the module docstring).
@@ -266,36 +266,8 @@ class IndependentObject:
 
     def chain(self, offset: float, links: int) -> Chain:
         """Return the box chain of the free part with the grasp ``offset`` [m] deeper."""
-        chain = Chain.uniform(self.free_length - offset, 1.0, 1.0, links)
-        mid = offset + chain.body_start + 0.5 * chain.body_length
-        return Chain(chain.free_length, chain.links, np.interp(mid, self.stations, self.width),
-                     np.interp(mid, self.stations, self.thickness))
-
-
-def section_extents(vertices: np.ndarray, faces: np.ndarray, stations: np.ndarray
-                    ) -> Tuple[np.ndarray, np.ndarray]:
-    """
-    Return the width (y) and thickness (z) extents [m] of a mesh's sections x = stations.
-
-    trimesh's multi-plane section; a station that cuts no material gets the neighbours'.
-    """
-    import trimesh
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    lo = float(vertices[:, 0].min())
-    sections = mesh.section_multiplane([lo, 0.0, 0.0], [1.0, 0.0, 0.0],
-                                       np.asarray(stations) - lo)
-    width = np.full(len(stations), np.nan)
-    thickness = np.full(len(stations), np.nan)
-    for i, path in enumerate(sections):
-        if path is not None and len(path.vertices):
-            lo_, hi_ = path.to_3D().bounds  # back in the mesh's frame
-            width[i], thickness[i] = float(hi_[1] - lo_[1]), float(hi_[2] - lo_[2])
-    ok = np.isfinite(width)
-    if not np.any(ok):
-        raise ValueError('the mesh has no cross-section along its free length')
-    width = np.interp(stations, np.asarray(stations)[ok], width[ok])
-    thickness = np.interp(stations, np.asarray(stations)[ok], thickness[ok])
-    return width, thickness
+        return Chain.from_extents(self.free_length - offset, self.stations - offset,
+                                  self.width, self.thickness, links)
 
 
 def solid(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,8 @@ from pegflex_msgs.action import ExecuteInsertion
 from pegflex_msgs.msg import InsertionOutcome
 from pegflex_msgs.srv import GraspObject
 from pegflex_sim.cell import ArmLimits, SimCell
-from pegflex_sim.conversions import image_msg, joint_state_msg, markers_msg, object_from_model
+from pegflex_sim.conversions import (extents_from_scan, image_msg, joint_state_msg, markers_msg,
+                                     object_from_model)
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
@@ -160,8 +161,9 @@ class ArmSim(Node):
             return response
         try:
             object_id, section, material = object_from_model(request.model)
+            extents = extents_from_scan(request.object, request.model)
             response.message = self._cell.grasp(object_id, section, material,
-                                                request.model.beam_model or 'auto')
+                                                request.model.beam_model or 'auto', extents)
         except (ValueError, RuntimeError) as exc:
             response.error_code = GraspObject.Response.INVALID_OBJECT
             response.message = f'cannot grasp the object: {exc}'

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import math
 import threading
 import time
-from typing import Any, Callable, Dict, Mapping, Optional
+from typing import Any, Callable, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -124,18 +124,25 @@ class SimCell:
         return self.chain is not None
 
     def grasp(self, object_id: str, section: Any, material: Any,
-              beam_model: str = 'auto') -> str:
+              beam_model: str = 'auto', extents: Optional[Tuple[Any, Any, Any]] = None) -> str:
         """
         Hold a modelled object: build its chain, close the fingers on its thickness.
 
         :param section: pegflex_model.section.Section of the free length.
         :param material: pegflex_model.material.Material.
+        :param extents: (s, width, thickness) of the object's real sections along its free
+            length [m] (:func:`pegflex_sim.conversions.extents_from_scan`): the chain's boxes
+            take them, so the clearance is the real one; None: the rectangle of the section's
+            A and I (exact for a rectangular section).
         :return: a one-line description.
         :raises ValueError: an unusable section or material.
         """
         from pegflex_model.beam import solve_beam
-        chain = Chain.from_section(section.s, section.area, section.inertia, section.width,
-                                   self.links)
+        if extents is not None:
+            chain = Chain.from_extents(float(section.s[-1]), *extents, links=self.links)
+        else:
+            chain = Chain.from_section(section.s, section.area, section.inertia, section.width,
+                                       self.links)
         solve_beam(section, material, 0.0, beam_model)  # fails early on a bad model
         with self.lock:
             inertia = np.interp(chain.joint_s, section.s, section.inertia)

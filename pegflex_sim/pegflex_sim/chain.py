@@ -1,6 +1,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """
-The flexible object as a chain of rigid boxes (paper Fig. 6), ROS-free and numpy only.
+The flexible object as a chain of rigid boxes (paper Fig. 6), ROS-free.
+
+numpy only, but for :func:`section_extents`, which cuts a mesh's sections with trimesh.
 
 The free length ``L`` of the object is split into ``links`` segments of length ``l = L / links``.
 The revolute joints sit at the segment midpoints ``s_j = (j + 1/2) l`` (j = 0 .. links - 1): a
@@ -76,6 +78,25 @@ class Chain:
         a = np.interp(mid, s, area)
         h = np.sqrt(12.0 * np.interp(mid, s, inertia) / a)
         return cls(chain.free_length, chain.links, a / h, h)
+
+    @classmethod
+    def from_extents(cls, free_length: float, stations: Sequence[float], width: Sequence[float],
+                     thickness: Sequence[float], links: int = 20) -> 'Chain':
+        """
+        Return a chain whose bodies take the object's real section extents.
+
+        Each body is as wide and as thick as the section at its centre (``stations`` (k,) [m]
+        from the clamp line, increasing; ``width``, ``thickness`` (k,) [m] there, e.g. from
+        :func:`section_extents`): a round cable is as thick as it is, where
+        :meth:`from_section`'s ``sqrt(12 I / A)`` would make it 13 % thinner.
+        """
+        stations = np.asarray(stations, dtype=np.float64)
+        if stations.ndim != 1 or stations.size < 2 or np.any(np.diff(stations) <= 0.0):
+            raise ValueError('extents need stations strictly increasing, at least 2')
+        chain = cls.uniform(float(free_length), 1.0, 1.0, links)
+        mid = chain.body_start + 0.5 * chain.body_length
+        return cls(chain.free_length, chain.links, np.interp(mid, stations, width),
+                   np.interp(mid, stations, thickness))
 
     @property
     def segment(self) -> float:
@@ -182,3 +203,29 @@ def place(chain: Chain, poses: Any, angles: Any) -> Tuple[np.ndarray, np.ndarray
     centres = np.stack([start_x + 0.5 * step_x, start_z + 0.5 * step_z], axis=-1)
     tip = np.stack([start_x[:, -1] + step_x[:, -1], start_z[:, -1] + step_z[:, -1]], axis=-1)
     return centres, directions, tip
+
+
+def section_extents(vertices: np.ndarray, faces: np.ndarray, stations: np.ndarray
+                    ) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the width (y) and thickness (z) extents [m] of a mesh's sections x = stations.
+
+    trimesh's multi-plane section; a station that cuts no material gets the neighbours'.
+    """
+    import trimesh
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    lo = float(vertices[:, 0].min())
+    sections = mesh.section_multiplane([lo, 0.0, 0.0], [1.0, 0.0, 0.0],
+                                       np.asarray(stations) - lo)
+    width = np.full(len(stations), np.nan)
+    thickness = np.full(len(stations), np.nan)
+    for i, path in enumerate(sections):
+        if path is not None and len(path.vertices):
+            lo_, hi_ = path.to_3D().bounds  # back in the mesh's frame
+            width[i], thickness[i] = float(hi_[1] - lo_[1]), float(hi_[2] - lo_[2])
+    ok = np.isfinite(width)
+    if not np.any(ok):
+        raise ValueError('the mesh has no cross-section along its free length')
+    width = np.interp(stations, np.asarray(stations)[ok], width[ok])
+    thickness = np.interp(stations, np.asarray(stations)[ok], thickness[ok])
+    return width, thickness

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 """The one module of pegflex_sim that converts messages to core types and back."""
 
-from typing import Any, Sequence, Tuple
+from typing import Any, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
@@ -27,6 +27,33 @@ def object_from_model(model: Any) -> Tuple[str, Any, Any]:
                          f'({len(model.section_s)} section_s samples, expected at least 2): '
                          'send the model /pegflex/compute_deformation returns')
     return model.object_id, section_from_model_msg(model), material_from_msg(model.material)
+
+
+def extents_from_scan(scan: Any, model: Any, stations: int = 101
+                      ) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """
+    Return the real section extents of a scanned object along its free length, or None.
+
+    The scan's mesh is placed as the model placed it (``model.scan_pose``: frame gripper in
+    the mesh frame), then cut across at ``stations`` points from the clamp line to the tip
+    (:func:`pegflex_sim.chain.section_extents`). None when the scan carries no mesh.
+
+    :return: (s (k,) [m] from the clamp line, width (k,) [m], thickness (k,) [m]).
+    """
+    from pegflex_model.conversions import scan_mesh
+    from scipy.spatial.transform import Rotation
+    from pegflex_sim.chain import section_extents
+    vertices, faces = scan_mesh(scan)
+    if len(vertices) < 4 or len(faces) < 4:
+        return None
+    p, q = model.scan_pose.position, model.scan_pose.orientation
+    rotation = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix().T  # rows: gripper axes
+    local = (vertices - np.array([p.x, p.y, p.z])) @ rotation.T
+    free = float(model.free_length)
+    s = np.linspace(0.0, free, int(stations))
+    inset = 1e-6 * free  # a cut exactly on the clamp line or the tip face is ambiguous
+    width, thickness = section_extents(local, faces, np.clip(s, inset, free - inset))
+    return s, width, thickness
 
 
 #: How a scan's mesh goes into ScannedObject: packed arrays, or a shape_msgs/Mesh.

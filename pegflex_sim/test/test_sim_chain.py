@@ -8,7 +8,8 @@ from pegflex_common.cell_geometry import CellGeometry
 from pegflex_model.beam import solve_beam
 from pegflex_model.material import Material
 from pegflex_model.section import Section
-from pegflex_sim.chain import body_angles, Chain, joint_angles, joint_inertia, place
+from pegflex_sim.chain import (body_angles, Chain, joint_angles, joint_inertia, place,
+                               section_extents)
 from pegflex_sim.world import World
 import pytest
 
@@ -97,3 +98,21 @@ def test_joint_inertia_is_the_harmonic_mean_over_each_segment():
     assert np.allclose(np.delete(lumped, 2), 2e-12, rtol=0.02)
     with pytest.raises(ValueError, match='inertia > 0'):
         joint_inertia(chain, s, -inertia)
+
+
+def test_from_extents_takes_a_round_section_as_thick_as_it_is():
+    import trimesh
+    radius, length = 0.0015, 0.06
+    cable = trimesh.creation.cylinder(radius=radius, height=length, sections=128)
+    cable.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    cable.apply_translation([0.5 * length, 0.0, 0.0])  # x from 0 to the length
+    stations = np.linspace(0.001, length - 0.001, 41)
+    width, thickness = section_extents(cable.vertices, cable.faces, stations)
+    assert np.allclose(width, 2 * radius, rtol=1e-3)
+    assert np.allclose(thickness, 2 * radius, rtol=1e-3)
+    chain = Chain.from_extents(length - 0.001, stations, width, thickness, links=8)
+    assert np.allclose(chain.thickness, 2 * radius, rtol=1e-3)
+    # the rectangle of the same A and I is sqrt(3) r thick: 13 % thinner
+    area, inertia = np.pi * radius ** 2, np.pi * radius ** 4 / 4
+    rect = Chain.from_section(stations, np.full(41, area), np.full(41, inertia), 0.003, 8)
+    assert rect.thickness[0] == pytest.approx(np.sqrt(3) * radius)

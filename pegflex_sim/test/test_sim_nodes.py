@@ -531,3 +531,46 @@ def test_a_bad_start_up_parameter_is_one_fatal_line_and_exit_2(spawn, ros_exe, e
     assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0], fatal
     assert reason in fatal[0]
     assert 'Traceback' not in node.output()
+
+
+def test_a_round_cable_is_judged_with_its_real_thickness(spawn, ros_exe, ros_client):
+    # issue #12 item 5: the box chain of A and I alone makes a 3 mm round cable
+    # sqrt(12 I / A) = 2.6 mm thick, and its clearance exceeds the physical maximum
+    import trimesh
+    from builtin_interfaces.msg import Time
+    from pegflex_model.material import Material
+    from pegflex_model.pipeline import model_mesh
+    from pegflex_sim.conversions import scanned_object_msg
+    g = load()
+    radius = 0.0015
+    cable = trimesh.creation.cylinder(radius=radius, height=0.06, sections=64)
+    cable.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 1, 0]))
+    material = Material(density=1200.0, youngs_modulus=5e7)
+    deformation = model_mesh(cable.vertices, cable.faces, material, 0.006)
+    model = deformation_to_msg(deformation, 'cable')
+    scan = scanned_object_msg('cable', cable.vertices, cable.faces, material, 0.006, Time(),
+                              'scanner')
+    node = spawn(ros_exe('pegflex_sim', 'arm_sim'), '--ros-args', '-p', 'links:=10',
+                 '-p', 'real_time_factor:=0.0')
+    node.wait_for_output('arm_sim ready', timeout=60)
+    grasp = ros_client.node.create_client(GraspObject, '/pegflex/grasp')
+    action = ActionClient(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion')
+    traj = plan_insertion(deformation.section, material, (0.5, 0.5, 0.5), g)
+    stamp = ros_client.node.get_clock().now().to_msg()
+    goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'cable', stamp), model=model)
+    physical = 0.5 * (g.hole_height - 2.0 * radius)  # the most a 3 mm cable can clear
+    clearances = {}
+    for label, request in (('scan', GraspObject.Request(object=scan, model=model)),
+                           ('model only', GraspObject.Request(model=model))):
+        reply = ros_client.call(grasp, request)
+        assert reply.success, reply.message
+        _, result = send(ros_client, action, goal)
+        outcome = ros_client.wait(result, 90.0).result
+        assert outcome.success, outcome.message
+        clearances[label] = outcome.min_clearance
+    # with the scan, the chain takes the real extents: never above the physical bound
+    assert clearances['scan'] <= physical + 1e-5, clearances
+    # without it, the rectangle of A and I: sqrt(3) r thick, thinner than the cable by
+    # (2 - sqrt(3)) r, so on the same path the rim seems half that farther away
+    assert clearances['model only'] - clearances['scan'] == pytest.approx(
+        0.5 * (2.0 - math.sqrt(3.0)) * radius, abs=2e-5), clearances
