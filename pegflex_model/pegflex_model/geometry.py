@@ -315,8 +315,14 @@ def _volume_centroid(v: np.ndarray, f: np.ndarray,
     return float(volume), centroid
 
 
+#: A face's two edges the plane crosses, by which of its vertices lie below it (bit i: vertex
+#: i; 0 and 7 never occur): the edges at the vertex alone on its side, in ascending order.
+_CROSSING_EDGES = np.array([[0, 1], [0, 2], [0, 1], [1, 2], [1, 2], [0, 1], [0, 2], [0, 1]])
+
+
 def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
-                   normals: np.ndarray = None, open_edges: np.ndarray = None) -> dict:
+                   normals: np.ndarray = None, open_edges: np.ndarray = None,
+                   extents: bool = True) -> dict:
     """
     Cut the mesh (already in the object frame, x = length) by planes x = stations.
 
@@ -333,10 +339,12 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
 
     :returns: dict of (k,) arrays over the stations: area, first moments sy, sz, second moment
         izz = int z^2 dA, extents ymin, ymax, zmin, zmax; and the bottom segments
-        (station index, y1, z1, y2, z2) of faces whose normal points down.
+        (station index, y1, z1, y2, z2) of faces whose normal points down; with
+        ``extents=False`` only the moments, ``open_ends`` and ``segments`` (less work: the
+        profile, the robust bands and the strip check need no more).
     """
-    tri = v[f]
-    lx = tri[:, :, 0]
+    x, y, z = (np.ascontiguousarray(v[:, i]) for i in range(3))
+    lx = x[f]                                           # (m, 3): only x of every face
     lo = np.searchsorted(stations, lx.min(axis=1), side='right')
     hi = np.searchsorted(stations, lx.max(axis=1), side='right')   # min < station <= max
     counts = np.maximum(hi - lo, 0)
@@ -344,26 +352,25 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     start = np.repeat(lo, counts)
     offset = np.arange(face.size) - np.repeat(np.cumsum(counts) - counts, counts)
     station = start + offset
-    p = tri[face]                                       # (P, 3, 3)
-    d = p[:, :, 0] - stations[station][:, None]         # signed distance to the plane
+    fv = f[face]                                        # (P, 3) vertices of the cut faces
+    d = x[fv] - stations[station][:, None]              # signed distance to the plane
     neg = d < 0.0                                       # a vertex on the plane counts as > 0
-    a_idx = np.array([0, 1, 2])
-    b_idx = np.array([1, 2, 0])
-    crossing = neg[:, a_idx] != neg[:, b_idx]           # exactly two edges per pair
-    rows, edges = np.nonzero(crossing)
-    edges = edges.reshape(-1, 2)
-    rows = rows.reshape(-1, 2)[:, 0]
-    da, db = d[rows[:, None], a_idx[edges]], d[rows[:, None], b_idx[edges]]
-    pa, pb = p[rows[:, None], a_idx[edges]], p[rows[:, None], b_idx[edges]]
-    pts = pa + (pb - pa) * (da / (da - db))[:, :, None]  # (P, 2, 3)
+    # the two crossing edges (from their vertex pattern; edge i runs from vertex i to i + 1)
+    code = neg[:, 0] + 2 * neg[:, 1].astype(np.intp) + 4 * neg[:, 2]
+    edges = _CROSSING_EDGES[code]                       # (P, 2) edge indices, ascending
+    ends = (edges + 1) % 3
+    da, db = np.take_along_axis(d, edges, 1), np.take_along_axis(d, ends, 1)
+    va, vb = np.take_along_axis(fv, edges, 1), np.take_along_axis(fv, ends, 1)
+    t = da / (da - db)
+    py, pz = (c[va] + (c[vb] - c[va]) * t for c in (y, z))  # (P, 2) the segments' ends
     if normals is None:
         import trimesh
         normals = trimesh.triangles.cross(v[f])
-    normal = normals[face]
-    y1, z1, y2, z2 = pts[:, 0, 1], pts[:, 0, 2], pts[:, 1, 1], pts[:, 1, 2]
-    swap = (y2 - y1) * (-normal[:, 2]) + (z2 - z1) * normal[:, 1] < 0.0
+    y1, z1, y2, z2 = py[:, 0], pz[:, 0], py[:, 1], pz[:, 1]
+    swap = (y2 - y1) * (-normals[face, 2]) + (z2 - z1) * normals[face, 1] < 0.0
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
     z1, z2 = np.where(swap, z2, z1), np.where(swap, z1, z2)
+    normal = normals[face] if extents else None
     k = stations.size
     out_open = np.zeros(k, dtype=np.int64)
     if open_edges is not None:
@@ -379,7 +386,7 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
             d = np.stack([closing[4] - closing[2], -(closing[3] - closing[1])], axis=1)
             extra = np.zeros((d.shape[0], 3))
             extra[:, 1:] = d                                # outward normal (dz, -dy)
-            normal = np.concatenate([normal, extra])
+            normal = np.concatenate([normal, extra]) if extents else None
     c = y1 * z2 - y2 * z1
     out = {
         'area': np.bincount(station, 0.5 * c, k),
@@ -387,6 +394,10 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         'sz': np.bincount(station, (z1 + z2) * c / 6.0, k),
         'izz': np.bincount(station, (z1 * z1 + z1 * z2 + z2 * z2) * c / 12.0, k),
     }
+    out['open_ends'] = out_open
+    out['segments'] = (station, y1, z1, y2, z2)
+    if not extents:
+        return out
     for name, values, fn, init in (('ymin', np.minimum(y1, y2), np.minimum, np.inf),
                                    ('ymax', np.maximum(y1, y2), np.maximum, -np.inf),
                                    ('zmin', np.minimum(z1, z2), np.minimum, np.inf),
@@ -398,8 +409,6 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     unit = normal / np.where(norm > 0.0, norm, 1.0)
     down = unit[:, 2] < -0.5
     out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
-    out['open_ends'] = out_open
-    out['segments'] = (station, y1, z1, y2, z2)
     return out
 
 
@@ -585,16 +594,28 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     Return ((m, 3) bool open-edge mask, median angle between neighbouring faces [deg]).
 
     Edge i of face j runs from f[j, i] to f[j, (i + 1) % 3]; it is open when no other face
-    uses it (trimesh's ``edges_sorted`` and ``grouping.group_rows``); the angles are trimesh's
-    ``face_adjacency_angles`` (faces sharing an edge).
+    uses it; the angles are between the unit normals of the two faces sharing an edge used
+    exactly twice (what trimesh's ``edges_sorted``, ``group_rows`` and
+    ``face_adjacency_angles`` give). Written here on one numpy ``argsort`` of the edges as
+    int64 keys: trimesh groups the edges twice (the open ones, then its adjacency) and
+    builds its cache around them, 0.1 s of a 54k-face model's 0.25 s (measured). The angle
+    only tells a noisy scan from a clean one (``TOL.rough_angle``); below
+    ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
-    import trimesh
-    mesh = trimesh.Trimesh(vertices=v, faces=f, face_normals=normals / np.linalg.norm(
-        normals, axis=1, keepdims=True), process=False, validate=False)
-    single = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+    edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = edges[:, 0] * np.int64(v.shape[0]) + edges[:, 1]
+    order = np.argsort(key)
+    ordered = key[order]
+    first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
+    count = np.diff(np.append(first, ordered.size))
     mask = np.zeros(f.size, dtype=bool)
-    mask[single] = True
-    angles = mesh.face_adjacency_angles
+    mask[order[first[count == 1]]] = True
+    if f.shape[0] < TOL.rough_min_faces:
+        return mask.reshape(-1, 3), 0.0
+    two = first[count == 2]
+    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    cos = np.einsum('ij,ij->i', unit[order[two] // 3], unit[order[two + 1] // 3])
+    angles = np.arccos(np.clip(cos, -1.0, 1.0))
     angle = float(np.degrees(np.median(angles))) if angles.size else 0.0
     return mask.reshape(-1, 3), angle
 
@@ -622,7 +643,8 @@ def _profile(local: np.ndarray, f: np.ndarray, normals: np.ndarray, open_mask: n
     """Return the closed-chain section profile over the whole length: x, area, volume."""
     inset = TOL.slice_inset * (x_ends[1] - x_ends[0])
     x = np.linspace(x_ends[0] + inset, x_ends[1] - inset, TOL.profile_stations)
-    cut = slice_sections(local, f, x, normals, open_mask if open_mask.any() else None)
+    cut = slice_sections(local, f, x, normals, open_mask if open_mask.any() else None,
+                         extents=False)
     area = cut['area']
     volume = float(np.trapezoid(area, x))
     centroid = np.array([np.trapezoid(x * area, x), np.trapezoid(cut['sy'], x),
@@ -729,7 +751,8 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     offsets = np.linspace(-half, half, TOL.band_slices + 2)[1:-1]
     sub = (centres[:, None] + offsets[None, :]).reshape(-1)
     order = np.argsort(sub)
-    cut = slice_sections(local, f, sub[order], normals, open_mask if open_mask.any() else None)
+    cut = slice_sections(local, f, sub[order], normals, open_mask if open_mask.any() else None,
+                         extents=False)
     back = np.empty_like(order)
     back[order] = np.arange(order.size)
     mean = {key: cut[key][back].reshape(n, -1).mean(axis=1) for key in ('area', 'sy', 'sz')}
@@ -798,8 +821,10 @@ def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -
     """
     import trimesh
     mesh = trimesh.Trimesh(vertices=local.copy(), faces=f, process=False, validate=False)
+    # its operator as CSR: trimesh builds COO, whose product is ~2x slower per iteration
+    operator = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
     trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
-                                       volume_constraint=False)
+                                       volume_constraint=False, laplacian_operator=operator)
     return np.asarray(mesh.vertex_normals)[:, 2]
 
 
@@ -830,7 +855,7 @@ def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     """
     length = x_ends[1] - x_ends[0]
     x = np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
-    cut = slice_sections(local, f, x, normals, open_mask)
+    cut = slice_sections(local, f, x, normals, open_mask, extents=False)
     area = cut['area']
     keep = area > 0.0
     if np.count_nonzero(keep) < 4:
