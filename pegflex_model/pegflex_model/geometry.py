@@ -602,8 +602,10 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
-    edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    key = edges[:, 0] * np.int64(v.shape[0]) + edges[:, 1]
+    nxt = np.roll(f, -1, axis=1)                         # edge i's end vertex
+    lo, hi = np.minimum(f, nxt).reshape(-1), np.maximum(f, nxt).reshape(-1)
+    dtype = np.int32 if v.shape[0] < 46340 else np.int64  # int32 keys sort faster
+    key = lo.astype(dtype) * dtype(v.shape[0]) + hi.astype(dtype)
     order = np.argsort(key)
     ordered = key[order]
     first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
