@@ -18,7 +18,13 @@ arrives. Its table (scans sent, models and features received, first publish to l
 features, time per scan) is a section of the same page.
 
     source install/setup.bash && python pegflex_bringup/benchmarks/bench_cell.py [--objects 30]
-        [--burst 50 --burst-rate 100]
+        [--burst 50 --burst-rate 100] [--dense 20 --dense-faces 50000] [--dense-only]
+
+Then, unless ``--dense 0``, a dense scan (issue #12 item 6): strip_60 at ~50k faces, packed,
+published one at a time to a deformation_node and a feature_node of their own, publish ->
+/pegflex/features received, against the round trip of a uint8[] message of the same
+serialised size through an echo process, interleaved in the same run (goal: p50 at most 3x).
+``--dense-only`` runs that case alone and writes docs/benchmarks/cell_dense.md.
 """
 
 import argparse
@@ -212,6 +218,164 @@ def burst_section(count: int, rate: float, result: Dict) -> List[str]:
     return head + table + ['', verdict, '']
 
 
+def dense_scan(faces: int):
+    """Return (ScannedObject of strip_60 scanned at ~``faces`` faces, packed; its face count)."""
+    from pegflex_model.catalogue import CATALOGUE
+    from pegflex_model.conversions import material_to_msg, pack_mesh
+    from pegflex_model.scans import dense
+    from pegflex_msgs.msg import ScannedObject
+    obj = CATALOGUE['strip_60']
+    v, f = dense(obj.mesh.vertices, obj.mesh.faces, target_faces=faces)
+    scan = ScannedObject(object_id='dense', material=material_to_msg(obj.material),
+                         grasp_depth=obj.grasp_depth)
+    scan.mesh_vertices, scan.mesh_triangles = pack_mesh(v, f)
+    return scan, int(f.shape[0])
+
+
+def echo() -> int:
+    """Republish every /bench/bytes_in UInt8MultiArray on /bench/bytes_out (the round trip)."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import UInt8MultiArray
+    rclpy.init()
+    node = rclpy.create_node('bench_cell_echo')
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    out = node.create_publisher(UInt8MultiArray, '/bench/bytes_out', qos)
+    node.create_subscription(UInt8MultiArray, '/bench/bytes_in', out.publish, qos)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    return 0
+
+
+def run_dense(count: int, faces: int, exe: Callable[[str, str], str], params: str) -> Dict:
+    """
+    Time ``count`` dense scans, published -> /pegflex/features received, one at a time.
+
+    Against, in the same run and interleaved scan by scan, the round trip of a uint8[]
+    message (std_msgs/UInt8MultiArray) of the scan's serialised size through an echo node in
+    a process of its own. Returns {'scan': ms list, 'bytes': ms list, 'size': bytes, 'faces',
+    'matched', 'log'}.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from pegflex_msgs.msg import ObjectFeatures, ScannedObject
+    from std_msgs.msg import UInt8MultiArray
+    scan, faces = dense_scan(faces)
+    size = len(serialize_message(scan))
+    payload = UInt8MultiArray()
+    payload.data = bytes(size)
+    log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
+    argvs = [[exe('pegflex_model', name), '--ros-args', '--params-file', params]
+             for name in ('deformation_node', 'feature_node')]
+    argvs.append([sys.executable, os.path.abspath(__file__), '--echo'])
+    procs = [subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                              start_new_session=True) for argv in argvs]
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    result = {'scan': [], 'bytes': [], 'size': size, 'faces': faces, 'matched': False,
+              'log': log.name}
+    arrived = {}
+    event = threading.Event()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_cell_dense', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+
+    def on(key: str) -> Callable:
+        def got(msg) -> None:
+            arrived.setdefault(key(msg), time.monotonic())
+            event.set()
+        return got
+    try:
+        features = node.create_subscription(ObjectFeatures, '/pegflex/features',
+                                            on(lambda m: m.object_id), qos)
+        back = node.create_subscription(UInt8MultiArray, '/bench/bytes_out',
+                                        on(lambda m: 'bytes'), qos)
+        publisher = node.create_publisher(ScannedObject, '/pegflex/scan', qos)
+        bytes_out = node.create_publisher(UInt8MultiArray, '/bench/bytes_in', qos)
+        spinner.start()
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and all(p.poll() is None for p in procs):
+            readers = node.get_subscriptions_info_by_topic('/pegflex/deformation')
+            if (matched(node, publisher, 'deformation_node')
+                    and published_by(features, node, 'feature_node')
+                    and 'feature_node' in {info.node_name for info in readers}
+                    and matched(node, bytes_out, 'bench_cell_echo')
+                    and published_by(back, node, 'bench_cell_echo')):
+                result['matched'] = True
+                break
+            time.sleep(0.05)
+        if not result['matched']:
+            return result
+
+        def once(publish: Callable, key: str) -> float:
+            event.clear()
+            arrived.pop(key, None)
+            started = time.monotonic()
+            publish()
+            limit = started + 30.0
+            while key not in arrived and time.monotonic() < limit:
+                event.wait(0.1)
+                event.clear()
+            return (arrived[key] - started) * 1e3 if key in arrived else float('nan')
+        for i in range(count + 1):          # the first of each is a warm-up, not counted
+            scan.object_id = f'dense{os.getpid()}-{i:03d}'
+            took_scan = once(lambda: publisher.publish(scan), scan.object_id)
+            took_bytes = once(lambda: bytes_out.publish(payload), 'bytes')
+            if i:
+                result['scan'].append(took_scan)
+                result['bytes'].append(took_bytes)
+            time.sleep(0.1)
+        return result
+    finally:
+        executor.shutdown()
+        spinner.join(10)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in procs:
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+
+
+def dense_section(count: int, result: Dict) -> List[str]:
+    """Return the page's Dense scan section (markdown lines) from ``run_dense``'s result."""
+    head = ['## Dense scan', '',
+            f"strip_60 scanned at {result['faces']} faces (pegflex_model.scans.dense), packed "
+            f"(mesh_vertices / mesh_triangles), {result['size'] / 1e6:.2f} MB serialised, "
+            'published by a node of this script to a deformation_node and a feature_node in '
+            "processes of their own (the cell's parameters), one scan at a time: publish -> "
+            '/pegflex/features received. Against, interleaved in the same run, the round trip '
+            'of a std_msgs/UInt8MultiArray of the same serialised size through an echo node '
+            'in a process of its own. Goal (issue #12 item 6): scan p50 at most 3x the round '
+            f'trip p50. n = {count} each, after one warm-up of each.', '']
+    if not result['matched']:
+        return head + ['The nodes were not matched within 60 s; nothing was published '
+                       f"(see {result['log']}).", '']
+    scan, echo_ms = np.array(result['scan']), np.array(result['bytes'])
+    rows = []
+    for name, v in (('scan published -> features received', scan),
+                    ('uint8[] round trip, same size', echo_ms)):
+        ok = v[np.isfinite(v)]
+        rows.append(f'| {name} | {np.percentile(ok, 50):.1f} | {np.percentile(ok, 90):.1f} | '
+                    f'{ok.size} of {v.size} |' if ok.size else f'| {name} | - | - | 0 |')
+    ratio = np.nanmedian(scan) / np.nanmedian(echo_ms)
+    verdict = (f'Ratio of the p50s: {ratio:.2f} (goal <= 3: '
+               f'{"met" if ratio <= 3.0 else "MISSED"}).')
+    return head + ['| path | p50 [ms] | p90 [ms] | n |', '|---|---:|---:|---:|'] + rows + [
+        '', verdict, '']
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--objects', type=int, default=30, help='scans to time')
@@ -224,13 +388,39 @@ def main() -> int:
                         help='scans in the burst case (0 = no burst)')
     parser.add_argument('--burst-rate', type=float, default=100.0,
                         help='[Hz] publish rate of the burst')
+    parser.add_argument('--dense', type=int, default=20,
+                        help='dense scans timed one at a time (0 = no dense case)')
+    parser.add_argument('--dense-faces', type=int, default=50000,
+                        help='faces of the dense scan')
+    parser.add_argument('--dense-only', action='store_true',
+                        help='only the dense case (no cell, no burst); written to --out')
+    parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     parser.add_argument('--out', default='')
     args = parser.parse_args()
+    if args.echo:
+        return echo()
     from ament_index_python.packages import get_package_prefix
 
     def exe(package: str, name: str) -> str:
         return os.path.join(get_package_prefix(package), 'lib', package, name)
 
+    if args.dense_only:
+        from pegflex_bringup.store import share_file
+        text = '\n'.join([
+            '# Cell latency: a dense scan', '',
+            f"Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}  ",
+            f'Machine: {platform.node()} {platform.machine()}, {cpu()}, Python '
+            f'{platform.python_version()}; load average {os.getloadavg()[0]:.2f}  ',
+            'Command: `source install/setup.bash && python pegflex_bringup/benchmarks/'
+            f'bench_cell.py --dense-only --dense {args.dense} --dense-faces {args.dense_faces}`',
+            '', *dense_section(args.dense, run_dense(args.dense, args.dense_faces, exe,
+                                                     share_file('config', 'cell.yaml')))])
+        print(text)
+        out = args.out or 'docs/benchmarks/cell_dense.md'
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        with open(out, 'w') as f:
+            f.write(text)
+        return 0
     log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
     scanner_args = ['-p', "objects:=['strip_40','strip_60','strip_80']", '-p', 'loop:=true',
                     '-p', f'period:={args.period}']
@@ -279,6 +469,10 @@ def main() -> int:
         burst = burst_section(args.burst, args.burst_rate,
                               run_burst(args.burst, args.burst_rate, exe,
                                         share_file('config', 'cell.yaml')))
+    if args.dense > 0:
+        from pegflex_bringup.store import share_file
+        burst += dense_section(args.dense, run_dense(args.dense, args.dense_faces, exe,
+                                                     share_file('config', 'cell.yaml')))
     successes = sum(m.group(2) == 'success' for m in rows[:args.objects])
     table = ['| stage | p50 [ms] | p90 [ms] | n |', '|---|---:|---:|---:|']
     for stage in STAGES:
@@ -295,7 +489,8 @@ def main() -> int:
         'Command: `source install/setup.bash && python pegflex_bringup/benchmarks/'
         f'bench_cell.py --objects {args.objects} --period {args.period}'
         f"{' --separate' if args.separate else ''}"
-        f" --burst {args.burst}{f' --burst-rate {args.burst_rate:g}' if args.burst else ''}`",
+        f" --burst {args.burst}{f' --burst-rate {args.burst_rate:g}' if args.burst else ''}"
+        f' --dense {args.dense}`',
         '',
         "scan_to_plan: from the scan's arrival at the coordinator (the arm idle) to the planned "
         'trajectory: model and features (deformation_node and feature_node on the topic '
