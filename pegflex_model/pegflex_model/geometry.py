@@ -310,7 +310,8 @@ def _volume_centroid(v: np.ndarray, f: np.ndarray,
     tri = v[f]
     vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - b) = a . b x c
     volume = vol6.sum() / 6.0
-    centroid = (vol6[:, None] * tri.sum(axis=1)).sum(axis=0) / (24.0 * volume) \
+    corners = tri[:, 0] + tri[:, 1] + tri[:, 2]          # tri.sum(axis=1), its bits, faster
+    centroid = (vol6[:, None] * corners).sum(axis=0) / (24.0 * volume) \
         if volume != 0.0 else np.zeros(3)
     return float(volume), centroid
 
@@ -344,9 +345,10 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         profile, the robust bands and the strip check need no more).
     """
     x, y, z = (np.ascontiguousarray(v[:, i]) for i in range(3))
-    lx = x[f]                                           # (m, 3): only x of every face
-    lo = np.searchsorted(stations, lx.min(axis=1), side='right')
-    hi = np.searchsorted(stations, lx.max(axis=1), side='right')   # min < station <= max
+    x0, x1, x2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]     # (an axis-1 min over 3 is slow)
+    lo = np.searchsorted(stations, np.minimum(np.minimum(x0, x1), x2), side='right')
+    hi = np.searchsorted(stations, np.maximum(np.maximum(x0, x1), x2), side='right')
+    # a face is cut by the stations with min < station <= max
     counts = np.maximum(hi - lo, 0)
     face = np.repeat(np.arange(f.shape[0]), counts)
     start = np.repeat(lo, counts)
