@@ -604,10 +604,10 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
-    nxt = np.roll(f, -1, axis=1)                         # edge i's end vertex
-    lo, hi = np.minimum(f, nxt).reshape(-1), np.maximum(f, nxt).reshape(-1)
     dtype = np.int32 if v.shape[0] < 46340 else np.int64  # int32 keys sort faster
-    key = lo.astype(dtype) * dtype(v.shape[0]) + hi.astype(dtype)
+    start = f.astype(dtype)
+    end = start[:, [1, 2, 0]]                            # edge i's end vertex
+    key = (np.minimum(start, end) * dtype(v.shape[0]) + np.maximum(start, end)).reshape(-1)
     order = np.argsort(key)
     ordered = key[order]
     first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
