@@ -13,7 +13,9 @@ e.g. slice_sections inside profile, are indented and counted in their parent too
 sag against the coarse catalogue mesh's (the dense path decimates nothing: the deviation is
 the method's, not a speed trade). Run from the workspace: ``python
 pegflex_model/benchmarks/bench_dense.py [--repeat 20] [--sigma 0.0005] [--faces 50000]``
-(ROS-free: PYTHONPATH=pegflex_model:pegflex_common is enough).
+(ROS-free: PYTHONPATH=pegflex_model:pegflex_common is enough; ``--out FILE`` also writes the
+figures there, e.g. docs/benchmarks/model_dense.md). To measure another version of the core
+in the same way (before / after), put its source first on PYTHONPATH.
 """
 
 import argparse
@@ -102,7 +104,13 @@ def main() -> int:
     parser.add_argument('--repeat', type=int, default=20)
     parser.add_argument('--sigma', type=float, default=0.0005, help='[m] vertex noise')
     parser.add_argument('--faces', type=int, default=50000, help='faces of the dense mesh')
+    parser.add_argument('--out', default='', help='also write the figures to this file')
     args = parser.parse_args()
+    lines = []
+
+    def say(text: str = '') -> None:
+        print(text)
+        lines.append(text)
     obj = CATALOGUE['strip_60']
     coarse = np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces)
     reference = model_mesh(*coarse, obj.material, obj.grasp_depth)
@@ -112,28 +120,35 @@ def main() -> int:
     cases = (('clean', thick), ('noisy', noisy(*thick, args.sigma, 0)),
              ('above', one_sided(*thick)))
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
-    print(f'Date: {stamp}')
-    print(f'Machine: {" ".join(platform.uname())}; CPU {_cpu()}')
+    say(f'Date: {stamp}')
+    say(f'Machine: {" ".join(platform.uname())}; CPU {_cpu()}')
     with open('/proc/loadavg') as load:
-        print(f'Load average: {load.read().split()[0]} (2-core machine: wall > CPU when loaded)')
-    print(f'strip_60, coarse mesh ({coarse[1].shape[0]} faces): sag {1e3 * ref_sag:.4f} mm')
+        say(f'Load average: {load.read().split()[0]} (2-core machine: wall > CPU when loaded)')
+    say(f'strip_60, coarse mesh ({coarse[1].shape[0]} faces): sag {1e3 * ref_sag:.4f} mm')
     for name, (v, f) in cases:
         wall, cpu = p50(lambda: model_mesh(v, f, obj.material, obj.grasp_depth), args.repeat)
         result = model_mesh(v, f, obj.material, obj.grasp_depth)
         sag = result.solution.tip_deflection
         features = feature_vector(result)
         spent = stage_times(v, f, obj.material, obj.grasp_depth)
-        print()
-        print(f'{name}: {f.shape[0]} faces, method {result.geometry.quality.method}; '
-              f'model_mesh p50 {wall:.1f} ms wall, {cpu:.1f} ms CPU (n = {args.repeat})')
-        print(f'  sag {1e3 * sag:.4f} mm, {100 * (sag / ref_sag - 1.0):+.3f} % against the '
-              f'coarse mesh; features max |diff| {np.max(np.abs(features - ref_features)):.2e}')
+        say()
+        say(f'{name}: {f.shape[0]} faces, method {result.geometry.quality.method}; '
+            f'model_mesh p50 {wall:.1f} ms wall, {cpu:.1f} ms CPU (n = {args.repeat})')
+        say(f'  sag {1e3 * sag:.4f} mm, {100 * (sag / ref_sag - 1.0):+.3f} % against the '
+            f'coarse mesh; features max |diff| {np.max(np.abs(features - ref_features)):.2e}')
         for _, stage, label in STAGES:
             if stage in spent:
                 calls, ms = spent[stage]
                 indent = '    ' if stage in NESTED else '  '
-                print(f'{indent}{label + f" x{calls}" * (calls > 1):<34} {ms:7.1f} ms CPU')
-        print(f'  {"total (one run, wrapped)":<34} {spent["total"][1]:7.1f} ms CPU')
+                say(f'{indent}{label + f" x{calls}" * (calls > 1):<34} {ms:7.1f} ms CPU')
+        say(f'  {"total (one run, wrapped)":<34} {spent["total"][1]:7.1f} ms CPU')
+    say()
+    say(f'Command: `python pegflex_model/benchmarks/bench_dense.py --repeat {args.repeat} '
+        f'--sigma {args.sigma:g} --faces {args.faces}` (core: {geometry.__file__})')
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text('# pegflex_model: a dense scan, stage by stage\n\n```\n'
+                                  + '\n'.join(lines) + '\n```\n')
     return 0
 
 
