@@ -18,8 +18,11 @@ several loops need no polygon assembly, and I(x) is taken about each section's c
 
 From trimesh: the face cross products and areas (``trimesh.triangles``). What trimesh does not
 serve stays here, the reason in each docstring: the oriented box (:func:`_canonical_frame`,
-:func:`_min_area_rectangle`), the volume integral (:func:`_volume_centroid`) and the slicer
-with the section moments (:func:`slice_sections`).
+:func:`_min_area_rectangle`), the volume integral (:func:`_volume_centroid`), the slicer
+with the section moments (:func:`slice_sections`) and the open edges with the face angles
+(:func:`_inspect`). A dense (~50k-face) scan is modelled whole, nothing decimated: every step
+is one numpy pass over the faces or the cut face-plane pairs
+(``benchmarks/bench_dense.py``).
 """
 
 from dataclasses import dataclass
@@ -598,9 +601,10 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     Edge i of face j runs from f[j, i] to f[j, (i + 1) % 3]; it is open when no other face
     uses it; the angles are between the unit normals of the two faces sharing an edge used
     exactly twice (what trimesh's ``edges_sorted``, ``group_rows`` and
-    ``face_adjacency_angles`` give). Written here on one numpy ``argsort`` of the edges as
-    int64 keys: trimesh groups the edges twice (the open ones, then its adjacency) and
-    builds its cache around them, 0.1 s of a 54k-face model's 0.25 s (measured). The angle
+    ``face_adjacency_angles`` give, to the bit: test_model_dense). Written here on one numpy
+    ``argsort`` of the edges as integer keys: trimesh groups the edges twice (the open ones,
+    then its adjacency) and builds its cache around them, about 0.1 s of a 54k-face model's
+    0.25 s (cProfile, measured on a loaded machine). The angle
     only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
