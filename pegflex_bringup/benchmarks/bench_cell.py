@@ -85,6 +85,24 @@ def burst_scans(count: int) -> List:
     return scans
 
 
+def _tear_down(executor, spinner, node, context, procs) -> None:
+    """Stop the measuring node, then the cell's processes (SIGINT, SIGKILL after 15 s)."""
+    import rclpy
+    executor.shutdown()
+    spinner.join(10)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    for proc in procs:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
 def run_burst(count: int, rate: float, exe: Callable[[str, str], str],
               params: str) -> Dict:
     """
@@ -155,19 +173,7 @@ def run_burst(count: int, rate: float, exe: Callable[[str, str], str],
             time.sleep(0.01)
         return result
     finally:
-        executor.shutdown()
-        spinner.join(10)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        for proc in procs:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGINT)
-        for proc in procs:
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        _tear_down(executor, spinner, node, context, procs)
 
 
 def burst_section(count: int, rate: float, result: Dict) -> List[str]:
@@ -333,19 +339,7 @@ def run_dense(count: int, faces: int, exe: Callable[[str, str], str], params: st
             time.sleep(0.1)
         return result
     finally:
-        executor.shutdown()
-        spinner.join(10)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        for proc in procs:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGINT)
-        for proc in procs:
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        _tear_down(executor, spinner, node, context, procs)
 
 
 def dense_section(count: int, result: Dict) -> List[str]:
