@@ -280,7 +280,31 @@ def render(results: Dict[str, Any]) -> str:
         quick=' (**--quick: a coarse truth and few trials; no figure here is a result**)'
         if meta['quick'] else '',
         table2='\n'.join(t2), gap='\n'.join(gap), results='\n'.join(rows + pooled),
-        goals='\n'.join(goals(ind['pooled_inside'] or ind['pooled'])))
+        goals='\n'.join(goals(ind['pooled_inside'] or ind['pooled'])),
+        retired=retired_text(results))
+
+
+def render_again(args: argparse.Namespace) -> int:
+    """``study --render``: the page again from results.json (retired draws read anew)."""
+    from pegflex_lab.task import task as task_setting
+    try:
+        key = task_setting(args.task).key
+    except ValueError as exc:
+        print(f'study: {exc}', file=sys.stderr)
+        return 2
+    page, data = outputs(args.out, key)
+    if not os.path.exists(data):
+        print(f'study: --render needs {data} (written by a run)', file=sys.stderr)
+        return 2
+    with open(data) as f:
+        results = json.load(f)
+    results['retired'] = retired_draws(data)
+    with open(data, 'w') as f:
+        json.dump(results, f, indent=1)
+    with open(page, 'w') as f:
+        f.write(render(results))
+    print(f'study: wrote {page} from {data}')
+    return 0
 
 
 def _fem_text(settings: Any) -> str:
@@ -324,7 +348,62 @@ def build_parser() -> argparse.ArgumentParser:
                    'independent truth (default 200; 4 with --quick; 0: no two-step)')
     p.add_argument('--quick', action='store_true', help='a 4^3 grid, a coarse truth, few '
                    'objects and trials: checks every path, gives no result')
+    p.add_argument('--render', action='store_true', help='write the page again from the '
+                   "setting's results.json in --out (and its retired draws), without a run")
     return p
+
+
+def retired_draws(data: str) -> List[Dict[str, Any]]:
+    """
+    Return the retired held-out draws' pooled results kept beside a results file.
+
+    A held-out draw judges once: a draw seen when a method was chosen is retired, and its run's
+    results.json is kept as ``retired/seed-N.json`` beside the current one, so the page shows
+    every draw the method was judged on, each with its own run's commit.
+    """
+    import glob
+    out = []
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(data), 'retired', '*.json'))):
+        with open(path) as f:
+            old = json.load(f)
+        ind = old['independent']
+        out.append({'file': os.path.relpath(path, os.path.dirname(data)),
+                    'held_out_seed': old['meta'].get('held_out_seed', 23),
+                    'commit': old['meta']['commit'], 'date': old['meta']['date'],
+                    'objects': len(ind['objects']), 'inside': len(ind['inside_objects']),
+                    'pooled_inside': ind['pooled_inside'],
+                    'farthest_sigma': max(r['nearest_distance'] for r in ind['objects'].values())
+                    / old['spacing']['sigma_o']})
+    return out
+
+
+def retired_text(results: Dict[str, Any]) -> str:
+    """Return the page's section on the retired held-out draws ('' when there are none)."""
+    from pegflex_lab.evaluation import CONDITIONS
+    draws = results.get('retired') or []
+    if not draws:
+        return ''
+    current = results['independent']
+    conditions = [m for m in CONDITIONS if m in current['pooled_inside']]
+    rows = ['## Every held-out draw this setting was judged on', '',
+            'Pooled inside the training range, independent truth; the retired draws from their '
+            "own runs' results (kept in `study/" + results['meta']['task'] + '/retired/`).', '',
+            '| draw | run | objects inside | farthest from training [sigma_o] | '
+            + ' | '.join(conditions) + ' |', '|---|---|---:|---:|' + '---:|' * len(conditions)]
+
+    def row(label, run, inside, farthest, pooled):
+        return (f'| {label} | {run} | {inside} | {farthest:.1f} | '
+                + ' | '.join(rate_text(pooled.get(m)) for m in conditions) + ' |')
+
+    sigma = results['spacing']['sigma_o']
+    for d in draws:
+        rows.append(row(f'seed {d["held_out_seed"]} (retired)', f'`{d["commit"]}`, {d["date"]}',
+                        d['inside'], d['farthest_sigma'], d['pooled_inside']))
+    rows.append(row(f'seed {results["meta"].get("held_out_seed", 23)} (this run)',
+                    f'`{results["meta"]["commit"]}`', len(current['inside_objects']),
+                    max(r['nearest_distance'] for r in current['objects'].values()) / sigma,
+                    current['pooled_inside']))
+    return '\n'.join(rows) + '\n'
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -335,6 +414,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from pegflex_lab.paper_report import commit, machine
     from pegflex_lab.task import task as task_setting
     args = build_parser().parse_args(argv)
+    if args.render:
+        return render_again(args)
     if args.jobs < 1 or (args.trials is not None and args.trials < 1) or \
             (args.learn is not None and args.learn < 0):
         print('study: --jobs and --trials must be >= 1, --learn >= 0', file=sys.stderr)
@@ -392,6 +473,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             argv if argv is not None else sys.argv[1:])}
     page, data = outputs(args.out, task.key)
     os.makedirs(os.path.dirname(data), exist_ok=True)
+    results['retired'] = retired_draws(data)
     with open(data, 'w') as f:
         json.dump(results, f, indent=1)
     with open(page, 'w') as f:
