@@ -115,4 +115,19 @@ def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
         assert sup['cp'] == obj['conditions'][sup['density']]['cp']
         assert sup['successes'] == obj['conditions'][sup['density']]['successes']
     assert len(results['table2']) == 4 and results['table2'][2]['measured_mm'] == 29.25
+    # a draw kept as retired beside the results is on the page again after --render
+    retired = tmp_path / 'study' / 'fixed-p0-0.5-low' / 'retired'
+    retired.mkdir()
+    (retired / 'seed-31.json').write_text(json.dumps(results))
+    again = subprocess.run([ros_exe('pegflex_lab', 'study'), '--render', '--out', str(tmp_path),
+                            '--task', 'fixed-p0-0.5-low'], capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0, again.stderr
+    page = (tmp_path / 'study-fixed-p0-0.5-low.md').read_text()
+    assert '## Every held-out draw' in page and '(retired)' in page and '(this run)' in page
+    assert '${' not in page
+    missing = subprocess.run([ros_exe('pegflex_lab', 'study'), '--render', '--out',
+                              str(tmp_path / 'none')], capture_output=True, text=True,
+                             timeout=120)
+    assert missing.returncode == 2 and 'needs' in missing.stderr
     assert all(r['fem_sag_mm'] > 0.0 for r in results['gap'])
