@@ -182,7 +182,8 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     supported = None
     if real is not None:
         query('two_step', real, si.features)
-        supporter, support_distance = real.nearest(si.features)
+        supporter, support_distance = real.nearest(si.features) if real.training \
+            else ('', math.inf)
         supported = support_distance <= real.config.sigma_o
         chosen = 'two_step' if supported else 'sim'
         cps['two_step_supported'] = cps[chosen]
@@ -226,7 +227,7 @@ def evaluate_object(name: str, density_path: str, trials: int = 200,
     if supported is not None:
         conditions['two_step_supported'].update(
             density='two_step' if supported else 'sim', supporter=supporter,
-            supporter_distance=support_distance)
+            supporter_distance=support_distance if math.isfinite(support_distance) else None)
     return {'object': si.obj.object_id, 'source': si.obj.source, 'truth': truth,
             'task': si.task.key,
             'features': si.features.tolist(), 'inside': bool(density.inside(si.features)),

@@ -111,7 +111,8 @@ def test_study_quick_writes_the_page_and_the_pooled_results(ros_exe, tmp_path):
         # two-step where a training object with a success on the truth is within sigma_o,
         # the simulation density elsewhere: the same cp, so the same paired trials' outcome
         sup = obj['conditions']['two_step_supported']
-        assert sup['density'] == ('two_step' if sup['supporter_distance'] <= sigma else 'sim')
+        near = sup['supporter_distance'] is not None and sup['supporter_distance'] <= sigma
+        assert sup['density'] == ('two_step' if near else 'sim')
         assert sup['cp'] == obj['conditions'][sup['density']]['cp']
         assert sup['successes'] == obj['conditions'][sup['density']]['successes']
     assert len(results['table2']) == 4 and results['table2'][2]['measured_mm'] == 29.25

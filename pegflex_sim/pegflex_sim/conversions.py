@@ -36,7 +36,8 @@ def extents_from_scan(scan: Any, model: Any, stations: int = 101
 
     The scan's mesh is placed as the model placed it (``model.scan_pose``: frame gripper in
     the mesh frame), then cut across at ``stations`` points from the clamp line to the tip
-    (:func:`pegflex_sim.chain.section_extents`). None when the scan carries no mesh.
+    (:func:`pegflex_sim.chain.section_extents`). None when the scan carries no mesh or the
+    model no scan pose.
 
     :return: (s (k,) [m] from the clamp line, width (k,) [m], thickness (k,) [m]).
     """
@@ -47,7 +48,11 @@ def extents_from_scan(scan: Any, model: Any, stations: int = 101
     if len(vertices) < 4 or len(faces) < 4:
         return None
     p, q = model.scan_pose.position, model.scan_pose.orientation
-    rotation = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix().T  # rows: gripper axes
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+    if not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9 or \
+            not float(model.free_length) > 0.0:
+        return None  # no usable pose or free length: the chain falls back to A and I
+    rotation = Rotation.from_quat(quat).as_matrix().T  # rows: gripper axes
     local = (vertices - np.array([p.x, p.y, p.z])) @ rotation.T
     free = float(model.free_length)
     s = np.linspace(0.0, free, int(stations))

@@ -574,3 +574,16 @@ def test_a_round_cable_is_judged_with_its_real_thickness(spawn, ros_exe, ros_cli
     # (2 - sqrt(3)) r, so on the same path the rim seems half that farther away
     assert clearances['model only'] - clearances['scan'] == pytest.approx(
         0.5 * (2.0 - math.sqrt(3.0)) * radius, abs=2e-5), clearances
+
+
+def test_real_extents_need_the_scan_and_its_pose():
+    from builtin_interfaces.msg import Time
+    from pegflex_sim.conversions import extents_from_scan, scanned_object_msg
+    obj, deformation, _, model = strip('strip_60')
+    scan = scanned_object_msg('strip_60', obj.vertices, obj.faces, obj.material,
+                              obj.grasp_depth, Time(), 'scanner')
+    s, width, thickness = extents_from_scan(scan, model)
+    assert s[0] == 0.0 and s[-1] == pytest.approx(model.free_length)
+    assert np.allclose(width, model.width) and np.allclose(thickness, model.thickness)
+    assert extents_from_scan(ScannedObject(), model) is None  # no mesh: A and I
+    assert extents_from_scan(scan, DeformationModel()) is None  # an empty model: A and I
