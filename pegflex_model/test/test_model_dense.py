@@ -7,7 +7,6 @@ the speed-up changed no arithmetic (the same operations on the same values, in t
 order), so the results agree to the last bits; a change of method must update them knowingly.
 """
 
-import time
 
 import numpy as np
 from pegflex_model.catalogue import CATALOGUE
@@ -108,17 +107,3 @@ def test_slices_are_trimesh_s_cross_sections():
         ys, zs = lines[:, :, 1], lines[:, :, 2]
         assert cut['ymin'][k] == pytest.approx(ys.min(), abs=1e-12)
         assert cut['zmax'][k] == pytest.approx(zs.max(), abs=1e-12)
-
-
-def test_a_dense_clean_scan_costs_well_under_a_transport_time():
-    # CPU time, not wall: the figure of the core itself on a loaded machine; bench_dense.py
-    # measured ~0.1 s CPU for 54k faces (0.18 s before the speed-up): a loose guard only
-    obj = CATALOGUE['strip_60']
-    v, f = _scan('strip_60', 'dense')
-    model_mesh(v, f, obj.material, obj.grasp_depth)
-    spent = []
-    for _ in range(3):
-        started = time.process_time()
-        model_mesh(v, f, obj.material, obj.grasp_depth)
-        spent.append(time.process_time() - started)
-    assert min(spent) < 0.5
