@@ -35,19 +35,10 @@ import threading
 import time
 
 import numpy as np
+from pegflex_common.machine import cpu_model
 
 HERE = Path(__file__).resolve().parent
 JITTER = 0.002   # feature jitter of the per-particle case (sigma_o is 0.05)
-
-
-def _cpu() -> str:
-    try:
-        for line in open('/proc/cpuinfo'):
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip() + f' ({os.cpu_count()} CPUs)'
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def _start(argv, ready, log):
@@ -301,7 +292,8 @@ def _write(args, rows, inserts, load, cases):
         f'{"" if args.sizes == "10000,100000" else " --sizes " + args.sizes}'
         f'{"" if args.cases == ",".join(CASES) else " --cases " + args.cases}` on '
         f'{datetime.datetime.now().isoformat(timespec="seconds")}.', '',
-        f'- machine: `{" ".join(platform.uname())}`', f'- CPU: {_cpu()}',
+        f'- machine: `{" ".join(platform.uname())}`',
+        f'- CPU: {cpu_model()} ({os.cpu_count()} CPUs)',
         f'- load average (1, 5, 15 min) at the start: {load[0]:.1f}, {load[1]:.1f}, '
         f'{load[2]:.1f} (the machine was shared with another long computation: figures vary '
         'between runs)',

@@ -26,6 +26,7 @@ import platform
 import time
 
 import numpy as np
+from pegflex_common.machine import cpu_model
 from pegflex_model import geometry, pipeline
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.features import feature_vector
@@ -48,16 +49,6 @@ STAGES = (
     (pipeline, 'deform', 'beam + NURBS'),
 )
 NESTED = {'slice_sections', '_smoothed_normal_z'}
-
-
-def _cpu() -> str:
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown'
 
 
 def stage_times(v, f, material, grasp_depth) -> dict:
@@ -121,7 +112,7 @@ def main() -> int:
              ('above', one_sided(*thick)))
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     say(f'Date: {stamp}')
-    say(f'Machine: {" ".join(platform.uname())}; CPU {_cpu()}')
+    say(f'Machine: {" ".join(platform.uname())}; CPU {cpu_model()}')
     with open('/proc/loadavg') as load:
         say(f'Load average: {load.read().split()[0]} (2-core machine: wall > CPU when loaded)')
     say(f'strip_60, coarse mesh ({coarse[1].shape[0]} faces): sag {1e3 * ref_sag:.4f} mm')

@@ -14,6 +14,7 @@ import platform
 import time
 
 import numpy as np
+from pegflex_common.machine import cpu_model
 from pegflex_model.beam import solve_beam
 from pegflex_model.catalogue import make_strip_mesh
 from pegflex_model.features import feature_vector
@@ -21,16 +22,6 @@ from pegflex_model.material import SILICONE_SHORE_A60
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.reference import elastica_bvp
 from pegflex_model.section import Section
-
-
-def _cpu() -> str:
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown'
 
 
 def _times(fn, repeat: int) -> np.ndarray:
@@ -81,7 +72,7 @@ def main() -> None:
     pipe = bench_pipeline(args.repeat)
     ela = bench_elastica(args.repeat)
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
-    machine = f'{" ".join(platform.uname())}; CPU {_cpu()}'
+    machine = f'{" ".join(platform.uname())}; CPU {cpu_model()}'
     lines = [
         '# pegflex_model benchmarks', '',
         f'Date: {stamp}  ', f'Machine: {machine}  ',

@@ -179,6 +179,21 @@ def pose_msg(origin: np.ndarray, rotation: np.ndarray) -> Pose:
                                        w=float(q[3])))
 
 
+def pose_from_msg(pose: Pose) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """
+    Return (origin (3,), rotation (3, 3), rows = gripper axes) of :func:`pose_msg`'s Pose.
+
+    None for a Pose that is no rotation (a zero or non-finite quaternion).
+    """
+    from scipy.spatial.transform import Rotation
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                  pose.orientation.w], dtype=np.float64)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+        return None
+    origin = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=np.float64)
+    return origin, Rotation.from_quat(q).as_matrix().T
+
+
 def surfaces_from_model_msg(msg: DeformationModel) -> Tuple[NurbsSurface, NurbsSurface, float]:
     """
     Return (undeformed, deformed, free_length) of a DeformationModel message.

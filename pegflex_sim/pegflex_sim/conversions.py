@@ -41,19 +41,15 @@ def extents_from_scan(scan: Any, model: Any, stations: int = 101
 
     :return: (s (k,) [m] from the clamp line, width (k,) [m], thickness (k,) [m]).
     """
-    from pegflex_model.conversions import scan_mesh
-    from scipy.spatial.transform import Rotation
+    from pegflex_model.conversions import pose_from_msg, scan_mesh
     from pegflex_sim.chain import section_extents
     vertices, faces = scan_mesh(scan)
-    if len(vertices) < 4 or len(faces) < 4:
-        return None
-    p, q = model.scan_pose.position, model.scan_pose.orientation
-    quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
-    if not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9 or \
+    pose = pose_from_msg(model.scan_pose)
+    if len(vertices) < 4 or len(faces) < 4 or pose is None or \
             not float(model.free_length) > 0.0:
-        return None  # no usable pose or free length: the chain falls back to A and I
-    rotation = Rotation.from_quat(quat).as_matrix().T  # rows: gripper axes
-    local = (vertices - np.array([p.x, p.y, p.z])) @ rotation.T
+        return None  # no mesh, no usable pose or free length: the chain falls back to A and I
+    origin, rotation = pose
+    local = (vertices - origin) @ rotation.T
     free = float(model.free_length)
     s = np.linspace(0.0, free, int(stations))
     inset = 1e-6 * free  # a cut exactly on the clamp line or the tip face is ambiguous
