@@ -1,2 +1,2 @@
 # SPDX-License-Identifier: Apache-2.0
-"""What every pegflex node shares: :mod:`.executor`, :mod:`.qos`, :mod:`.cell_geometry`, :mod:`.machine`."""
+"""What every pegflex node shares: :mod:`.executor`, :mod:`.qos`, :mod:`.cell_geometry`."""

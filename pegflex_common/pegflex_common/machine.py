@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: Apache-2.0
-"""The machine a benchmark ran on, as its pages name it (ROS-free)."""
+"""The machine a benchmark ran on, as its pages name it (ROS-free; not a node's)."""
 
 from pathlib import Path
 import platform
