@@ -57,7 +57,7 @@ def prepare_store(store_path: str, dataset: str) -> str:
             with ExperienceStore(partial) as store:
                 store.import_(dataset)
             os.replace(partial, path)
-    with ExperienceStore(path) as store:
+    with ExperienceStore(path, read_only=True) as store:
         successes = store.count(success=True)
     if successes == 0:
         raise CellRefused(f'the experience store {path} holds no successful experience: the '

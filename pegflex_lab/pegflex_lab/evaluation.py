@@ -60,7 +60,7 @@ def load_arrays(path: str) -> Any:
     if not os.path.exists(path):
         raise ValueError(f'density file {path!r} does not exist')
     if path.endswith(('.sqlite', '.db')):
-        with ExperienceStore(path) as store:
+        with ExperienceStore(path, read_only=True) as store:
             return store.arrays()
     return read_arrays(path)
 
@@ -70,7 +70,7 @@ def store_task(path: str) -> Optional[str]:
     from pegflex_learning.store import ExperienceStore
     if not path.endswith(('.sqlite', '.db')):
         return None
-    with ExperienceStore(path) as store:
+    with ExperienceStore(path, read_only=True) as store:
         return store.metadata().get('task')
 
 

@@ -120,7 +120,7 @@ class Density:
         from pegflex_learning.density import CompoundKDE, DensityConfig
         from pegflex_learning.store import ExperienceStore, read_arrays
         if path.endswith(('.sqlite', '.db')):
-            with ExperienceStore(path) as store:
+            with ExperienceStore(path, read_only=True) as store:
                 arr = store.arrays()
         else:
             arr = read_arrays(path)

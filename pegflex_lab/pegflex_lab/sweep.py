@@ -151,7 +151,7 @@ def sweep(names: Sequence[str], grid: int = 20, collision: str = 'fast',
         raise ValueError(f'grid must be >= 1, got {grid}')
     if store and os.path.exists(store):  # before the work: a store is for one setting
         from pegflex_learning.store import ExperienceStore
-        with ExperienceStore(store) as existing:
+        with ExperienceStore(store, read_only=True) as existing:
             _same_task(store, existing.metadata(), task.key)
     geometry = task.geometry(geometry or load())
     cps = control_points(grid, CP_BOX)

@@ -24,6 +24,7 @@ fsync, rename, fsync of the directory) when the store is opened and when it grow
 
 import os
 import re
+import tempfile
 from typing import Optional
 import zlib
 
@@ -57,6 +58,13 @@ def _fsync_directory(directory: str) -> None:
         os.close(fd)
 
 
+def _remove_quietly(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
 class AckFile:
     """
     The ``<store>.acks`` file of one store, held open for appending.
@@ -78,27 +86,54 @@ class AckFile:
             return None
 
     def rewrite(self, total: int) -> None:
-        """Replace the file atomically by the one record ``total`` (OSError on failure)."""
+        """
+        Replace the file atomically by the one record ``total`` (OSError on failure).
+
+        The temporary file has a name of its own (``mkstemp``): processes opening one store at
+        the same time each rename their own file, never one another's.
+        """
         self.close()
-        tmp = self.path + '.tmp'
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        directory = os.path.dirname(self.path) or '.'
+        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(self.path) + '.', suffix='.tmp',
+                                   dir=directory)
         try:
-            os.write(fd, record(total))
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, self.path)
-        _fsync_directory(os.path.dirname(self.path) or '.')
+            try:
+                os.fchmod(fd, 0o644)
+                os.write(fd, record(total))
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(tmp, self.path)
+        except BaseException:
+            _remove_quietly(tmp)
+            raise
+        _fsync_directory(directory)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
         self._size = RECORD_SIZE
 
     def append(self, total: int) -> None:
-        """Append ``total`` and fsync it; compact the file once it exceeds COMPACT_SIZE."""
+        """
+        Append ``total`` and fsync it; compact the file once it exceeds COMPACT_SIZE.
+
+        When another process has replaced the file since it was opened here (a second writer
+        opening the store rewrites it), the append went to the replaced file: it is rewritten
+        with ``total``, so the count on disk never misses this commit.
+        """
         if self._fd is None or self._size >= COMPACT_SIZE:
             self.rewrite(total)
             return
         self._size += os.write(self._fd, record(total))
         os.fsync(self._fd)
+        if not self._still_the_file():
+            self.rewrite(total)
+
+    def _still_the_file(self) -> bool:
+        try:
+            found = os.stat(self.path)
+        except FileNotFoundError:
+            return False
+        held = os.fstat(self._fd)
+        return (found.st_dev, found.st_ino) == (held.st_dev, held.st_ino)
 
     def close(self) -> None:
         """Close the file (every appended record is already on disk)."""

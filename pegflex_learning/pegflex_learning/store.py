@@ -58,6 +58,7 @@ import sqlite3
 import threading
 import time
 from typing import Iterable, List, Optional, Sequence, Tuple
+import urllib.parse
 
 import numpy as np
 
@@ -324,17 +325,26 @@ class ExperienceStore:
     empty (0 bytes: what an interrupted copy leaves, never initialised over), a file that is not
     SQLite or an SQLite database without the store's tables, and a store it cannot write.
 
+    A store opened ``read_only`` (what a reader in another process should use: an evaluation
+    worker, a tool that loads the density) never writes: not the database, not the ``.acks``
+    file; it refuses a path that does not exist and every call that would write.
+
     :param path: the database file, created if missing.
     :param bounds: physical bounds every added experience must meet (None: no bounds).
     :param create_directory: create the file's directory when it is missing.
+    :param read_only: open an existing store for reading only.
     """
 
     def __init__(self, path: str, bounds: Optional[Bounds] = None,
-                 create_directory: bool = True) -> None:
+                 create_directory: bool = True, read_only: bool = False) -> None:
         self.path = os.path.abspath(os.path.expanduser(str(path)))
         self.bounds = bounds
+        self.read_only = read_only
         self._lock = threading.Lock()
-        self.created = _check_path(self.path, create_directory)
+        if read_only and not os.path.exists(self.path):
+            raise StoreRefused(f'{self.path}: does not exist (a store opened read-only must '
+                               'exist)')
+        self.created = _check_path(self.path, create_directory and not read_only)
         #: True when the store had no counter (schema 1) and it was made from the row count.
         self.counter_initialised = False
         #: True when an existing store had no ``.acks`` file and it was made from the row count.
@@ -343,6 +353,9 @@ class ExperienceStore:
         #: The acknowledged total of the ``.acks`` file, brought up to the counter at open.
         self.acks_total = 0
         self._db = None
+        if read_only:
+            self._open_read_only()
+            return
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
                                        timeout=30.0)
@@ -376,6 +389,32 @@ class ExperienceStore:
         except sqlite3.Error as e:
             self._close_quietly()
             raise StoreRefused(f'{self.path}: {_reason(e)}') from None
+
+    def _open_read_only(self) -> None:
+        uri = 'file:' + urllib.parse.quote(self.path) + '?mode=ro'
+        try:
+            self._db = sqlite3.connect(uri, uri=True, isolation_level=None,
+                                       check_same_thread=False, timeout=30.0)
+            tables = {r[0] for r in self._db.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+            if not {'meta', 'experiences'} <= tables:
+                raise StoreRefused(f'{self.path}: an SQLite database but not a pegflex '
+                                   f'experience store (tables {sorted(tables)})')
+            self._dimension = self._read_dimension()
+            counter = (self._counter() if 'counter' in tables else
+                       self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0])
+        except StoreRefused:
+            self._close_quietly()
+            raise
+        except sqlite3.Error as e:
+            self._close_quietly()
+            raise StoreRefused(f'{self.path}: {_reason(e)}') from None
+        self.acks_total = max(self._acks.read() or 0, counter)
+
+    def _writable(self) -> None:
+        if self.read_only:
+            raise StoreRefused(f'{self.path}: opened read-only; open it without read_only '
+                               'to write')
 
     def _open_acks(self) -> None:
         """Read the ``.acks`` total, never lowering it, and compact the file to one record."""
@@ -444,6 +483,7 @@ class ExperienceStore:
 
     def set_metadata(self, key: str, value: str) -> None:
         """Write one metadata entry (not ``feature_dimension``, which the store owns)."""
+        self._writable()
         if key == 'feature_dimension':
             raise ValueError('feature_dimension is set by the first experience')
         with self._lock, self._transaction():
@@ -461,6 +501,7 @@ class ExperienceStore:
             return len(self._insert(exps))
 
     def _insert(self, exps: Sequence[Experience]) -> List[int]:
+        self._writable()
         if not exps:
             return []
         dim = self._dimension
@@ -486,6 +527,7 @@ class ExperienceStore:
 
     def add_arrays(self, arrays: ExperienceArrays) -> int:
         """Commit column data (e.g. a large simulated sweep) in one transaction."""
+        self._writable()
         n = len(arrays)
         if n == 0:
             return 0
@@ -561,6 +603,7 @@ class ExperienceStore:
         The meta entry reads ``counter <acknowledged>, rows <present> at <unix s>``, the
         acknowledged count being the larger of the counter table and the ``.acks`` file.
         """
+        self._writable()
         with self._lock:
             with self._transaction():
                 rows = self._db.execute('SELECT COUNT(*) FROM experiences').fetchone()[0]

@@ -312,3 +312,64 @@ def test_concurrent_records_commit_together_and_each_sees_its_own_count(tmp_path
         live.record(bad)
     assert store.count() == 200
     store.close()
+
+
+def _open_and_read(path: str) -> int:
+    with ExperienceStore(path) as store:
+        return len(store.arrays())
+
+
+def test_processes_opening_one_store_at_once_are_never_refused(tmp_path):
+    # every open compacts the .acks file through a temporary file: with one shared temporary
+    # name, a process renamed another's file away and was refused (No such file or directory)
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+    path = str(tmp_path / 'shared.sqlite')
+    with ExperienceStore(path) as store:
+        store.add_many([_exp(i) for i in range(1, 6)])
+    with ProcessPoolExecutor(4, mp_context=multiprocessing.get_context('spawn')) as pool:
+        assert list(pool.map(_open_and_read, [path] * 400)) == [5] * 400
+    assert sorted(os.listdir(tmp_path)) == ['shared.sqlite', 'shared.sqlite.acks']
+    assert acks.parse(open(f'{path}.acks', 'rb').read()) == 5
+
+
+def test_a_writer_keeps_its_count_when_another_opening_replaces_the_acks_file(tmp_path):
+    path = str(tmp_path / 'two.sqlite')
+    first = ExperienceStore(path)
+    first.add_many([_exp(i) for i in range(1, 4)])
+    second = ExperienceStore(path)          # its open rewrites .acks: first's handle is stale
+    first.add(_exp(4))
+    assert acks.parse(open(f'{path}.acks', 'rb').read()) == 4
+    second.add(_exp(5))
+    first.add(_exp(6))
+    assert acks.parse(open(f'{path}.acks', 'rb').read()) == 6
+    first.close()
+    second.close()
+    with ExperienceStore(path) as store:
+        assert store.integrity().sound and store.integrity().counter == 6
+
+
+def test_read_only_reads_and_never_writes(tmp_path):
+    path = tmp_path / 'ro.sqlite'
+    with ExperienceStore(str(path)) as store:
+        store.add_many([_exp(i) for i in range(1, 8)])
+        store.set_metadata('task', 'paper')
+    sidecar = tmp_path / 'ro.sqlite.acks'
+    before = (sidecar.stat().st_ino, sidecar.read_bytes(), path.read_bytes())
+    with ExperienceStore(str(path), read_only=True) as store:
+        assert store.read_only and len(store.arrays()) == 7 and store.count(success=True) == 7
+        assert store.metadata()['task'] == 'paper' and store.feature_dimension == 3
+        assert store.integrity().sound and store.integrity().counter == 7
+        for write in (lambda: store.add(_exp(9)), lambda: store.add_many([_exp(9)]),
+                      lambda: store.add_arrays(ExperienceArrays.from_experiences([_exp(9)])),
+                      lambda: store.set_metadata('task', 'x'), store.accept_rows):
+            with pytest.raises(StoreRefused, match='opened read-only'):
+                write()
+        assert store.count() == 7
+    assert (sidecar.stat().st_ino, sidecar.read_bytes(), path.read_bytes()) == before
+    with pytest.raises(StoreRefused, match='does not exist'):
+        ExperienceStore(str(tmp_path / 'missing.sqlite'), read_only=True)
+    assert not (tmp_path / 'missing.sqlite').exists()
+    (tmp_path / 'empty.sqlite').write_bytes(b'')
+    with pytest.raises(StoreRefused, match='0 bytes'):
+        ExperienceStore(str(tmp_path / 'empty.sqlite'), read_only=True)
