@@ -25,17 +25,6 @@ from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutd
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-# (package, executable) of every node; the one-process cell composes the same list.
-NODES = [
-    ('pegflex_model', 'deformation_node'),
-    ('pegflex_model', 'feature_node'),
-    ('pegflex_learning', 'density_server'),
-    ('pegflex_executor', 'trajectory_node'),
-    ('pegflex_sim', 'arm_sim'),
-    ('pegflex_executor', 'coordinator'),
-    ('pegflex_sim', 'scanner'),
-]
-
 
 def _required(package: str, executable: str, parameters: list) -> Node:
     def ended(event, context):
@@ -51,6 +40,7 @@ def _required(package: str, executable: str, parameters: list) -> Node:
 def _nodes(context):
     # Everything that can refuse the launch runs here, before any node action exists.
     from pegflex_bringup.launch_args import ARGUMENTS, check_launch_arguments
+    from pegflex_bringup.layout import NODES, scan_readers
     from pegflex_bringup.store import prepare_store, share_file
     from pegflex_learning.shipped import dataset_path
     args = check_launch_arguments({name: LaunchConfiguration(name).perform(context)
@@ -62,8 +52,11 @@ def _nodes(context):
         params = [config]
         if executable == 'density_server':
             params.append({'store_path': store})
-        if executable == 'scanner' and args.objects:
-            params.append({'objects': args.objects})
+        if executable == 'scanner':
+            # no scan before the nodes that read them (and the recorder) listen
+            params.append({'wait_for_nodes': scan_readers(args.record)})
+            if args.objects:
+                params.append({'objects': args.objects})
         actions.append(_required(package, executable, params))
     if args.record:
         actions.append(_required('pegflex_executor', 'recorder', [config]))

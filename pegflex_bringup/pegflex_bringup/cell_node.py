@@ -27,6 +27,7 @@ import sys
 import traceback
 from typing import List, Optional
 
+from pegflex_bringup.layout import scan_readers
 from pegflex_bringup.store import CellRefused, prepare_store, share_file
 from pegflex_common.executor import CellExecutor, construct_node, StartupRefused
 from pegflex_executor.coordinator_node import Coordinator
@@ -88,7 +89,8 @@ def with_default_params(args: Optional[List[str]]) -> List[str]:
 
 def build_nodes(config: CellConfig) -> List[Node]:
     """Construct every node of the cell; the density server gets the resolved store."""
-    components = ([Recorder] if config.get_parameter('record').value else []) + COMPONENTS
+    record = config.get_parameter('record').value
+    components = ([Recorder] if record else []) + COMPONENTS
     try:
         store = config.store()
     except StoreRefused as err:
@@ -104,8 +106,11 @@ def build_nodes(config: CellConfig) -> List[Node]:
             except StartupRefused as err:
                 raise CellRefused(f'{cls.__name__}: {err}') from None
         else:
+            overrides = ([Parameter('wait_for_nodes', value=scan_readers(record))]
+                         if cls is Scanner else [])
             try:
-                nodes.append(construct_node(cls))
+                nodes.append(construct_node(functools.partial(
+                    cls, parameter_overrides=overrides)))
             except StartupRefused as err:
                 raise CellRefused(f'{cls.__name__}: {err}') from None
     return nodes

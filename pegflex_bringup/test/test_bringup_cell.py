@@ -293,12 +293,11 @@ def test_cell_refuses_an_empty_or_missing_store(spawn, ros_exe, tmp_path):
 
 
 def test_launch_file_starts_the_same_nodes_as_the_cell(ros_exe):
-    import ast
-    tree = ast.parse(open(share_file('launch', 'cell.launch.py')).read())
-    nodes = next(ast.literal_eval(n.value) for n in ast.walk(tree)
-                 if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') == 'NODES')
-    assert len(nodes) == len(COMPONENTS)
-    for (package, executable), cls in zip(nodes, COMPONENTS):
+    from pegflex_bringup.layout import NODES
+    launch = open(share_file('launch', 'cell.launch.py')).read()
+    assert 'from pegflex_bringup.layout import NODES' in launch
+    assert len(NODES) == len(COMPONENTS)
+    for (package, executable), cls in zip(NODES, COMPONENTS):
         assert cls.__module__.startswith(package + '.')
         assert os.access(ros_exe(package, executable), os.X_OK)
 

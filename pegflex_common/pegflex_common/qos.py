@@ -2,11 +2,18 @@
 """
 The QoS of the cell's topics and services: one definition, used by every publisher and client.
 
-- ``STREAM_QOS`` (reliable, volatile, keep last 100): the pipeline's data streams
-  (/pegflex/scan, /pegflex/deformation, /pegflex/features). Scans are modelled one at a time,
-  more slowly than a burst of them arrives (a conveyor that stalled, a replayed bag), so the
-  burst waits in this queue; a publisher must keep as many for a burst to survive a slow
-  subscriber, and the coordinator keeps as many on these topics.
+- ``STREAM_QOS`` (reliable, volatile, keep last 100): /pegflex/scan. Scans are modelled one at
+  a time, more slowly than a burst of them arrives (a conveyor that stalled, a replayed bag),
+  so the burst waits in this queue; a publisher must keep as many for a burst to survive a slow
+  subscriber, and the coordinator keeps as many. Volatile, so that any scanner driver (a
+  default-QoS publisher) feeds the cell; the scanner holds its scans until the nodes the
+  cell needs have subscribed (its ``wait_for_nodes``), so none is published into the void.
+- ``PIPELINE_QOS`` (reliable, transient local, keep last 100): /pegflex/deformation and
+  /pegflex/features, which only the cell's own nodes publish. Latched, so a subscriber whose
+  discovery finishes after the first model was published (the coordinator, feature_node, the
+  recorder, at a cold start) still gets the last 100: a model is never lost to a start-up
+  race, and the coordinator never falls back to the services for it. Subscribe with this
+  profile to get them (a volatile subscriber matches too, and gets only later ones).
 - ``EVENT_QOS`` (reliable, volatile, keep last 10): every message is an event
   (/pegflex/trajectory).
 - ``LATCHED_EVENTS`` (reliable, transient local, keep last ``LATCHED_EVENTS_DEPTH`` = 100):
@@ -36,6 +43,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 STREAM_DEPTH = 100
 STREAM_QOS = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+PIPELINE_QOS = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 EVENT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_EVENTS_DEPTH = 100
 LATCHED_EVENTS = QoSProfile(depth=LATCHED_EVENTS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
@@ -51,8 +60,8 @@ SERVICE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 #: any topic (the recorder subscribes, replay publishes, with the topic's own profile).
 TOPIC_QOS: Dict[str, QoSProfile] = {
     '/pegflex/scan': STREAM_QOS,
-    '/pegflex/deformation': STREAM_QOS,
-    '/pegflex/features': STREAM_QOS,
+    '/pegflex/deformation': PIPELINE_QOS,
+    '/pegflex/features': PIPELINE_QOS,
     '/pegflex/trajectory': EVENT_QOS,
     '/pegflex/outcome': LATCHED_EVENTS,
     '/pegflex/cell_status': LATCHED_EVENTS,

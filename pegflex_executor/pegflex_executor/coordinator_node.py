@@ -6,7 +6,10 @@ For each ScannedObject on ``/pegflex/scan``: its DeformationModel and ObjectFeat
 ``/pegflex/deformation`` and ``/pegflex/features`` (deformation_node and feature_node model every
 scan as it arrives, so a queued object is usually modelled before its turn; after
 ``topic_wait`` seconds without them the coordinator asks ``/pegflex/compute_deformation`` (pitch
-0, the object held level) and ``/pegflex/extract_features`` itself) ->
+0, the object held level) and ``/pegflex/extract_features`` itself, and says so: a cell_status
+``fallback: ...``, the final status and the log line end ``(fallback: model by service)``, and
+the log's ``model_wait`` is the wait, ``model`` the service's time; every stage's figure is
+timed from that stage's own start, ``scan_to_plan`` from the scan's arrival) ->
 ``/pegflex/get_control_point`` ->
 ``/pegflex/plan_insertion`` -> ``/pegflex/grasp`` -> ``/pegflex/execute_insertion`` (action,
 with feedback) -> ``/pegflex/outcome``, with ``/pegflex/cell_status`` at every stage and,
@@ -31,7 +34,7 @@ from typing import Dict, List, Optional, Set
 
 from pegflex_common.executor import (CellExecutor, run_node, StartupRefused,
                                      validate_start_parameters)
-from pegflex_common.qos import LATCHED_EVENTS, STREAM_QOS
+from pegflex_common.qos import LATCHED_EVENTS, PIPELINE_QOS, STREAM_DEPTH, STREAM_QOS
 from pegflex_executor import panda
 from pegflex_executor.joint_backend import (BACKENDS, check_joint_names,
                                             DEFAULT_JOINT_TRAJECTORY_TOPIC,
@@ -185,10 +188,10 @@ class Coordinator(Node):
         self._features: Dict[str, ObjectFeatures] = {}
         self._model_sub = self.create_subscription(
             DeformationModel, '/pegflex/deformation',
-            lambda m: self._keep(self._models, m), STREAM_QOS)
+            lambda m: self._keep(self._models, m), PIPELINE_QOS)
         self._features_sub = self.create_subscription(
             ObjectFeatures, '/pegflex/features', lambda m: self._keep(self._features, m),
-            STREAM_QOS)
+            PIPELINE_QOS)
         # One object at a time, on a thread of its own that blocks on its calls' futures while
         # the executor's threads answer them. (A coroutine awaiting a future would be resumed
         # by rclpy's executor polling it on every wake-up, which costs the process's other
@@ -214,10 +217,15 @@ class Coordinator(Node):
                      f'queued ({self._queue.qsize()} waiting)')
 
     def _keep(self, cache: Dict, msg) -> None:
+        # kept even before its scan arrives here (the topics are not ordered with one another:
+        # a latched model can come first); at most STREAM_DEPTH of objects never scanned
         with self._cache:
-            if msg.object_id not in self._seen or msg.object_id in self._handled:
+            if msg.object_id in self._handled:
                 return
             cache[msg.object_id] = msg
+            unseen = [k for k in cache if k not in self._seen]
+            for k in unseen[:max(0, len(unseen) - STREAM_DEPTH)]:
+                del cache[k]
             self._cache.notify_all()
 
     def _from_topic(self, cache: Dict, object_id: str, deadline: float):
@@ -411,19 +419,35 @@ class Coordinator(Node):
             latency[name] = (time.perf_counter() - t0) * 1e3
             return response
 
+        fallbacks: List[str] = []
+
+        def from_topic(name: str, status: str, cache: Dict, topic: str, deadline: float):
+            # latency[name]: the wait for the topic; on a fallback, latency[name + '_wait'] is
+            # that wait and latency[name] the service's own time (stage())
+            self._status(oid, status, f'waiting for {topic}')
+            t0 = time.perf_counter()
+            msg = self._from_topic(cache, oid, deadline)
+            latency[name] = (time.perf_counter() - t0) * 1e3
+            if msg is None:
+                latency[f'{name}_wait'] = latency.pop(name)
+                fallbacks.append(name)
+                self._status(oid, status, f'fallback: no {topic} for {oid} within topic_wait '
+                             f"{self._param('topic_wait'):g} s, asking {STAGE_SERVICES[name][1]}")
+            return msg
+
         try:
             deadline = time.monotonic() + self._param('topic_wait')
-            self._status(oid, CellStatus.STAGE_MODEL)
-            model = self._from_topic(self._models, oid, deadline)
-            latency['model'] = (time.perf_counter() - started) * 1e3
+            model = from_topic('model', CellStatus.STAGE_MODEL, self._models,
+                               '/pegflex/deformation', deadline)
             if model is None:
                 model = stage('model', CellStatus.STAGE_MODEL,
                               ComputeDeformation.Request(object=scan, pitch=0.0)).model
-            self._status(oid, CellStatus.STAGE_FEATURES)
-            t0 = time.perf_counter()
-            features = self._from_topic(self._features, oid, deadline)
-            latency['features'] = (time.perf_counter() - t0) * 1e3
-            if features is None or features.length <= 0.0:
+            features = from_topic('features', CellStatus.STAGE_FEATURES, self._features,
+                                  '/pegflex/features', deadline)
+            if features is not None and features.length <= 0.0:
+                features = None
+                fallbacks.append('features')
+            if features is None:
                 features = stage('features', CellStatus.STAGE_FEATURES,
                                  ExtractFeatures.Request(model=model)).features
             outcome.features = list(features.values)
@@ -452,10 +476,15 @@ class Coordinator(Node):
         outcome.header.stamp = self.get_clock().now().to_msg()
         self._outcome_pub.publish(outcome)
         self.outcomes.append(outcome)
+        detail = outcome.failure_reason or \
+            f'inserted, min clearance {outcome.min_clearance * 1e3:.2f} mm'
+        if fallbacks:
+            detail += f' (fallback: {", ".join(fallbacks)} by service)'
         self._status(oid, CellStatus.STAGE_DONE if outcome.success else CellStatus.STAGE_FAILED,
-                     outcome.failure_reason or
-                     f'inserted, min clearance {outcome.min_clearance * 1e3:.2f} mm')
+                     detail)
         stages = ' '.join(f'{k}={v:.1f}ms' for k, v in latency.items())
+        if fallbacks:
+            stages += f' (fallback: {", ".join(fallbacks)} by service)'
         self.get_logger().info(f'{oid}: {"success" if outcome.success else "FAILED"} '
                                f'{outcome.failure_reason} | {stages}')
         if self._param('online_learning') and executed:

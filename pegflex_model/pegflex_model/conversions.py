@@ -218,3 +218,35 @@ def features_to_msg(values: np.ndarray, grid_u: int, grid_v: int, free_length: f
     if header is not None:
         msg.header = header
     return msg
+
+
+#: the catalogue object the model nodes model once at start-up (warm_up_scan)
+WARM_UP_OBJECT = 'strip_40'
+
+
+def warm_up_scan():
+    """
+    Return a ScannedObject of the catalogue's WARM_UP_OBJECT (packed mesh, no stamp).
+
+    deformation_node and feature_node run it through their own path once before they
+    subscribe: a process's first model pays for imports and first calls (1.4-1.6 s against
+    53-61 ms for the next on a loaded 2-core machine, cold_start's logs), which would otherwise
+    make the first object of a cold start miss the coordinator's topic_wait.
+    """
+    from pegflex_model.catalogue import CATALOGUE
+    from pegflex_msgs.msg import ScannedObject
+    item = CATALOGUE[WARM_UP_OBJECT]
+    msg = ScannedObject(object_id=f'warm-up-{WARM_UP_OBJECT}',
+                        material=material_to_msg(item.material),
+                        grasp_depth=float(item.grasp_depth), grasp_end='heavier')
+    msg.mesh_vertices, msg.mesh_triangles = pack_mesh(item.mesh.vertices, item.mesh.faces)
+    return msg
+
+
+def warm_up_model() -> DeformationModel:
+    """Return the DeformationModel of warm_up_scan() (what feature_node warms up with)."""
+    from pegflex_model.pipeline import model_mesh
+    scan = warm_up_scan()
+    vertices, faces = scan_mesh(scan)
+    result = model_mesh(vertices, faces, material_from_msg(scan.material), scan.grasp_depth)
+    return deformation_to_msg(result, scan.object_id)

@@ -6,10 +6,11 @@ from typing import Optional, Tuple
 
 import numpy as np
 from pegflex_common.executor import run_node, validate_start_parameters
-from pegflex_common.qos import STREAM_QOS
+from pegflex_common.qos import PIPELINE_QOS, STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
-from pegflex_model.conversions import deformation_to_msg, material_from_msg, scan_mesh
+from pegflex_model.conversions import (deformation_to_msg, material_from_msg, scan_mesh,
+                                       warm_up_scan)
 from pegflex_model.geometry import GraspError, MeshError, SizeBounds
 from pegflex_model.pipeline import model_mesh, NurbsOptions
 from pegflex_msgs.msg import DeformationModel, ScannedObject
@@ -17,6 +18,7 @@ from pegflex_msgs.srv import ComputeDeformation
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.node import Node
+from rclpy.time import Time
 
 Codes = ComputeDeformation.Response
 
@@ -58,7 +60,8 @@ class DeformationNode(Node):
         validate_start_parameters(self, self._validate_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._publisher = self.create_publisher(DeformationModel, '/pegflex/deformation',
-                                                STREAM_QOS)
+                                                PIPELINE_QOS)
+        self.warm_up_model = self._warm_up()
         self._subscription = self.create_subscription(ScannedObject, '/pegflex/scan',
                                                       self._on_scan, STREAM_QOS)
         self._service = self.create_service(ComputeDeformation, '/pegflex/compute_deformation',
@@ -66,6 +69,18 @@ class DeformationNode(Node):
         self.get_logger().info('parameters: ' + ', '.join(
             f'{name}={self.get_parameter(name).value}' for name in sorted(self._parameters)))
         self.get_logger().info('deformation_node ready')
+
+    def _warm_up(self) -> Optional[DeformationModel]:
+        """Model warm_up_scan() once (not published), before the subscription exists."""
+        started = self.get_clock().now()
+        code, text, msg = self._model(warm_up_scan(), 0.0, '')
+        took = (self.get_clock().now() - started).nanoseconds / 1e6
+        if msg is None:
+            self.get_logger().warning(f'warm-up not modelled ({text}); the first scan will '
+                                      'be slower')
+        else:
+            self.get_logger().info(f'warmed up in {took:.0f} ms ({msg.object_id})')
+        return msg
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         values = {p.name: p.value for p in parameters}
@@ -140,11 +155,17 @@ class DeformationNode(Node):
         return response
 
     def _on_scan(self, obj: ScannedObject) -> None:
+        received = self.get_clock().now()
         code, text, msg = self._model(obj, float(self.get_parameter('default_pitch').value), '')
         if msg is None:
             self.get_logger().error(f'scan {obj.object_id!r} not modelled: {text}')
             return
         self._publisher.publish(msg)
+        stamped = Time.from_msg(obj.header.stamp, clock_type=received.clock_type)
+        if obj.header.stamp.sec or obj.header.stamp.nanosec:
+            text += (f' (received {(received - stamped).nanoseconds / 1e6:.0f} ms after its '
+                     f'stamp, modelled in '
+                     f'{(self.get_clock().now() - received).nanoseconds / 1e6:.0f} ms)')
         if msg.section_method == 'slice':
             self.get_logger().info(text)
         else:  # modelled, but from a scan that is open or noisy: say so

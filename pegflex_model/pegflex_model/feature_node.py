@@ -4,8 +4,8 @@
 from typing import Optional, Tuple
 
 from pegflex_common.executor import run_node
-from pegflex_common.qos import STREAM_QOS
-from pegflex_model.conversions import features_to_msg, surfaces_from_model_msg
+from pegflex_common.qos import PIPELINE_QOS
+from pegflex_model.conversions import features_to_msg, surfaces_from_model_msg, warm_up_model
 from pegflex_model.features import MAX_GRID, surface_features
 from pegflex_msgs.msg import DeformationModel, ObjectFeatures
 from pegflex_msgs.srv import ExtractFeatures
@@ -25,9 +25,16 @@ class FeatureNode(Node):
             self.declare_parameter(name, value, ParameterDescriptor(
                 description=text,
                 integer_range=[IntegerRange(from_value=1, to_value=MAX_GRID, step=1)]))
-        self._publisher = self.create_publisher(ObjectFeatures, '/pegflex/features', STREAM_QOS)
+        self._publisher = self.create_publisher(ObjectFeatures, '/pegflex/features', PIPELINE_QOS)
+        # one extraction before the subscription exists: the first real one is then as fast
+        # as the rest (pegflex_model.conversions.warm_up_scan)
+        started = self.get_clock().now()
+        code, text, _ = self._features(warm_up_model(), 0, 0)
+        took = (self.get_clock().now() - started).nanoseconds / 1e6
+        self.get_logger().info(f'warmed up in {took:.0f} ms' if code == Codes.NONE else
+                               f'warm-up failed ({text}); the first model will be slower')
         self._subscription = self.create_subscription(
-            DeformationModel, '/pegflex/deformation', self._on_deformation, STREAM_QOS)
+            DeformationModel, '/pegflex/deformation', self._on_deformation, PIPELINE_QOS)
         self._service = self.create_service(ExtractFeatures, '/pegflex/extract_features',
                                             self._on_extract)
         self.get_logger().info(f'parameters: grid_u={self.get_parameter("grid_u").value}, '

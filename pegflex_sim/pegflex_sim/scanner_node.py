@@ -2,8 +2,11 @@
 """
 ``scanner``: publishes /pegflex/scan for a queue of objects, periodically or on request.
 
-Periodic scans start once /pegflex/scan has matched ``min_subscribers`` (1) subscriptions
-(``wait_for_subscriber``, default true). When the queue is done (loop false) the node says so
+Scans (periodic or on request) start once /pegflex/scan has matched ``min_subscribers`` (1)
+subscriptions and every node named in ``wait_for_nodes`` has a subscription on it
+(``wait_for_subscriber``, default true): the cell names the nodes its configuration needs
+(deformation_node, coordinator, and the recorder when recording; pegflex_bringup.layout), so
+no scan is published before they listen. When the queue is done (loop false) the node says so
 once at INFO, stops its timer and keeps serving /pegflex/scan_next, which then answers
 success=false with that message.
 """
@@ -17,7 +20,9 @@ from pegflex_sim.conversions import MESH_ENCODINGS, scanned_object_msg
 from pegflex_sim.objects import ObjectError
 from pegflex_sim.scanner import ScanQueue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 
@@ -60,15 +65,27 @@ class Scanner(Node):
                         'matched this many subscriptions (e.g. 2: deformation_node and the '
                         'coordinator in separate processes)', read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=100)]))
+        d('wait_for_nodes', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description='with wait_for_subscriber: scans also wait until each of these nodes '
+                        '(names, in this namespace) has a subscription on /pegflex/scan; '
+                        'unset = only min_subscribers', read_only=True))
         p = {n: self.get_parameter(n).value for n in
              ('objects', 'folder', 'period', 'loop', 'noise', 'seed', 'frame_id',
               'wait_for_subscriber', 'min_subscribers', 'mesh_unit', 'mesh_encoding')}
+        try:
+            p['wait_for_nodes'] = list(self.get_parameter('wait_for_nodes').value)
+        except ParameterUninitializedException:
+            p['wait_for_nodes'] = []
+        if not all(isinstance(n, str) and n and '/' not in n for n in p['wait_for_nodes']):
+            raise StartupRefused(f'scanner: wait_for_nodes must be node names (no namespace), '
+                                 f'got {p["wait_for_nodes"]!r}')
         if p['mesh_encoding'] not in MESH_ENCODINGS:
             raise StartupRefused(f'scanner: mesh_encoding must be one of '
                                  f'{", ".join(MESH_ENCODINGS)}, got {p["mesh_encoding"]!r}')
         self._encoding = p['mesh_encoding']
         self._wait = p['wait_for_subscriber']
-        self._min_subscribers = p['min_subscribers']
+        self._wait_for_nodes = p['wait_for_nodes']
+        self._min_subscribers = max(p['min_subscribers'], len(self._wait_for_nodes))
         self._frame = p['frame_id']
         try:
             self._queue = ScanQueue(list(p['objects']), p['folder'], p['loop'], p['noise'],
@@ -111,12 +128,26 @@ class Scanner(Node):
             self.get_logger().info(message)
         return message
 
+    def _not_listening(self) -> Optional[str]:
+        """Return who is not listening yet on /pegflex/scan (None: scan now)."""
+        if not self._wait:
+            return None
+        matched = self._pub.get_subscription_count()
+        readers = {(i.node_namespace, i.node_name)
+                   for i in self.get_subscriptions_info_by_topic('/pegflex/scan')}
+        namespace = self.get_namespace()
+        missing = [n for n in self._wait_for_nodes if (namespace, n) not in readers]
+        if matched >= self._min_subscribers and not missing:
+            return None
+        waiting = f'; waiting for {", ".join(missing)}' if missing else ''
+        return (f'/pegflex/scan has {matched} matched subscription(s), min_subscribers is '
+                f'{self._min_subscribers}{waiting}')
+
     def _on_request(self, request: Trigger.Request, response: Trigger.Response):
-        if self._wait and self._pub.get_subscription_count() < self._min_subscribers:
+        not_listening = self._not_listening()
+        if not_listening:
             # a scan published now would reach nobody: the object stays on the conveyor
-            response.message = (f'/pegflex/scan has {self._pub.get_subscription_count()} '
-                                f'matched subscription(s), min_subscribers is '
-                                f'{self._min_subscribers}: nothing scanned, ask again')
+            response.message = f'{not_listening}: nothing scanned, ask again'
             return response
         try:
             scanned = self._scan()
@@ -129,8 +160,8 @@ class Scanner(Node):
         return response
 
     def _on_timer(self) -> None:
-        if self._wait and self._pub.get_subscription_count() < self._min_subscribers:
-            return  # the conveyor holds the objects until someone listens
+        if self._not_listening():
+            return  # the conveyor holds the objects until the cell listens
         try:
             scanned = self._scan()
         except ObjectError as exc:

@@ -587,3 +587,32 @@ def test_real_extents_need_the_scan_and_its_pose():
     assert np.allclose(width, model.width) and np.allclose(thickness, model.thickness)
     assert extents_from_scan(ScannedObject(), model) is None  # no mesh: A and I
     assert extents_from_scan(scan, DeformationModel()) is None  # an empty model: A and I
+
+
+def test_scanner_waits_for_the_nodes_named_in_wait_for_nodes(spawn, ros_exe, ros_client):
+    import rclpy
+    node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[strip_40]',
+                 '-p', 'period:=0.2', '-p', "wait_for_nodes:=['late_reader']")
+    node.wait_for_output('scanner ready', timeout=60)
+    scans = Inbox(ros_client.node, ScannedObject, '/pegflex/scan')   # someone else listens
+    trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
+    assert wait_until(lambda: ros_client.node.count_publishers('/pegflex/scan') == 1, 30.0)
+    time.sleep(1.0)  # five periods: a subscriber is matched, but not the one named
+    reply = ros_client.call(trigger, Trigger.Request())
+    assert not reply.success and 'waiting for late_reader' in reply.message, reply.message
+    assert 'min_subscribers is 1' in reply.message and not scans.items
+    assert 'scanned' not in node.output(), node.output()
+    late = rclpy.create_node('late_reader', context=ros_client.context)
+    try:
+        heard = Inbox(late, ScannedObject, '/pegflex/scan')
+        ros_client.executor.add_node(late)
+        assert [m.object_id for m in heard.wait(1)] == ['strip_40-0001']
+        assert [m.object_id for m in scans.wait(1)] == ['strip_40-0001']
+    finally:
+        ros_client.executor.remove_node(late)
+        late.destroy_node()
+    bad = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p',
+                "wait_for_nodes:=['/ns/reader']")
+    assert bad.popen.wait(60) == 2, bad.output()
+    assert 'wait_for_nodes must be node names (no namespace)' in bad.output()
+    assert 'Traceback' not in bad.output()
