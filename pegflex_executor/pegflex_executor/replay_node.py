@@ -23,6 +23,7 @@ bad overrides file included).
 """
 
 import argparse
+import signal
 import sys
 import threading
 import time
@@ -35,6 +36,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 SERVICE_EVENT_SUFFIX = '/_service_event'
@@ -203,7 +205,18 @@ def main(args=None) -> int:
     if bag.truncated:
         print(f'replay: {options.bag} ends early (no summary, e.g. a killed recorder); '
               f'playing its {len(bag.messages)} readable messages', file=sys.stderr)
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM only set ``stop``: the main thread publishes, and rclpy's own handler
+    # would shut the context down from its signal thread in the middle of a publish (a
+    # segfault, 1 stop in ~10 under load); stopping here, in order, cannot race.
+    stop = threading.Event()
+    interrupted = threading.Event()
+
+    def on_signal(signum, frame):
+        interrupted.set()
+        stop.set()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, on_signal)
     node = Replayer(bag, overrides)
     if node.skipped:
         node.get_logger().warning(
@@ -214,9 +227,8 @@ def main(args=None) -> int:
                                'called): ' + ', '.join(sorted(node.service_events)))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    # rclpy's SIGINT handler shuts the context down, no KeyboardInterrupt: the spin ends, and
-    # with it the playing (the main thread waits on ``stop`` between messages)
-    stop = threading.Event()
+    # the spin ends when the executor is shut down below, or the context is shut down by
+    # someone else; the main thread waits on ``stop`` between messages
     spinner = threading.Thread(target=_spin, args=(executor, stop), daemon=True)
     spinner.start()
     published = 0
@@ -230,12 +242,12 @@ def main(args=None) -> int:
                                    f'{len(bag.topics())} topics from {options.bag}')
         published = play(node, bag.messages, options.rate, options.loop,
                          options.start_offset, options.quiet, stop)
-        if node.context.ok():
+        if interrupted.is_set() or not node.context.ok():
+            print(f'replay: stopped, published {published} messages', file=sys.stderr)
+        else:
             if not node.wait_for_acks(5.0):
                 node.get_logger().warning('some subscribers did not acknowledge every message')
             node.get_logger().info(f'replay done: published {published} messages')
-        else:  # SIGINT: the context (and the logger's /rosout) is gone already
-            print(f'replay: stopped, published {published} messages', file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         stop.set()
     finally:
