@@ -28,7 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 LAYOUTS = ('cell', 'processes')
 #: the coordinator's log line of one handled object: "<object id>: success|FAILED ..."
@@ -93,6 +93,35 @@ def _stop(procs: List[subprocess.Popen]) -> None:
             proc.wait()
 
 
+def _recorded_endings(bag: str) -> Tuple[set, set]:
+    """Return the object ids with an outcome and with a final status in the bag so far."""
+    from pegflex_executor.bag import message_class, read_bag
+    from rclpy.serialization import deserialize_message
+    outcomes, finished = set(), set()
+    if not os.path.exists(bag):
+        return outcomes, finished
+    try:
+        recorded = read_bag(bag, ['/pegflex/outcome', '/pegflex/cell_status'])
+    except ValueError:
+        return outcomes, finished    # not even the header written yet
+    for m in recorded.messages:
+        msg = deserialize_message(m.data, message_class(m.type_name))
+        if m.topic == '/pegflex/outcome':
+            outcomes.add(msg.object_id)
+        elif msg.stage in ('done', 'failed'):
+            finished.add(msg.object_id)
+    return outcomes, finished
+
+
+def _wait_for_bag(bag: str, objects: int, deadline: float) -> None:
+    """Wait (until ``deadline``, monotonic) for every outcome and final status in the bag."""
+    while time.monotonic() < deadline:
+        outcomes, finished = _recorded_endings(bag)
+        if len(outcomes) >= objects and len(finished) >= objects:
+            return
+        time.sleep(0.25)
+
+
 def _check_bag(run: Run, bag: str, objects: int) -> None:
     from pegflex_executor.bag import message_class, read_bag
     from rclpy.serialization import deserialize_message
@@ -152,6 +181,11 @@ def cold_start(layout: str, index: int, objects: Sequence[str], store: str,
                     done |= {m.group(1) for m in OUTCOME_LINE.finditer(
                         f.read().decode(errors='replace'))}
         run.seconds = time.monotonic() - started
+        if len(done) == len(objects):
+            # the outcomes were published before they were logged; stop once the bag has
+            # them and each object's final status (the recorder closes a chunk at least every
+            # flush_period), not while they are still in flight to the recorder
+            _wait_for_bag(bag, len(objects), started + RUN_TIMEOUT)
     finally:
         _stop(procs)
         for log in logs:
@@ -184,7 +218,7 @@ def summary(runs: List[Run]) -> str:
                      for layout in sorted({r.layout for r in runs}))
 
 
-def report(runs: List[Run], objects: Sequence[str]) -> str:
+def report(runs: List[Run], objects: Sequence[str], load: str = '') -> str:
     """Return the markdown page of a set of runs (date, machine, command, table, summary)."""
     from pegflex_common.machine import cpu_model
     layouts = sorted({r.layout for r in runs})
@@ -192,7 +226,8 @@ def report(runs: List[Run], objects: Sequence[str]) -> str:
     return '\n'.join([
         '# Cold starts of the cell', '',
         f'Date: {time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}; machine: {cpu_model()}, '
-        f'{os.cpu_count()} CPUs.', '',
+        f'{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.2f} when written '
+        f'({load} at the first run).', '',
         'Command: `ros2run pegflex_bringup cold_start --runs '
         f'{max(r.index for r in runs)} --layout {layout} --objects '
         f'{" ".join(objects)} --report <this page>` (pegflex_bringup/cold_start.py).', '',
@@ -222,6 +257,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     os.makedirs(workdir, exist_ok=True)
     layouts = LAYOUTS if args.layout == 'both' else (args.layout,)
     runs: List[Run] = []
+    load = f'{os.getloadavg()[0]:.2f}'
     print(HEADER, flush=True)
     for layout in layouts:
         for index in range(1, args.runs + 1):
@@ -229,7 +265,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(line(runs[-1]), flush=True)
     if args.report:
         with open(args.report, 'w') as f:
-            f.write(report(runs, args.objects))
+            f.write(report(runs, args.objects, load))
     print(summary(runs), flush=True)
     failed = [r for r in runs if not r.passed]
     if not failed and not args.workdir:
