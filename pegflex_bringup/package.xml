@@ -18,6 +18,7 @@
   <exec_depend>pegflex_learning</exec_depend>
   <exec_depend>pegflex_executor</exec_depend>
   <exec_depend>pegflex_sim</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-numpy</test_depend>
   <test_depend>sensor_msgs</test_depend>

@@ -12,6 +12,9 @@ scanner:
     period: 0.5              # [s] between scans (0 = only on request, /pegflex/scan_next)
     loop: false
     noise: 0.0               # [m] vertex noise
+    # no scan until these nodes subscribe to /pegflex/scan (cell and cell.launch.py add the
+    # recorder when recording: pegflex_bringup/layout.py)
+    wait_for_nodes: [deformation_node, coordinator]
 deformation_node:
   ros__parameters:
     model: auto

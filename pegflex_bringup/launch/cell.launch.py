@@ -53,8 +53,8 @@ def _nodes(context):
         if executable == 'density_server':
             params.append({'store_path': store})
         if executable == 'scanner':
-            # no scan before the nodes that read them (and the recorder) listen
-            params.append({'wait_for_nodes': scan_readers(args.record)})
+            if args.record:  # no scan before the recorder listens too (cell.yaml: the readers)
+                params.append({'wait_for_nodes': scan_readers(True)})
             if args.objects:
                 params.append({'objects': args.objects})
         actions.append(_required(package, executable, params))

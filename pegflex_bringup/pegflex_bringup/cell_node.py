@@ -106,8 +106,9 @@ def build_nodes(config: CellConfig) -> List[Node]:
             except StartupRefused as err:
                 raise CellRefused(f'{cls.__name__}: {err}') from None
         else:
+            # recording: the scanner waits for the recorder too (else cell.yaml's readers)
             overrides = ([Parameter('wait_for_nodes', value=scan_readers(record))]
-                         if cls is Scanner else [])
+                         if cls is Scanner and record else [])
             try:
                 nodes.append(construct_node(functools.partial(
                     cls, parameter_overrides=overrides)))

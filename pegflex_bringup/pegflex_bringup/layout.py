@@ -5,12 +5,15 @@ The cell's layout, shared by ``cell.launch.py`` and the tools that start the cel
 ``NODES`` are the cell's nodes, one process each in the launch (the one-process ``cell``
 composes the same nodes, pegflex_bringup.cell_node.COMPONENTS).
 
-The scanner publishes no scan until each node named here has a subscription on /pegflex/scan
-(its ``wait_for_nodes``): the nodes of the cell that read the scans, and the recorder when the
-cell records, so a cold start never publishes an object before the cell (or the bag) listens.
+The scanner publishes no scan until each node of its ``wait_for_nodes`` has a subscription on
+/pegflex/scan: the nodes of the cell that read the scans (cell.yaml), and the recorder when the
+cell records (:func:`scan_readers`), so a cold start never publishes an object before the cell
+(or the bag) listens.
 """
 
 from typing import List, Tuple
+
+import yaml
 
 #: (package, executable) of every node, servers first and the scanner last
 NODES: List[Tuple[str, str]] = [
@@ -23,11 +26,17 @@ NODES: List[Tuple[str, str]] = [
     ('pegflex_sim', 'scanner'),
 ]
 
-#: the cell's nodes that subscribe to /pegflex/scan (deformation_node models every scan, the
-#: coordinator queues it)
-SCAN_READERS = ('deformation_node', 'coordinator')
-
 
 def scan_readers(record: bool) -> List[str]:
-    """Return the nodes the scanner waits for: SCAN_READERS, and the recorder when recording."""
-    return list(SCAN_READERS) + (['recorder'] if record else [])
+    """
+    Return the nodes the scanner waits for, and the recorder when recording.
+
+    The cell's nodes that read the scans are the scanner's ``wait_for_nodes`` in cell.yaml
+    (deformation_node models every scan, the coordinator queues it): the one place they are
+    named, for ``ros2 run ... --params-file cell.yaml`` as for both layouts.
+    """
+    from pegflex_bringup.store import share_file
+    with open(share_file('config', 'cell.yaml')) as f:
+        config = yaml.safe_load(f)
+    readers = list(config['scanner']['ros__parameters']['wait_for_nodes'])
+    return readers + (['recorder'] if record and 'recorder' not in readers else [])

@@ -313,3 +313,14 @@ def test_cell_refuses_a_bad_start_up_parameter_of_any_node(spawn, ros_exe, overr
     fatal = [line for line in cell.output().splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and f'cell refused to start: {refusal}' in fatal[0], fatal
     assert 'Traceback' not in cell.output()
+
+
+def test_the_scanner_waits_for_the_readers_cell_yaml_names_and_the_recorder():
+    import yaml
+    from pegflex_bringup.layout import NODES, scan_readers
+    config = yaml.safe_load(open(share_file('config', 'cell.yaml')))
+    named = config['scanner']['ros__parameters']['wait_for_nodes']
+    assert scan_readers(False) == named == ['deformation_node', 'coordinator']
+    assert scan_readers(True) == named + ['recorder']
+    executables = {executable for _, executable in NODES}
+    assert set(named) <= executables     # each is a node the cell starts
