@@ -16,13 +16,14 @@ is on top). Cross-sections are cut by planes x = const; the area A, first and se
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
 
-From trimesh: the face cross products and areas (``trimesh.triangles``). What trimesh does not
-serve stays here, the reason in each docstring: the oriented box (:func:`_canonical_frame`,
-:func:`_min_area_rectangle`), the volume integral (:func:`_volume_centroid`), the slicer
-with the section moments (:func:`slice_sections`) and the open edges with the face angles
-(:func:`_inspect`). A dense (~50k-face) scan is modelled whole, nothing decimated: every step
-is one numpy pass over the faces or the cut face-plane pairs
-(``benchmarks/bench_dense.py``).
+From trimesh: the face areas (``trimesh.triangles``). What trimesh does not serve stays here,
+the reason in each docstring: the face cross products (:func:`_face_cross`, trimesh's formula,
+faster), the oriented box (:func:`_canonical_frame`, :func:`_min_area_rectangle`), the volume
+integral (:func:`_volume_centroid`), the slicer with the section moments
+(:func:`slice_sections`; one cut serves the sections and the strip check,
+:func:`_slice_many`) and the open edges with the face angles (:func:`_inspect`). A dense
+(~50k-face) scan is modelled whole, nothing decimated: every step is one numpy pass over the
+faces or the cut face-plane pairs (``benchmarks/bench_dense.py``).
 """
 
 from dataclasses import dataclass
@@ -233,13 +234,31 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
     if spread[0] <= 1e-18 * spread[2]:
         raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
                         'a closed solid')
-    normals = trimesh.triangles.cross(v[f])
+    normals = _face_cross(v, f)
     area = trimesh.triangles.area(crosses=normals)
     degenerate = area <= TOL.degenerate_area * extent ** 2
     if np.any(degenerate):
         raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
                         f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
     return v, f, normals
+
+
+def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """
+    Return (b - a) x (c - b) of every face (m, 3): ``trimesh.triangles.cross(v[f])``, its bits.
+
+    Written here: trimesh's takes the (m, 3, 3) corners and crosses strided edge views, and
+    ``v[f]`` is a slow row gather; one ``np.take`` per coordinate and numpy's own cross
+    formula on contiguous columns give the same products and differences, 5x faster.
+    """
+    x, y, z = (np.take(v[:, i], f) for i in range(3))   # (m, 3) each: the corners' coordinate
+    ex, ey, ez = (c[:, 1] - c[:, 0] for c in (x, y, z))  # b - a
+    gx, gy, gz = (c[:, 2] - c[:, 1] for c in (x, y, z))  # c - b
+    out = np.empty((f.shape[0], 3))
+    out[:, 0] = ey * gz - ez * gy
+    out[:, 1] = ez * gx - ex * gz
+    out[:, 2] = ex * gy - ey * gx
+    return out
 
 
 def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
@@ -310,7 +329,7 @@ def _volume_centroid(v: np.ndarray, f: np.ndarray,
     trimesh.triangles.mass_properties gives the same but always integrates the inertia too: 3x
     slower (27 vs 9 ms on 54k faces), model_mesh about +30 % CPU on such a mesh (measured).
     """
-    tri = v[f]
+    tri = np.take(v, f, axis=0)                         # v[f], 4x faster
     vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - b) = a . b x c
     volume = vol6.sum() / 6.0
     corners = tri[:, 0] + tri[:, 1] + tri[:, 2]          # tri.sum(axis=1), its bits, faster
@@ -348,7 +367,7 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         profile, the robust bands and the strip check need no more).
     """
     x, y, z = (np.ascontiguousarray(v[:, i]) for i in range(3))
-    x0, x1, x2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]     # (an axis-1 min over 3 is slow)
+    x0, x1, x2 = np.take(x, f.T)                        # (an axis-1 min over 3 is slow)
     lo = np.searchsorted(stations, np.minimum(np.minimum(x0, x1), x2), side='right')
     hi = np.searchsorted(stations, np.maximum(np.maximum(x0, x1), x2), side='right')
     # a face is cut by the stations with min < station <= max
@@ -369,8 +388,7 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     t = da / (da - db)
     py, pz = (c[va] + (c[vb] - c[va]) * t for c in (y, z))  # (P, 2) the segments' ends
     if normals is None:
-        import trimesh
-        normals = trimesh.triangles.cross(v[f])
+        normals = _face_cross(v, f)
     y1, z1, y2, z2 = py[:, 0], pz[:, 0], py[:, 1], pz[:, 1]
     swap = (y2 - y1) * (-normals[face, 2]) + (z2 - z1) * normals[face, 1] < 0.0
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
@@ -414,6 +432,41 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     unit = normal / np.where(norm > 0.0, norm, 1.0)
     down = unit[:, 2] < -0.5
     out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
+    return out
+
+
+def _slice_many(v: np.ndarray, f: np.ndarray, station_sets, normals: np.ndarray,
+                open_edges: Optional[np.ndarray], extents: bool = True) -> list:
+    """
+    Return one :func:`slice_sections` dict per array of stations, from a single cut.
+
+    Each dict is what ``slice_sections`` returns for that array alone, to the bit: a station's
+    segments come in the same order (by face, its closing segments last) whatever other
+    stations are cut with it, and every sum is per station. The per-face pass (the faces'
+    extent along x, where they meet the stations) dominates a dense mesh's slicing and is done
+    once (the sections and the strip check cut the same mesh).
+    """
+    sizes = [int(np.size(s)) for s in station_sets]
+    joined = np.concatenate([np.asarray(s, dtype=np.float64).reshape(-1) for s in station_sets])
+    order = np.argsort(joined, kind='stable')
+    cut = slice_sections(v, f, joined[order], normals, open_edges, extents)
+    position = np.empty_like(order)
+    position[order] = np.arange(order.size)             # each given station's sorted index
+    out, done = [], 0
+    for size in sizes:
+        pos = position[done:done + size]
+        done += size
+        part = {key: value[pos] for key, value in cut.items()
+                if key not in ('segments', 'bottom')}
+        renumber = np.full(order.size, -1, dtype=np.int64)
+        renumber[pos] = np.arange(size)
+        for key in ('segments', 'bottom'):
+            if key in cut:
+                station, *rest = cut[key]
+                new = renumber[station]
+                keep = new >= 0
+                part[key] = (new[keep],) + tuple(r[keep] for r in rest)
+        out.append(part)
     return out
 
 
@@ -546,12 +599,15 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     free_length = x_max - clamp
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     if rough:
-        sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise)
+        sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise,
+                               _strip_stations(x_ends) if bounds is not None else None)
+        cuts = [None, sec.pop('strip_cut')]
     else:
         inset = TOL.slice_inset * length
         stations = np.clip(clamp + s, x_min + inset, x_max - inset)
-        cut = slice_sections(local, f, stations, normals_local,
-                             open_mask if n_open else None)
+        sets = [stations] + ([_strip_stations(x_ends)] if bounds is not None else [])
+        cuts = _slice_many(local, f, sets, normals_local, open_mask if n_open else None)
+        cut = cuts[0]
         sec = _sliced_sections(cut, s)
     area, inertia = sec['area'], sec['inertia']
     section = Section(s=s, area=area, inertia=inertia, width=float(sec['width'][0]),
@@ -574,7 +630,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
             raise _not_filled(fill, length, (length, wide, thick), bounds)
     if bounds is not None:
         _check_strip(local, f, normals_local, open_mask if n_open else None, x_ends, sec,
-                     bounds, smooth=not rough)
+                     bounds, smooth=not rough, cut=cuts[1])
     quality = ScanQuality(watertight=n_open == 0, open_edges=n_open, fill=float(min(fill, 1.0)),
                           section_variation=float(np.std(area) / np.mean(area)),
                           noise=float(noise), method=method)
@@ -622,7 +678,8 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
         return mask.reshape(-1, 3), 0.0
     two = first[count == 2]
     unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    cos = np.einsum('ij,ij->i', unit[order[two] // 3], unit[order[two + 1] // 3])
+    cos = np.einsum('ij,ij->i', np.take(unit, order[two] // 3, axis=0),
+                    np.take(unit, order[two + 1] // 3, axis=0))
     angles = np.arccos(np.clip(cos, -1.0, 1.0))
     angle = float(np.degrees(np.median(angles))) if angles.size else 0.0
     return mask.reshape(-1, 3), angle
@@ -725,7 +782,7 @@ def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
 
 def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
-                     noise: float) -> dict:
+                     noise: float, strip: Optional[np.ndarray] = None) -> dict:
     """
     Return the sections of a noisy scan: band-averaged areas, median thicknesses.
 
@@ -749,6 +806,9 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       area's noise is larger than the medians'), h^3 debiased by the variance of the
       medians ((pi / 2) sigma^2 / n each). I itself is never sliced from the noisy surface:
       the noise enters it squared (+50 % at 0.5 mm on a 2 mm strip).
+
+    With ``strip`` stations, the strip check's slices are cut with the bands' (one pass over the
+    faces, :func:`_slice_many`) and returned as ``strip_cut`` (None without).
     """
     n = stations.size
     spacing = (stations[-1] - stations[0]) / max(n - 1, 1)
@@ -759,8 +819,10 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     offsets = np.linspace(-half, half, TOL.band_slices + 2)[1:-1]
     sub = (centres[:, None] + offsets[None, :]).reshape(-1)
     order = np.argsort(sub)
-    cut = slice_sections(local, f, sub[order], normals, open_mask if open_mask.any() else None,
-                         extents=False)
+    sets = [sub[order]] + ([strip] if strip is not None else [])
+    cuts = _slice_many(local, f, sets, normals, open_mask if open_mask.any() else None,
+                       extents=False)
+    cut = cuts[0]
     back = np.empty_like(order)
     back[order] = np.arange(order.size)
     mean = {key: cut[key][back].reshape(n, -1).mean(axis=1) for key in ('area', 'sy', 'sz')}
@@ -816,7 +878,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     width = np.where(np.isfinite(width), width, area / thickness)
     return {'area': area, 'inertia': inertia, 'yc': mean['sy'] / area,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
-            'bottom': bottom}
+            'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
 
 
 def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
@@ -847,9 +909,15 @@ def _flat_bottom(sec: dict, s: np.ndarray, yc0: float, zc0: float,
     return np.stack([x, y, z], axis=1), np.repeat(s / s[-1], n_across), np.tile(v, k)
 
 
+def _strip_stations(x_ends: Tuple[float, float]) -> np.ndarray:
+    """Return the 41 stations of the strip check, 5 % in from each end."""
+    length = x_ends[1] - x_ends[0]
+    return np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
+
+
 def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                  open_mask: Optional[np.ndarray], x_ends: Tuple[float, float], sec: dict,
-                 bounds: SizeBounds, smooth: bool) -> None:
+                 bounds: SizeBounds, smooth: bool, cut: Optional[dict] = None) -> None:
     """
     Refuse a part that is no cantilever-like strip (:class:`SizeBounds`' thresholds).
 
@@ -859,11 +927,12 @@ def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     against ``max_offset_thickness`` of the median thickness; and, on a smooth mesh, the
     pieces a section falls into along its centroid's height (crossings of the contour with
     z = z_c, halved): more than one within 15 % of either end is a branch (a through-hole's
-    two pieces rejoin on both sides).
+    two pieces rejoin on both sides). ``cut``: the slices at :func:`_strip_stations` when the
+    caller cut them already (with its own, :func:`_slice_many`).
     """
-    length = x_ends[1] - x_ends[0]
-    x = np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
-    cut = slice_sections(local, f, x, normals, open_mask, extents=False)
+    x = _strip_stations(x_ends)
+    if cut is None:
+        cut = slice_sections(local, f, x, normals, open_mask, extents=False)
     area = cut['area']
     keep = area > 0.0
     if np.count_nonzero(keep) < 4:
