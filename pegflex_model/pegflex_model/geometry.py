@@ -280,7 +280,37 @@ def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
     return float(area[best]), np.array([c[best], s[best]])
 
 
-def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
+                     not_two: np.ndarray) -> np.ndarray:
+    """
+    Return the indices of the vertices that may be corners of the mesh's convex hull.
+
+    Written here (no library has it): a vertex is dropped when every face around it has the
+    same unit normal (to 1e-12 per component, the rounding of a flat face's normals) and each
+    edge at it is used by exactly two faces: it then lies inside a flat patch of the surface,
+    a mean of its neighbours, never a corner. A subdivided strip keeps only its box edges'
+    vertices (652 of 27k): qhull's time goes with its input, most of it points on the facets.
+    Unused vertices are kept (the hull is of all vertices, as before).
+    """
+    n = v.shape[0]
+    nx, ny, nz = (np.ascontiguousarray(normals[:, i]) for i in range(3))
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    owner = np.zeros(n, dtype=np.int64)                 # one face at each vertex
+    owner[f.reshape(-1)] = np.repeat(np.arange(f.shape[0]), 3)
+    ref = np.take(owner, f)                             # (m, 3) that face, per corner
+    bent = not_two | not_two[:, [2, 0, 1]]              # corner i's edges: i and i - 1
+    for c in (nx, ny, nz):
+        u = c / norm
+        bent |= np.abs(np.take(u, ref) - u[:, None]) > 1e-12
+    keep = np.ones(n, dtype=bool)
+    keep[f.reshape(-1)] = False
+    keep[f[bent]] = True
+    return np.flatnonzero(keep)
+
+
+def _canonical_frame(v: np.ndarray, f: np.ndarray,
+                     candidates: Optional[np.ndarray] = None
+                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Return (rotation rows l, w, t; box centre; extents sorted l >= w >= t) of the mesh.
 
@@ -288,18 +318,30 @@ def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarr
     hull-face boxes), from scipy's hull directly. trimesh.bounds.oriented_bounds (5.2.4) does
     not serve: it ranks the faces by a rectangle around one end of each silhouette edge, which
     misses hull vertices: on a noisy 217k-face scan it picked a box 0.04 % over the minimum.
+    ``candidates``: the only vertices that can be hull corners (:func:`_hull_candidates`), the
+    hull found from them alone (all the vertices if qhull fails on them).
     """
     from scipy.spatial import ConvexHull
-    try:
-        hull = ConvexHull(v)
-    except Exception as exc:  # qhull on flat or degenerate input
-        raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') from exc
-    points = v[hull.vertices]
+    hull = None
+    if candidates is not None and 4 <= candidates.size < v.shape[0]:
+        try:
+            hull = ConvexHull(v[candidates])
+            corners = candidates[hull.vertices]
+        except Exception:  # qhull on a degenerate subset: take all the vertices
+            hull = None
+    if hull is None:
+        try:
+            hull = ConvexHull(v)
+        except Exception as exc:  # qhull on flat or degenerate input
+            raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') \
+                from exc
+        corners = hull.vertices
+    points = v[corners]
     normals = hull.equations[:, :3]
     normals = normals * np.where(normals[:, [0]] < 0, -1.0, 1.0)
-    candidates = normals[np.unique(np.round(normals, 6), axis=0, return_index=True)[1]]
+    planes = normals[np.unique(np.round(normals, 6), axis=0, return_index=True)[1]]
     best = (np.inf, None)
-    for n in candidates:
+    for n in planes:
         n = n / np.linalg.norm(n)
         helper = np.eye(3)[int(np.argmin(np.abs(n)))]
         e1 = np.cross(n, helper)
@@ -376,28 +418,33 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
     start = np.repeat(lo, counts)
     offset = np.arange(face.size) - np.repeat(np.cumsum(counts) - counts, counts)
     station = start + offset
-    fv = f[face]                                        # (P, 3) vertices of the cut faces
-    d = x[fv] - stations[station][:, None]              # signed distance to the plane
+    # every gather below is np.take on flat indices: the same values as fancy indexing and
+    # take_along_axis, 2-4x faster (a noisy scan's bands cut ~0.4 M face-plane pairs)
+    fv = np.take(f, face, axis=0)                       # (P, 3) vertices of the cut faces
+    d = np.take(x, fv) - np.take(stations, station)[:, None]  # signed distance to the plane
     neg = d < 0.0                                       # a vertex on the plane counts as > 0
     # the two crossing edges (from their vertex pattern; edge i runs from vertex i to i + 1)
     code = neg[:, 0] + 2 * neg[:, 1].astype(np.intp) + 4 * neg[:, 2]
-    edges = _CROSSING_EDGES[code]                       # (P, 2) edge indices, ascending
-    ends = (edges + 1) % 3
-    da, db = np.take_along_axis(d, edges, 1), np.take_along_axis(d, ends, 1)
-    va, vb = np.take_along_axis(fv, edges, 1), np.take_along_axis(fv, ends, 1)
+    edges = np.take(_CROSSING_EDGES, code, axis=0)      # (P, 2) edge indices, ascending
+    row = 3 * np.arange(face.size)[:, None]
+    at_a, at_b = row + edges, row + (edges + 1) % 3     # flat (P, 3) index of each end
+    da, db = np.take(d, at_a), np.take(d, at_b)
+    va, vb = np.take(fv, at_a), np.take(fv, at_b)
     t = da / (da - db)
-    py, pz = (c[va] + (c[vb] - c[va]) * t for c in (y, z))  # (P, 2) the segments' ends
+    py, pz = (ca + (cb - ca) * t for ca, cb in
+              ((np.take(c, va), np.take(c, vb)) for c in (y, z)))  # (P, 2) the segments' ends
     if normals is None:
         normals = _face_cross(v, f)
     y1, z1, y2, z2 = py[:, 0], pz[:, 0], py[:, 1], pz[:, 1]
-    swap = (y2 - y1) * (-normals[face, 2]) + (z2 - z1) * normals[face, 1] < 0.0
+    swap = ((y2 - y1) * (-np.take(normals[:, 2], face))
+            + (z2 - z1) * np.take(normals[:, 1], face) < 0.0)
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
     z1, z2 = np.where(swap, z2, z1), np.where(swap, z1, z2)
-    normal = normals[face] if extents else None
+    normal = np.take(normals, face, axis=0) if extents else None
     k = stations.size
     out_open = np.zeros(k, dtype=np.int64)
     if open_edges is not None:
-        flags = open_edges[face[:, None], edges]          # (P, 2): endpoint on an open edge
+        flags = np.take(open_edges, 3 * face[:, None] + edges)  # (P, 2): end on an open edge
         f1 = np.where(swap, flags[:, 1], flags[:, 0])
         f2 = np.where(swap, flags[:, 0], flags[:, 1])
         out_open = np.bincount(station, f1.astype(np.int64) + f2, k)
@@ -534,14 +581,15 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
     v, f, normals = _validate(vertices, faces)
-    open_mask, angle = _inspect(v, f, normals)
+    open_mask, angle, not_two = _edges(v, f, normals)
     n_open = int(open_mask.sum())
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
         rotation, centre, extents = _robust_frame(v)
     else:
-        rotation, centre, extents = _canonical_frame(v, f)
+        corners = _hull_candidates(v, f, normals, not_two)
+        rotation, centre, extents = _canonical_frame(v, f, corners)
     length = float(extents[0])
     if bounds is not None:
         check_size(length, bounds)
@@ -664,25 +712,49 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
-    dtype = np.int32 if v.shape[0] < 46340 else np.int64  # int32 keys sort faster
-    start = f.astype(dtype)
+    mask, angle, _ = _edges(v, f, normals)
+    return mask, angle
+
+
+def _edges(v: np.ndarray, f: np.ndarray,
+           normals: np.ndarray) -> Tuple[np.ndarray, float, np.ndarray]:
+    """
+    Return :func:`_inspect`'s mask and angle, and the (m, 3) mask of edges not used twice.
+
+    The edge keys are sorted with their positions packed into the low bits of one int64
+    (numpy's ``sort`` of plain integers is ~2x its ``argsort``); the order within a group of
+    equal keys (ascending position) does not change the mask, nor the angle (a dot product
+    is symmetric to the bit).
+    """
+    n = v.shape[0]
+    start = f.astype(np.int64)
     end = start[:, [1, 2, 0]]                            # edge i's end vertex
-    key = (np.minimum(start, end) * dtype(v.shape[0]) + np.maximum(start, end)).reshape(-1)
-    order = np.argsort(key)
-    ordered = key[order]
+    key = (np.minimum(start, end) * n + np.maximum(start, end)).reshape(-1)
+    shift = int(f.size - 1).bit_length()
+    if (n * n).bit_length() + shift <= 62:
+        packed = (key << shift) | np.arange(f.size, dtype=np.int64)
+        packed.sort()
+        order = packed & ((1 << shift) - 1)
+        ordered = packed >> shift
+    else:
+        order = np.argsort(key)
+        ordered = key[order]
     first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
     count = np.diff(np.append(first, ordered.size))
     mask = np.zeros(f.size, dtype=bool)
     mask[order[first[count == 1]]] = True
+    other = np.zeros(f.size, dtype=bool)
+    other[order] = np.repeat(count != 2, count)
+    other = other.reshape(-1, 3)
     if f.shape[0] < TOL.rough_min_faces:
-        return mask.reshape(-1, 3), 0.0
+        return mask.reshape(-1, 3), 0.0, other
     two = first[count == 2]
     unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     cos = np.einsum('ij,ij->i', np.take(unit, order[two] // 3, axis=0),
                     np.take(unit, order[two + 1] // 3, axis=0))
     angles = np.arccos(np.clip(cos, -1.0, 1.0))
     angle = float(np.degrees(np.median(angles))) if angles.size else 0.0
-    return mask.reshape(-1, 3), angle
+    return mask.reshape(-1, 3), angle, other
 
 
 def _robust_frame(v: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
