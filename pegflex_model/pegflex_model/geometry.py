@@ -16,14 +16,15 @@ is on top). Cross-sections are cut by planes x = const; the area A, first and se
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
 
-From trimesh: the face areas (``trimesh.triangles``). What trimesh does not serve stays here,
-the reason in each docstring: the face cross products (:func:`_face_cross`, trimesh's formula,
-faster), the oriented box (:func:`_canonical_frame`, :func:`_min_area_rectangle`), the volume
-integral (:func:`_volume_centroid`), the slicer with the section moments
-(:func:`slice_sections`; one cut serves the sections and the strip check,
-:func:`_slice_many`) and the open edges with the face angles (:func:`_inspect`). A dense
-(~50k-face) scan is modelled whole, nothing decimated: every step is one numpy pass over the
-faces or the cut face-plane pairs (``benchmarks/bench_dense.py``).
+What trimesh does not serve, or not fast enough, stays here, the reason in each docstring:
+the face cross products and areas (:func:`_face_cross`, :func:`_checked`: trimesh's
+formulas, their bits, faster), the oriented box (:func:`_canonical_frame` from the
+:func:`_hull_candidates`, :func:`_min_area_rectangle`), the volume integral
+(:func:`_volume_centroid`), the slicer with the section moments (:func:`slice_sections`; one
+cut serves the sections and the strip check, :func:`_slice_many`) and the open edges with
+the face angles (:func:`_inspect`). A dense (~50k-face) scan is modelled whole, nothing
+decimated: every step is one numpy pass over the faces or the cut face-plane pairs
+(``benchmarks/bench_dense.py``).
 """
 
 from dataclasses import dataclass
@@ -200,7 +201,16 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
 
 def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
     """Validate; also return the face normals (b - a) x (c - b), (m, 3), mesh frame."""
-    import trimesh
+    return _checked(vertices, faces)[:3]
+
+
+def _checked(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return :func:`_validate`'s (v, f, normals) and the normals' lengths (m,) (twice the areas).
+
+    The lengths are ``trimesh.triangles.area``'s sqrt of the summed squares, its bits, from the
+    normals' columns (its row sums are slower); the unit normals are normals / lengths.
+    """
     try:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -216,8 +226,8 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
     if v.shape[0] < 4 or f.shape[0] < 4:
         raise MeshError(f'a closed mesh needs >= 4 vertices and >= 4 triangles, got '
                         f'{v.shape[0]} and {f.shape[0]}')
-    bad = ~np.all(np.isfinite(v), axis=1)
-    if np.any(bad):
+    if not np.isfinite(v).all():
+        bad = ~np.all(np.isfinite(v), axis=1)
         raise MeshError(f'{int(bad.sum())} vertices have NaN or inf coordinates (first: vertex '
                         f'{int(np.nonzero(bad)[0][0])}); expected finite metres')
     if not np.issubdtype(f.dtype, np.integer):
@@ -235,12 +245,14 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
         raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
                         'a closed solid')
     normals = _face_cross(v, f)
-    area = trimesh.triangles.area(crosses=normals)
+    nx, ny, nz = (np.ascontiguousarray(normals[:, i]) for i in range(3))
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    area = norm / 2.0
     degenerate = area <= TOL.degenerate_area * extent ** 2
     if np.any(degenerate):
         raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
                         f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
-    return v, f, normals
+    return v, f, normals, norm
 
 
 def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -280,8 +292,8 @@ def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
     return float(area[best]), np.array([c[best], s[best]])
 
 
-def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
-                     not_two: np.ndarray) -> np.ndarray:
+def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray, not_two: np.ndarray,
+                     norm: np.ndarray) -> np.ndarray:
     """
     Return the indices of the vertices that may be corners of the mesh's convex hull.
 
@@ -293,14 +305,12 @@ def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
     Unused vertices are kept (the hull is of all vertices, as before).
     """
     n = v.shape[0]
-    nx, ny, nz = (np.ascontiguousarray(normals[:, i]) for i in range(3))
-    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
     owner = np.zeros(n, dtype=np.int64)                 # one face at each vertex
     owner[f.reshape(-1)] = np.repeat(np.arange(f.shape[0]), 3)
     ref = np.take(owner, f)                             # (m, 3) that face, per corner
     bent = not_two | not_two[:, [2, 0, 1]]              # corner i's edges: i and i - 1
-    for c in (nx, ny, nz):
-        u = c / norm
+    for i in range(3):
+        u = normals[:, i] / norm
         bent |= np.abs(np.take(u, ref) - u[:, None]) > 1e-12
     keep = np.ones(n, dtype=bool)
     keep[f.reshape(-1)] = False
@@ -580,15 +590,15 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     grasp_end = grasp_end or 'heavier'
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
-    v, f, normals = _validate(vertices, faces)
-    open_mask, angle, not_two = _edges(v, f, normals)
+    v, f, normals, norm = _checked(vertices, faces)
+    open_mask, angle, not_two = _edges(v, f, normals, norm)
     n_open = int(open_mask.sum())
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
         rotation, centre, extents = _robust_frame(v)
     else:
-        corners = _hull_candidates(v, f, normals, not_two)
+        corners = _hull_candidates(v, f, normals, not_two, norm)
         rotation, centre, extents = _canonical_frame(v, f, corners)
     length = float(extents[0])
     if bounds is not None:
@@ -596,8 +606,10 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if extents[2] <= 1e-6 * length:
         raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
                         f'{length:.3g} m object); expected a closed solid')
-    local = (v - centre) @ rotation.T
-    x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
+    x_ends = (0.0, 0.0)                                  # the exact path's: after the flip
+    if method != 'slice':
+        local = (v - centre) @ rotation.T
+        x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
     noise = 0.0
     if method == 'slice':
         volume, centroid = _volume_centroid(v - centre, f, normals)
@@ -716,15 +728,15 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     return mask, angle
 
 
-def _edges(v: np.ndarray, f: np.ndarray,
-           normals: np.ndarray) -> Tuple[np.ndarray, float, np.ndarray]:
+def _edges(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
+           norm: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float, np.ndarray]:
     """
     Return :func:`_inspect`'s mask and angle, and the (m, 3) mask of edges not used twice.
 
     The edge keys are sorted with their positions packed into the low bits of one int64
     (numpy's ``sort`` of plain integers is ~2x its ``argsort``); the order within a group of
     equal keys (ascending position) does not change the mask, nor the angle (a dot product
-    is symmetric to the bit).
+    is symmetric to the bit). ``norm``: the normals' lengths (:func:`_checked`), if known.
     """
     n = v.shape[0]
     start = f.astype(np.int64)
@@ -749,7 +761,9 @@ def _edges(v: np.ndarray, f: np.ndarray,
     if f.shape[0] < TOL.rough_min_faces:
         return mask.reshape(-1, 3), 0.0, other
     two = first[count == 2]
-    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    if norm is None:
+        norm = np.linalg.norm(normals, axis=1)
+    unit = normals / norm[:, None]
     cos = np.einsum('ij,ij->i', np.take(unit, order[two] // 3, axis=0),
                     np.take(unit, order[two + 1] // 3, axis=0))
     angles = np.arccos(np.clip(cos, -1.0, 1.0))
