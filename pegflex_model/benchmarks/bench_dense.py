@@ -33,10 +33,15 @@ from pegflex_model.features import feature_vector
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.scans import dense, noisy, one_sided
 
-#: The stages timed (module, function name, label), in the order they run.
+#: The stages timed (module, function name, label), in the order they run; a name the core
+#: measured lacks is skipped (an older core's ``_validate`` and ``_inspect`` are the stages
+#: that ``_checked`` and ``_edges`` are now, under the same labels).
 STAGES = (
+    (geometry, '_checked', 'validate + face normals'),
     (geometry, '_validate', 'validate + face normals'),
+    (geometry, '_edges', 'open edges + face angles'),
     (geometry, '_inspect', 'open edges + face angles'),
+    (geometry, '_hull_candidates', 'hull candidates (exact)'),
     (geometry, '_canonical_frame', 'oriented box (exact)'),
     (geometry, '_robust_frame', 'principal axes (noisy)'),
     (geometry, '_volume_centroid', 'volume centroid'),
@@ -56,6 +61,8 @@ def stage_times(v, f, material, grasp_depth) -> dict:
     spent = {}
     saved = []
     for module, name, _ in STAGES:
+        if not hasattr(module, name):
+            continue
         original = getattr(module, name)
         saved.append((module, name, original))
 
