@@ -292,8 +292,8 @@ def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
     return float(area[best]), np.array([c[best], s[best]])
 
 
-def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray, not_two: np.ndarray,
-                     norm: np.ndarray) -> np.ndarray:
+def _hull_candidates(v: np.ndarray, f: np.ndarray, unit: np.ndarray,
+                     not_two: np.ndarray) -> np.ndarray:
     """
     Return the indices of the vertices that may be corners of the mesh's convex hull.
 
@@ -310,7 +310,7 @@ def _hull_candidates(v: np.ndarray, f: np.ndarray, normals: np.ndarray, not_two:
     ref = np.take(owner, f)                             # (m, 3) that face, per corner
     bent = not_two | not_two[:, [2, 0, 1]]              # corner i's edges: i and i - 1
     for i in range(3):
-        u = normals[:, i] / norm
+        u = unit[:, i]
         bent |= np.abs(np.take(u, ref) - u[:, None]) > 1e-12
     keep = np.ones(n, dtype=bool)
     keep[f.reshape(-1)] = False
@@ -419,9 +419,11 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         profile, the robust bands and the strip check need no more).
     """
     x, y, z = (np.ascontiguousarray(v[:, i]) for i in range(3))
-    x0, x1, x2 = np.take(x, f.T)                        # (an axis-1 min over 3 is slow)
-    lo = np.searchsorted(stations, np.minimum(np.minimum(x0, x1), x2), side='right')
-    hi = np.searchsorted(stations, np.maximum(np.maximum(x0, x1), x2), side='right')
+    # stations at or below each vertex: monotone in x, so a face's extremes are its vertices'
+    # (one search over the vertices, not two over the faces)
+    i0, i1, i2 = np.take(np.searchsorted(stations, x, side='right'), f.T)
+    lo = np.minimum(np.minimum(i0, i1), i2)             # (an axis-1 min over 3 is slow)
+    hi = np.maximum(np.maximum(i0, i1), i2)
     # a face is cut by the stations with min < station <= max
     counts = np.maximum(hi - lo, 0)
     face = np.repeat(np.arange(f.shape[0]), counts)
@@ -485,9 +487,9 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         arr = np.full(k, init)
         fn.at(arr, station, values)
         out[name] = arr
-    norm = np.linalg.norm(normal, axis=1, keepdims=True)
-    unit = normal / np.where(norm > 0.0, norm, 1.0)
-    down = unit[:, 2] < -0.5
+    nx, ny, nz = normal[:, 0], normal[:, 1], normal[:, 2]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)         # np.linalg.norm's bits, no row sums
+    down = nz / np.where(norm > 0.0, norm, 1.0) < -0.5
     out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
     return out
 
@@ -591,14 +593,15 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
     v, f, normals, norm = _checked(vertices, faces)
-    open_mask, angle, not_two = _edges(v, f, normals, norm)
+    unit = normals / norm[:, None]
+    open_mask, angle, not_two = _edges(v, f, normals, unit)
     n_open = int(open_mask.sum())
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
         rotation, centre, extents = _robust_frame(v)
     else:
-        corners = _hull_candidates(v, f, normals, not_two, norm)
+        corners = _hull_candidates(v, f, unit, not_two)
         rotation, centre, extents = _canonical_frame(v, f, corners)
     length = float(extents[0])
     if bounds is not None:
@@ -729,14 +732,14 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
 
 
 def _edges(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
-           norm: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float, np.ndarray]:
+           unit: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float, np.ndarray]:
     """
     Return :func:`_inspect`'s mask and angle, and the (m, 3) mask of edges not used twice.
 
     The edge keys are sorted with their positions packed into the low bits of one int64
     (numpy's ``sort`` of plain integers is ~2x its ``argsort``); the order within a group of
     equal keys (ascending position) does not change the mask, nor the angle (a dot product
-    is symmetric to the bit). ``norm``: the normals' lengths (:func:`_checked`), if known.
+    is symmetric to the bit). ``unit``: the unit normals, if known (normals / their lengths).
     """
     n = v.shape[0]
     start = f.astype(np.int64)
@@ -761,9 +764,8 @@ def _edges(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
     if f.shape[0] < TOL.rough_min_faces:
         return mask.reshape(-1, 3), 0.0, other
     two = first[count == 2]
-    if norm is None:
-        norm = np.linalg.norm(normals, axis=1)
-    unit = normals / norm[:, None]
+    if unit is None:
+        unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     cos = np.einsum('ij,ij->i', np.take(unit, order[two] // 3, axis=0),
                     np.take(unit, order[two + 1] // 3, axis=0))
     angles = np.arccos(np.clip(cos, -1.0, 1.0))
