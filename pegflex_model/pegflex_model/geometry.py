@@ -721,10 +721,10 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     uses it; the angles are between the unit normals of the two faces sharing an edge used
     exactly twice (what trimesh's ``edges_sorted``, ``group_rows`` and
     ``face_adjacency_angles`` give, to the bit: test_model_dense). Written here on one numpy
-    ``argsort`` of the edges as integer keys: trimesh groups the edges twice (the open ones,
-    then its adjacency) and builds its cache around them, about 0.1 s of a 54k-face model's
-    0.25 s (cProfile, measured on a loaded machine). The angle
-    only tells a noisy scan from a clean one (``TOL.rough_angle``); below
+    sort of the edges as integer keys (:func:`_edges`, which the model calls): trimesh
+    groups the edges twice (the open ones, then its adjacency) and builds its cache around
+    them, about 0.1 s of a 54k-face model's 0.25 s (cProfile, measured on a loaded machine).
+    The angle only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
     mask, angle, _ = _edges(v, f, normals)
