@@ -16,12 +16,14 @@ is on top). Cross-sections are cut by planes x = const; the area A, first and se
 from Green's theorem over the oriented intersection segments, edge by edge, so holes and
 several loops need no polygon assembly, and I(x) is taken about each section's centroid.
 
-From trimesh: the face cross products and areas (``trimesh.triangles``). What trimesh does not
-serve stays here, the reason in each docstring: the oriented box (:func:`_canonical_frame`,
-:func:`_min_area_rectangle`), the volume integral (:func:`_volume_centroid`), the slicer
-with the section moments (:func:`slice_sections`) and the open edges with the face angles
-(:func:`_inspect`). A dense (~50k-face) scan is modelled whole, nothing decimated: every step
-is one numpy pass over the faces or the cut face-plane pairs
+What trimesh does not serve, or not fast enough, stays here, the reason in each docstring:
+the face cross products and areas (:func:`_face_cross`, :func:`_checked`: trimesh's
+formulas, their bits, faster), the oriented box (:func:`_canonical_frame` from the
+:func:`_hull_candidates`, :func:`_min_area_rectangle`), the volume integral
+(:func:`_volume_centroid`), the slicer with the section moments (:func:`slice_sections`; one
+cut serves the sections and the strip check, :func:`_slice_many`) and the open edges with
+the face angles (:func:`_inspect`). A dense (~50k-face) scan is modelled whole, nothing
+decimated: every step is one numpy pass over the faces or the cut face-plane pairs
 (``benchmarks/bench_dense.py``).
 """
 
@@ -199,7 +201,16 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, 
 
 def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
     """Validate; also return the face normals (b - a) x (c - b), (m, 3), mesh frame."""
-    import trimesh
+    return _checked(vertices, faces)[:3]
+
+
+def _checked(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
+    """
+    Return :func:`_validate`'s (v, f, normals) and the normals' lengths (m,) (twice the areas).
+
+    The lengths are ``trimesh.triangles.area``'s sqrt of the summed squares, its bits, from the
+    normals' columns (its row sums are slower); the unit normals are normals / lengths.
+    """
     try:
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -215,8 +226,8 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
     if v.shape[0] < 4 or f.shape[0] < 4:
         raise MeshError(f'a closed mesh needs >= 4 vertices and >= 4 triangles, got '
                         f'{v.shape[0]} and {f.shape[0]}')
-    bad = ~np.all(np.isfinite(v), axis=1)
-    if np.any(bad):
+    if not np.isfinite(v).all():
+        bad = ~np.all(np.isfinite(v), axis=1)
         raise MeshError(f'{int(bad.sum())} vertices have NaN or inf coordinates (first: vertex '
                         f'{int(np.nonzero(bad)[0][0])}); expected finite metres')
     if not np.issubdtype(f.dtype, np.integer):
@@ -233,13 +244,33 @@ def _validate(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]
     if spread[0] <= 1e-18 * spread[2]:
         raise MeshError('the mesh has zero thickness (all vertices lie in one plane); expected '
                         'a closed solid')
-    normals = trimesh.triangles.cross(v[f])
-    area = trimesh.triangles.area(crosses=normals)
+    normals = _face_cross(v, f)
+    nx, ny, nz = (np.ascontiguousarray(normals[:, i]) for i in range(3))
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    area = norm / 2.0
     degenerate = area <= TOL.degenerate_area * extent ** 2
     if np.any(degenerate):
         raise MeshError(f'{int(degenerate.sum())} of {f.shape[0]} triangles are degenerate '
                         f'(zero area; first: triangle {int(np.nonzero(degenerate)[0][0])})')
-    return v, f, normals
+    return v, f, normals, norm
+
+
+def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """
+    Return (b - a) x (c - b) of every face (m, 3): ``trimesh.triangles.cross(v[f])``, its bits.
+
+    Written here: trimesh's takes the (m, 3, 3) corners and crosses strided edge views, and
+    ``v[f]`` is a slow row gather; one ``np.take`` per coordinate and numpy's own cross
+    formula on contiguous columns give the same products and differences, 5x faster.
+    """
+    x, y, z = (np.take(v[:, i], f) for i in range(3))   # (m, 3) each: the corners' coordinate
+    ex, ey, ez = (c[:, 1] - c[:, 0] for c in (x, y, z))  # b - a
+    gx, gy, gz = (c[:, 2] - c[:, 1] for c in (x, y, z))  # c - b
+    out = np.empty((f.shape[0], 3))
+    out[:, 0] = ey * gz - ez * gy
+    out[:, 1] = ez * gx - ex * gz
+    out[:, 2] = ex * gy - ey * gx
+    return out
 
 
 def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
@@ -261,7 +292,35 @@ def _min_area_rectangle(points: np.ndarray) -> Tuple[float, np.ndarray]:
     return float(area[best]), np.array([c[best], s[best]])
 
 
-def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hull_candidates(v: np.ndarray, f: np.ndarray, unit: np.ndarray,
+                     not_two: np.ndarray) -> np.ndarray:
+    """
+    Return the indices of the vertices that may be corners of the mesh's convex hull.
+
+    Written here (no library has it): a vertex is dropped when every face around it has the
+    same unit normal (to 1e-12 per component, the rounding of a flat face's normals) and each
+    edge at it is used by exactly two faces: it then lies inside a flat patch of the surface,
+    a mean of its neighbours, never a corner. A subdivided strip keeps only its box edges'
+    vertices (652 of 27k): qhull's time goes with its input, most of it points on the facets.
+    Unused vertices are kept (the hull is of all vertices, as before).
+    """
+    n = v.shape[0]
+    owner = np.zeros(n, dtype=np.int64)                 # one face at each vertex
+    owner[f.reshape(-1)] = np.repeat(np.arange(f.shape[0]), 3)
+    ref = np.take(owner, f)                             # (m, 3) that face, per corner
+    bent = not_two | not_two[:, [2, 0, 1]]              # corner i's edges: i and i - 1
+    for i in range(3):
+        u = unit[:, i]
+        bent |= np.abs(np.take(u, ref) - u[:, None]) > 1e-12
+    keep = np.ones(n, dtype=bool)
+    keep[f.reshape(-1)] = False
+    keep[f[bent]] = True
+    return np.flatnonzero(keep)
+
+
+def _canonical_frame(v: np.ndarray, f: np.ndarray,
+                     candidates: Optional[np.ndarray] = None
+                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Return (rotation rows l, w, t; box centre; extents sorted l >= w >= t) of the mesh.
 
@@ -269,18 +328,30 @@ def _canonical_frame(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarr
     hull-face boxes), from scipy's hull directly. trimesh.bounds.oriented_bounds (5.2.4) does
     not serve: it ranks the faces by a rectangle around one end of each silhouette edge, which
     misses hull vertices: on a noisy 217k-face scan it picked a box 0.04 % over the minimum.
+    ``candidates``: the only vertices that can be hull corners (:func:`_hull_candidates`), the
+    hull found from them alone (all the vertices if qhull fails on them).
     """
     from scipy.spatial import ConvexHull
-    try:
-        hull = ConvexHull(v)
-    except Exception as exc:  # qhull on flat or degenerate input
-        raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') from exc
-    points = v[hull.vertices]
+    hull = None
+    if candidates is not None and 4 <= candidates.size < v.shape[0]:
+        try:
+            hull = ConvexHull(v[candidates])
+            corners = candidates[hull.vertices]
+        except Exception:  # qhull on a degenerate subset: take all the vertices
+            hull = None
+    if hull is None:
+        try:
+            hull = ConvexHull(v)
+        except Exception as exc:  # qhull on flat or degenerate input
+            raise MeshError(f'cannot find the object axes (flat or degenerate mesh: {exc})') \
+                from exc
+        corners = hull.vertices
+    points = v[corners]
     normals = hull.equations[:, :3]
     normals = normals * np.where(normals[:, [0]] < 0, -1.0, 1.0)
-    candidates = normals[np.unique(np.round(normals, 6), axis=0, return_index=True)[1]]
+    planes = normals[np.unique(np.round(normals, 6), axis=0, return_index=True)[1]]
     best = (np.inf, None)
-    for n in candidates:
+    for n in planes:
         n = n / np.linalg.norm(n)
         helper = np.eye(3)[int(np.argmin(np.abs(n)))]
         e1 = np.cross(n, helper)
@@ -310,7 +381,7 @@ def _volume_centroid(v: np.ndarray, f: np.ndarray,
     trimesh.triangles.mass_properties gives the same but always integrates the inertia too: 3x
     slower (27 vs 9 ms on 54k faces), model_mesh about +30 % CPU on such a mesh (measured).
     """
-    tri = v[f]
+    tri = np.take(v, f, axis=0)                         # v[f], 4x faster
     vol6 = np.einsum('ij,ij->i', tri[:, 0], normals)    # a . (b - a) x (c - b) = a . b x c
     volume = vol6.sum() / 6.0
     corners = tri[:, 0] + tri[:, 1] + tri[:, 2]          # tri.sum(axis=1), its bits, faster
@@ -348,38 +419,44 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         profile, the robust bands and the strip check need no more).
     """
     x, y, z = (np.ascontiguousarray(v[:, i]) for i in range(3))
-    x0, x1, x2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]     # (an axis-1 min over 3 is slow)
-    lo = np.searchsorted(stations, np.minimum(np.minimum(x0, x1), x2), side='right')
-    hi = np.searchsorted(stations, np.maximum(np.maximum(x0, x1), x2), side='right')
+    # stations at or below each vertex: monotone in x, so a face's extremes are its vertices'
+    # (one search over the vertices, not two over the faces)
+    i0, i1, i2 = np.take(np.searchsorted(stations, x, side='right'), f.T)
+    lo = np.minimum(np.minimum(i0, i1), i2)             # (an axis-1 min over 3 is slow)
+    hi = np.maximum(np.maximum(i0, i1), i2)
     # a face is cut by the stations with min < station <= max
     counts = np.maximum(hi - lo, 0)
     face = np.repeat(np.arange(f.shape[0]), counts)
     start = np.repeat(lo, counts)
     offset = np.arange(face.size) - np.repeat(np.cumsum(counts) - counts, counts)
     station = start + offset
-    fv = f[face]                                        # (P, 3) vertices of the cut faces
-    d = x[fv] - stations[station][:, None]              # signed distance to the plane
+    # every gather below is np.take on flat indices: the same values as fancy indexing and
+    # take_along_axis, 2-4x faster (a noisy scan's bands cut ~0.4 M face-plane pairs)
+    fv = np.take(f, face, axis=0)                       # (P, 3) vertices of the cut faces
+    d = np.take(x, fv) - np.take(stations, station)[:, None]  # signed distance to the plane
     neg = d < 0.0                                       # a vertex on the plane counts as > 0
     # the two crossing edges (from their vertex pattern; edge i runs from vertex i to i + 1)
     code = neg[:, 0] + 2 * neg[:, 1].astype(np.intp) + 4 * neg[:, 2]
-    edges = _CROSSING_EDGES[code]                       # (P, 2) edge indices, ascending
-    ends = (edges + 1) % 3
-    da, db = np.take_along_axis(d, edges, 1), np.take_along_axis(d, ends, 1)
-    va, vb = np.take_along_axis(fv, edges, 1), np.take_along_axis(fv, ends, 1)
+    edges = np.take(_CROSSING_EDGES, code, axis=0)      # (P, 2) edge indices, ascending
+    row = 3 * np.arange(face.size)[:, None]
+    at_a, at_b = row + edges, row + (edges + 1) % 3     # flat (P, 3) index of each end
+    da, db = np.take(d, at_a), np.take(d, at_b)
+    va, vb = np.take(fv, at_a), np.take(fv, at_b)
     t = da / (da - db)
-    py, pz = (c[va] + (c[vb] - c[va]) * t for c in (y, z))  # (P, 2) the segments' ends
+    py, pz = (ca + (cb - ca) * t for ca, cb in
+              ((np.take(c, va), np.take(c, vb)) for c in (y, z)))  # (P, 2) the segments' ends
     if normals is None:
-        import trimesh
-        normals = trimesh.triangles.cross(v[f])
+        normals = _face_cross(v, f)
     y1, z1, y2, z2 = py[:, 0], pz[:, 0], py[:, 1], pz[:, 1]
-    swap = (y2 - y1) * (-normals[face, 2]) + (z2 - z1) * normals[face, 1] < 0.0
+    swap = ((y2 - y1) * (-np.take(normals[:, 2], face))
+            + (z2 - z1) * np.take(normals[:, 1], face) < 0.0)
     y1, y2 = np.where(swap, y2, y1), np.where(swap, y1, y2)
     z1, z2 = np.where(swap, z2, z1), np.where(swap, z1, z2)
-    normal = normals[face] if extents else None
+    normal = np.take(normals, face, axis=0) if extents else None
     k = stations.size
     out_open = np.zeros(k, dtype=np.int64)
     if open_edges is not None:
-        flags = open_edges[face[:, None], edges]          # (P, 2): endpoint on an open edge
+        flags = np.take(open_edges, 3 * face[:, None] + edges)  # (P, 2): end on an open edge
         f1 = np.where(swap, flags[:, 1], flags[:, 0])
         f2 = np.where(swap, flags[:, 0], flags[:, 1])
         out_open = np.bincount(station, f1.astype(np.int64) + f2, k)
@@ -410,10 +487,45 @@ def slice_sections(v: np.ndarray, f: np.ndarray, stations: np.ndarray,
         arr = np.full(k, init)
         fn.at(arr, station, values)
         out[name] = arr
-    norm = np.linalg.norm(normal, axis=1, keepdims=True)
-    unit = normal / np.where(norm > 0.0, norm, 1.0)
-    down = unit[:, 2] < -0.5
+    nx, ny, nz = normal[:, 0], normal[:, 1], normal[:, 2]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)         # np.linalg.norm's bits, no row sums
+    down = nz / np.where(norm > 0.0, norm, 1.0) < -0.5
     out['bottom'] = (station[down], y1[down], z1[down], y2[down], z2[down])
+    return out
+
+
+def _slice_many(v: np.ndarray, f: np.ndarray, station_sets, normals: np.ndarray,
+                open_edges: Optional[np.ndarray], extents: bool = True) -> list:
+    """
+    Return one :func:`slice_sections` dict per array of stations, from a single cut.
+
+    Each dict is what ``slice_sections`` returns for that array alone, to the bit: a station's
+    segments come in the same order (by face, its closing segments last) whatever other
+    stations are cut with it, and every sum is per station. The per-face pass (the faces'
+    extent along x, where they meet the stations) dominates a dense mesh's slicing and is done
+    once (the sections and the strip check cut the same mesh).
+    """
+    sizes = [int(np.size(s)) for s in station_sets]
+    joined = np.concatenate([np.asarray(s, dtype=np.float64).reshape(-1) for s in station_sets])
+    order = np.argsort(joined, kind='stable')
+    cut = slice_sections(v, f, joined[order], normals, open_edges, extents)
+    position = np.empty_like(order)
+    position[order] = np.arange(order.size)             # each given station's sorted index
+    out, done = [], 0
+    for size in sizes:
+        pos = position[done:done + size]
+        done += size
+        part = {key: value[pos] for key, value in cut.items()
+                if key not in ('segments', 'bottom')}
+        renumber = np.full(order.size, -1, dtype=np.int64)
+        renumber[pos] = np.arange(size)
+        for key in ('segments', 'bottom'):
+            if key in cut:
+                station, *rest = cut[key]
+                new = renumber[station]
+                keep = new >= 0
+                part[key] = (new[keep],) + tuple(r[keep] for r in rest)
+        out.append(part)
     return out
 
 
@@ -480,23 +592,27 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     grasp_end = grasp_end or 'heavier'
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
-    v, f, normals = _validate(vertices, faces)
-    open_mask, angle = _inspect(v, f, normals)
+    v, f, normals, norm = _checked(vertices, faces)
+    unit = normals / norm[:, None]
+    open_mask, angle, not_two = _edges(v, f, normals, unit)
     n_open = int(open_mask.sum())
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
         rotation, centre, extents = _robust_frame(v)
     else:
-        rotation, centre, extents = _canonical_frame(v, f)
+        corners = _hull_candidates(v, f, unit, not_two)
+        rotation, centre, extents = _canonical_frame(v, f, corners)
     length = float(extents[0])
     if bounds is not None:
         check_size(length, bounds)
     if extents[2] <= 1e-6 * length:
         raise MeshError(f'the mesh has zero thickness ({extents[2]:.3g} m across a '
                         f'{length:.3g} m object); expected a closed solid')
-    local = (v - centre) @ rotation.T
-    x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
+    x_ends = (0.0, 0.0)                                  # the exact path's: after the flip
+    if method != 'slice':
+        local = (v - centre) @ rotation.T
+        x_ends = (float(local[:, 0].min()), float(local[:, 0].max()))
     noise = 0.0
     if method == 'slice':
         volume, centroid = _volume_centroid(v - centre, f, normals)
@@ -546,12 +662,15 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     free_length = x_max - clamp
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     if rough:
-        sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise)
+        sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise,
+                               _strip_stations(x_ends) if bounds is not None else None)
+        cuts = [None, sec.pop('strip_cut')]
     else:
         inset = TOL.slice_inset * length
         stations = np.clip(clamp + s, x_min + inset, x_max - inset)
-        cut = slice_sections(local, f, stations, normals_local,
-                             open_mask if n_open else None)
+        sets = [stations] + ([_strip_stations(x_ends)] if bounds is not None else [])
+        cuts = _slice_many(local, f, sets, normals_local, open_mask if n_open else None)
+        cut = cuts[0]
         sec = _sliced_sections(cut, s)
     area, inertia = sec['area'], sec['inertia']
     section = Section(s=s, area=area, inertia=inertia, width=float(sec['width'][0]),
@@ -574,7 +693,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
             raise _not_filled(fill, length, (length, wide, thick), bounds)
     if bounds is not None:
         _check_strip(local, f, normals_local, open_mask if n_open else None, x_ends, sec,
-                     bounds, smooth=not rough)
+                     bounds, smooth=not rough, cut=cuts[1])
     quality = ScanQuality(watertight=n_open == 0, open_edges=n_open, fill=float(min(fill, 1.0)),
                           section_variation=float(np.std(area) / np.mean(area)),
                           noise=float(noise), method=method)
@@ -602,30 +721,56 @@ def _inspect(v: np.ndarray, f: np.ndarray, normals: np.ndarray) -> Tuple[np.ndar
     uses it; the angles are between the unit normals of the two faces sharing an edge used
     exactly twice (what trimesh's ``edges_sorted``, ``group_rows`` and
     ``face_adjacency_angles`` give, to the bit: test_model_dense). Written here on one numpy
-    ``argsort`` of the edges as integer keys: trimesh groups the edges twice (the open ones,
-    then its adjacency) and builds its cache around them, about 0.1 s of a 54k-face model's
-    0.25 s (cProfile, measured on a loaded machine). The angle
-    only tells a noisy scan from a clean one (``TOL.rough_angle``); below
+    sort of the edges as integer keys (:func:`_edges`, which the model calls): trimesh
+    groups the edges twice (the open ones, then its adjacency) and builds its cache around
+    them, about 0.1 s of a 54k-face model's 0.25 s (cProfile, measured on a loaded machine).
+    The angle only tells a noisy scan from a clean one (``TOL.rough_angle``); below
     ``TOL.rough_min_faces`` faces it is not needed and 0 is returned.
     """
-    dtype = np.int32 if v.shape[0] < 46340 else np.int64  # int32 keys sort faster
-    start = f.astype(dtype)
+    mask, angle, _ = _edges(v, f, normals)
+    return mask, angle
+
+
+def _edges(v: np.ndarray, f: np.ndarray, normals: np.ndarray,
+           unit: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float, np.ndarray]:
+    """
+    Return :func:`_inspect`'s mask and angle, and the (m, 3) mask of edges not used twice.
+
+    The edge keys are sorted with their positions packed into the low bits of one int64
+    (numpy's ``sort`` of plain integers is ~2x its ``argsort``); the order within a group of
+    equal keys (ascending position) does not change the mask, nor the angle (a dot product
+    is symmetric to the bit). ``unit``: the unit normals, if known (normals / their lengths).
+    """
+    n = v.shape[0]
+    start = f.astype(np.int64)
     end = start[:, [1, 2, 0]]                            # edge i's end vertex
-    key = (np.minimum(start, end) * dtype(v.shape[0]) + np.maximum(start, end)).reshape(-1)
-    order = np.argsort(key)
-    ordered = key[order]
+    key = (np.minimum(start, end) * n + np.maximum(start, end)).reshape(-1)
+    shift = int(f.size - 1).bit_length()
+    if (n * n).bit_length() + shift <= 62:
+        packed = (key << shift) | np.arange(f.size, dtype=np.int64)
+        packed.sort()
+        order = packed & ((1 << shift) - 1)
+        ordered = packed >> shift
+    else:
+        order = np.argsort(key)
+        ordered = key[order]
     first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
     count = np.diff(np.append(first, ordered.size))
     mask = np.zeros(f.size, dtype=bool)
     mask[order[first[count == 1]]] = True
+    other = np.zeros(f.size, dtype=bool)
+    other[order] = np.repeat(count != 2, count)
+    other = other.reshape(-1, 3)
     if f.shape[0] < TOL.rough_min_faces:
-        return mask.reshape(-1, 3), 0.0
+        return mask.reshape(-1, 3), 0.0, other
     two = first[count == 2]
-    unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    cos = np.einsum('ij,ij->i', unit[order[two] // 3], unit[order[two + 1] // 3])
+    if unit is None:
+        unit = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    cos = np.einsum('ij,ij->i', np.take(unit, order[two] // 3, axis=0),
+                    np.take(unit, order[two + 1] // 3, axis=0))
     angles = np.arccos(np.clip(cos, -1.0, 1.0))
     angle = float(np.degrees(np.median(angles))) if angles.size else 0.0
-    return mask.reshape(-1, 3), angle
+    return mask.reshape(-1, 3), angle, other
 
 
 def _robust_frame(v: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -725,7 +870,7 @@ def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
 
 def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
-                     noise: float) -> dict:
+                     noise: float, strip: Optional[np.ndarray] = None) -> dict:
     """
     Return the sections of a noisy scan: band-averaged areas, median thicknesses.
 
@@ -749,6 +894,9 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       area's noise is larger than the medians'), h^3 debiased by the variance of the
       medians ((pi / 2) sigma^2 / n each). I itself is never sliced from the noisy surface:
       the noise enters it squared (+50 % at 0.5 mm on a 2 mm strip).
+
+    With ``strip`` stations, the strip check's slices are cut with the bands' (one pass over the
+    faces, :func:`_slice_many`) and returned as ``strip_cut`` (None without).
     """
     n = stations.size
     spacing = (stations[-1] - stations[0]) / max(n - 1, 1)
@@ -759,8 +907,10 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     offsets = np.linspace(-half, half, TOL.band_slices + 2)[1:-1]
     sub = (centres[:, None] + offsets[None, :]).reshape(-1)
     order = np.argsort(sub)
-    cut = slice_sections(local, f, sub[order], normals, open_mask if open_mask.any() else None,
-                         extents=False)
+    sets = [sub[order]] + ([strip] if strip is not None else [])
+    cuts = _slice_many(local, f, sets, normals, open_mask if open_mask.any() else None,
+                       extents=False)
+    cut = cuts[0]
     back = np.empty_like(order)
     back[order] = np.arange(order.size)
     mean = {key: cut[key][back].reshape(n, -1).mean(axis=1) for key in ('area', 'sy', 'sz')}
@@ -816,7 +966,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     width = np.where(np.isfinite(width), width, area / thickness)
     return {'area': area, 'inertia': inertia, 'yc': mean['sy'] / area,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
-            'bottom': bottom}
+            'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
 
 
 def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
@@ -847,9 +997,15 @@ def _flat_bottom(sec: dict, s: np.ndarray, yc0: float, zc0: float,
     return np.stack([x, y, z], axis=1), np.repeat(s / s[-1], n_across), np.tile(v, k)
 
 
+def _strip_stations(x_ends: Tuple[float, float]) -> np.ndarray:
+    """Return the 41 stations of the strip check, 5 % in from each end."""
+    length = x_ends[1] - x_ends[0]
+    return np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
+
+
 def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                  open_mask: Optional[np.ndarray], x_ends: Tuple[float, float], sec: dict,
-                 bounds: SizeBounds, smooth: bool) -> None:
+                 bounds: SizeBounds, smooth: bool, cut: Optional[dict] = None) -> None:
     """
     Refuse a part that is no cantilever-like strip (:class:`SizeBounds`' thresholds).
 
@@ -859,11 +1015,12 @@ def _check_strip(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     against ``max_offset_thickness`` of the median thickness; and, on a smooth mesh, the
     pieces a section falls into along its centroid's height (crossings of the contour with
     z = z_c, halved): more than one within 15 % of either end is a branch (a through-hole's
-    two pieces rejoin on both sides).
+    two pieces rejoin on both sides). ``cut``: the slices at :func:`_strip_stations` when the
+    caller cut them already (with its own, :func:`_slice_many`).
     """
-    length = x_ends[1] - x_ends[0]
-    x = np.linspace(x_ends[0] + 0.05 * length, x_ends[1] - 0.05 * length, 41)
-    cut = slice_sections(local, f, x, normals, open_mask, extents=False)
+    x = _strip_stations(x_ends)
+    if cut is None:
+        cut = slice_sections(local, f, x, normals, open_mask, extents=False)
     area = cut['area']
     keep = area > 0.0
     if np.count_nonzero(keep) < 4:
