@@ -374,8 +374,10 @@ class _Merged:
     u: np.ndarray
     u_over_s2: np.ndarray  # (3, n) (u / s^2)^T
     base: np.ndarray     # (n,) log w + log N3 peak - |u|^2 / 2 s^2
-    table: np.ndarray    # (n, 11) moment_table(u, clearance)
+    table: np.ndarray    # (11, n) moment_table(u, clearance)
     particles: int
+    u_over_s2_32: np.ndarray  # float32 copies for the polish
+    table32: np.ndarray
 
 
 class CompoundKDE:
@@ -420,6 +422,7 @@ class CompoundKDE:
         self._merged: 'OrderedDict[bytes, _Merged]' = OrderedDict()
         self._lock = threading.Lock()
         self._log_w_max_cache: Optional[np.ndarray] = None
+        self._group_count_cache: Optional[np.ndarray] = None
         self._keymap: Optional[Dict[bytes, int]] = None
 
     def groups(self) -> 'FeatureGroups':
@@ -501,9 +504,10 @@ class CompoundKDE:
             rows_old, n = self._grids
             if size * (n + 1) ** 3 <= TOL.group_grid_values:
                 redo = np.flatnonzero(changed)
-                grid_rows = list(rows_old) + [None] * len(added)
-                for g, row in zip(redo, new._grid_rows(redo, n)):
-                    grid_rows[g] = row
+                grid_rows = np.empty((size, rows_old.shape[1]), dtype=np.float32)
+                grid_rows[:size0] = rows_old
+                if redo.size:
+                    grid_rows[redo] = new._grid_rows(redo, n)
                 new._grids = (grid_rows, n)
         if self._index is not None:
             tree = self._index
@@ -564,9 +568,13 @@ class CompoundKDE:
     @property
     def _group_count(self) -> np.ndarray:
         """Return (G,) the particles merged into each group's positive-weight kernels."""
-        g = self.groups()
-        return np.bincount(g.index, weights=np.where(self._positive, self.kernels.count, 0.0),
-                           minlength=g.log_mass.size)
+        r = self._group_count_cache
+        if r is None:
+            g = self.groups()
+            r = self._group_count_cache = np.bincount(
+                g.index, weights=np.where(self._positive, self.kernels.count, 0.0),
+                minlength=g.log_mass.size)
+        return r
 
     def _group_ranges(self) -> Tuple[np.ndarray, np.ndarray]:
         """Return (kernels ordered by group, start of each group's run (G + 1,))."""
@@ -607,21 +615,23 @@ class CompoundKDE:
         s2 = float(self._s2[0])
         base = self._log_w[ids] + np.log(self._norm[ids]) - np.einsum('ij,ij->i', u, u) * (
             0.5 / s2)
-        m = _Merged(ids, slot, u, np.ascontiguousarray(u.T / s2), base,
-                    moment_table(u, self._mean_clear[ids]), int(round(float(k.count[ids].sum()))))
+        u_over_s2 = np.ascontiguousarray(u.T / s2)
+        table = moment_table(u, self._mean_clear[ids])
+        m = _Merged(ids, slot, u, u_over_s2, base, table, int(round(float(k.count[ids].sum()))),
+                    u_over_s2.astype(np.float32), table.astype(np.float32))
         with self._lock:
             self._merged[key] = m
             while len(self._merged) > TOL.merged_cache:
                 self._merged.popitem(last=False)
         return m
 
-    def _group_grids(self) -> Optional[Tuple[list, int]]:
+    def _group_grids(self) -> Optional[Tuple[np.ndarray, int]]:
         """
         Return (per-group start grids, n) of the multi-group path, or None.
 
         :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
         (heights ``w_i N3`` peak) divided by the group's mass (float32 rows of ``(n + 1)^3``
-        nodes, so that a group whose weights only scale keeps its row across densities, see
+        nodes in one (G, nodes) array, so that a group whose weights only scale keeps its row across densities, see
         :meth:`extended`), built once per density when ``G * nodes`` stays within
         ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned from
         the active kernels per query instead).
@@ -639,7 +649,7 @@ class CompoundKDE:
                     grids = self._grids = (self._grid_rows(np.arange(size), n), n)
         return grids
 
-    def _grid_rows(self, gidx: np.ndarray, n: int) -> list:
+    def _grid_rows(self, gidx: np.ndarray, n: int) -> np.ndarray:
         """Return the start-grid rows (float32, divided by the group mass) of groups ``gidx``."""
         order, start = self._group_ranges()
         lengths = start[gidx + 1] - start[gidx]
@@ -650,8 +660,7 @@ class CompoundKDE:
                        gidx.size, float(self.kernels.s[0]), n).reshape(gidx.size, -1)
         mass = np.exp(self.groups().log_mass[gidx])
         with np.errstate(divide='ignore', invalid='ignore'):
-            g = np.where(mass[:, None] > 0, g / mass[:, None], 0.0).astype(np.float32)
-        return list(g)
+            return np.where(mass[:, None] > 0, g / mass[:, None], 0.0).astype(np.float32)
 
     def buckets(self) -> Tuple[np.ndarray, np.ndarray, float, int]:
         """
@@ -899,7 +908,7 @@ class CompoundKDE:
             mass = groups.log_mass[gidx] + lf
             heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
             rel = np.exp(mass[heavy] - top).astype(np.float32)
-            grid = (rel @ np.stack([rows[g] for g in gidx[heavy]])).reshape(
+            grid = (rel @ rows[gidx[heavy]]).reshape(
                 (n + 1,) * 3).astype(np.float64)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
@@ -912,14 +921,27 @@ class CompoundKDE:
         else:
             starts = refine_on_grid(grid, starts)
         s2 = s * s
+        base32 = base.astype(np.float32)
+
+        def derivatives32(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
+            return moment_derivatives(m.u_over_s2_32, base32, m.table32, s2, x)
 
         def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
             return moment_derivatives(m.u_over_s2, base, m.table, s2, x)
 
-        u, dens, csum, it = find_mode(None, self.config.sigma_p, starts,
-                                      derivatives=derivatives,
-                                      max_iterations=TOL.polish_iterations, accelerate=True,
-                                      tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+        # the climb in float32 (half the cost), to TOL.polish_tolerance; then every path that
+        # ended within TOL.float32_ratio of the best finishes in float64 (exact derivatives,
+        # from the float32 answer: a step or two), and the best exact one is the answer
+        modes, d32, it = find_mode(None, self.config.sigma_p, starts, all_modes=True,
+                                   derivatives=derivatives32,
+                                   max_iterations=TOL.polish_iterations, accelerate=True,
+                                   tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+        near = modes[d32 >= (1.0 - TOL.float32_ratio) * d32.max()]
+        u, dens, csum, it64 = find_mode(None, self.config.sigma_p, near,
+                                        derivatives=derivatives,
+                                        max_iterations=TOL.polish_iterations, accelerate=True,
+                                        tolerance=TOL.polish_tolerance)
+        it += it64
         kernels = int(groups.size[gidx].sum())
         particles = m.particles if len(base) == kernels else \
             int(round(float(self._group_count[gidx].sum())))

@@ -49,6 +49,7 @@ class Tolerances:
     group_grid_cells: float = 1.0   # multi-group path: start-grid cells per bandwidth s
     group_grid_values: int = 4_000_000  # per-group start grids kept up to this many values
     merged_cache: int = 8           # multi-group path: active sets whose kernels are kept
+    float32_ratio: float = 1e-4     # multi-group path: float32 paths this close to the best
     grid_mass: float = 1e-3         # multi-group path: lighter groups left out of the start grid
     multi_ratio: float = 0.9        # multi-group path: grid maxima below this x the best: dropped
 

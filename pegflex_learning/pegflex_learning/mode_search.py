@@ -614,16 +614,18 @@ def moment_derivatives(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarra
     u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x
     M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``: two BLAS
     products over the kernels instead of :func:`_mixture_derivatives`' (r, n, 3)
-    temporaries. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
+    temporaries. The arrays may be float32 (``base``'s dtype; half the cost, for a climb that a
+    float64 evaluation finishes); the results are float64. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
     """
-    e = x @ u_over_s2
+    e = x.astype(base.dtype) @ u_over_s2
     e += base
-    e -= ((x * x).sum(1) * (0.5 / s2))[:, None]
-    # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value, so
-    # that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of the peak
-    np.maximum(e, -700.0, out=e)
+    e -= ((x * x).sum(1) * (0.5 / s2)).astype(base.dtype)[:, None]
+    # heights below exp(-700) (~1e-304 of the heaviest kernel's; float32: exp(-87), ~1e-38)
+    # are taken at that value, so that no subnormal reaches exp (slow on x86); their sum
+    # stays below 1e-298 (float32: 1e-32) of the peak
+    np.maximum(e, -700.0 if base.dtype == np.float64 else -87.0, out=e)
     np.exp(e, out=e)
-    mom = np.stack([table @ row for row in e])              # (r, 11)
+    mom = (e @ table.T).astype(np.float64)                  # (r, 11)
     m0, m1, csum = mom[:, 0], mom[:, 1:4], mom[:, 10]
     j, k = np.triu_indices(3)
     m2 = np.empty((x.shape[0], 3, 3))
