@@ -48,7 +48,6 @@ This module is the model: configuration, kernels, weights, feature groups and
 of both that callers use are importable from here too.
 """
 
-from collections import OrderedDict
 from dataclasses import dataclass, field
 import math
 import threading
@@ -58,7 +57,8 @@ import numpy as np
 
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
 from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
-                          moment_derivatives, moment_table, node_grids, refine_on_grid, search)
+                          moment_derivatives, moment_table, node_binning, node_grids,
+                          refine_on_grid, search, smooth_nodes)
 
 WEIGHTINGS = ('clearance', 'equal')
 
@@ -308,18 +308,29 @@ class FeatureIndex:
     ``(2 pi s^2)^-3/2``, so leaving the dropped groups out lowers ``d(cp, f0)`` at any cp by
     less than ``TOL.active_fraction * A * (2 pi s_min^2)^-3/2`` (1e-6 of the total mass, spread
     as the narrowest kernel at its peak). When more than ``1 / TOL.scan_fraction`` of the
-    groups lie inside the ball (per-particle features of a few objects), every group is scanned
-    instead (listing them costs more; same rule, same result). Groups added after the tree was
+    groups lie inside the ball (per-particle features of a few objects; counted on a sample of
+    ``TOL.scan_sample`` groups), every group is scanned instead (listing them costs more; same
+    rule, same result). Groups added after the tree was
     built (:meth:`CompoundKDE.extended`) are scanned always (``tail``).
     """
 
-    def __init__(self, groups: FeatureGroups, tree: Optional[object] = None) -> None:
+    def __init__(self, groups: FeatureGroups, tree: Optional[object] = None,
+                 sample: Optional[object] = None) -> None:
         from scipy.spatial import cKDTree
         self.tree = cKDTree(groups.fc) if tree is None else tree
         self.inv2t2 = float(groups.inv2t2[0])
         self.log_norm = float(groups.log_norm[0])
         self.groups = groups
         self.tail = np.arange(self.tree.n, groups.log_mass.size)   # groups not in the tree
+        # the scan-or-list decision counts the ball on a sample of at most TOL.scan_sample
+        # groups (counting it on every group cost as much as the scan it decides on)
+        if sample is not None:
+            self.sample = sample
+        elif self.tree.n > TOL.scan_sample:
+            pick = np.random.default_rng(0).choice(self.tree.n, TOL.scan_sample, replace=False)
+            self.sample = cKDTree(self.tree.data[np.sort(pick)])
+        else:
+            self.sample = self.tree
         finite = groups.log_mass[np.isfinite(groups.log_mass)]
         self.log_w_max = float(finite.max()) if finite.size else -math.inf
 
@@ -345,8 +356,8 @@ class FeatureIndex:
         else:
             budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
             radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
-            inside = int(self.tree.query_ball_point(f0c, radius, return_length=True))
-            if inside * TOL.scan_fraction > self.tree.n:
+            inside = int(self.sample.query_ball_point(f0c, radius, return_length=True))
+            if inside * TOL.scan_fraction > self.sample.n:
                 # most groups are inside the ball (per-particle features of a few objects):
                 # scanning them all is cheaper than listing them (same rule, same result)
                 idx = np.arange(size)
@@ -366,18 +377,17 @@ class FeatureIndex:
 
 
 @dataclass(frozen=True)
-class _Merged:
-    """The positive-weight kernels of one set of active groups (cached per density)."""
+class _ByGroup:
+    """Every positive-weight kernel in group order, with its moment rows (cached per density)."""
 
-    ids: np.ndarray      # (n,) kernel indices
-    slot: np.ndarray     # (n,) position of each kernel's group in the active set
+    ids: np.ndarray        # (n,) kernel indices, by group
+    slot: np.ndarray       # (n,) group of each (ascending)
+    start: np.ndarray      # (G + 1,) start of each group's run in these arrays
     u: np.ndarray
     u_over_s2: np.ndarray  # (3, n) (u / s^2)^T
-    base: np.ndarray     # (n,) log w + log N3 peak - |u|^2 / 2 s^2
-    table: np.ndarray    # (11, n) moment_table(u, clearance)
-    particles: int
-    u_over_s2_32: np.ndarray  # float32 copies for the polish
-    table32: np.ndarray
+    log_peak: np.ndarray   # (n,) log w + log N3 peak
+    base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
+    table: np.ndarray      # (11, n) moment_table(u, clearance)
 
 
 class CompoundKDE:
@@ -419,10 +429,11 @@ class CompoundKDE:
         self._index: Optional[FeatureIndex] = None
         self._ranges: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._grids: Optional[Tuple[np.ndarray, int]] = None
-        self._merged: 'OrderedDict[bytes, _Merged]' = OrderedDict()
+        self._sorted: Optional[_ByGroup] = None
         self._lock = threading.Lock()
         self._log_w_max_cache: Optional[np.ndarray] = None
         self._group_count_cache: Optional[np.ndarray] = None
+        self._bins: Optional[Tuple[object, int, int]] = None
         self._keymap: Optional[Dict[bytes, int]] = None
 
     def groups(self) -> 'FeatureGroups':
@@ -509,10 +520,11 @@ class CompoundKDE:
                 if redo.size:
                     grid_rows[redo] = new._grid_rows(redo, n)
                 new._grids = (grid_rows, n)
+        new._bins = self._bins           # the appended rows are binned per query (_binning)
         if self._index is not None:
             tree = self._index
             if size - tree.tree.n <= max(64, tree.tree.n // 4):
-                new._index = FeatureIndex(new._groups, tree.tree)
+                new._index = FeatureIndex(new._groups, tree.tree, tree.sample)
         return new
 
     def _keys(self) -> Dict[bytes, int]:
@@ -588,42 +600,64 @@ class CompoundKDE:
             r = self._ranges = (order, start)
         return r
 
-    def _merged_for(self, gidx: Optional[np.ndarray]) -> _Merged:
-        """Return the positive-weight kernels of the groups ``gidx`` (None: all; LRU cached)."""
-        key = b'all' if gidx is None else gidx.tobytes()
-        with self._lock:
-            m = self._merged.get(key)
-            if m is not None:
-                self._merged.move_to_end(key)
-                return m
-        if gidx is None:      # every kernel, slot = its group
-            ids = np.arange(len(self.kernels))
-            slot = self.groups().index
-        else:
-            order, start = self._group_ranges()
-            lo, hi = start[gidx], start[gidx + 1]
-            lengths = hi - lo
-            slot = np.repeat(np.arange(gidx.size), lengths)
-            pos = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths,
-                                                            lengths)
-            ids = order[lo[slot] + pos]
-        keep = self._positive[ids]
-        if not keep.all():
-            ids, slot = ids[keep], slot[keep]
-        k = self.kernels
-        u = k.u[ids]
-        s2 = float(self._s2[0])
-        base = self._log_w[ids] + np.log(self._norm[ids]) - np.einsum('ij,ij->i', u, u) * (
-            0.5 / s2)
-        u_over_s2 = np.ascontiguousarray(u.T / s2)
-        table = moment_table(u, self._mean_clear[ids])
-        m = _Merged(ids, slot, u, u_over_s2, base, table, int(round(float(k.count[ids].sum()))),
-                    u_over_s2.astype(np.float32), table.astype(np.float32))
-        with self._lock:
-            self._merged[key] = m
-            while len(self._merged) > TOL.merged_cache:
-                self._merged.popitem(last=False)
+    def _by_group(self) -> _ByGroup:
+        """Return every positive-weight kernel in group order (built once per density)."""
+        m = self._sorted
+        if m is None:
+            with self._lock:
+                m = self._sorted
+                if m is None:
+                    order, _ = self._group_ranges()
+                    ids = order[self._positive[order]]
+                    slot = self.groups().index[ids]
+                    u = self.kernels.u[ids]
+                    s2 = float(self._s2[0])
+                    log_peak = self._log_w[ids] + np.log(self._norm[ids])
+                    m = self._sorted = _ByGroup(
+                        ids, slot, np.searchsorted(slot, np.arange(self.groups().log_mass.size
+                                                                   + 1)),
+                        u, np.ascontiguousarray(u.T / s2), log_peak,
+                        log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
+                        moment_table(u, self._mean_clear[ids]))
         return m
+
+    def _binned_grid(self, ids: np.ndarray, heights: np.ndarray, s: float,
+                     n: int) -> np.ndarray:
+        """
+        Return the start grid of kernels ``ids`` with peak heights ``heights`` (one query).
+
+        ``node_grids(u[ids], heights, 0, 1, s, n)[0]`` by :meth:`_binning`'s sparse product
+        (positions binned once per density) for the kernels it covers, binned directly for
+        the rows an extended density appended after it (the grid is linear in the heights).
+        """
+        p, big, stop = self._binning(s, n)
+        m = len(self.kernels)
+        full = np.zeros(m)                # in kernel order (ids are in group order)
+        full[ids] = heights
+        a, tail = full[:stop], full[stop:]
+        grid = smooth_nodes((p @ a).reshape(1, big, big, big), s, n)[0]
+        if m > stop:
+            grid += node_grids(self.kernels.u[stop:], tail, np.zeros(m - stop, dtype=np.int64),
+                               1, s, n)[0]
+        return grid
+
+    def _binning(self, s: float, n: int) -> Tuple[object, int, int]:
+        """
+        Return (P, big, stop): the kernels' start-grid binning (:func:`node_binning`).
+
+        Over the first ``stop`` kernels; built once per density on first use (an extended
+        density keeps its previous one and bins the appended rows per query until they exceed
+        an eighth of the binned ones).
+        """
+        b = self._bins
+        m = len(self.kernels)
+        if b is None or m - b[2] > max(1024, b[2] // 8):
+            with self._lock:
+                b = self._bins
+                if b is None or m - b[2] > max(1024, b[2] // 8):
+                    p, big = node_binning(self.kernels.u, s, n)
+                    b = self._bins = (p, big, m)
+        return b
 
     def _group_grids(self) -> Optional[Tuple[np.ndarray, int]]:
         """
@@ -631,10 +665,10 @@ class CompoundKDE:
 
         :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
         (heights ``w_i N3`` peak) divided by the group's mass (float32 rows of ``(n + 1)^3``
-        nodes in one (G, nodes) array, so that a group whose weights only scale keeps its row across densities, see
-        :meth:`extended`), built once per density when ``G * nodes`` stays within
-        ``TOL.group_grid_values``; None beyond (per-particle features: the grid is binned from
-        the active kernels per query instead).
+        nodes in one (G, nodes) array, so that a group whose weights only scale keeps its row
+        across densities, see :meth:`extended`), built once per density when ``G * nodes``
+        stays within ``TOL.group_grid_values``; None beyond (per-particle features: the grid
+        is :meth:`_binned_grid` of the active kernels per query instead).
         """
         grids = self._grids
         if grids is None and self._plateau:
@@ -820,7 +854,8 @@ class CompoundKDE:
         Search every feature group's mode now, so that no query pays for it.
 
         Also builds the k-d tree over the group features and the multi-group path's per-group
-        start grids (where they are used), whatever the number of groups.
+        start grids (or, with too many groups to keep grids, its binning of the kernels), where
+        they are used, whatever the number of groups.
 
         :return: the groups searched; 0 (no mode searched) when there are more than
             ``max_groups`` (a store whose every particle has its own features: queries search
@@ -828,8 +863,10 @@ class CompoundKDE:
         """
         count = len(self.groups().log_mass)
         self.feature_index()
-        if count > 1:                       # the multi-group path's grids (when kept)
-            self._group_grids()
+        if count > 1 and self._plateau:     # the multi-group path's start grids
+            if self._group_grids() is None:
+                s = float(self.kernels.s[0])
+                self._binning(s, int(math.ceil(TOL.group_grid_cells / s)))
         if count > max_groups:
             return 0
         for group in range(count):
@@ -891,59 +928,51 @@ class CompoundKDE:
         density and clearance it reports at the answer are exact.
         """
         groups = self.groups()
-        if 3 * int(groups.size[gidx].sum()) >= len(self.kernels):
-            m = self._merged_for(None)      # most kernels active: all of them, the rest at 0
-            lf_all = np.full(groups.log_mass.size, -math.inf)
-            lf_all[gidx] = lf
-            base = m.base + lf_all[m.slot]
-        else:
-            m = self._merged_for(gidx)
-            base = m.base + lf[m.slot]
+        m = self._by_group()
         top = float((lf + self._log_w_max[gidx]).max())  # log_a below this: no overflow
-        base -= top
+        if int(groups.size[gidx].sum()) >= TOL.all_kernels * m.ids.size:
+            lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
+            lf_all[gidx] = lf - top
+            extra = lf_all[m.slot]
+            ids, u, u_over_s2, table, base, peak = (m.ids, m.u, m.u_over_s2, m.table, m.base,
+                                                    m.log_peak)
+        else:                               # the active groups' runs only
+            lo, hi = m.start[gidx], m.start[gidx + 1]
+            lengths = hi - lo
+            ends = np.cumsum(lengths)
+            pos = np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))
+            extra = np.repeat(lf - top, lengths)
+            ids, u, u_over_s2, table, base, peak = (m.ids[pos], m.u[pos], m.u_over_s2[:, pos],
+                                                    m.table[:, pos], m.base[pos],
+                                                    m.log_peak[pos])
+        base = base + extra
         s = float(self.kernels.s[0])
         grids = self._group_grids()
         if grids is not None:
             rows, n = grids
             mass = groups.log_mass[gidx] + lf
             heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
-            rel = np.exp(mass[heavy] - top).astype(np.float32)
-            grid = (rel @ rows[gidx[heavy]]).reshape(
-                (n + 1,) * 3).astype(np.float64)
+            rel = np.zeros(rows.shape[0], dtype=np.float32)   # over every row: no copy
+            rel[gidx[heavy]] = np.exp(mass[heavy] - top)
+            grid = (rel @ rows).reshape((n + 1,) * 3).astype(np.float64)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
-            heights = np.exp(base + np.einsum('ij,ji->i', m.u, m.u_over_s2) * 0.5)
-            grid = node_grids(m.u, heights, np.zeros(len(base), dtype=np.int64), 1, s, n)[0]
+            grid = self._binned_grid(ids, np.exp(peak + extra), s, n)
         starts = grid_maxima_starts(grid)
         if starts is None:
-            starts = np.clip(m.u[int(np.argmax(base + np.einsum(
-                'ij,ji->i', m.u, m.u_over_s2) * 0.5))], 0.0, 1.0)[None]
+            starts = np.clip(u[int(np.argmax(peak + extra))], 0.0, 1.0)[None]
         else:
             starts = refine_on_grid(grid, starts)
         s2 = s * s
-        base32 = base.astype(np.float32)
-
-        def derivatives32(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
-            return moment_derivatives(m.u_over_s2_32, base32, m.table32, s2, x)
 
         def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
-            return moment_derivatives(m.u_over_s2, base, m.table, s2, x)
+            return moment_derivatives(u_over_s2, base, table, s2, x)
 
-        # the climb in float32 (half the cost), to TOL.polish_tolerance; then every path that
-        # ended within TOL.float32_ratio of the best finishes in float64 (exact derivatives,
-        # from the float32 answer: a step or two), and the best exact one is the answer
-        modes, d32, it = find_mode(None, self.config.sigma_p, starts, all_modes=True,
-                                   derivatives=derivatives32,
-                                   max_iterations=TOL.polish_iterations, accelerate=True,
-                                   tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
-        near = modes[d32 >= (1.0 - TOL.float32_ratio) * d32.max()]
-        u, dens, csum, it64 = find_mode(None, self.config.sigma_p, near,
-                                        derivatives=derivatives,
-                                        max_iterations=TOL.polish_iterations, accelerate=True,
-                                        tolerance=TOL.polish_tolerance)
-        it += it64
+        u, dens, csum, it = find_mode(None, self.config.sigma_p, starts,
+                                      derivatives=derivatives,
+                                      max_iterations=TOL.polish_iterations, accelerate=True,
+                                      tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
         kernels = int(groups.size[gidx].sum())
-        particles = m.particles if len(base) == kernels else \
-            int(round(float(self._group_count[gidx].sum())))
+        particles = int(round(float(self._group_count[gidx].sum())))
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)

@@ -46,10 +46,10 @@ class Tolerances:
     local_above: int = 20_000       # polish: larger conditionals use kernels near each point
     index_above: int = 64           # more feature groups (one t): support via a k-d tree
     scan_fraction: float = 8.0      # k-d tree: more than 1 / this of the groups in the ball: scan
+    scan_sample: int = 1024         # k-d tree: ... counted on a sample of this many groups
     group_grid_cells: float = 1.0   # multi-group path: start-grid cells per bandwidth s
     group_grid_values: int = 4_000_000  # per-group start grids kept up to this many values
-    merged_cache: int = 8           # multi-group path: active sets whose kernels are kept
-    float32_ratio: float = 1e-4     # multi-group path: float32 paths this close to the best
+    all_kernels: float = 0.6        # multi-group path: this fraction active: every kernel
     grid_mass: float = 1e-3         # multi-group path: lighter groups left out of the start grid
     multi_ratio: float = 0.9        # multi-group path: grid maxima below this x the best: dropped
 

@@ -257,9 +257,20 @@ def _grid_maxima(g: np.ndarray, ratio: float, count: int) -> Optional[np.ndarray
     if not top > 0:
         return None
     flat_g = g.reshape(-1)
-    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= ratio * top))
+    cand = np.flatnonzero(flat_g >= ratio * top)
+    if cand.size * 27 < flat_g.size:    # few nodes reach the ratio: test only their neighbours
+        pad = np.pad(g, 1, constant_values=-np.inf)
+        ijk = np.stack(np.unravel_index(cand, g.shape), axis=1) + 1
+        near = pad[tuple((ijk[:, None, :] + _OFFSETS[None, :, :]).transpose(2, 0, 1))]
+        cand = cand[flat_g[cand] >= near.max(1)]
+    else:
+        cand = cand[flat_g[cand] >= _max3(g).reshape(-1)[cand]]
     cand = cand[np.argsort(-flat_g[cand], kind='stable')][:count]
     return np.stack(np.unravel_index(cand, g.shape), axis=1)
+
+
+# the 27 offsets of a node's 3x3x3 neighbourhood (itself included)
+_OFFSETS = np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing='ij'), axis=-1).reshape(-1, 3)
 
 
 def _heaviest_start(cond: Conditional) -> np.ndarray:
@@ -546,7 +557,18 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
                     * (fr[2] if cz else rest[2]) * a
                 g += np.bincount(base + (cx * big + cy) * big + cz, weights=w,
                                  minlength=g.size)
-    g = g.reshape(groups, big, big, big)
+    return smooth_nodes(g.reshape(groups, big, big, big), s, n)
+
+
+def smooth_nodes(g: np.ndarray, s: float, n: int) -> np.ndarray:
+    """
+    Return (groups, n+1, n+1, n+1): binned node grids (groups, big, big, big) smoothed.
+
+    The smoothing of :func:`node_grids` (a Gaussian of variance ``s^2 - h^2 / 6`` per axis,
+    the padding cropped), for grids binned elsewhere (:func:`node_binning`).
+    """
+    pad = (g.shape[1] - n - 1) // 2
+    big = g.shape[1]
     var = (s * n) ** 2 - 1.0 / 6.0
     taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
                   / var)                          # (nodes, bins)
@@ -554,6 +576,40 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
     g = np.matmul(taps, g)                        # axis 2 (batched over groups and axis 1)
     g = np.matmul(taps, g.transpose(0, 2, 1, 3)).transpose(0, 2, 1, 3)
     return np.ascontiguousarray(g)
+
+
+def node_binning(u: np.ndarray, s: float, n: int):
+    """
+    Return (P, big): :func:`node_grids`' trilinear binning of ``u (k, 3)`` as a sparse matrix.
+
+    ``P`` (``big^3 x k``, scipy CSR, 8 entries per kernel inside the padded grid) maps peak
+    heights ``a (k,)`` to the binned grid ``P @ a`` (``big`` nodes per axis, padding
+    included), so that ``smooth_nodes((P @ a).reshape(1, big, big, big), s, n)`` is
+    ``node_grids(u, a, 0, 1, s, n)``: the positions are binned once (per density) and a query
+    whose heights change with f0 for every kernel (per-particle features) pays one sparse
+    product instead of the binning.
+    """
+    from scipy.sparse import csr_matrix
+    h = 1.0 / n
+    pad = int(math.ceil(TOL.grid_reach * s / h))
+    big = n + 1 + 2 * pad
+    t = u * n + pad
+    i0 = np.floor(t).astype(np.int64)
+    inside = np.flatnonzero(((i0 >= 0) & (i0 < big - 1)).all(1))
+    t, i0 = t[inside], i0[inside]
+    fr = t - i0
+    rows, weights = [], []
+    base = (i0[:, 0] * big + i0[:, 1]) * big + i0[:, 2]
+    for cx in range(2):
+        for cy in range(2):
+            for cz in range(2):
+                weights.append((fr[:, 0] if cx else 1.0 - fr[:, 0])
+                               * (fr[:, 1] if cy else 1.0 - fr[:, 1])
+                               * (fr[:, 2] if cz else 1.0 - fr[:, 2]))
+                rows.append(base + (cx * big + cy) * big + cz)
+    p = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.tile(inside, 8))),
+                   shape=(big ** 3, u.shape[0]))
+    return p, big
 
 
 def grid_maxima_starts(g: np.ndarray) -> Optional[np.ndarray]:
@@ -577,18 +633,19 @@ def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
     n = g.shape[0] - 1
     idx = np.rint(starts * n).astype(np.int64)
     out = starts.copy()
-    for r in range(idx.shape[0]):
-        for axis in range(3):
-            j = idx[r].copy()
-            if j[axis] <= 0 or j[axis] >= n:
-                continue
-            lo, hi = j.copy(), j.copy()
-            lo[axis] -= 1
-            hi[axis] += 1
-            gl, g0, gh = g[tuple(lo)], g[tuple(j)], g[tuple(hi)]
-            curv = gl - 2.0 * g0 + gh
-            if curv < 0.0:
-                out[r, axis] += float(np.clip(0.5 * (gl - gh) / curv, -0.5, 0.5)) / n
+    eye = np.eye(3, dtype=np.int64)
+    for axis in range(3):               # vectorised over the starts
+        ok = (idx[:, axis] > 0) & (idx[:, axis] < n)
+        if not ok.any():
+            continue
+        j = idx[ok]
+        gl = g[tuple((j - eye[axis]).T)]
+        g0 = g[tuple(j.T)]
+        gh = g[tuple((j + eye[axis]).T)]
+        curv = gl - 2.0 * g0 + gh
+        with np.errstate(divide='ignore', invalid='ignore'):
+            step = np.where(curv < 0.0, np.clip(0.5 * (gl - gh) / curv, -0.5, 0.5), 0.0)
+        out[np.flatnonzero(ok), axis] += step / n
     return np.clip(out, 0.0, 1.0)
 
 
@@ -614,18 +671,16 @@ def moment_derivatives(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarra
     u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x
     M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``: two BLAS
     products over the kernels instead of :func:`_mixture_derivatives`' (r, n, 3)
-    temporaries. The arrays may be float32 (``base``'s dtype; half the cost, for a climb that a
-    float64 evaluation finishes); the results are float64. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
+    temporaries. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
     """
-    e = x.astype(base.dtype) @ u_over_s2
+    e = x @ u_over_s2
     e += base
-    e -= ((x * x).sum(1) * (0.5 / s2)).astype(base.dtype)[:, None]
-    # heights below exp(-700) (~1e-304 of the heaviest kernel's; float32: exp(-87), ~1e-38)
-    # are taken at that value, so that no subnormal reaches exp (slow on x86); their sum
-    # stays below 1e-298 (float32: 1e-32) of the peak
-    np.maximum(e, -700.0 if base.dtype == np.float64 else -87.0, out=e)
+    e -= ((x * x).sum(1) * (0.5 / s2))[:, None]
+    # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value, so
+    # that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of the peak
+    np.maximum(e, -700.0, out=e)
     np.exp(e, out=e)
-    mom = (e @ table.T).astype(np.float64)                  # (r, 11)
+    mom = np.stack([table @ row for row in e])              # (r, 11)
     m0, m1, csum = mom[:, 0], mom[:, 1:4], mom[:, 10]
     j, k = np.triu_indices(3)
     m2 = np.empty((x.shape[0], 3, 3))

@@ -134,17 +134,66 @@ def test_multi_group_path_keeps_the_previous_answers(seed):
             old.expected_clearance, rel=1e-3 if np.abs(new.u - old.u).max() <= 1e-4 else 1.0)
 
 
-def test_cached_sets_give_the_same_answer_and_stay_bounded():
+def test_cached_kernel_order_gives_the_same_answer():
     a, kde = _kde(5000, 40, 30)
-    feats = _queries(a, np.random.default_rng(30), 3 * TOL.merged_cache)
+    feats = _queries(a, np.random.default_rng(30), 12)
     first = [kde.query(f0) for f0 in feats]
-    assert 0 < len(kde._merged) <= TOL.merged_cache
+    by_group = kde._sorted
+    assert by_group is not None and by_group.ids.size == int(kde._positive.sum())
+    # each group's run holds exactly its positive-weight kernels
+    g = kde.groups()
+    np.testing.assert_array_equal(np.diff(by_group.start), g.size)
     cold = _kde(5000, 40, 30)[1]
-    for f0, r in zip(feats[::-1], first[::-1]):      # hits and misses alike
+    for f0, r in zip(feats[::-1], first[::-1]):
         again, fresh = kde.query(f0), cold.query(f0)
         np.testing.assert_array_equal(again.u, r.u)
         assert again.density == r.density
         np.testing.assert_allclose(fresh.u, r.u, atol=1e-12)
+    assert kde._sorted is by_group            # built once per density
+
+
+def test_sparse_binning_is_the_direct_binning():
+    from pegflex_learning.mode_search import node_binning, node_grids, smooth_nodes
+    rng = np.random.default_rng(60)
+    u = rng.uniform(-0.3, 1.3, (3000, 3))     # some beyond the padded grid
+    heights = rng.uniform(0.0, 2.0, 3000)
+    for s, n in ((0.05, 20), (0.08, 13)):
+        p, big = node_binning(u, s, n)
+        got = smooth_nodes((p @ heights).reshape(1, big, big, big), s, n)[0]
+        want = node_grids(u, heights, np.zeros(3000, dtype=np.int64), 1, s, n)[0]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * want.max())
+
+
+def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):
+    from pegflex_learning.live import LiveDensity
+    from pegflex_learning.store import Experience, ExperienceStore
+    a = many_objects(4000, 3, seed=50, jitter=0.02)
+    store = ExperienceStore(str(tmp_path / 'j.sqlite'))
+    store.add_arrays(a)
+    live = LiveDensity(store, CONFIG)
+    snap = live.snapshot()
+    snap.warm()
+    assert snap._group_grids() is None and snap._bins is not None   # too many groups to keep
+    rng = np.random.default_rng(50)
+    for i in range(3):              # new particles, each its own features: a binned tail
+        f = a.features[rng.integers(len(a))] + rng.normal(0.0, 0.01, 3)
+        live.record(Experience(f'obj-{i}', np.maximum(f, 0.0), rng.uniform(0.3, 0.7, 3), True,
+                               0.003))
+    ext = live.snapshot()
+    assert ext._bins is snap._bins and ext._bins[2] < len(ext.kernels)
+    s = store.arrays()
+    fresh = CompoundKDE.from_particles(s.object_id[s.success], s.features[s.success],
+                                       s.cp[s.success], s.min_clearance[s.success], CONFIG)
+    ran = 0
+    for f0 in _queries(a, rng, 6):
+        gidx, _ = ext._active(ext.check_features(f0))
+        got, want = ext.query(f0), fresh.query(f0)
+        ran += gidx.size > 1
+        assert got.density == pytest.approx(want.density, rel=1e-9)
+        np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+        _assert_exact(ext, f0, got)
+    assert ran >= 3
+    store.close()
 
 
 def _append(a, b):
