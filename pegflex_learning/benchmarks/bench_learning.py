@@ -323,8 +323,10 @@ def _write(args, rows, inserts, load, cases):
               'Paths (CompoundKDE.query): a query whose support is one feature group is '
               'answered from the mode of that group, searched once per density; several groups of '
               'raw particles take the multi-group path (start grid combined from cached '
-              'per-group grids, exact Newton polish over every active kernel); groups carrying '
-              'weight are found through a k-d tree over the group features above 64 groups.',
+              'per-group grids, or, with per-particle features, binned by one sparse product '
+              'whose binning is built once per density; exact Newton polish over every active '
+              'kernel, kept in group order once per density); groups carrying weight are found '
+              'through a k-d tree over the group features above 64 groups.',
               '', 'Goals (issue #16): p50 <= 2x Trigger for every 10k and 100k row, <= 5x at '
               '1M; p99 <= 10x Trigger at 10k; server start < 5 s at 1M; >= 100 durable '
               'inserts/s while queries run.', '']

@@ -1,0 +1,106 @@
+# SPDX-License-Identifier: Apache-2.0
+"""
+Benchmark: in-process CompoundKDE.query CPU time, this tree against another commit's density.
+
+Run from the workspace root after ``source install/setup.bash``::
+
+    python pegflex_learning/benchmarks/bench_query.py [--ref main] [--sizes 10000,100000]
+        [--cases sweep,lattice20,lattice200,jitter] [--queries 40]
+
+The density modules (density, mixture, mode_search) of ``--ref`` are exported with ``git show``
+into a temporary package, so both versions run in one process on the same stores (those of
+bench_learning.py) and the same queries, alternating query by query; the figure is the median
+CPU time (``time.process_time``, less sensitive than wall time to a shared machine's load) of
+one ``query``, after every density's ``warm``. It also prints the largest difference between
+the two answers (box units, relative density). No DDS: bench_learning.py measures the round
+trip.
+"""
+
+import argparse
+import importlib
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')   # as density_server (server_entry)
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+
+def _export(ref: str, root: Path) -> object:
+    """Return the density module of ``ref``, exported into a temporary package."""
+    pkg = root / 'pegflex_learning_ref'
+    pkg.mkdir()
+    (pkg / '__init__.py').write_text('')
+    for name in ('density', 'mixture', 'mode_search'):
+        text = subprocess.run(['git', 'show', f'{ref}:pegflex_learning/pegflex_learning/'
+                               f'{name}.py'], cwd=HERE, check=True, capture_output=True,
+                              text=True).stdout
+        (pkg / f'{name}.py').write_text(text)
+    sys.path.insert(0, str(root))
+    return importlib.import_module('pegflex_learning_ref.density')
+
+
+def main() -> int:
+    """Print one row per store and query kind."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    ap.add_argument('--ref', default='main')
+    ap.add_argument('--sizes', default='10000,100000')
+    ap.add_argument('--cases', default='sweep,lattice20,lattice200,jitter')
+    ap.add_argument('--queries', type=int, default=40)
+    args = ap.parse_args()
+    import bench_learning as bench
+    from pegflex_common.machine import cpu_model
+    from pegflex_learning import density as this
+    rev = subprocess.run(['git', 'rev-parse', '--short', args.ref], cwd=HERE, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=HERE, check=True,
+                          capture_output=True, text=True).stdout.strip()
+    load = os.getloadavg()
+    print(f'# {time.strftime("%Y-%m-%dT%H:%M:%S")}, CPU {cpu_model()} ({os.cpu_count()} CPUs),'
+          f' load {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}; {args.ref} = {rev}, this tree '
+          f'at {head}; median CPU ms per query over {args.queries} queries', flush=True)
+    print('| particles | store | queries | ref [ms] | this [ms] | speed-up | max du | '
+          'max rel density diff |')
+    print('|---|---|---|---|---|---|---|---|', flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        ref = _export(args.ref, Path(tmp))
+        for n in [int(v) for v in args.sizes.split(',') if v]:
+            for case in args.cases.split(','):
+                data = bench._data(n, case)
+                kdes = {}
+                for name, mod in (('ref', ref), ('this', this)):
+                    config = mod.DensityConfig(sigma_p=0.05, sigma_o=bench.CASES[case][4])
+                    kdes[name] = mod.CompoundKDE.from_particles(
+                        data.object_id, data.features, data.cp, data.min_clearance, config)
+                    kdes[name].warm()
+                rng = np.random.default_rng(7)
+                for kind in ('at', 'between'):
+                    feats = bench._features(data, kind, args.queries + 3, rng)
+                    for f0 in feats[:3]:
+                        for kde in kdes.values():
+                            kde.query(f0)
+                    cpu = {'ref': [], 'this': []}
+                    du = dd = 0.0
+                    for f0 in feats[3:]:
+                        out = {}
+                        for name, kde in kdes.items():
+                            t0 = time.process_time()
+                            out[name] = kde.query(f0)
+                            cpu[name].append(time.process_time() - t0)
+                        du = max(du, float(np.abs(out['ref'].u - out['this'].u).max()))
+                        dd = max(dd, abs(out['this'].density / out['ref'].density - 1.0))
+                    a, b = (float(np.median(cpu[k])) * 1e3 for k in ('ref', 'this'))
+                    print(f'| {n} | {case} | {kind} | {a:.2f} | {b:.2f} | {a / b:.2f}x | '
+                          f'{du:.1e} | {dd:.1e} |', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
