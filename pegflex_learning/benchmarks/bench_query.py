@@ -55,7 +55,7 @@ def main() -> int:
     ap.add_argument('--cases', default='sweep,lattice20,lattice200,jitter')
     ap.add_argument('--queries', type=int, default=40)
     args = ap.parse_args()
-    import bench_learning as bench
+    bench = importlib.import_module('bench_learning')   # beside this file: stores, queries
     from pegflex_common.machine import cpu_model
     from pegflex_learning import density as this
     rev = subprocess.run(['git', 'rev-parse', '--short', args.ref], cwd=HERE, check=True,
