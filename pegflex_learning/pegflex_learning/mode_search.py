@@ -259,10 +259,12 @@ def _grid_maxima(g: np.ndarray, ratio: float, count: int) -> Optional[np.ndarray
     flat_g = g.reshape(-1)
     cand = np.flatnonzero(flat_g >= ratio * top)
     if cand.size * 27 < flat_g.size:    # few nodes reach the ratio: test only their neighbours
-        pad = np.pad(g, 1, constant_values=-np.inf)
-        ijk = np.stack(np.unravel_index(cand, g.shape), axis=1) + 1
-        near = pad[tuple((ijk[:, None, :] + _OFFSETS[None, :, :]).transpose(2, 0, 1))]
-        cand = cand[flat_g[cand] >= near.max(1)]
+        # a neighbour index clipped into g is the node itself or another of its neighbours
+        shape = np.array(g.shape)
+        ijk = np.stack(np.unravel_index(cand, g.shape), axis=1)
+        near = np.clip(ijk[:, None, :] + _OFFSETS[None, :, :], 0, shape - 1)
+        flat = (near[..., 0] * shape[1] + near[..., 1]) * shape[2] + near[..., 2]
+        cand = cand[flat_g[cand] >= flat_g[flat].max(1)]
     else:
         cand = cand[flat_g[cand] >= _max3(g).reshape(-1)[cand]]
     cand = cand[np.argsort(-flat_g[cand], kind='stable')][:count]
@@ -633,19 +635,18 @@ def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
     n = g.shape[0] - 1
     idx = np.rint(starts * n).astype(np.int64)
     out = starts.copy()
-    eye = np.eye(3, dtype=np.int64)
-    for axis in range(3):               # vectorised over the starts
-        ok = (idx[:, axis] > 0) & (idx[:, axis] < n)
-        if not ok.any():
-            continue
-        j = idx[ok]
-        gl = g[tuple((j - eye[axis]).T)]
-        g0 = g[tuple(j.T)]
-        gh = g[tuple((j + eye[axis]).T)]
-        curv = gl - 2.0 * g0 + gh
-        with np.errstate(divide='ignore', invalid='ignore'):
-            step = np.where(curv < 0.0, np.clip(0.5 * (gl - gh) / curv, -0.5, 0.5), 0.0)
-        out[np.flatnonzero(ok), axis] += step / n
+    inner = (idx > 0) & (idx < n)                       # (k, 3): both axis neighbours in g
+    flat = ((idx[:, 0] * (n + 1) + idx[:, 1]) * (n + 1) + idx[:, 2])[:, None]
+    stride = np.where(inner, np.array([(n + 1) ** 2, n + 1, 1]), 0)   # 0: not used
+    gf = g.reshape(-1)
+    g0 = gf[flat]
+    gl = gf[flat - stride]
+    gh = gf[flat + stride]
+    curv = gl - 2.0 * g0 + gh
+    ok = inner & (curv < 0.0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        step = np.where(ok, np.clip(0.5 * (gl - gh) / np.where(ok, curv, -1.0), -0.5, 0.5), 0.0)
+    out += step / n
     return np.clip(out, 0.0, 1.0)
 
 
