@@ -37,10 +37,12 @@ At production scale (issue #16): above ``TOL.index_above`` groups of one bandwid
 carrying weight are found through a k-d tree over the group features (:class:`FeatureIndex`:
 the same truncation rule, a documented cut-off radius and the same bound on the dropped mass),
 and a query carried by several groups of raw particles takes :meth:`CompoundKDE._multi_query`
-(starts from per-group grids cached per density, an exact Newton polish over every active
-kernel). Caches live on the density (an immutable snapshot): the group modes, the per-group
-grids, the kernels of recent active sets. :meth:`CompoundKDE.extended` builds the density after
-an insert from the previous one and keeps what the insert left valid.
+(starts from per-group grids cached per density or, with per-particle features, from one
+sparse product over the kernels binned once per density; an exact Newton polish over every
+active kernel). Caches live on the density (an immutable snapshot): the group modes, the
+per-group grids, the kernel binning, every kernel in group order with its moment rows.
+:meth:`CompoundKDE.extended` builds the density after an insert from the previous one and keeps
+what the insert left valid (the binning too: the appended rows are binned per query).
 
 This module is the model: configuration, kernels, weights, feature groups and
 :class:`CompoundKDE`. The conditional mixture and the tolerances :data:`TOL` live in

@@ -23,7 +23,8 @@ bandwidths:
 Every path ends on the exact kernels, so the answer is a maximum of the exact mixture and its
 density and clearance are exact. The density's multi-group path (several feature groups of raw
 particles, :meth:`~pegflex_learning.density.CompoundKDE._multi_query`) uses the helpers at the
-end: :func:`node_grids` (per-group start grids), :func:`grid_maxima_starts`,
+end: :func:`node_grids` (per-group start grids), :func:`node_binning` and
+:func:`smooth_nodes` (the same grid from kernels binned once), :func:`grid_maxima_starts`,
 :func:`refine_on_grid`, and :func:`moment_derivatives` over :func:`moment_table` (the
 derivatives of a one-bandwidth mixture by moments) for :func:`find_mode`.
 
