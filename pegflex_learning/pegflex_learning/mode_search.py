@@ -23,7 +23,8 @@ bandwidths:
 Every path ends on the exact kernels, so the answer is a maximum of the exact mixture and its
 density and clearance are exact. The density's multi-group path (several feature groups of raw
 particles, :meth:`~pegflex_learning.density.CompoundKDE._multi_query`) uses the helpers at the
-end: :func:`node_grids` (per-group start grids), :func:`grid_maxima_starts`,
+end: :func:`node_grids` (per-group start grids), :func:`node_binning` and
+:func:`smooth_nodes` (the same grid from kernels binned once), :func:`grid_maxima_starts`,
 :func:`refine_on_grid`, and :func:`moment_derivatives` over :func:`moment_table` (the
 derivatives of a one-bandwidth mixture by moments) for :func:`find_mode`.
 
@@ -257,9 +258,22 @@ def _grid_maxima(g: np.ndarray, ratio: float, count: int) -> Optional[np.ndarray
     if not top > 0:
         return None
     flat_g = g.reshape(-1)
-    cand = np.flatnonzero((flat_g >= _max3(g).reshape(-1)) & (flat_g >= ratio * top))
+    cand = np.flatnonzero(flat_g >= ratio * top)
+    if cand.size * 27 < flat_g.size:    # few nodes reach the ratio: test only their neighbours
+        # a neighbour index clipped into g is the node itself or another of its neighbours
+        shape = np.array(g.shape)
+        ijk = np.stack(np.unravel_index(cand, g.shape), axis=1)
+        near = np.clip(ijk[:, None, :] + _OFFSETS[None, :, :], 0, shape - 1)
+        flat = (near[..., 0] * shape[1] + near[..., 1]) * shape[2] + near[..., 2]
+        cand = cand[flat_g[cand] >= flat_g[flat].max(1)]
+    else:
+        cand = cand[flat_g[cand] >= _max3(g).reshape(-1)[cand]]
     cand = cand[np.argsort(-flat_g[cand], kind='stable')][:count]
     return np.stack(np.unravel_index(cand, g.shape), axis=1)
+
+
+# the 27 offsets of a node's 3x3x3 neighbourhood (itself included)
+_OFFSETS = np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing='ij'), axis=-1).reshape(-1, 3)
 
 
 def _heaviest_start(cond: Conditional) -> np.ndarray:
@@ -546,7 +560,18 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
                     * (fr[2] if cz else rest[2]) * a
                 g += np.bincount(base + (cx * big + cy) * big + cz, weights=w,
                                  minlength=g.size)
-    g = g.reshape(groups, big, big, big)
+    return smooth_nodes(g.reshape(groups, big, big, big), s, n)
+
+
+def smooth_nodes(g: np.ndarray, s: float, n: int) -> np.ndarray:
+    """
+    Return (groups, n+1, n+1, n+1): binned node grids (groups, big, big, big) smoothed.
+
+    The smoothing of :func:`node_grids` (a Gaussian of variance ``s^2 - h^2 / 6`` per axis,
+    the padding cropped), for grids binned elsewhere (:func:`node_binning`).
+    """
+    pad = (g.shape[1] - n - 1) // 2
+    big = g.shape[1]
     var = (s * n) ** 2 - 1.0 / 6.0
     taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
                   / var)                          # (nodes, bins)
@@ -554,6 +579,40 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
     g = np.matmul(taps, g)                        # axis 2 (batched over groups and axis 1)
     g = np.matmul(taps, g.transpose(0, 2, 1, 3)).transpose(0, 2, 1, 3)
     return np.ascontiguousarray(g)
+
+
+def node_binning(u: np.ndarray, s: float, n: int):
+    """
+    Return (P, big): :func:`node_grids`' trilinear binning of ``u (k, 3)`` as a sparse matrix.
+
+    ``P`` (``big^3 x k``, scipy CSR, 8 entries per kernel inside the padded grid) maps peak
+    heights ``a (k,)`` to the binned grid ``P @ a`` (``big`` nodes per axis, padding
+    included), so that ``smooth_nodes((P @ a).reshape(1, big, big, big), s, n)`` is
+    ``node_grids(u, a, 0, 1, s, n)``: the positions are binned once (per density) and a query
+    whose heights change with f0 for every kernel (per-particle features) pays one sparse
+    product instead of the binning.
+    """
+    from scipy.sparse import csr_matrix
+    h = 1.0 / n
+    pad = int(math.ceil(TOL.grid_reach * s / h))
+    big = n + 1 + 2 * pad
+    t = u * n + pad
+    i0 = np.floor(t).astype(np.int64)
+    inside = np.flatnonzero(((i0 >= 0) & (i0 < big - 1)).all(1))
+    t, i0 = t[inside], i0[inside]
+    fr = t - i0
+    rows, weights = [], []
+    base = (i0[:, 0] * big + i0[:, 1]) * big + i0[:, 2]
+    for cx in range(2):
+        for cy in range(2):
+            for cz in range(2):
+                weights.append((fr[:, 0] if cx else 1.0 - fr[:, 0])
+                               * (fr[:, 1] if cy else 1.0 - fr[:, 1])
+                               * (fr[:, 2] if cz else 1.0 - fr[:, 2]))
+                rows.append(base + (cx * big + cy) * big + cz)
+    p = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.tile(inside, 8))),
+                   shape=(big ** 3, u.shape[0]))
+    return p, big
 
 
 def grid_maxima_starts(g: np.ndarray) -> Optional[np.ndarray]:
@@ -577,18 +636,18 @@ def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
     n = g.shape[0] - 1
     idx = np.rint(starts * n).astype(np.int64)
     out = starts.copy()
-    for r in range(idx.shape[0]):
-        for axis in range(3):
-            j = idx[r].copy()
-            if j[axis] <= 0 or j[axis] >= n:
-                continue
-            lo, hi = j.copy(), j.copy()
-            lo[axis] -= 1
-            hi[axis] += 1
-            gl, g0, gh = g[tuple(lo)], g[tuple(j)], g[tuple(hi)]
-            curv = gl - 2.0 * g0 + gh
-            if curv < 0.0:
-                out[r, axis] += float(np.clip(0.5 * (gl - gh) / curv, -0.5, 0.5)) / n
+    inner = (idx > 0) & (idx < n)                       # (k, 3): both axis neighbours in g
+    flat = ((idx[:, 0] * (n + 1) + idx[:, 1]) * (n + 1) + idx[:, 2])[:, None]
+    stride = np.where(inner, np.array([(n + 1) ** 2, n + 1, 1]), 0)   # 0: not used
+    gf = g.reshape(-1)
+    g0 = gf[flat]
+    gl = gf[flat - stride]
+    gh = gf[flat + stride]
+    curv = gl - 2.0 * g0 + gh
+    ok = inner & (curv < 0.0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        step = np.where(ok, np.clip(0.5 * (gl - gh) / np.where(ok, curv, -1.0), -0.5, 0.5), 0.0)
+    out += step / n
     return np.clip(out, 0.0, 1.0)
 
 
