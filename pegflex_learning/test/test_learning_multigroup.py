@@ -109,7 +109,9 @@ def test_multi_group_answers_agree_with_brute_force(case):
         if gidx.size > 1:
             assert result.kernels == int(kde.groups().size[gidx].sum()) > TOL.merge_above
             ran += 1
-        _assert_exact(kde, f0, result)
+        # a 21^3 grid (step 0.05 = sigma_p): the oracle's cost is the suite's largest; the
+        # answer must still reach the best node and lie within one step of it
+        _assert_exact(kde, f0, result, points=21)
     assert ran >= 3                     # most of the queries took the multi-group path
     if case.get('jitter', 0) >= 0.02:
         assert kde._group_grids() is None      # too many groups to keep grids: binned path
