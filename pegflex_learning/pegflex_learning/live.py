@@ -2,20 +2,24 @@
 """
 The density a server keeps up to date while experiences arrive (ROS-free, thread-safe).
 
-Writers (:meth:`LiveDensity.record`) are serialised by a lock: the experience is committed to
-the store first (concurrent writers in one group commit), then appended to growable particle
-buffers. Readers take :meth:`snapshot`,
-an immutable :class:`~pegflex_learning.density.CompoundKDE` over views of the buffers' filled
-prefix (appends never touch that prefix), so queries run concurrently with inserts and never
-see a half-written particle. The first snapshot after an insert is built by
+Three locks, so that neither side waits for the other's slow part. Writers
+(:meth:`LiveDensity.record`) are serialised by the commit lock: the experience is committed
+to the store first (concurrent writers in one group commit, one fsync for all), then appended
+to growable particle buffers under the state lock, which is only ever held for a few
+assignments. Readers take :meth:`snapshot`, an immutable
+:class:`~pegflex_learning.density.CompoundKDE` over views of the buffers' filled prefix
+(appends never touch that prefix), so queries run concurrently with inserts and never see a
+half-written particle. A snapshot is built under the build lock (one builder at a time; a
+reader arriving meanwhile waits for it, a writer does not) from what the state lock saw when
+:meth:`snapshot` was called, so a query never waits for a commit's fsync and an insert never
+waits for a snapshot's build, and every particle committed before :meth:`snapshot` is called
+is in it. The first snapshot after an insert is built by
 :meth:`~pegflex_learning.density.CompoundKDE.extended` from the previous one (raw particles), so
 the feature groups, the k-d tree and the modes and start grids of the groups the insert left
-alone carry over; every particle committed before :meth:`snapshot` is called is in it. With
-``sparse_target > 0`` the snapshot is the compressed density of the particles up to the last
-:meth:`recompress` plus the newer particles raw (built anew each time); the server recompresses
-in the background when the raw tail grows.
+alone carry over. With ``sparse_target > 0`` the snapshot is the compressed density of the
+particles up to the last :meth:`recompress` plus the newer particles raw (built anew each
+time); the server recompresses in the background when the raw tail grows.
 """
-
 import threading
 from typing import Dict, List, Optional
 
@@ -52,7 +56,9 @@ class LiveDensity:
         self.store = store
         self.config = config
         self.sparse_target = int(sparse_target)
-        self._lock = threading.Lock()
+        self._commit_lock = threading.Lock()   # writers: one group commit at a time
+        self._state = threading.Lock()         # buffers, counts, the current snapshot: brief
+        self._build = threading.Lock()         # one snapshot builder at a time
         self._queue_lock = threading.Lock()
         self._queue: List[_Ticket] = []
         self._objects: Dict[str, int] = {}
@@ -65,6 +71,8 @@ class LiveDensity:
         self._compressed: Optional[Kernels] = None
         self._compressed_upto = 0
         self._snapshot: Optional[CompoundKDE] = None
+        self._snapshot_n = -1                  # the particles of the newest built snapshot
+        self._newest: Optional[CompoundKDE] = None
         self._previous: Optional[CompoundKDE] = None   # the last raw snapshot, to extend
         self.experiences = store.count()
         self._append_columns(*store.particles())
@@ -83,14 +91,16 @@ class LiveDensity:
         objects = self._objects
         obj = np.array([objects.setdefault(o, len(objects)) for o in object_id],
                        dtype=np.int64)
-        self._reserve(self._n + n, features.shape[1])
-        s = slice(self._n, self._n + n)
-        self._u[s] = self.config.box.standardise(cp)
-        self._f[s] = features
-        self._obj[s] = obj
-        self._c[s] = clearance
-        self._n += n
-        self._snapshot = None
+        u = self.config.box.standardise(cp)
+        with self._state:       # readers see the count only after the rows are written
+            self._reserve(self._n + n, features.shape[1])
+            s = slice(self._n, self._n + n)
+            self._u[s] = u
+            self._f[s] = features
+            self._obj[s] = obj
+            self._c[s] = clearance
+            self._n += n
+            self._snapshot = None
 
     def _reserve(self, n: int, d: int) -> None:
         if self._f.shape[1] != d:
@@ -125,7 +135,7 @@ class LiveDensity:
         ticket = _Ticket(exp)
         with self._queue_lock:
             self._queue.append(ticket)
-        with self._lock:
+        with self._commit_lock:
             if not ticket.done:
                 with self._queue_lock:
                     batch, self._queue = self._queue, []
@@ -135,7 +145,7 @@ class LiveDensity:
         return ticket.particles
 
     def _commit(self, batch: List['_Ticket']) -> None:
-        """Commit a batch (writer lock held) and set every ticket's answer."""
+        """Commit a batch (commit lock held) and set every ticket's answer."""
         try:
             try:
                 self.store.add_many([t.exp for t in batch])
@@ -168,16 +178,16 @@ class LiveDensity:
         """Compress every particle so far into the sparse density (no-op without sparse)."""
         if self.sparse_target <= 0:
             return False
-        with self._lock:
+        with self._state:
             n = self._n
             raw = self._raw(0, n)
         if n == 0:
             return False
         kernels = compress(CompoundKDE(raw, self.config), self.sparse_target).kernels
-        with self._lock:
+        with self._state:
             if n > self._compressed_upto:
                 self._compressed, self._compressed_upto = kernels, n
-                self._snapshot = None
+                self._snapshot, self._snapshot_n = None, -1   # the next reader builds anew
         return True
 
     def needs_recompress(self) -> bool:
@@ -195,21 +205,42 @@ class LiveDensity:
                        self._obj[start:stop], np.ones(m), self._c[start:stop])
 
     def snapshot(self) -> CompoundKDE:
-        """Return the current density (immutable; safe to query from any thread)."""
-        with self._lock:
-            snap = self._snapshot
-            if snap is None:
-                if self._compressed is not None:
-                    kernels = Kernels.concat([self._compressed,
-                                              self._raw(self._compressed_upto, self._n)])
-                    snap = CompoundKDE(kernels, self.config)
-                elif self._previous is not None:
-                    snap = self._previous.extended(self._raw(0, self._n))
-                else:
-                    snap = CompoundKDE(self._raw(0, self._n), self.config)
-                self._snapshot = snap
-                self._previous = None if self._compressed is not None else snap
+        """
+        Return the current density (immutable; safe to query from any thread).
+
+        It holds every particle appended before the call; built (outside the state lock, so
+        inserts go on meanwhile) only when an insert or a recompression made the last one
+        stale.
+        """
+        with self._state:
+            if self._snapshot is not None:
+                return self._snapshot
+            n = self._n
+        with self._build:
+            with self._state:
+                if self._snapshot_n >= n:           # another reader built it meanwhile
+                    return self._snapshot if self._snapshot is not None else self._newest
+                n = self._n
+                compressed, upto = self._compressed, self._compressed_upto
+                previous = self._previous
+                tail = self._raw(upto if compressed is not None else 0, n)
+            if compressed is not None:
+                snap = CompoundKDE(Kernels.concat([compressed, tail]), self.config)
+            elif previous is not None:
+                snap = previous.extended(tail)   # extends each previous once (build lock)
+            else:
+                snap = CompoundKDE(tail, self.config)
+            with self._state:
+                self._newest, self._snapshot_n = snap, n
+                self._previous = None if compressed is not None else snap
+                if self._n == n and self._compressed is compressed:
+                    self._snapshot = snap           # still current: later readers reuse it
             return snap
+
+    @property
+    def current(self) -> bool:
+        """Return whether :meth:`snapshot` would answer without building (no insert since)."""
+        return self._snapshot is not None
 
     @property
     def particles(self) -> int:

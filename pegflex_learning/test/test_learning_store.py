@@ -314,6 +314,57 @@ def test_concurrent_records_commit_together_and_each_sees_its_own_count(tmp_path
     store.close()
 
 
+def test_a_query_never_waits_for_a_commit_nor_an_insert_for_a_snapshot_build(tmp_path,
+                                                                             monkeypatch):
+    # the server answers queries and inserts from different threads: a query must not wait
+    # behind a commit's fsync, an insert not behind the build of the density after the last one
+    import threading
+    from pegflex_learning.density import CompoundKDE, DensityConfig
+    from pegflex_learning.live import LiveDensity
+    store = ExperienceStore(str(tmp_path / 'w.sqlite'))
+    live = LiveDensity(store, DensityConfig())
+    live.record(_exp(1))
+    before = live.snapshot()
+    got = []
+
+    def held(entered, release, call):
+        def wrapper(*args):
+            entered.set()
+            assert release.wait(30)
+            return call(*args)
+        return wrapper
+    in_commit, release = threading.Event(), threading.Event()
+    monkeypatch.setattr(store, 'add_many', held(in_commit, release, store.add_many))
+    writer = threading.Thread(target=live.record, args=(_exp(2),))
+    writer.start()
+    assert in_commit.wait(10)
+    reader = threading.Thread(target=lambda: got.append(live.snapshot()))
+    reader.start()
+    reader.join(5)
+    waited = reader.is_alive()
+    release.set()
+    writer.join(10)
+    reader.join(10)
+    assert not waited and got == [before]         # the committed particles, while it commits
+    monkeypatch.undo()
+    in_build, release = threading.Event(), threading.Event()
+    monkeypatch.setattr(CompoundKDE, 'extended', held(in_build, release, CompoundKDE.extended))
+    reader = threading.Thread(target=lambda: got.append(live.snapshot()))
+    reader.start()
+    assert in_build.wait(10)
+    writer = threading.Thread(target=live.record, args=(_exp(3),))
+    writer.start()
+    writer.join(5)
+    waited = writer.is_alive()
+    release.set()
+    reader.join(10)
+    writer.join(10)
+    assert not waited and store.count() == 3
+    assert got[1].particles == 2                  # what was appended when the reader asked
+    assert live.snapshot().particles == 3         # the next reader sees the insert
+    store.close()
+
+
 def _open_and_read(path: str) -> int:
     with ExperienceStore(path) as store:
         return len(store.arrays())
