@@ -15,7 +15,9 @@ stops dispatching, drops queued work and waits, bounded, for the callbacks in fl
 node's ``main``: one node, its executor, the same bounded shutdown. A callback that raises is
 logged with its node and the executor goes on (in one process, one node's bug must not stop the
 others). Entities named ``inline`` (cheap service callbacks such as the density queries) run in
-the spinning thread itself, without the hand-off to the pool and its latency.
+the spinning thread itself, without the hand-off to the pool and its latency, while
+``inline_if`` says they are cheap (a density query whose density must first be rebuilt goes to
+the pool, so the spinning thread goes on taking inserts off the wire).
 """
 
 import concurrent.futures
@@ -52,12 +54,16 @@ class CellExecutor(Executor):
     :param report: called with the text of a callback's exception (default: stderr).
     :param inline: entities (services, subscriptions, timers) whose callbacks run in the
         spinning thread rather than in the pool.
+    :param inline_if: asked, when an ``inline`` entity is ready, whether its callback is cheap
+        now (default: always); when it returns False the callback goes to the pool.
     """
 
     def __init__(self, num_threads: int = 8, report: Optional[Callable[[str], None]] = None,
-                 *, inline: Collection = (), context: Optional[Context] = None) -> None:
+                 *, inline: Collection = (), inline_if: Optional[Callable[[], bool]] = None,
+                 context: Optional[Context] = None) -> None:
         super().__init__(context=context)
         self._inline = set(inline)
+        self._inline_if = inline_if or (lambda: True)
         self._pool = concurrent.futures.ThreadPoolExecutor(num_threads,
                                                            thread_name_prefix='cell')
         self._report = report or (lambda text: print(text, file=sys.stderr))
@@ -85,7 +91,7 @@ class CellExecutor(Executor):
             raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
                      f'{type(entity).__name__ if entity is not None else "task"}')
-        if entity is not None and entity in self._inline:
+        if entity is not None and entity in self._inline and self._inline_if():
             self._run(handler, work)
             return
         self._progress.clear()

@@ -170,3 +170,28 @@ def test_spin_once_returns_quietly_once_the_context_is_down(context):
         executor.spin_once(timeout_sec=0.01)  # raised RCLError before the fix
     assert executor.shutdown(timeout_sec=1.0)
     node.destroy_node()
+
+
+def test_an_inline_callback_goes_to_the_pool_while_inline_if_says_it_is_not_cheap(context):
+    # the density server answers a query in the spinning thread only while its density needs
+    # no rebuild, so that thread goes on taking inserts off the wire during a long one
+    node = Node('inliner', context=context)
+    cheap, threads = [True], []
+    timer = node.create_timer(0.01, lambda: threads.append(threading.current_thread().name),
+                              callback_group=ReentrantCallbackGroup())
+    executor = CellExecutor(2, inline=[timer], inline_if=lambda: cheap[0], context=context)
+    executor.add_node(node)
+    spinner = _spin(executor)
+    try:
+        assert _wait_until(lambda: len(threads) >= 3)
+        inline = list(threads)
+        cheap[0] = False
+        toggled = len(threads) + 1      # one step may have been dispatched before the switch
+        assert _wait_until(lambda: len(threads) >= toggled + 3)
+        pooled = threads[toggled:]
+    finally:
+        assert executor.shutdown(timeout_sec=5.0)
+        spinner.join(5.0)
+        node.destroy_node()
+    assert set(inline) == {spinner.name}                             # in the spinning thread
+    assert all(name.startswith('cell') for name in pooled), pooled  # in the pool

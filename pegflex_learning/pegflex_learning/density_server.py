@@ -6,9 +6,12 @@ Executor (standalone process): pegflex_common's :class:`CellExecutor` with the q
 ``inline``: get_control_point and get_density_info are answered in the executor's own thread,
 because handing a call to a pool thread (two thread wake-ups and the GIL passed between them)
 costs about as much as a query itself; add_experience and the recompression timer run in the
-pool. An insert that arrives while a query is answered waits for that one query at most, then
-commits in the pool while further queries are answered (a snapshot is immutable); inserts
-arriving together are committed in one transaction (LiveDensity.record's group commit).
+pool. A query whose density must first be rebuilt (an insert made the last one stale: tens of
+ms at 100k particles) goes to the pool too (``inline_if``), so the executor's thread goes on
+taking inserts off the wire. An insert that arrives while an inline query is answered waits
+for that one query at most, then commits in the pool while further queries are answered (a
+snapshot is immutable, and neither waits for the other: LiveDensity); inserts arriving
+together are committed in one transaction (LiveDensity.record's group commit).
 """
 
 import os
@@ -222,6 +225,10 @@ class DensityServer(Node):
         """Return the services cheap enough to answer in the executor's thread (queries)."""
         return (self._srv_query, self._srv_info)
 
+    def inline_now(self) -> bool:
+        """Return whether the queries are cheap now (the density needs no rebuild)."""
+        return self._live.current
+
 
 def main(args: Optional[list] = None) -> int:
     """Run density_server; one FATAL line and exit 1 for a refused store, 2 a bad parameter."""
@@ -230,7 +237,8 @@ def main(args: Optional[list] = None) -> int:
     node = None
     try:
         node = construct_node(DensityServer)
-        executor = CellExecutor(num_threads=4, inline=node.inline_services)
+        executor = CellExecutor(num_threads=4, inline=node.inline_services,
+                                inline_if=node.inline_now)
         executor.add_node(node)
         executor.spin()
     except StoreRefused as e:
