@@ -178,6 +178,32 @@ def test_several_query_processes_while_one_inserts(spawn, ros_exe, ros_client, t
     assert inf.particles == successes + 150 and inf.experiences == len(data) + 150
 
 
+def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(spawn, ros_exe,
+                                                                      ros_client, tmp_path):
+    # another process keeps querying, so the density is rebuilt and answered in the pool while
+    # this client inserts: each insert's particle must be in the next query's answer
+    store = tmp_path / 'ryw.sqlite'
+    data = _prefill(store)
+    _server(spawn, ros_exe, store)
+    f0 = ','.join(repr(float(v)) for v in data.features[0])
+    busy = spawn(CLIENT, 'query', '200', f0)
+    busy.wait_for_output('query client ready', 30)
+    query, add, _ = _clients(ros_client)
+    assert add.wait_for_service(timeout_sec=20) and query.wait_for_service(timeout_sec=20)
+    rng = np.random.default_rng(5)
+    for i in range(30):
+        # 12 sigma_o from any other particle: it alone carries weight there
+        features = [2.0 + 0.6 * (i % 5), 2.0 + 0.6 * (i // 5)] + [2.0] * (D - 2)
+        cp = 0.5 + 0.3 * rng.uniform(-1.0, 1.0, 3)
+        assert ros_client.call(add, _add(f'ryw-{i}', features, cp=cp)).accepted
+        got = ros_client.call(query, GetControlPoint.Request(features=features))
+        assert got.success and got.particles == 1, got.message
+        np.testing.assert_allclose(
+            [got.control_point.x, got.control_point.z, got.control_point.pitch], cp, atol=1e-3)
+    busy.wait_for_output('done', 120)
+    assert 'done query ok=200 of 200' in busy.output()
+
+
 def test_sigkill_mid_stream_loses_no_acknowledged_experience(spawn, ros_exe, ros_client,
                                                              tmp_path):
     store = tmp_path / 'd.sqlite'
