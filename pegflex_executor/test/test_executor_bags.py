@@ -499,6 +499,8 @@ def test_replay_timing_survives_a_hundred_runs_under_cpu_load(spawn, context, tm
         assert all(p.popen.poll() is None for p in load)  # the load ran beside every run
     finally:
         node.destroy_node()
+        for p in load:      # SIGTERM: a job started in the background inherits SIGINT ignored,
+            p.stop(signal.SIGTERM)    # and the teardown's SIGINT then waited 15 s for each
 
 
 def _indexed_messages(path):
