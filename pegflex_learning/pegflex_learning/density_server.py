@@ -16,6 +16,7 @@ together are committed in one transaction (LiveDensity.record's group commit).
 
 import os
 import sys
+import threading
 import time
 from typing import Collection, Optional
 
@@ -117,15 +118,10 @@ class DensityServer(Node):
         self._live = LiveDensity(self._store, config, p['sparse_target'] if p['sparse'] else 0)
         self._live.recompress()
         self._config = config
-        started = time.perf_counter()
-        # the first query of each object is not slower than the next ones
-        warmed = self._live.snapshot().warm() if self._live.particles else 0
-        warm_ms = (time.perf_counter() - started) * 1e3
         self.get_logger().info(
             f'density of {self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
             f'{config.sigma_o}, weighting {config.weighting}, box {config.box.lower}..'
-            f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]}); '
-            f'modes of {warmed} feature group(s) searched in {warm_ms:.0f} ms')
+            f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]})')
         queries = ReentrantCallbackGroup()
         # reentrant: concurrent inserts wait in LiveDensity.record for one group commit
         self._insert_group = ReentrantCallbackGroup()
@@ -141,6 +137,21 @@ class DensityServer(Node):
         self._timer = self.create_timer(0.5, self._on_timer,
                                         callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info('density_server ready')
+        # the groups' modes are searched after ready, so a large store answers sooner (about
+        # half of a 1M-particle start); a query meanwhile is answered as exactly, the first of
+        # a group searching that group itself
+        self._warm = threading.Thread(target=self._warm_up, name='density_warm', daemon=True)
+        self._warm.start()
+
+    def _warm_up(self) -> None:
+        started = time.perf_counter()
+        warmed = self._live.snapshot().warm() if self._live.particles else 0
+        try:
+            self.get_logger().info(
+                f'warmed: modes of {warmed} feature group(s) searched in '
+                f'{(time.perf_counter() - started) * 1e3:.0f} ms, after ready')
+        except Exception:  # noqa: B902 - the node was destroyed meanwhile (a quick stop)
+            pass
 
     def _log_store(self, found: Integrity) -> None:
         log = self.get_logger()

@@ -178,8 +178,8 @@ def test_several_query_processes_while_one_inserts(spawn, ros_exe, ros_client, t
     assert inf.particles == successes + 150 and inf.experiences == len(data) + 150
 
 
-def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(spawn, ros_exe,
-                                                                      ros_client, tmp_path):
+def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(
+        spawn, ros_exe, ros_client, tmp_path):
     # another process keeps querying, so the density is rebuilt and answered in the pool while
     # this client inserts: each insert's particle must be in the next query's answer
     store = tmp_path / 'ryw.sqlite'
