@@ -184,7 +184,7 @@ def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(
     # this client inserts: each insert's particle must be in the next query's answer
     store = tmp_path / 'ryw.sqlite'
     data = _prefill(store)
-    _server(spawn, ros_exe, store)
+    server = _server(spawn, ros_exe, store)
     f0 = ','.join(repr(float(v)) for v in data.features[0])
     busy = spawn(CLIENT, 'query', '200', f0)
     busy.wait_for_output('query client ready', 30)
@@ -202,6 +202,8 @@ def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(
             [got.control_point.x, got.control_point.z, got.control_point.pitch], cp, atol=1e-3)
     busy.wait_for_output('done', 120)
     assert 'done query ok=200 of 200' in busy.output()
+    # the groups' modes were searched in the background, after ready (answers unchanged)
+    server.wait_for_output('warmed: modes of 2 feature group(s) searched in', 30)
 
 
 def test_sigkill_mid_stream_loses_no_acknowledged_experience(spawn, ros_exe, ros_client,
