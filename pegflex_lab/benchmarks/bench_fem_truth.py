@@ -11,14 +11,18 @@ with an energy line search, every offset ramped from zero) and by the fast one, 
 differences between the two tables' tip deflections and tip angles. Nothing is tuned toward the
 measurements or the planner; no timing is asserted.
 Usage: python bench_fem_truth.py [--nu 0.49] [--threads 1] [--fem medium] [--objects ...]
-       [--no-deflection] [--no-table] [--no-reference]
+       [--no-deflection] [--no-table] [--no-reference] [--write docs/benchmarks/fem_truth.md]
 """
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
+import io
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -90,7 +94,37 @@ def main() -> int:
     parser.add_argument('--no-deflection', action='store_true')
     parser.add_argument('--no-reference', action='store_true',
                         help="skip version 1's solver (the slow half of the table part)")
+    parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
+                        'page with its command and commit (docs/benchmarks/fem_truth.md)')
     args = parser.parse_args()
+    if not args.write:
+        return run(args)
+    out = io.StringIO()
+
+    class Tee(io.TextIOBase):
+        def write(self, text):
+            sys.__stdout__.write(text)
+            sys.__stdout__.flush()
+            return out.write(text)
+    with contextlib.redirect_stdout(Tee()):
+        code = run(args)
+    try:
+        commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], check=True, text=True,
+                                capture_output=True,
+                                cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = 'unknown'
+    os.makedirs(os.path.dirname(os.path.abspath(args.write)), exist_ok=True)
+    with open(args.write, 'w') as f:
+        f.write('# The FEM truth: Table 2 and its cost (bench_fem_truth.py)\n\n'
+                f'Command (workspace root, after `source install/setup.bash`, commit {commit}): '
+                f'`python pegflex_lab/benchmarks/bench_fem_truth.py {" ".join(sys.argv[1:])}`'
+                '\n\n```\n' + out.getvalue() + '```\n')
+    return code
+
+
+def run(args) -> int:
+    """Print the figures (main's options)."""
     base = FemSettings(threads=args.threads)
     fine = dataclasses.replace(base, maxh=1.5 * base.maxh, order=base.order + 1)
     print(f'bench_fem_truth {datetime.datetime.now().isoformat(timespec="seconds")} on '
