@@ -53,9 +53,14 @@ def prepare_store(store_path: str, dataset: str) -> str:
         path = os.path.join(cache, f'{name}-{digest}.sqlite')
         if not os.path.exists(path):
             # Import into a private file, then rename: concurrent cells never see half a store.
+            # Its .acks (the count of acknowledged experiences) goes with it, before the store:
+            # renamed alone, the .acks stayed behind as a stray file and the cache was opened
+            # as a store without its count.
             partial = f'{path}.{os.getpid()}.partial'
             with ExperienceStore(partial) as store:
                 store.import_(dataset)
+                acks = store.acks_path
+            os.replace(acks, path + '.acks')
             os.replace(partial, path)
     with ExperienceStore(path, read_only=True) as store:
         successes = store.count(success=True)
