@@ -457,8 +457,8 @@ class Coordinator(Node):
             trajectory = stage('plan', CellStatus.STAGE_PLAN, PlanInsertion.Request(
                 model=model, control_point=cp)).trajectory
             latency['scan_to_plan'] = (time.perf_counter() - arrived) * 1e3
-            # the scan too: the simulator's chain takes the object's real section extents
-            stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(object=scan, model=model))
+            # the model alone: it carries the real section extents the simulator's chain takes
+            stage('grasp', CellStatus.STAGE_GRASP, GraspObject.Request(model=model))
             self._status(oid, CellStatus.STAGE_INSERT)
             t0 = time.perf_counter()
             result = self._execute(trajectory, model)

@@ -29,17 +29,27 @@ def material_to_msg(material: Material) -> MaterialMsg:
 
 def section_from_model_msg(msg: DeformationModel) -> Section:
     """
-    Return the Section carried by a DeformationModel (section_s/area/inertia, width, thickness).
+    Return the Section carried by a DeformationModel (section_s/area/inertia, width, thickness,
+    and the real extents section_width/section_thickness where it carries them).
 
     :raises ValueError: when the arrays are missing, of different lengths or invalid.
     """
     if len(msg.section_s) < 2:
         raise ValueError('the deformation model carries no section (section_s has '
                          f'{len(msg.section_s)} samples, expected >= 2)')
+    n = len(msg.section_s)
+    extents = len(msg.section_width) == n and len(msg.section_thickness) == n
+    if not extents and (len(msg.section_width) or len(msg.section_thickness)):
+        raise ValueError(f'section_width and section_thickness must have one value per '
+                         f'section_s ({n}) or be empty, got {len(msg.section_width)} and '
+                         f'{len(msg.section_thickness)}')
     return Section(s=np.asarray(msg.section_s, dtype=np.float64),
                    area=np.asarray(msg.section_area, dtype=np.float64),
                    inertia=np.asarray(msg.section_inertia, dtype=np.float64),
-                   width=float(msg.width), thickness=float(msg.thickness))
+                   width=float(msg.width), thickness=float(msg.thickness),
+                   widths=np.asarray(msg.section_width, dtype=np.float64) if extents else None,
+                   thicknesses=np.asarray(msg.section_thickness, dtype=np.float64)
+                   if extents else None)
 
 
 def mesh_from_msg(mesh) -> Tuple[np.ndarray, np.ndarray]:
@@ -154,6 +164,9 @@ def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> Deformat
     msg.section_s = section.s.tolist()
     msg.section_area = section.area.tolist()
     msg.section_inertia = section.inertia.tolist()
+    if section.widths is not None and section.thicknesses is not None:
+        msg.section_width = section.widths.tolist()
+        msg.section_thickness = section.thicknesses.tolist()
     msg.undeformed = surface_to_msg(deformation.undeformed)
     msg.deformed = surface_to_msg(deformation.deformed)
     msg.material = material_to_msg(deformation.material)

@@ -674,7 +674,8 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
         sec = _sliced_sections(cut, s)
     area, inertia = sec['area'], sec['inertia']
     section = Section(s=s, area=area, inertia=inertia, width=float(sec['width'][0]),
-                      thickness=float(sec['thickness'][0]))
+                      thickness=float(sec['thickness'][0]), widths=sec['width'],
+                      thicknesses=sec['thickness'])
     yc0, zc0 = float(sec['yc'][0]), float(sec['zc'][0])
     origin_local = np.array([clamp, yc0, zc0])
     origin = centre + rotation.T @ origin_local

@@ -2,6 +2,7 @@
 """Cross-section properties of a beam along its free length."""
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -18,6 +19,10 @@ class Section:
     width : float, [m], extent across (y of frame gripper) at the clamp
     thickness : float, [m], extent along the bending axis (z of frame gripper) at the clamp
     shear_coefficient : float, [-], Timoshenko shear coefficient kappa; 0 = rectangle (Cowper)
+    widths, thicknesses : (n,) float or None, [m], the real extents (y, z of frame gripper) of
+        each section at s, as the mesh's slices give them (None: not known, e.g. a section
+        given by A and I alone); what a simulator's collision body takes, where the rectangle
+        of A and I (thickness sqrt(12 I / A)) would make a round cable 13 % thinner
     """
 
     s: np.ndarray
@@ -26,6 +31,8 @@ class Section:
     width: float
     thickness: float
     shear_coefficient: float = 0.0
+    widths: Optional[np.ndarray] = None
+    thicknesses: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         arrays = {}
@@ -60,6 +67,16 @@ class Section:
         if not np.isfinite(kappa) or kappa < 0.0 or kappa > 1.0:
             raise ValueError(f'shear coefficient must be in [0, 1], got {kappa}')
         object.__setattr__(self, 'shear_coefficient', kappa)
+        for name in ('widths', 'thicknesses'):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = np.array(value, dtype=np.float64).reshape(-1)
+            if value.size != n or not np.all(np.isfinite(value)) or np.any(value <= 0.0):
+                raise ValueError(f'section {name} must be {n} finite values > 0 m (one per s), '
+                                 f'got {value.size}')
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
 
     @classmethod
     def uniform(cls, free_length: float, width: float, thickness: float,

@@ -26,6 +26,10 @@ float64[] centerline_z            # [m] same samples, z
 float64[] section_s               # [m] arc length from the clamp line of the section samples below
 float64[] section_area            # [m^2] cross-section area A(s) at section_s
 float64[] section_inertia         # [m^4] second moment of area I(s) about the neutral axis (bending in z)
+float64[] section_width           # [m] real extent across (y of frame gripper) of each section at section_s,
+                                  # from the mesh's slices (empty: not known; what a simulator's collision
+                                  # body takes, where sqrt(12 I / A) would make a round cable 13 % thinner)
+float64[] section_thickness       # [m] real extent along z of frame gripper of each section at section_s
 NurbsSurface undeformed           # [m] bottom surface S_u, frame gripper
 NurbsSurface deformed             # [m] bottom surface S_d, frame gripper (same knots and weights as S_u)
 Material material

@@ -161,7 +161,10 @@ class ArmSim(Node):
             return response
         try:
             object_id, section, material = object_from_model(request.model)
-            extents = extents_from_scan(request.object, request.model)
+            # the model's own section extents (DeformationModel section_width/thickness);
+            # a client that sends a model without them may send the scan instead
+            extents = None if len(request.model.section_width) else extents_from_scan(
+                request.object, request.model)
             response.message = self._cell.grasp(object_id, section, material,
                                                 request.model.beam_model or 'auto', extents)
         except (ValueError, RuntimeError) as exc:

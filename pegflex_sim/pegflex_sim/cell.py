@@ -132,12 +132,15 @@ class SimCell:
         :param material: pegflex_model.material.Material.
         :param extents: (s, width, thickness) of the object's real sections along its free
             length [m] (:func:`pegflex_sim.conversions.extents_from_scan`): the chain's boxes
-            take them, so the clearance is the real one; None: the rectangle of the section's
-            A and I (exact for a rectangular section).
+            take them, so the clearance is the real one; None: the section's own real extents
+            (``section.widths`` / ``thicknesses``, as the model sliced them), else the
+            rectangle of its A and I (exact for a rectangular section).
         :return: a one-line description.
         :raises ValueError: an unusable section or material.
         """
         from pegflex_model.beam import solve_beam
+        if extents is None and section.widths is not None and section.thicknesses is not None:
+            extents = (section.s, section.widths, section.thicknesses)
         if extents is not None:
             chain = Chain.from_extents(float(section.s[-1]), *extents, links=self.links)
         else:

@@ -540,7 +540,7 @@ def test_a_round_cable_is_judged_with_its_real_thickness(spawn, ros_exe, ros_cli
     from builtin_interfaces.msg import Time
     from pegflex_model.material import Material
     from pegflex_model.pipeline import model_mesh
-    from pegflex_sim.conversions import scanned_object_msg
+    from pegflex_sim.conversions import extents_from_scan, scanned_object_msg
     g = load()
     radius = 0.0015
     cable = trimesh.creation.cylinder(radius=radius, height=0.06, sections=64)
@@ -559,24 +559,35 @@ def test_a_round_cable_is_judged_with_its_real_thickness(spawn, ros_exe, ros_cli
     stamp = ros_client.node.get_clock().now().to_msg()
     goal = ExecuteInsertion.Goal(trajectory=trajectory_to_msg(traj, 'cable', stamp), model=model)
     physical = 0.5 * (g.hole_height - 2.0 * radius)  # the most a 3 mm cable can clear
+    assert len(model.section_width) == len(model.section_s)   # the model's real extents
+    s, width, thickness = extents_from_scan(scan, model)       # trimesh's cut of the mesh
+    np.testing.assert_allclose(np.interp(s, model.section_s, model.section_width), width,
+                               rtol=1e-3)
+    np.testing.assert_allclose(np.interp(s, model.section_s, model.section_thickness),
+                               thickness, rtol=1e-3)
+    bare = copy.deepcopy(model)                 # a model without them: a third-party client's
+    bare.section_width, bare.section_thickness = [], []
     clearances = {}
-    for label, request in (('scan', GraspObject.Request(object=scan, model=model)),
-                           ('model only', GraspObject.Request(model=model))):
+    for label, request in (('model', GraspObject.Request(model=model)),
+                           ('scan', GraspObject.Request(object=scan, model=bare)),
+                           ('A and I', GraspObject.Request(model=bare))):
         reply = ros_client.call(grasp, request)
         assert reply.success, reply.message
         _, result = send(ros_client, action, goal)
         outcome = ros_client.wait(result, 90.0).result
         assert outcome.success, outcome.message
         clearances[label] = outcome.min_clearance
-    # with the scan, the chain takes the real extents: never above the physical bound
-    assert clearances['scan'] <= physical + 1e-5, clearances
-    # without it, the rectangle of A and I: sqrt(3) r thick, thinner than the cable by
+    # the model's extents (its own slices) and the scan's (trimesh's) make the real cable:
+    # never above the physical bound
+    assert clearances['model'] <= physical + 1e-5, clearances
+    assert clearances['scan'] == pytest.approx(clearances['model'], abs=1e-5), clearances
+    # without either, the rectangle of A and I: sqrt(3) r thick, thinner than the cable by
     # (2 - sqrt(3)) r, so on the same path the rim seems half that farther away
-    assert clearances['model only'] - clearances['scan'] == pytest.approx(
+    assert clearances['A and I'] - clearances['model'] == pytest.approx(
         0.5 * (2.0 - math.sqrt(3.0)) * radius, abs=2e-5), clearances
 
 
-def test_real_extents_need_the_scan_and_its_pose():
+def test_real_extents_of_the_scan_need_its_pose_and_equal_the_models():
     from builtin_interfaces.msg import Time
     from pegflex_sim.conversions import extents_from_scan, scanned_object_msg
     obj, deformation, _, model = strip('strip_60')
@@ -587,6 +598,15 @@ def test_real_extents_need_the_scan_and_its_pose():
     assert np.allclose(width, model.width) and np.allclose(thickness, model.thickness)
     assert extents_from_scan(ScannedObject(), model) is None  # no mesh: A and I
     assert extents_from_scan(scan, DeformationModel()) is None  # an empty model: A and I
+    for name in ('strip_80_tapered', 'strip_80_notched'):   # varying width, thickness
+        obj, _, _, model = strip(name)
+        scan = scanned_object_msg(name, obj.vertices, obj.faces, obj.material,
+                                  obj.grasp_depth, Time(), 'scanner')
+        # trimesh's cut of the mesh at the model's own stations: the same extents
+        s, width, thickness = extents_from_scan(scan, model, stations=len(model.section_s))
+        np.testing.assert_allclose(s, model.section_s, atol=1e-12)
+        np.testing.assert_allclose(model.section_width, width, rtol=1e-3)  # end insets differ
+        np.testing.assert_allclose(model.section_thickness, thickness, rtol=1e-3)
 
 
 def test_scanner_waits_for_the_nodes_named_in_wait_for_nodes(spawn, ros_exe, ros_client):
