@@ -29,8 +29,9 @@ def material_to_msg(material: Material) -> MaterialMsg:
 
 def section_from_model_msg(msg: DeformationModel) -> Section:
     """
-    Return the Section carried by a DeformationModel (section_s/area/inertia, width, thickness,
-    and the real extents section_width/section_thickness where it carries them).
+    Return the Section carried by a DeformationModel (section_s/area/inertia, width, thickness).
+
+    With the real extents section_width/section_thickness where it carries them.
 
     :raises ValueError: when the arrays are missing, of different lengths or invalid.
     """
