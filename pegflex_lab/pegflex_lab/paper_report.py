@@ -720,13 +720,21 @@ def run_studies(out: str, tasks: Sequence[str], quick: bool, jobs: int,
 
 
 def _benchmarks(bench_dir: str, out: str) -> str:
-    """Return the benchmark tables of ``bench_dir``, each under a heading of its own."""
+    """
+    Return the benchmark tables of ``bench_dir``, each under a heading of its own.
+
+    A ``*_history.md`` page (earlier runs kept as they were written) is linked, not copied.
+    """
     blocks = []
     for path in sorted(glob.glob(os.path.join(bench_dir, '*.md'))):
         with open(path) as f:
             text = f.read().strip().splitlines()
         title = text[0].lstrip('# ') if text else os.path.basename(path)
         link = os.path.relpath(path, out)
+        if path.endswith('_history.md'):
+            blocks.append(f'### {title} ([{os.path.basename(path)}]({link}))\n\nEarlier runs, '
+                          'kept as they were written: see the page.\n')
+            continue
         body = [line.replace('# ', '#### ', 1) if line.startswith('#') else line
                 for line in text[1:]]
         blocks.append(f'### {title} ([{os.path.basename(path)}]({link}))\n\n' +

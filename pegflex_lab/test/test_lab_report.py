@@ -159,3 +159,15 @@ def test_table1_notes_quote_the_run_not_typed_figures():
     ok = notes({'strip_40': entry(1.0, 0, 0.3495, 0.05),
                 'strip_80': entry(0.2, 80, 0.33, 0.6)}).replace('\n', ' ')
     assert 'holds here' in ok and 'every cp of the box succeeds' in ok
+
+
+def test_benchmark_pages_are_copied_and_history_pages_only_linked(tmp_path):
+    from pegflex_lab.paper_report import _benchmarks
+    bench = tmp_path / 'benchmarks'
+    bench.mkdir()
+    (bench / 'inserts.md').write_text('# Inserts\n\n| a | b |\n|---|---|\n| 1 | 2 |\n')
+    (bench / 'learning_history.md').write_text('# Earlier runs\n\n| old | 9.99 |\n')
+    text = _benchmarks(str(bench), str(tmp_path))
+    assert '### Inserts ([inserts.md](benchmarks/inserts.md))' in text and '| 1 | 2 |' in text
+    assert '([learning_history.md](benchmarks/learning_history.md))' in text
+    assert '9.99' not in text                    # an earlier run's figure is not on the page
