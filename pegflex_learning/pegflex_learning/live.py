@@ -20,6 +20,7 @@ alone carry over. With ``sparse_target > 0`` the snapshot is the compressed dens
 particles up to the last :meth:`recompress` plus the newer particles raw (built anew each
 time); the server recompresses in the background when the raw tail grows.
 """
+
 import threading
 from typing import Dict, List, Optional
 
@@ -231,10 +232,11 @@ class LiveDensity:
             else:
                 snap = CompoundKDE(tail, self.config)
             with self._state:
-                self._newest, self._snapshot_n = snap, n
-                self._previous = None if compressed is not None else snap
-                if self._n == n and self._compressed is compressed:
-                    self._snapshot = snap           # still current: later readers reuse it
+                if self._compressed is compressed:  # else recompressed meanwhile: build anew
+                    self._newest, self._snapshot_n = snap, n
+                    self._previous = None if compressed is not None else snap
+                    if self._n == n:
+                        self._snapshot = snap       # still current: later readers reuse it
             return snap
 
     @property

@@ -365,6 +365,42 @@ def test_a_query_never_waits_for_a_commit_nor_an_insert_for_a_snapshot_build(tmp
     store.close()
 
 
+def test_a_recompression_during_a_snapshot_build_is_not_lost(tmp_path, monkeypatch):
+    # a reader building the raw density while the server recompresses must not leave that
+    # raw density as the answer for later readers: the next snapshot is the compressed one
+    import threading
+    from pegflex_learning.density import CompoundKDE, DensityConfig
+    from pegflex_learning.live import LiveDensity
+    store = ExperienceStore(str(tmp_path / 'r.sqlite'))
+    live = LiveDensity(store, DensityConfig(), sparse_target=4)
+
+    def one_object(i):      # one feature group: its particles can merge into few kernels
+        return Experience('obj', np.full(3, 0.5), [0.1 + 0.02 * i, 0.5, 0.9], True, 0.001)
+    for i in range(40):
+        live.record(one_object(i))
+    assert len(live.snapshot().kernels) == 40          # raw: nothing compressed yet
+    live.record(one_object(40))
+    entered, release = threading.Event(), threading.Event()
+    extended = CompoundKDE.extended
+
+    def held(self, kernels):
+        entered.set()
+        assert release.wait(30)
+        return extended(self, kernels)
+    monkeypatch.setattr(CompoundKDE, 'extended', held)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(live.snapshot()))
+    reader.start()
+    assert entered.wait(10)
+    assert live.recompress()                            # while the raw build is held
+    release.set()
+    reader.join(10)
+    assert len(got[0].kernels) == 41                    # the reader got what it asked for
+    snap = live.snapshot()
+    assert snap.particles == 41 and len(snap.kernels) <= 4   # then the compressed density
+    store.close()
+
+
 def _open_and_read(path: str) -> int:
     with ExperienceStore(path) as store:
         return len(store.arrays())
