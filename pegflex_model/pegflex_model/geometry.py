@@ -673,9 +673,12 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
         cut = cuts[0]
         sec = _sliced_sections(cut, s)
     area, inertia = sec['area'], sec['inertia']
+    # the real extents travel with the model where every section has them (> 0)
+    known = all(np.all(np.isfinite(sec[k]) & (sec[k] > 0.0)) for k in ('width', 'thickness'))
     section = Section(s=s, area=area, inertia=inertia, width=float(sec['width'][0]),
-                      thickness=float(sec['thickness'][0]), widths=sec['width'],
-                      thicknesses=sec['thickness'])
+                      thickness=float(sec['thickness'][0]),
+                      widths=sec['width'] if known else None,
+                      thicknesses=sec['thickness'] if known else None)
     yc0, zc0 = float(sec['yc'][0]), float(sec['zc'][0])
     origin_local = np.array([clamp, yc0, zc0])
     origin = centre + rotation.T @ origin_local
