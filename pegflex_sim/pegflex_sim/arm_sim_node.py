@@ -322,6 +322,12 @@ class ArmSim(Node):
                 self._moved = True
                 self._scene_changed = True
         if out is not None:
+            # where the motion ended goes out on /joint_states before the verdict, as a
+            # controller's joint_state_broadcaster shows the goal reached: the state timer alone
+            # could miss it (a motion faster than real time, shorter than one state period, and
+            # the next trajectory already moving the arm on a loaded machine)
+            if self.context.ok():
+                self._publish_state()
             self._verdict(out.success, out.min_clearance, '' if out.success else out.message)
             self.get_logger().info(f'joint trajectory: {out.message}')
 
