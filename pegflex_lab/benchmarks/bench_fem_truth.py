@@ -15,13 +15,10 @@ Usage: python bench_fem_truth.py [--nu 0.49] [--threads 1] [--fem medium] [--obj
 """
 
 import argparse
-import contextlib
 import dataclasses
 import datetime
-import io
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -99,28 +96,12 @@ def main() -> int:
     args = parser.parse_args()
     if not args.write:
         return run(args)
-    out = io.StringIO()
-
-    class Tee(io.TextIOBase):
-        def write(self, text):
-            sys.__stdout__.write(text)
-            sys.__stdout__.flush()
-            return out.write(text)
-    with contextlib.redirect_stdout(Tee()):
-        code = run(args)
-    try:
-        commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], check=True, text=True,
-                                capture_output=True,
-                                cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = 'unknown'
-    os.makedirs(os.path.dirname(os.path.abspath(args.write)), exist_ok=True)
-    with open(args.write, 'w') as f:
-        f.write('# The FEM truth: Table 2 and its cost (bench_fem_truth.py)\n\n'
-                f'Command (workspace root, after `source install/setup.bash`, commit {commit}): '
-                f'`python pegflex_lab/benchmarks/bench_fem_truth.py {" ".join(sys.argv[1:])}`'
-                '\n\n```\n' + out.getvalue() + '```\n')
-    return code
+    from pegflex_common.machine import run_to_page
+    return run_to_page(lambda: run(args), args.write,
+                       'The FEM truth: Table 2 and its cost (bench_fem_truth.py)',
+                       'python pegflex_lab/benchmarks/bench_fem_truth.py '
+                       + ' '.join(sys.argv[1:]),
+                       os.path.dirname(os.path.abspath(__file__)))
 
 
 def run(args) -> int:

@@ -10,17 +10,25 @@ auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
   one-sided    the clean mesh without its downward faces (scanned from above)
   one-sided-d  the same, dense
   holes        dense, 5 patches of faces of radius 1 mm deleted (seeded)
-Prints one row per object and condition: sag [mm], error [%], section method, verdict; then the
-largest error per condition against the goals (5 % for noise, 10 % for one-sided) and the
-non-strips' refusals. Nothing here is tuned; run: python bench_scans.py [--sigma 0.0005]
-[--seeds 3] [--faces 50000]
+Prints one row per object and condition: sag [mm], error [%], section method, verdict; then per
+object the noise draws' error (mean, sd, range, draws beyond the 5 % goal), the largest error per
+condition against the goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
+Nothing here is tuned; run (workspace root, after `source install/setup.bash`):
+python pegflex_model/benchmarks/bench_scans.py [--sigma 0.0005] [--seeds 3] [--faces 50000]
+[--write docs/benchmarks/scans.md]
 """
 
 import argparse
+import datetime
 import glob
 import os
+import platform
+import sys
 import time
 
+import numpy as np
+
+from pegflex_common.machine import cpu_model, run_to_page
 from pegflex_model.catalogue import CATALOGUE, make_strip_mesh
 from pegflex_model.constants import DEFAULT_GRASP_DEPTH
 from pegflex_model.geometry import MeshError
@@ -57,13 +65,29 @@ def sag(mesh) -> tuple:
 
 
 def main() -> int:
-    """Print the table; exit 0."""
+    """Parse the options; print the table (and write it with --write); exit 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--sigma', type=float, default=0.0005, help='[m] vertex noise')
     parser.add_argument('--seeds', type=int, default=3, help='noise draws per object')
     parser.add_argument('--faces', type=int, default=50000, help='faces of the dense mesh')
+    parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
+                        'page with its command and commit (docs/benchmarks/scans.md)')
     args = parser.parse_args()
+    if not args.write:
+        return run(args)
+    return run_to_page(lambda: run(args), args.write,
+                       'Scans as scanners make them: sag against the clean mesh (bench_scans.py)',
+                       'python pegflex_model/benchmarks/bench_scans.py ' + ' '.join(sys.argv[1:]),
+                       HERE)
+
+
+def run(args) -> int:
+    """Print the table (main's options); return 0."""
+    print(f'bench_scans {datetime.datetime.now().isoformat(timespec="seconds")} on '
+          f'{platform.node()} ({cpu_model()}, {os.cpu_count()} cpus, load '
+          f'{os.getloadavg()[0]:.1f})')
     worst = {}
+    draws = {}
     print(f'{"object":<12} {"condition":<14} {"faces":>6} {"sag mm":>8} {"error":>7} '
           f'{"method":<12} {"s":>5}  verdict')
     for name, clean in objects().items():
@@ -87,8 +111,16 @@ def main() -> int:
                 continue
             error = value / reference - 1.0
             worst[key] = max(worst.get(key, 0.0), abs(error))
+            if key == 'noise':
+                draws.setdefault(name, []).append(100 * error)
             print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {value:8.3f} '
                   f'{100 * error:+6.2f}% {method:<12} {took:5.2f}  {verdict}')
+    print()
+    print(f'noise sigma {1e3 * args.sigma:g} mm, {args.seeds} draws per object: error [%]')
+    for name, errors in draws.items():
+        e = np.array(errors)
+        print(f'{name:<12} mean {e.mean():+5.2f} sd {e.std():4.2f} range {e.min():+5.1f} .. '
+              f'{e.max():+5.1f}  beyond 5 %: {int(np.sum(np.abs(e) > 5.0))} of {e.size}')
     print()
     goals = {'noise': 0.05, 'one-sided': 0.10, 'one-sided-d': 0.10}
     for key, value in worst.items():

@@ -632,7 +632,8 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
             noise = _noise_estimate(local)
             x_ends = _half_area_ends(profile, 3.0 * noise)
             length = x_ends[1] - x_ends[0]
-        centroid = profile['centroid'] - np.array([0.5 * sum(x_ends), 0.0, 0.0])
+        centroid = (_moments(profile, x_ends)[1] if rough else profile['centroid']) - \
+            np.array([0.5 * sum(x_ends), 0.0, 0.0])
         if rough:  # mid-thickness from robust quantiles (the PCA centre is the vertex mean)
             centroid[2] -= 0.5 * float(np.sum(np.quantile(local[:, 2], [0.01, 0.99])))
         box = length * float(extents[1] * extents[2])
@@ -802,11 +803,28 @@ def _profile(local: np.ndarray, f: np.ndarray, normals: np.ndarray, open_mask: n
     x = np.linspace(x_ends[0] + inset, x_ends[1] - inset, TOL.profile_stations)
     cut = slice_sections(local, f, x, normals, open_mask if open_mask.any() else None,
                          extents=False)
-    area = cut['area']
+    profile = {'x': x, 'area': cut['area'], 'cut': cut}
+    profile['volume'], profile['centroid'] = _moments(profile)
+    return profile
+
+
+def _moments(profile: dict, within: Optional[Tuple[float, float]] = None) -> tuple:
+    """
+    Return (volume, centroid) of a section profile, over its stations ``within`` (x0, x1).
+
+    A noisy scan's centroid, which decides the heavier end, is taken between its robust ends:
+    the noise spikes beyond them weigh at the longest lever (with them, pegflex_lab's
+    notched_60, whose centroid lies 0.27 mm off the middle, was held by the wrong end in 1 of
+    20 draws of 0.5 mm noise: seed 18, +30 % sag).
+    """
+    x, area, cut = profile['x'], profile['area'], profile['cut']
+    keep = np.ones(x.size, dtype=bool) if within is None else \
+        (x >= within[0]) & (x <= within[1])
+    x, area = x[keep], area[keep]
     volume = float(np.trapezoid(area, x))
-    centroid = np.array([np.trapezoid(x * area, x), np.trapezoid(cut['sy'], x),
-                         np.trapezoid(cut['sz'], x)]) / (volume if volume != 0.0 else 1.0)
-    return {'x': x, 'area': area, 'volume': volume, 'centroid': centroid, 'cut': cut}
+    centroid = np.array([np.trapezoid(x * area, x), np.trapezoid(cut['sy'][keep], x),
+                         np.trapezoid(cut['sz'][keep], x)]) / (volume if volume != 0.0 else 1.0)
+    return volume, centroid
 
 
 def _noise_estimate(local: np.ndarray) -> float:

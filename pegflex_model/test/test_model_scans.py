@@ -2,7 +2,7 @@
 """Scans as scanners make them (issue #12 items 3, 4): noisy, one-sided, holed; non-strips."""
 
 import numpy as np
-from pegflex_model.catalogue import CATALOGUE
+from pegflex_model.catalogue import CATALOGUE, make_notched_mesh
 from pegflex_model.geometry import analyse_mesh, NotAStrip, SizeBounds
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.scans import dense, holed, noisy, non_strips, one_sided, outer_surface
@@ -38,6 +38,19 @@ def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name,
     assert abs(geometry.length - clean.length) < 0.0005
     assert np.ptp(scan[0] @ geometry.rotation[0]) > clean.length + 0.002
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.1)
+
+
+def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh():
+    # pegflex_lab's notched_60 (tools/make_meshes.py): its centroid lies 0.27 mm past the
+    # middle, towards the unnotched end; with the noise spikes beyond the robust ends in its
+    # centroid, this draw was held by the notched end (+30 % sag)
+    mesh = make_notched_mesh(0.060, 0.015, 0.002, 0.030, 0.008, 0.001)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    reference, clean = _sag(v, f, 'strip_60')
+    value, geometry = _sag(*noisy(*dense(*outer_surface(v, f)), 0.0005, 18), 'strip_60')
+    assert geometry.quality.method == 'robust'
+    assert float(geometry.rotation[0] @ clean.rotation[0]) > 0.99  # x: held end to tip
+    assert abs(value / reference - 1.0) < 0.10
 
 
 @pytest.mark.parametrize('name', ['strip_40', 'strip_60', 'strip_80', 'strip_80_notched',
