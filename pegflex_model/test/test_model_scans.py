@@ -22,7 +22,7 @@ def _clean(name):
 
 @pytest.mark.parametrize('name, goal', [
     ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips: the goal
-    # varying sections: measured up to 8 % on some draws (bench_scans.py), not yet the goal
+    # varying sections: up to 13 % on some draws (docs/benchmarks/scans.md), not the goal
     ('strip_80_tapered', 0.10), ('strip_80_holed', 0.10), ('strip_80_notched', 0.10)])
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name, goal, seed):
