@@ -5,7 +5,7 @@ Benchmark: get_control_point round trip beside a bare Trigger round trip; durabl
 Run from the workspace root after ``source install/setup.bash``::
 
     python pegflex_learning/benchmarks/bench_learning.py [--million] [--calls 200]
-        [--sizes 10000,100000] [--cases sweep,lattice20,lattice200,jitter]
+        [--sizes 10000,100000] [--cases sweep,lattice20,lattice200,jitter] [--sparse 2000]
 
 For 10k and 100k (and with ``--million`` 1M) particles, four stores each (issue #16): ``sweep``,
 3 objects as a sweep makes them (:func:`~pegflex_learning.synthetic.successes`, d = 10, the
@@ -13,7 +13,8 @@ particles of an object share its features, sigma_o 0.05); ``lattice20`` and ``la
 and 200 objects whose features sit on a lattice spaced 0.15, closer than 2 sigma_o = 0.2
 (:func:`~pegflex_learning.synthetic.many_objects`, d = 3, sigma_o 0.1); ``jitter``, the sweep
 with every particle's features jittered by N(0, ``JITTER``) per component (no two particles
-share features). Each store is served by density_server (raw particles, sparse off); from one
+share features). Each store is served by density_server (raw particles, sparse off; with
+``--sparse TARGET`` its sparse density of about TARGET kernels, into learning_sparse.md); from one
 client (executor spinning in a background thread, caller waiting on the future) it alternates
 get_control_point calls with std_srvs/Trigger calls to a plain single-threaded rclpy node in
 another process, for queries "at" an object (a particle's features + N(0, 0.003)) and "between"
@@ -148,11 +149,17 @@ def main() -> int:
     ap.add_argument('--calls', type=int, default=200)
     ap.add_argument('--inserts-only', action='store_true', help='only the durable inserts, '
                     'on the lattice200 store of every size, into docs/benchmarks/inserts.md')
+    ap.add_argument('--sparse', type=int, default=0, metavar='TARGET',
+                    help='serve the sparse density of about TARGET kernels (density_server '
+                    'sparse:=true sparse_target:=TARGET; issue #16 states its 1M goal so), '
+                    'into docs/benchmarks/learning_sparse.md')
     ap.add_argument('--out', default=None, help='the page (default docs/benchmarks/'
-                    'learning.md, inserts.md with --inserts-only)')
+                    'learning.md; inserts.md with --inserts-only, learning_sparse.md with '
+                    '--sparse)')
     args = ap.parse_args()
     args.out = args.out or str(HERE.parents[1] / 'docs' / 'benchmarks' / (
-        'inserts.md' if args.inserts_only else 'learning.md'))
+        'inserts.md' if args.inserts_only else
+        'learning_sparse.md' if args.sparse else 'learning.md'))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', '91')
     from ament_index_python.packages import get_package_prefix
@@ -194,7 +201,9 @@ def main() -> int:
                     st.add_arrays(data)
                 t0 = time.perf_counter()
                 server = _start([server_exe, '--ros-args', '-p', f'store_path:={store}',
-                                 '-p', f'sigma_o:={CASES[case][4]}'],
+                                 '-p', f'sigma_o:={CASES[case][4]}']
+                                + (['-p', 'sparse:=true', '-p', f'sparse_target:={args.sparse}']
+                                   if args.sparse else []),
                                 'density_server ready', tmp / f'server_{store.stem}.log')
                 startup = time.perf_counter() - t0
                 _wait_for(tmp / f'server_{store.stem}.log', 'warmed:', server)   # not timed
@@ -308,7 +317,8 @@ def _write(args, rows, inserts, load, cases):
     flags = (f'{" --inserts-only" if args.inserts_only else ""}'
              f'{" --million" if args.million else ""}'
              f'{"" if args.sizes == "10000,100000" else " --sizes " + args.sizes}'
-             f'{"" if every_case else " --cases " + args.cases}')
+             f'{"" if every_case else " --cases " + args.cases}'
+             f'{" --sparse " + str(args.sparse) if args.sparse else ""}')
     lines = [
         '# pegflex_learning benchmark' + (': durable inserts while querying'
                                           if args.inserts_only else ''), '',
@@ -323,7 +333,11 @@ def _write(args, rows, inserts, load, cases):
         lines += [
             f'- {args.calls} calls per row, interleaved from one client (executor spinning in a '
             'background thread, caller waiting on the future); each get_control_point uses a '
-            'different f0; raw particles (sparse off), sigma_p = 0.05, clearance weights; '
+            'different f0; '
+            + (f'the sparse density (sparse on, about {args.sparse} kernels merged from the '
+               'particles: the modes are those of the compressed density, not of the raw one)'
+               if args.sparse else 'raw particles (sparse off)')
+            + ', sigma_p = 0.05, clearance weights; '
             'Trigger served by a plain single-threaded rclpy node.', '',
             'Stores: ' + '; '.join(f'`{c}`: {CASES[c][5]}, sigma_o {CASES[c][4]}' for c in cases)
             + '. Queries "at": the features of a particle + N(0, 0.003); "between": the '

@@ -27,6 +27,31 @@ def _group_keys(k: Kernels, h: float, fkey: np.ndarray) -> np.ndarray:
             + c[:, 1]) * cells + c[:, 2]
 
 
+def _row_keys(cells: np.ndarray) -> np.ndarray:
+    """
+    Return each row's index among the distinct rows of ``cells`` (n, d), sorted as rows.
+
+    What ``np.unique(cells, axis=0, return_inverse=True)[1]`` returns, without its sort of n
+    rows as structured records (2.7-4.2 s for 1M rows of 10): the rows are hashed to one
+    int64 each (a wrapping multiply-add), told apart by ``np.unique`` of the hashes, checked
+    (a collision falls back to ``np.unique`` of the rows), and the few distinct rows ranked
+    with ``np.lexsort``. Written here: numpy has no hashed unique of rows.
+    """
+    if cells.shape[1] == 0:
+        return np.zeros(cells.shape[0], dtype=np.int64)
+    odd = np.random.default_rng(0).integers(1, 2 ** 62, cells.shape[1], dtype=np.int64) | 1
+    with np.errstate(over='ignore'):
+        hashes = (cells * odd).sum(axis=1)                  # int64: wraps, as a hash may
+    _, first, inverse = np.unique(hashes, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    distinct = cells[first]
+    if not np.array_equal(distinct[inverse], cells):        # two cells share a hash
+        return np.unique(cells, axis=0, return_inverse=True)[1].reshape(-1)
+    rank = np.empty(first.size, dtype=np.int64)
+    rank[np.lexsort(distinct.T[::-1])] = np.arange(first.size)
+    return rank[inverse]
+
+
 def compress(kde: CompoundKDE, target: int) -> CompoundKDE:
     """
     Return a density with at most about ``target`` kernels (``kde`` itself if it has fewer).
@@ -40,9 +65,7 @@ def compress(kde: CompoundKDE, target: int) -> CompoundKDE:
     if len(k) <= target:
         return kde
     cfg = kde.config
-    _, fkey = np.unique(np.round(k.f / (0.5 * cfg.sigma_o)).astype(np.int64), axis=0,
-                        return_inverse=True)
-    fkey = fkey.reshape(-1)
+    fkey = _row_keys(np.round(k.f / (0.5 * cfg.sigma_o)).astype(np.int64))
     lo, hi = 1e-4, 2.0
     if np.unique(_group_keys(k, lo, fkey)).size <= target:
         hi = lo

@@ -5,7 +5,7 @@ from learning_oracle import brute_force_argmax
 import numpy as np
 from pegflex_learning.density import (clearance_weights, CompoundKDE, DensityConfig, QueryError,
                                       SearchBox)
-from pegflex_learning.sparse import compress, l2_difference
+from pegflex_learning.sparse import _row_keys, compress, l2_difference
 from pegflex_learning.synthetic import successes
 import pytest
 
@@ -113,6 +113,18 @@ def test_rejections_name_what_was_expected():
     with pytest.raises(QueryError, match='no experiences') as err:
         empty.query([0.1, 0.2])
     assert err.value.code == 'no_experiences'
+
+
+@pytest.mark.parametrize('rows, d, distinct', [(5000, 10, 3), (20000, 3, 200), (3000, 2, 3000),
+                                               (50, 1, 4), (7, 0, 1)])
+def test_the_feature_cells_are_numbered_as_a_sort_of_the_rows_numbers_them(rows, d, distinct):
+    rng = np.random.default_rng(rows + d)
+    pool = rng.integers(-40, 40, (distinct, d))
+    cells = pool[rng.integers(0, distinct, rows)]
+    got = _row_keys(cells)
+    want = np.unique(cells, axis=0, return_inverse=True)[1].reshape(-1) if d else \
+        np.zeros(rows, dtype=np.int64)
+    assert np.array_equal(got, want)
 
 
 def test_sparse_density_has_fewer_wider_kernels_and_stays_close():
