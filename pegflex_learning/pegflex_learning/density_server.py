@@ -116,7 +116,6 @@ class DensityServer(Node):
         self._store_path = self._store.path
         self._log_store(found)
         self._live = LiveDensity(self._store, config, p['sparse_target'] if p['sparse'] else 0)
-        self._live.recompress()
         self._config = config
         self.get_logger().info(
             f'density of {self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
@@ -134,22 +133,30 @@ class DensityServer(Node):
         self._srv_info = self.create_service(
             GetDensityInfo, '/pegflex/get_density_info', self._on_info, qos_profile=SERVICE_QOS,
             callback_group=queries)
+        # the groups' modes are searched after ready, so a large store answers sooner (about
+        # half of a 1M-particle start), and so is a sparse density's first compression (about
+        # 1.5 s at 1M); a query meanwhile is answered as exactly, from the raw particles until
+        # the compressed density is in (as between later recompressions), the first of a
+        # group searching that group itself
+        self._warm = threading.Thread(target=self._warm_up, name='density_warm', daemon=True)
         self._timer = self.create_timer(0.5, self._on_timer,
                                         callback_group=MutuallyExclusiveCallbackGroup())
         self.get_logger().info('density_server ready')
-        # the groups' modes are searched after ready, so a large store answers sooner (about
-        # half of a 1M-particle start); a query meanwhile is answered as exactly, the first of
-        # a group searching that group itself
-        self._warm = threading.Thread(target=self._warm_up, name='density_warm', daemon=True)
         self._warm.start()
 
     def _warm_up(self) -> None:
         started = time.perf_counter()
+        sparse = ''
+        if self._live.sparse_target > 0 and self._live.particles:
+            self._live.recompress()
+            sparse = (f' (first compressed to the sparse density of '
+                      f'{len(self._live.snapshot().kernels)} kernels, in '
+                      f'{(time.perf_counter() - started) * 1e3:.0f} ms)')
         warmed = self._live.snapshot().warm() if self._live.particles else 0
         try:
             self.get_logger().info(
                 f'warmed: modes of {warmed} feature group(s) searched in '
-                f'{(time.perf_counter() - started) * 1e3:.0f} ms, after ready')
+                f'{(time.perf_counter() - started) * 1e3:.0f} ms, after ready{sparse}')
         except Exception:  # noqa: B902 - the node was destroyed meanwhile (a quick stop)
             pass
 
@@ -224,6 +231,8 @@ class DensityServer(Node):
         return response
 
     def _on_timer(self) -> None:
+        if self._warm.is_alive():       # the first compression is the warm-up's
+            return
         if self._live.needs_recompress():
             self._live.recompress()
 

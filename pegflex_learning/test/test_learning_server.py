@@ -9,6 +9,7 @@ import time
 import numpy as np
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_learning.density import CompoundKDE, DensityConfig
+from pegflex_learning.sparse import compress
 from pegflex_learning.store import ExperienceStore
 from pegflex_learning.synthetic import many_objects, sweep
 from pegflex_msgs.msg import ControlPoint
@@ -204,6 +205,37 @@ def test_a_query_sees_every_experience_acknowledged_before_it_was_sent(
     assert 'done query ok=200 of 200' in busy.output()
     # the groups' modes were searched in the background, after ready (answers unchanged)
     server.wait_for_output('warmed: modes of 2 feature group(s) searched in', 30)
+
+
+def test_a_sparse_server_compresses_after_ready_and_answers_as_the_sparse_density(
+        spawn, ros_exe, ros_client, tmp_path):
+    store = tmp_path / 'sparse.sqlite'
+    data = _prefill(store)
+    server = _server(spawn, ros_exe, store, 'sparse:=true', 'sparse_target:=200')
+    server.wait_for_output('first compressed to the sparse density of', 60)
+    query, add, info = _clients(ros_client)
+    inf = ros_client.call(info, GetDensityInfo.Request())
+    ok = data.success
+    assert inf.particles == int(ok.sum()) and 0 < inf.kernels <= 200, (inf.particles,
+                                                                       inf.kernels)
+    # the answer is the sparse density's, built in this process from the same particles
+    core = compress(CompoundKDE.from_particles(data.object_id[ok], data.features[ok],
+                                               data.cp[ok], data.min_clearance[ok],
+                                               DensityConfig()), 200)
+    assert len(core.kernels) == inf.kernels
+    for f0 in (data.features[0], 0.5 * (data.features[0] + data.features[-1])):
+        got = ros_client.call(query, GetControlPoint.Request(features=[float(v) for v in f0]))
+        want = core.query(f0)
+        assert got.success, got.message
+        np.testing.assert_allclose([got.control_point.x, got.control_point.z,
+                                    got.control_point.pitch], want.cp, atol=1e-9)
+        assert got.density == pytest.approx(want.density)
+    # an experience acknowledged after the compression is in the next answer (raw, on top)
+    far = [3.0] * D
+    assert ros_client.call(add, _add('late', far, cp=(0.4, 0.6, 0.5))).accepted
+    got = ros_client.call(query, GetControlPoint.Request(features=far))
+    assert got.success and got.particles == 1, got.message
+    assert ros_client.call(info, GetDensityInfo.Request()).particles == inf.particles + 1
 
 
 def test_sigkill_mid_stream_loses_no_acknowledged_experience(spawn, ros_exe, ros_client,
