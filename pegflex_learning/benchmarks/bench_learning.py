@@ -28,6 +28,7 @@ import datetime
 import os
 from pathlib import Path
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -316,8 +317,8 @@ def _write(args, rows, inserts, load, cases):
     every_case = args.inserts_only or args.cases == ','.join(CASES)
     flags = (f'{" --inserts-only" if args.inserts_only else ""}'
              f'{" --million" if args.million else ""}'
-             f'{"" if args.sizes == "10000,100000" else " --sizes " + args.sizes}'
-             f'{"" if every_case else " --cases " + args.cases}'
+             f'{"" if args.sizes == "10000,100000" else " --sizes " + shlex.quote(args.sizes)}'
+             f'{"" if every_case else " --cases " + shlex.quote(args.cases)}'
              f'{" --sparse " + str(args.sparse) if args.sparse else ""}')
     lines = [
         '# pegflex_learning benchmark' + (': durable inserts while querying'
