@@ -644,7 +644,9 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
         normals = -normals
         open_mask = open_mask[:, [1, 0, 2]]
     tol = 1e-9 * length
-    if _flip_x(rotation[0], centroid[0], tol, grasp_end, grasp_point, centre):
+    # the heavier end: a clean mesh's volume centroid; a noisy scan's halves (_heavier_half)
+    heavier = _heavier_half(profile, x_ends) if rough else centroid[0]
+    if _flip_x(rotation[0], heavier, tol, grasp_end, grasp_point, centre):
         rotation[0] *= -1.0
         x_ends = (-x_ends[1], -x_ends[0])
     if centroid[2] > tol:
@@ -812,10 +814,9 @@ def _moments(profile: dict, within: Optional[Tuple[float, float]] = None) -> tup
     """
     Return (volume, centroid) of a section profile, over its stations ``within`` (x0, x1).
 
-    A noisy scan's centroid, which decides the heavier end, is taken between its robust ends:
-    the noise spikes beyond them weigh at the longest lever (with them, pegflex_lab's
-    notched_60, whose centroid lies 0.27 mm off the middle, was held by the wrong end in 1 of
-    20 draws of 0.5 mm noise: seed 18, +30 % sag).
+    A noisy scan's centroid is taken between its robust ends: the noise spikes beyond them
+    weigh at the longest lever. (Its heavier end is not decided by the centroid: see
+    :func:`_heavier_half`.)
     """
     x, area, cut = profile['x'], profile['area'], profile['cut']
     keep = np.ones(x.size, dtype=bool) if within is None else \
@@ -825,6 +826,26 @@ def _moments(profile: dict, within: Optional[Tuple[float, float]] = None) -> tup
     centroid = np.array([np.trapezoid(x * area, x), np.trapezoid(cut['sy'][keep], x),
                          np.trapezoid(cut['sz'][keep], x)]) / (volume if volume != 0.0 else 1.0)
     return volume, centroid
+
+
+def _heavier_half(profile: dict, x_ends: Tuple[float, float]) -> float:
+    """
+    Return -1.0 if a noisy scan's half toward x_ends[0] holds more volume, else +1.0.
+
+    The volume centroid's offset from mid-length, which decides the heavier end of a clean
+    mesh, weighs a change in section by its lever arm: a notch near the middle moves it little
+    (0.29 mm on pegflex_lab's notched_60, whose notch is 8 of 60 mm, 4 mm from the middle),
+    and 0.5 mm noise moves the robust ends' midpoint 0.1-0.2 mm: that strip was held by its
+    notched half in 3 of 40 draws (+19 to +32 % sag). The halves' volumes weigh the notch's
+    120 mm^3 whole against twice the section times the midpoint's error (about 9 mm^3).
+    """
+    x, area = profile['x'], profile['area']
+    mid = 0.5 * (x_ends[0] + x_ends[1])
+    halves = []
+    for a, b in ((x_ends[0], mid), (mid, x_ends[1])):   # the area interpolated at a, b
+        xs = np.concatenate([[a], x[(x > a) & (x < b)], [b]])
+        halves.append(abs(float(np.trapezoid(np.interp(xs, x, area), xs))))
+    return -1.0 if halves[0] >= halves[1] else 1.0      # abs: an inverted winding
 
 
 def _noise_estimate(local: np.ndarray) -> float:

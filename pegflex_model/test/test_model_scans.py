@@ -40,14 +40,16 @@ def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name,
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.1)
 
 
-def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh():
-    # pegflex_lab's notched_60 (tools/make_meshes.py): its centroid lies 0.27 mm past the
-    # middle, towards the unnotched end; with the noise spikes beyond the robust ends in its
-    # centroid, this draw was held by the notched end (+30 % sag)
+@pytest.mark.parametrize('seed', [18, 20, 32, 35])
+def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh(seed):
+    # pegflex_lab's notched_60 (tools/make_meshes.py): its centroid lies 0.29 mm past the
+    # middle, towards the unnotched end. Seed 18 was held by the notched end (+30 % sag) with
+    # the noise spikes beyond the robust ends in its centroid; 20, 32 and 35 were after that,
+    # the robust ends' midpoint off by 0.1-0.2 mm: the halves' volumes decide now
     mesh = make_notched_mesh(0.060, 0.015, 0.002, 0.030, 0.008, 0.001)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     reference, clean = _sag(v, f, 'strip_60')
-    value, geometry = _sag(*noisy(*dense(*outer_surface(v, f)), 0.0005, 18), 'strip_60')
+    value, geometry = _sag(*noisy(*dense(*outer_surface(v, f)), 0.0005, seed), 'strip_60')
     assert geometry.quality.method == 'robust'
     assert float(geometry.rotation[0] @ clean.rotation[0]) > 0.99  # x: held end to tip
     assert abs(value / reference - 1.0) < 0.10
