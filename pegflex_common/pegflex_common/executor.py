@@ -211,6 +211,28 @@ def validate_start_parameters(node: Node, validator: Callable) -> None:
         raise StartupRefused(f'invalid start-up parameter: {result.reason}')
 
 
+def spin_until_shutdown(executor: Executor) -> None:
+    """
+    Spin ``executor`` until its context is shut down (SIGINT, SIGTERM, ``rclpy.shutdown``).
+
+    rclpy's signal handler shuts the context down from its own thread; an executor that is
+    just then making its wait set fails with ``RCLError: failed to initialize wait set: the
+    given context is not valid`` instead of ``ExternalShutdownException`` (rclpy's known
+    race, ros2/ros2cli#854): a recorder stopped by SIGINT exited 1 with that traceback in a
+    fresh-clone run of the suite (test_markers_are_latched_for_late_joiners_and_a_recorder).
+    An error once the context is down is that race and ends the spin as the shutdown does;
+    any other error is raised.
+    """
+    import rclpy
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except RuntimeError:  # RCLError is a RuntimeError
+        if rclpy.ok(context=executor.context):
+            raise
+
+
 def run_node(factory: Callable[[], Node],
              executor: Optional[Callable[[Node], Executor]] = None, *,
              args: Optional[List[str]] = None, shutdown_timeout: Optional[float] = None,
@@ -238,7 +260,7 @@ def run_node(factory: Callable[[], Node],
         node = construct_node(factory)
         spinner = executor(node) if executor is not None else SingleThreadedExecutor()
         spinner.add_node(node)
-        spinner.spin()
+        spin_until_shutdown(spinner)
     except StartupRefused as err:
         rclpy.logging.get_logger(getattr(factory, '__name__', 'node')).fatal(str(err))
         code = 2

@@ -20,8 +20,8 @@ import threading
 import time
 from typing import Collection, Optional
 
-from pegflex_common.executor import (CellExecutor, construct_node, StartupRefused,
-                                     validate_start_parameters)
+from pegflex_common.executor import (CellExecutor, construct_node, spin_until_shutdown,
+                                     StartupRefused, validate_start_parameters)
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -260,7 +260,7 @@ def main(args: Optional[list] = None) -> int:
         executor = CellExecutor(num_threads=4, inline=node.inline_services,
                                 inline_if=node.inline_now)
         executor.add_node(node)
-        executor.spin()
+        spin_until_shutdown(executor)
     except StoreRefused as e:
         rclpy.logging.get_logger('density_server').fatal(f'refused the store {e}')
         return 1
