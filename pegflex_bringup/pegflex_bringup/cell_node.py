@@ -29,7 +29,8 @@ from typing import List, Optional
 
 from pegflex_bringup.layout import scan_readers
 from pegflex_bringup.store import CellRefused, prepare_store, share_file
-from pegflex_common.executor import CellExecutor, construct_node, StartupRefused
+from pegflex_common.executor import (CellExecutor, construct_node, init, spin_until_stopped,
+                                     StartupRefused)
 from pegflex_executor.coordinator_node import Coordinator
 from pegflex_executor.recorder_node import Recorder
 from pegflex_executor.trajectory_node import TrajectoryNode
@@ -121,12 +122,13 @@ def spin_through_errors(executor: CellExecutor, logger) -> None:
     """
     Spin until shutdown; an error of the executor itself is logged and spinning goes on.
 
-    Callbacks that raise are logged by the executor. Once the context is shut down (SIGINT)
-    the executor's complaints about it end the spin quietly.
+    Callbacks that raise are logged by the executor. SIGINT and SIGTERM end the spin with a
+    KeyboardInterrupt (:func:`pegflex_common.executor.spin_until_stopped`, the context up);
+    once the context is shut down the executor's complaints about it end the spin quietly.
     """
     while rclpy.ok(context=executor.context):
         try:
-            executor.spin()
+            spin_until_stopped(executor)
             return
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
@@ -174,7 +176,7 @@ def shut_down(executor: CellExecutor, nodes: List[Node], config: CellConfig,
 
 
 def main(args=None) -> int:
-    rclpy.init(args=with_default_params(args))
+    init(with_default_params(args))  # pegflex's signal handling (a stop in order), not rclpy's
     config = CellConfig()
     nodes: List[Node] = []
     executor = CellExecutor(num_threads=8, report=config.get_logger().error)

@@ -211,26 +211,66 @@ def validate_start_parameters(node: Node, validator: Callable) -> None:
         raise StartupRefused(f'invalid start-up parameter: {result.reason}')
 
 
-def spin_until_shutdown(executor: Executor) -> None:
-    """
-    Spin ``executor`` until its context is shut down (SIGINT, SIGTERM, ``rclpy.shutdown``).
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
-    rclpy's signal handler shuts the context down from its own thread; an executor that is
-    just then making its wait set fails with ``RCLError: failed to initialize wait set: the
-    given context is not valid`` instead of ``ExternalShutdownException`` (rclpy's known
-    race, ros2/ros2cli#854): a recorder stopped by SIGINT exited 1 with that traceback in a
-    fresh-clone run of the suite (test_markers_are_latched_for_late_joiners_and_a_recorder).
-    An error once the context is down is that race and ends the spin as the shutdown does;
-    any other error is raised.
+
+def init(args: Optional[List[str]] = None) -> None:
     """
+    ``rclpy.init`` with pegflex's signal handling in place of rclpy's; call it from main.
+
+    SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (Python's own SIGINT
+    behaviour, SIGTERM alike) and leave the context up: the process stops in order, as
+    :func:`run_node` does after its spin (stop a motion, finish a file, destroy the node,
+    then shut rclpy down). :func:`spin_until_stopped` makes a signal end the executor's wait.
+    rclpy's handler instead shuts the context down from its own thread, under whatever the
+    process's threads are doing with it: an executor just making its wait set fails
+    (``RCLError: failed to initialize wait set: the given context is not valid``, rclpy's
+    known race, ros2/ros2cli#854; a recorder stopped by SIGINT exited 1 with it in a
+    fresh-clone suite run), and a publish or take can crash (exit -11: replay in CI before it
+    stopped this way; 1 of 80 SIGINT stops of a plain rclpy node spinning a 0.2 ms timer).
+    """
+    import signal
     import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _raise_interrupt)
+
+
+def spin_until_stopped(executor: Executor) -> None:
+    """
+    Spin ``executor`` in the main thread until a signal (:func:`init`) or its context's end.
+
+    The main thread may be blocked in the executor's wait, where Python cannot run a signal
+    handler: the signal's byte on ``signal.set_wakeup_fd``'s pipe wakes a watcher thread,
+    which wakes the executor (``Executor.wake``, a guard condition), and the handler's
+    KeyboardInterrupt is raised as the wait returns. Written here: rclpy offers its own
+    handler or none. An error of the spin once the context is down (shut down meanwhile by
+    another thread) ends the spin as the shutdown does.
+    """
+    import os
+    import signal
+    import rclpy
+    read, write = os.pipe()
+    os.set_blocking(write, False)
+
+    def watch() -> None:
+        while os.read(read, 64):
+            executor.wake()
+        os.close(read)
+    previous = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+    threading.Thread(target=watch, name='signal_watch', daemon=True).start()
     try:
         executor.spin()
     except ExternalShutdownException:
         pass
-    except RuntimeError:  # RCLError is a RuntimeError
+    except RuntimeError:  # RCLError: a wait set on a context shut down meanwhile
         if rclpy.ok(context=executor.context):
             raise
+    finally:
+        signal.set_wakeup_fd(previous)
+        os.close(write)  # the watcher reads the pipe's end and returns
 
 
 def run_node(factory: Callable[[], Node],
@@ -252,7 +292,7 @@ def run_node(factory: Callable[[], Node],
     """
     from rclpy.executors import SingleThreadedExecutor
     import rclpy
-    rclpy.init(args=args)
+    init(args)
     node: Optional[Node] = None
     spinner: Optional[Executor] = None
     code = 0
@@ -260,7 +300,7 @@ def run_node(factory: Callable[[], Node],
         node = construct_node(factory)
         spinner = executor(node) if executor is not None else SingleThreadedExecutor()
         spinner.add_node(node)
-        spin_until_shutdown(spinner)
+        spin_until_stopped(spinner)
     except StartupRefused as err:
         rclpy.logging.get_logger(getattr(factory, '__name__', 'node')).fatal(str(err))
         code = 2

@@ -20,7 +20,7 @@ import threading
 import time
 from typing import Collection, Optional
 
-from pegflex_common.executor import (CellExecutor, construct_node, spin_until_shutdown,
+from pegflex_common.executor import (CellExecutor, construct_node, init, spin_until_stopped,
                                      StartupRefused, validate_start_parameters)
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
@@ -252,7 +252,7 @@ class DensityServer(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run density_server; one FATAL line and exit 1 for a refused store, 2 a bad parameter."""
-    rclpy.init(args=args)
+    init(args)
     executor = None
     node = None
     try:
@@ -260,7 +260,7 @@ def main(args: Optional[list] = None) -> int:
         executor = CellExecutor(num_threads=4, inline=node.inline_services,
                                 inline_if=node.inline_now)
         executor.add_node(node)
-        spin_until_shutdown(executor)
+        spin_until_stopped(executor)
     except StoreRefused as e:
         rclpy.logging.get_logger('density_server').fatal(f'refused the store {e}')
         return 1
