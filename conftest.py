@@ -141,6 +141,13 @@ def ros_exe() -> Callable[[str, str], str]:
     return ros_executable
 
 
+#: Services whose request may go twice: they answer the same and change nothing (queries).
+IDEMPOTENT = frozenset({'GetControlPoint', 'GetDensityInfo', 'ComputeDeformation',
+                        'ExtractFeatures', 'PlanInsertion', 'GetParameters', 'SetParameters'})
+#: [s] a query unanswered this long is sent again (RosClient.call)
+RESEND_AFTER = 2.0
+
+
 class RosClient:
     """A test-side rclpy node spun by a background executor; calls wait on futures, bounded."""
 
@@ -157,11 +164,38 @@ class RosClient:
         self._thread.start()
 
     def call(self, client, request, timeout: float = 30.0):
-        """Call a service once it is available; fail after ``timeout`` seconds."""
+        """
+        Call a service once it is available; fail after ``timeout`` seconds.
+
+        A query (:data:`IDEMPOTENT`) is sent again every :data:`RESEND_AFTER` s while none of
+        its copies has answered, as the coordinator does (``resend_after``): right after
+        ``wait_for_service`` the server may not have matched this client's response reader
+        yet, and rmw_fastrtps drops the reply after 100 ms (``failed to send response
+        (timeout): client will not receive response`` in the server's log; a density_server
+        query in a fresh-clone run). Any other request goes once: a second copy would act
+        twice (an experience stored twice, the next object scanned).
+        """
         assert client.wait_for_service(timeout_sec=timeout), \
             f'service {client.srv_name} not available after {timeout} s'
-        future = client.call_async(request)
-        return self.wait(future, timeout)
+        every = RESEND_AFTER if client.srv_type.__name__ in IDEMPOTENT else timeout
+        deadline = time.monotonic() + timeout
+        sent = [client.call_async(request)]
+        try:
+            while True:
+                answered = [f for f in sent if f.done()]
+                if answered:
+                    return answered[0].result()
+                now = time.monotonic()
+                if now > deadline:
+                    raise AssertionError(f'no answer within {timeout} s ({len(sent)} '
+                                         f'request(s) sent to {client.srv_name})')
+                if now > deadline - timeout + every * len(sent):
+                    sent.append(client.call_async(request))
+                time.sleep(0.002)
+        finally:
+            for future in sent:
+                if not future.done():
+                    client.remove_pending_request(future)
 
     @staticmethod
     def wait(future, timeout: float = 30.0):
