@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Callable, Iterator, List
+from typing import Callable, Iterator, List, Optional
 
 import pytest
 
@@ -163,7 +163,7 @@ class RosClient:
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
-    def call(self, client, request, timeout: float = 30.0):
+    def call(self, client, request, timeout: float = 30.0, resend: Optional[bool] = None):
         """
         Call a service once it is available; fail after ``timeout`` seconds.
 
@@ -173,11 +173,15 @@ class RosClient:
         yet, and rmw_fastrtps drops the reply after 100 ms (``failed to send response
         (timeout): client will not receive response`` in the server's log; a density_server
         query in a fresh-clone run). Any other request goes once: a second copy would act
-        twice (an experience stored twice, the next object scanned).
+        twice (an experience stored twice, the next object scanned). ``resend`` overrides:
+        True for a request the server refuses (it changes nothing, e.g. the probe of
+        :meth:`matched`), False for one that must go once.
         """
         assert client.wait_for_service(timeout_sec=timeout), \
             f'service {client.srv_name} not available after {timeout} s'
-        every = RESEND_AFTER if client.srv_type.__name__ in IDEMPOTENT else timeout
+        if resend is None:
+            resend = client.srv_type.__name__ in IDEMPOTENT
+        every = RESEND_AFTER if resend else timeout
         deadline = time.monotonic() + timeout
         sent = [client.call_async(request)]
         try:
@@ -196,6 +200,15 @@ class RosClient:
             for future in sent:
                 if not future.done():
                     client.remove_pending_request(future)
+
+    def matched(self, client, refused_request, timeout: float = 30.0):
+        """
+        Return the answer to a request the server refuses, sent until answered (see call).
+
+        Once a reply has come back the server has matched this client's response reader, so
+        the replies to the requests that go once (add_experience) are not dropped.
+        """
+        return self.call(client, refused_request, timeout, resend=True)
 
     @staticmethod
     def wait(future, timeout: float = 30.0):

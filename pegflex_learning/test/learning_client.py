@@ -32,6 +32,21 @@ def main() -> int:
         if not client.wait_for_service(timeout_sec=20.0):
             print('service not available', flush=True)
             return 1
+        # a request without features is refused (nothing changes): sent every second until
+        # answered, so the server has matched this client's response reader before the calls
+        # counted below, whose replies it would otherwise drop after 100 ms (rmw_fastrtps)
+        probe = srv.Request()
+        answered = None
+        for _ in range(20):
+            future = client.call_async(probe)
+            executor.spin_until_future_complete(future, timeout_sec=1.0)
+            if future.done():
+                answered = future.result()
+                break
+            client.remove_pending_request(future)
+        if answered is None:
+            print('no answer to the probe within 20 s', flush=True)
+            return 1
         print(f'{kind} client ready', flush=True)
         for i in range(n):
             if kind == 'query':

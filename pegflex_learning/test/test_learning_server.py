@@ -39,9 +39,13 @@ def _add(object_id, features, cp=(0.5, 0.5, 0.5), success=True, clearance=0.001,
 
 def _clients(ros_client):
     node = ros_client.node
+    add = node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=SERVICE_QOS)
+    # an add without features is refused (nothing stored): sent until answered, so the
+    # server has matched this client before the tests' adds, which go once
+    assert not ros_client.matched(add, AddExperience.Request(object_id='probe')).accepted
     return (node.create_client(GetControlPoint, '/pegflex/get_control_point',
                                qos_profile=SERVICE_QOS),
-            node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=SERVICE_QOS),
+            add,
             node.create_client(GetDensityInfo, '/pegflex/get_density_info',
                                qos_profile=SERVICE_QOS))
 
