@@ -141,9 +141,12 @@ def ros_exe() -> Callable[[str, str], str]:
     return ros_executable
 
 
-#: Services whose request may go twice: they answer the same and change nothing (queries).
+#: Services whose request may go twice: they answer the same and change nothing (queries),
+#: or a second copy leaves the state the first made (a grasp of the same model swaps in the
+#: same chain, setting a parameter to the same value; the coordinator resends grasps too).
 IDEMPOTENT = frozenset({'GetControlPoint', 'GetDensityInfo', 'ComputeDeformation',
-                        'ExtractFeatures', 'PlanInsertion', 'GetParameters', 'SetParameters'})
+                        'ExtractFeatures', 'PlanInsertion', 'GraspObject', 'GetParameters',
+                        'SetParameters'})
 #: [s] a query unanswered this long is sent again (RosClient.call)
 RESEND_AFTER = 2.0
 
