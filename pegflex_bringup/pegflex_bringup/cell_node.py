@@ -143,9 +143,10 @@ def shut_down(executor: CellExecutor, nodes: List[Node], config: CellConfig,
     """
     Stop the cell in order, bounded; return True when every callback had finished.
 
-    1. Nodes with a ``stop_motion()`` (arm_sim) stop what they drive at once; then the
-       executor stops dispatching and waits up to ``timeout`` seconds for the callbacks in
-       flight.
+    1. The coordinator's worker stops (its waits end at once; the object in hand gets no
+       outcome and is no experience), then nodes with a ``stop_motion()`` (arm_sim) stop what
+       they drive at once; then the executor stops dispatching and waits up to ``timeout``
+       seconds for the callbacks in flight.
     2. Every node is closed (the recorder writes its summary) and destroyed, scanner first,
        each on its own, so one failure does not keep the bag open.
     3. The context is shut down.
@@ -155,6 +156,9 @@ def shut_down(executor: CellExecutor, nodes: List[Node], config: CellConfig,
     busy = executor.in_flight()
     log.info(f'cell stopping: waiting up to {timeout:g} s for {len(busy)} callback(s) '
              f'in flight {busy}')
+    for node in nodes:
+        if isinstance(node, Coordinator):
+            node.close()  # first: a motion stopped below is then no outcome of the cell
     for node in nodes:
         if hasattr(node, 'stop_motion'):
             node.stop_motion()  # SIGINT leaves the context up: an insertion would go on

@@ -233,6 +233,36 @@ def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, r
         server.destroy()
 
 
+def test_an_arm_stopped_during_an_insertion_fails_the_object_and_is_no_experience(
+        spawn, ros_exe, ros_client, tmp_path):
+    """arm_sim's SIGINT ends the goal CANCELED: the coordinator fails the object, learns none."""
+    from pegflex_common.qos import SERVICE_QOS
+    from pegflex_msgs.srv import GetDensityInfo
+    outcomes, statuses = _listen(ros_client)
+    procs = _start(spawn, ros_exe, *_planning(tmp_path),
+                   ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.5'),  # a 7 s motion
+                   ('pegflex_executor', 'coordinator', '-p', 'online_learning:=true'))
+    info = ros_client.node.create_client(GetDensityInfo, '/pegflex/get_density_info',
+                                         qos_profile=SERVICE_QOS)
+    before = ros_client.call(info, GetDensityInfo.Request()).experiences
+    scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
+                                          'deformation_node'))
+    scans.publish(scan_msg('strip_80', 'strip_80'))
+    assert _wait_until(lambda: any(s.stage == 'insert' for s in statuses)), procs[-1].output()
+    time.sleep(0.5)  # the arm is moving
+    arm = procs[-2]
+    assert arm.stop(signal.SIGINT) == 0, arm.output()
+    assert 'arm_sim is shutting down' in arm.output(), arm.output()
+    assert _wait_until(lambda: len(outcomes) == 1, timeout=30.0), procs[-1].output()
+    outcome = outcomes[0]
+    assert not outcome.success
+    assert 'arm_sim is shutting down' in outcome.failure_reason
+    assert 'no experience' in outcome.failure_reason
+    assert 'experience stored' not in procs[-1].output()
+    assert ros_client.call(info, GetDensityInfo.Request()).experiences == before
+
+
 def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, tmp_path):
     outcomes, statuses = _listen(ros_client)
     bag = tmp_path / 'cell.mcap'

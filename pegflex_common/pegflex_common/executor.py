@@ -130,11 +130,13 @@ class CellExecutor(Executor):
         if not handler.done() or handler.cancelled() or handler.exception() is None:
             return
         error = handler.exception()
-        if self._context.ok():
+        if self._context.ok() and not self._stopping:
             self._report(f'a callback of {work.what} raised; the cell goes on:\n'
                          + ''.join(traceback.format_exception(error)))
-        else:  # entities used while the context shuts down: expected, one line
-            self._report(f'a callback of {work.what} raised during shutdown: {error}')
+        else:  # entities used while the executor or context shuts down: expected, one line
+            # (e.g. an action's result handed to this executor after shutdown() freed its
+            # guard condition: rclpy's 'NoneType' object has no attribute 'trigger')
+            self._report(f'a callback of {work.what} raised during shutdown: {error!r}')
 
     def _done(self, handler, future: concurrent.futures.Future) -> None:
         with self._lock:

@@ -462,6 +462,11 @@ class Coordinator(Node):
             self._status(oid, CellStatus.STAGE_INSERT)
             t0 = time.perf_counter()
             result = self._execute(trajectory, model)
+            if getattr(result, 'error_code', 0) == ExecuteInsertion.Result.CANCELED:
+                # stopped before its end (a cancel, the arm's shutdown): nothing was judged,
+                # so it is no experience of this cp
+                raise StageFailed(f'insert: {result.message} (stopped before its end: no '
+                                  'experience)')
             executed = True
             latency['insert'] = (time.perf_counter() - t0) * 1e3
             outcome.success = result.success
@@ -473,6 +478,12 @@ class Coordinator(Node):
             self._handled.add(oid)
             self._models.pop(oid, None)
             self._features.pop(oid, None)
+        if self._stop.is_set() and not executed:
+            # the coordinator is stopping (SIGINT) before the object was tried to its end: no
+            # outcome (a monitor would count it as a failed insertion), no experience
+            self.get_logger().info(f'{oid}: not finished, the coordinator is stopping '
+                                   f'({outcome.failure_reason}): no outcome published')
+            return
         outcome.header.stamp = self.get_clock().now().to_msg()
         self._outcome_pub.publish(outcome)
         self.outcomes.append(outcome)
@@ -556,9 +567,11 @@ class Coordinator(Node):
 
 def main(args=None) -> int:
     """Run the coordinator under a CellExecutor (its worker blocks on calls the pool answers)."""
+    # on a stop the worker stops first (its waits end at once, the object in hand gets no
+    # outcome), while the executor still runs; then the executor shuts down
     return run_node(Coordinator,
                     lambda node: CellExecutor(num_threads=4, report=node.get_logger().error),
-                    args=args, shutdown_timeout=5.0)
+                    args=args, shutdown_timeout=5.0, on_stop=lambda node, _: node.close())
 
 
 if __name__ == '__main__':
