@@ -230,7 +230,10 @@ def init(args: Optional[List[str]] = None) -> None:
     (``RCLError: failed to initialize wait set: the given context is not valid``, rclpy's
     known race, ros2/ros2cli#854; a recorder stopped by SIGINT exited 1 with it in a
     fresh-clone suite run), and a publish or take can crash (exit -11: replay in CI before it
-    stopped this way; 1 of 80 SIGINT stops of a plain rclpy node spinning a 0.2 ms timer).
+    stopped this way). A plain rclpy node spinning a 0.2 ms timer, stopped 80 times by SIGINT
+    or SIGTERM: 10 failures (that RCLError) in one run, a -11 and a hang in others; 0 here.
+    KeyboardInterrupt may land in a callback the main thread runs, as with Python's default
+    SIGINT and rclpy's handler, which raises it too.
     """
     import signal
     import rclpy
