@@ -233,7 +233,7 @@ def init(args: Optional[List[str]] = None) -> None:
     stopped this way). A plain rclpy node spinning a 0.2 ms timer, stopped 80 times by SIGINT
     or SIGTERM: 10 failures (that RCLError) in one run, a -11 and a hang in others; 0 here.
     KeyboardInterrupt may land in a callback the main thread runs, as with Python's default
-    SIGINT and rclpy's handler, which raises it too.
+    SIGINT handler.
     """
     import signal
     import rclpy
