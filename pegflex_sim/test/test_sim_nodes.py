@@ -173,13 +173,21 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
         model=model))
     res = ros_client.wait(result, 90.0).result
     assert not res.success and res.error_code == ExecuteInsertion.Result.COLLISION, res.message
-    # cancel after the first feedback
+    # cancel after the first feedback, on the same path 5x slower (6 s: a 1.2 s motion ended
+    # before a cancel sent at its first feedback arrived, once, on a busy CI machine)
+    slow = copy.deepcopy(goal)
+    for stamp in slow.trajectory.time_from_start:
+        total = 5 * (stamp.sec * 1_000_000_000 + stamp.nanosec)
+        stamp.sec, stamp.nanosec = divmod(total, 1_000_000_000)
     first = threading.Event()
-    handle, result = send(ros_client, action, goal, lambda m: first.set())
+    handle, result = send(ros_client, action, slow, lambda m: first.set())
     assert first.wait(30.0)
+    sent = time.monotonic()
     ros_client.wait(handle.cancel_goal_async(), 30.0)
+    answered = time.monotonic() - sent
     res = ros_client.wait(result, 60.0)
-    assert res.result.error_code == ExecuteInsertion.Result.CANCELED
+    assert res.result.error_code == ExecuteInsertion.Result.CANCELED, \
+        f'{res.result.message} (the cancel answered {answered:.2f} s after it was sent)'
     # the state topics
     names = joints.wait()[-1].name
     assert names[:7] == [f'panda_joint{i}' for i in range(1, 8)]
