@@ -13,8 +13,9 @@ NODE = os.path.join(HERE, 'signal_node.py')
 @pytest.mark.parametrize('executor', ['single', 'cell'])
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_the_node_in_order_with_the_context_up(spawn, executor, sig):
-    # rclpy's own handler shut the context down from its thread: on_stop then saw it down
-    # (SIGTERM), and a wait set made meanwhile failed (the recorder's exit 1 in CI)
+    # rclpy's own handler shut the context down from its thread: on_stop then found it down
+    # (its publish failed, on SIGINT as on SIGTERM), and a wait set made meanwhile failed
+    # (the recorder's exit 1 in CI)
     args = [NODE] + (['cell'] if executor == 'cell' else [])
     node = spawn(*args)
     node.wait_for_output('signal_node ready', timeout=30)
