@@ -80,7 +80,7 @@ def test_poisoned_values_are_refused_and_the_density_is_unchanged(
         (_add(f0, clearance=-1.0), AddExperience.Response.INVALID_ARGUMENT, '>= 0'),
         (_add(f0[:2]), AddExperience.Response.WRONG_DIMENSION, 'dimension 2'))
     for request, code, text in poisoned:
-        r = ros_client.call(add, request)
+        r = ros_client.call(add, request, resend=True)  # refused: safe to send again
         assert not r.accepted and r.error_code == code and text in r.message, r.message
         assert r.particles == successes
     after = ros_client.call(query, GetControlPoint.Request(features=f0))

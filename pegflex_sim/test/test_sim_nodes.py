@@ -388,8 +388,12 @@ def test_scanner_on_request_with_bad_entries(spawn, ros_exe, ros_client, tmp_pat
                  f'objects:=[strip_40, strip_999, {broken}, {good}]', '-p', 'noise:=0.0001')
     node.wait_for_output('scanner ready', timeout=60)
     n = ros_client.node
-    scans = Inbox(n, ScannedObject, '/pegflex/scan')
     trigger = n.create_client(Trigger, '/pegflex/scan_next')
+    # nobody listens yet, so the scanner refuses (nothing scanned): a request safe to send
+    # until answered, after which this client's replies are not dropped (RosClient.matched)
+    probe = ros_client.matched(trigger, Trigger.Request())
+    assert not probe.success and 'nothing scanned' in probe.message, probe.message
+    scans = Inbox(n, ScannedObject, '/pegflex/scan')
     # the scanner refuses to scan until its publisher has matched this test's subscription
     waiting = []
 
@@ -460,7 +464,8 @@ def test_scanner_periodic_says_once_that_the_queue_is_done(spawn, ros_exe, ros_c
     assert [m.object_id for m in scans] == ['strip_40-0001']
     time.sleep(1.5)  # several more periods: the timer has stopped, nothing more is said
     trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
-    reply = ros_client.call(trigger, Trigger.Request())
+    # the queue is done: a refusal, safe to send again while unanswered
+    reply = ros_client.call(trigger, Trigger.Request(), resend=True)
     assert not reply.success and 'the queue is done' in reply.message  # still serving
     time.sleep(0.6)
     lines = [line for line in node.output().splitlines() if 'the queue is done' in line]
@@ -626,7 +631,8 @@ def test_scanner_waits_for_the_nodes_named_in_wait_for_nodes(spawn, ros_exe, ros
     trigger = ros_client.node.create_client(Trigger, '/pegflex/scan_next')
     assert wait_until(lambda: ros_client.node.count_publishers('/pegflex/scan') == 1, 30.0)
     time.sleep(1.0)  # five periods: a subscriber is matched, but not the one named
-    reply = ros_client.call(trigger, Trigger.Request())
+    # a refusal while late_reader is missing: safe to send again while unanswered
+    reply = ros_client.call(trigger, Trigger.Request(), resend=True)
     assert not reply.success and 'waiting for late_reader' in reply.message, reply.message
     assert 'min_subscribers is 1' in reply.message and not scans.items
     assert 'scanned' not in node.output(), node.output()
