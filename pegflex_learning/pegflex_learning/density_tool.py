@@ -124,7 +124,21 @@ def cmd_sparse(args: argparse.Namespace) -> int:
     return 0
 
 
-def _call(srv_type, name: str, request, timeout: float):
+#: [s] an unanswered request that may go twice is sent again this often (_call)
+RESEND_AFTER = 1.0
+
+
+def _call(srv_type, name: str, request, timeout: float, probe=None):
+    """
+    Return the answer to ``request`` on service ``name``, or None (said on stderr) in ``timeout``.
+
+    A new client's first reply can be dropped: right after ``wait_for_service`` the server
+    may not have matched this process's response reader, and rmw_fastrtps drops the reply
+    after 100 ms (``failed to send response (timeout)`` in the server's log). So a request
+    that may go twice (``probe`` None: a query) is sent again every :data:`RESEND_AFTER` s
+    while unanswered; for one that must go once, ``probe`` (a request the server refuses,
+    changing nothing) is sent that way first, and the request once it has been answered.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from pegflex_common.qos import SERVICE_QOS
@@ -132,17 +146,32 @@ def _call(srv_type, name: str, request, timeout: float):
     node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    deadline = time.monotonic() + timeout
+
+    def send(req, again: bool):
+        sent = []
+        while time.monotonic() < deadline:
+            sent.append(client.call_async(req))
+            wait = min(RESEND_AFTER if again else timeout, deadline - time.monotonic())
+            executor.spin_until_future_complete(sent[-1], timeout_sec=max(wait, 0.0))
+            for future in sent:
+                if future.done():
+                    return future.result()
+            if not again:
+                break
+        return None
     try:
         client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS)
         if not client.wait_for_service(timeout_sec=timeout):
             print(f'service {name} not available after {timeout} s', file=sys.stderr)
             return None
-        future = client.call_async(request)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done():
+        if probe is not None and send(probe, True) is None:
             print(f'no answer from {name} within {timeout} s', file=sys.stderr)
             return None
-        return future.result()
+        result = send(request, probe is None)
+        if result is None:
+            print(f'no answer from {name} within {timeout} s', file=sys.stderr)
+        return result
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -175,7 +204,10 @@ def cmd_add(args: argparse.Namespace) -> int:
                                                            pitch=args.cp[2]),
                                 success=bool(args.success), min_clearance=args.clearance,
                                 source=args.source)
-    res = _call(AddExperience, '/pegflex/add_experience', req, args.timeout)
+    # an add without features is refused (nothing stored): the probe before the add, which
+    # goes once (a second copy would store the experience twice)
+    res = _call(AddExperience, '/pegflex/add_experience', req, args.timeout,
+                probe=AddExperience.Request(object_id='density_tool probe'))
     if res is None:
         return 2
     print(f'accepted: {res.accepted}\nerror_code: {res.error_code}\nmessage: {res.message}\n'
