@@ -213,18 +213,28 @@ def validate_start_parameters(node: Node, validator: Callable) -> None:
         raise StartupRefused(f'invalid start-up parameter: {result.reason}')
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+# the signals received (init's handler), and whether one raises now (spin_until_stopped's spin)
+_SIGNALS: List[int] = []
+_ARMED = threading.Event()
+
+
+def _on_signal(signum, frame) -> None:
+    _SIGNALS.append(signum)
+    if _ARMED.is_set():
+        raise KeyboardInterrupt
 
 
 def init(args: Optional[List[str]] = None) -> None:
     """
     ``rclpy.init`` with pegflex's signal handling in place of rclpy's; call it from main.
 
-    SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (Python's own SIGINT
-    behaviour, SIGTERM alike) and leave the context up: the process stops in order, as
-    :func:`run_node` does after its spin (stop a motion, finish a file, destroy the node,
-    then shut rclpy down). :func:`spin_until_stopped` makes a signal end the executor's wait.
+    SIGINT and SIGTERM are recorded; while :func:`spin_until_stopped` spins they raise
+    KeyboardInterrupt in the main thread (Python's own SIGINT behaviour, SIGTERM alike), and
+    one that came before (while the node or its executor was being built) ends the spin as it
+    starts. The context stays up: the process stops in order, as :func:`run_node` does after
+    its spin (stop a motion, finish a file, destroy the node, then shut rclpy down). Raised at
+    any time, the interrupt could land in the middle of building the executor, which then
+    never existed for the stop (a signal right after a node's ready line, under load).
     rclpy's handler instead shuts the context down from its own thread, under whatever the
     process's threads are doing with it: an executor just making its wait set fails
     (``RCLError: failed to initialize wait set: the given context is not valid``, rclpy's
@@ -240,7 +250,7 @@ def init(args: Optional[List[str]] = None) -> None:
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, _raise_interrupt)
+        signal.signal(signum, _on_signal)
 
 
 def spin_until_stopped(executor: Executor) -> None:
@@ -267,6 +277,9 @@ def spin_until_stopped(executor: Executor) -> None:
     previous = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
     threading.Thread(target=watch, name='signal_watch', daemon=True).start()
     try:
+        _ARMED.set()
+        if _SIGNALS:   # a signal while the node was being built
+            raise KeyboardInterrupt
         executor.spin()
     except ExternalShutdownException:
         pass
@@ -274,6 +287,7 @@ def spin_until_stopped(executor: Executor) -> None:
         if rclpy.ok(context=executor.context):
             raise
     finally:
+        _ARMED.clear()  # the stop that follows is not interrupted by a second signal
         signal.set_wakeup_fd(previous)
         os.close(write)  # the watcher reads the pipe's end and returns
 
