@@ -182,27 +182,20 @@ class RosClient:
         """
         assert client.wait_for_service(timeout_sec=timeout), \
             f'service {client.srv_name} not available after {timeout} s'
+        from pegflex_common.resend import first_answer, polled
         if resend is None:
             resend = client.srv_type.__name__ in IDEMPOTENT
-        every = RESEND_AFTER if resend else timeout
-        deadline = time.monotonic() + timeout
-        sent = [client.call_async(request)]
-        try:
-            while True:
-                answered = [f for f in sent if f.done()]
-                if answered:
-                    return answered[0].result()
-                now = time.monotonic()
-                if now > deadline:
-                    raise AssertionError(f'no answer within {timeout} s ({len(sent)} '
-                                         f'request(s) sent to {client.srv_name})')
-                if now > deadline - timeout + every * len(sent):
-                    sent.append(client.call_async(request))
-                time.sleep(0.002)
-        finally:
-            for future in sent:
-                if not future.done():
-                    client.remove_pending_request(future)
+        sent = []
+
+        def send():
+            sent.append(client.call_async(request))
+            return sent[-1]
+        answer = first_answer(send, polled, timeout, RESEND_AFTER if resend else None,
+                              drop=client.remove_pending_request)
+        if answer is None:
+            raise AssertionError(f'no answer within {timeout} s ({len(sent)} request(s) sent '
+                                 f'to {client.srv_name})')
+        return answer
 
     def matched(self, client, refused_request, timeout: float = 30.0):
         """

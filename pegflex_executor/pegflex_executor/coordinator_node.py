@@ -35,6 +35,7 @@ from typing import Dict, List, Optional, Set
 from pegflex_common.executor import (CellExecutor, run_node, StartupRefused,
                                      validate_start_parameters)
 from pegflex_common.qos import LATCHED_EVENTS, PIPELINE_QOS, STREAM_DEPTH, STREAM_QOS
+from pegflex_common.resend import first_answer
 from pegflex_executor import panda
 from pegflex_executor.joint_backend import (BACKENDS, check_joint_names,
                                             DEFAULT_JOINT_TRAJECTORY_TOPIC,
@@ -311,23 +312,13 @@ class Coordinator(Node):
         unanswered copies at the end; ``alive`` is passed to :meth:`_wait`. Returns the
         answer, or None after ``timeout`` (or once ``alive()`` is False).
         """
-        deadline = time.monotonic() + timeout
+        def resent(copies: int) -> None:
+            self.get_logger().warning(f'no answer after {copies * every:.1f} s: sending the '
+                                      'request again')
         every = self._param('resend_after') if resend else timeout
-        futures = [send()]
-        try:
-            while True:
-                now = time.monotonic()
-                answer = self._wait(futures, min(every, deadline - now), alive)
-                if answer is not None or time.monotonic() >= deadline or \
-                        (alive is not None and not alive()):
-                    return answer
-                self.get_logger().warning(f'no answer after {len(futures) * every:.1f} s: '
-                                          'sending the request again')
-                futures.append(send())
-        finally:
-            for future in futures:
-                if not future.done() and drop is not None:
-                    drop(future)
+        return first_answer(send, lambda futures, seconds: self._wait(futures, seconds, alive),
+                            timeout, every, drop=drop, on_resend=resent,
+                            stop=None if alive is None else lambda: not alive())
 
     def _wait(self, futures, timeout: float, alive=None):
         """

@@ -142,6 +142,7 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from pegflex_common.qos import SERVICE_QOS
+    from pegflex_common.resend import first_answer, spun
     rclpy.init()
     node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
     executor = SingleThreadedExecutor()
@@ -149,17 +150,9 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
     deadline = time.monotonic() + timeout
 
     def send(req, again: bool):
-        sent = []
-        while time.monotonic() < deadline:
-            sent.append(client.call_async(req))
-            wait = min(RESEND_AFTER if again else timeout, deadline - time.monotonic())
-            executor.spin_until_future_complete(sent[-1], timeout_sec=max(wait, 0.0))
-            for future in sent:
-                if future.done():
-                    return future.result()
-            if not again:
-                break
-        return None
+        return first_answer(lambda: client.call_async(req), spun(executor),
+                            max(deadline - time.monotonic(), 0.0),
+                            RESEND_AFTER if again else None)
     try:
         client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS)
         if not client.wait_for_service(timeout_sec=timeout):

@@ -11,6 +11,7 @@ import sys
 import time
 
 from pegflex_common.qos import SERVICE_QOS
+from pegflex_common.resend import first_answer, spun
 from pegflex_msgs.msg import ControlPoint
 from pegflex_msgs.srv import AddExperience, GetControlPoint
 import rclpy
@@ -35,15 +36,8 @@ def main() -> int:
         # a request without features is refused (nothing changes): sent every second until
         # answered, so the server has matched this client's response reader before the calls
         # counted below, whose replies it would otherwise drop after 100 ms (rmw_fastrtps)
-        probe = srv.Request()
-        answered = None
-        for _ in range(20):
-            future = client.call_async(probe)
-            executor.spin_until_future_complete(future, timeout_sec=1.0)
-            if future.done():
-                answered = future.result()
-                break
-            client.remove_pending_request(future)
+        answered = first_answer(lambda: client.call_async(srv.Request()), spun(executor),
+                                20.0, 1.0, drop=client.remove_pending_request)
         if answered is None:
             print('no answer to the probe within 20 s', flush=True)
             return 1
