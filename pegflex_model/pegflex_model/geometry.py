@@ -570,8 +570,8 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     (closed and smooth: exact, as it always was), ``slice_closed`` (open and smooth, e.g. a
     scan from above without its underside, or with small holes: the section chains closed by
     straight segments, see :func:`slice_sections`) or ``robust`` (a noisy scan: ends where the
-    section area falls to half, areas averaged over a band, the thickness from medians; see
-    :func:`_robust_sections`).
+    section area falls to half, areas averaged over a band, the thickness from the faces'
+    pieces; see :func:`_robust_sections`).
 
     :param vertices: (n, 3) float, [m], any rigid frame.
     :param faces: (m, 3) int, triangles (either winding; inverted meshes are flipped).
@@ -923,19 +923,19 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
 
     - area A and centroid: the mean of ``TOL.band_slices`` chain-closed slices over the band;
       an area is linear in the surface, so zero-mean noise leaves it unbiased;
-    - thickness h (median-filtered over 3 sections): the median height of the band's
-      top-face vertices minus that of its bottom-face ones, each vertex told by its normal on
-      the smoothed mesh
-      (:func:`_smoothed_normal_z`: walls, outer or a hole's, do not count); an open scan with
-      nothing below (seen from above) takes the median height of its open-edge vertices (the
-      walls' rim on the support) as its bottom;
+    - thickness h: the height of the top face minus that of the bottom face at the station,
+      each face's height a constant per piece of the length, pieces and steps found from all of
+      the face's vertices (:func:`_step_fit`); a vertex is told to a face by its normal on the
+      smoothed mesh (:func:`_smoothed_normal_z`: walls, outer or a hole's, do not count); an
+      open band with nothing below (seen from above) gives its open-edge vertices (the walls'
+      rim on the support) to the bottom;
     - width: between the median positions of the outer walls' vertices (normals sideways),
       else A / h;
     - I = b (h^3 - 3 h var h) / 12: full-height material across the section (exact for a
       rectangle, a through-hole, a notch or step across the width, a taper) of the solid
       width b = A / h median-filtered over 5 sections (scipy ``median_filter``: a sliced
-      area's noise is larger than the medians'), h^3 debiased by the variance of the
-      medians ((pi / 2) sigma^2 / n each). I itself is never sliced from the noisy surface:
+      area's noise is larger than the levels'), h^3 debiased by the variance of the
+      levels (sigma^2 / n each). I itself is never sliced from the noisy surface:
       the noise enters it squared (+50 % at 0.5 mm on a 2 mm strip).
 
     With ``strip`` stations, the strip check's slices are cut with the bands' (one pass over the
@@ -969,47 +969,148 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     up = _smoothed_normal_z(local, f)
     sort = np.argsort(local[:, 0])
     xs = local[sort, 0]
-    thickness = np.empty(n)
-    variance = np.empty(n)
-    bottom = np.empty(n)
+    top_set = np.zeros(local.shape[0], dtype=bool)
+    low_set = np.zeros(local.shape[0], dtype=bool)
     width = np.full(n, np.nan)
     for k in range(n):
         a, b = np.searchsorted(xs, [centres[k] - half, centres[k] + half])
         idx = sort[a:b]
-        z = local[idx, 2]
-        top, low = z[up[idx] > 0.9], z[up[idx] < -0.9]
+        top, low = idx[up[idx] > 0.9], idx[up[idx] < -0.9]
         if top.size < 10:
             raise MeshError(f'the noisy scan has {top.size} vertices on its top face at s = '
                             f'{stations[k] - stations[0]:.4g} m; expected a dense scan (10 or '
                             'more per section) to average its noise over')
-        floor = rim[idx]
-        if low.size < 0.3 * top.size and np.count_nonzero(floor) >= 3:
-            low = z[floor]                              # seen from above: the walls' rim
+        floor = idx[rim[idx]]
+        if low.size < 0.3 * top.size and floor.size >= 3:
+            low = floor                                 # seen from above: the walls' rim
         if low.size < 3:
             raise MeshError(f'the noisy scan has no underside at s = '
                             f'{stations[k] - stations[0]:.4g} m ({low.size} vertices facing '
                             'down, no open rim); expected a closed scan or one from above')
-        t, bt = float(np.median(top)), float(np.median(low))
-        sigma_t = 1.4826 * float(np.median(np.abs(top - t)))
-        sigma_b = 1.4826 * float(np.median(np.abs(low - bt)))
-        thickness[k] = t - bt
-        bottom[k] = bt
+        top_set[top] = True
+        low_set[low] = True
         y = local[idx, 1]
         side = np.abs(up[idx]) < 0.5
         left = y[side & (y < np.quantile(y, 0.15))]
         right = y[side & (y > np.quantile(y, 0.85))]
         if left.size >= 5 and right.size >= 5:   # the outer walls' median positions
             width[k] = float(np.median(right) - np.median(left))
-        variance[k] = 0.5 * np.pi * (sigma_t ** 2 / top.size + sigma_b ** 2 / low.size)
+    span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
+    faces_z = []
+    for chosen in (top_set, low_set):   # each face's heights: constant pieces, steps placed
+        level, variance = _step_fit(local[chosen, 0], local[chosen, 2], span, noise, centres)
+        faces_z.append((level, variance))
+    (t, var_t), (bottom, var_b) = faces_z
+    thickness = t - bottom
+    if np.any(thickness <= 0.0):
+        bad = int(np.nonzero(thickness <= 0.0)[0][0])
+        raise MeshError(f'the noisy scan has its top face below its bottom at s = '
+                        f'{stations[bad] - stations[0]:.4g} m; expected a solid strip')
     from scipy.ndimage import median_filter
-    thickness = median_filter(thickness, size=3, mode='nearest')
     solid = median_filter(area / thickness, size=5, mode='nearest')
-    h3 = np.maximum(thickness ** 3 - 3.0 * thickness * variance, 0.25 * thickness ** 3)
+    h3 = np.maximum(thickness ** 3 - 3.0 * thickness * (var_t + var_b), 0.25 * thickness ** 3)
     inertia = solid * h3 / 12.0
     width = np.where(np.isfinite(width), width, area / thickness)
     return {'area': area, 'inertia': inertia, 'yc': mean['sy'] / area,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
             'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
+
+
+def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: float,
+              at: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (height, variance) at ``at`` of a noisy face: z(x) constant on pieces of the length.
+
+    Written here: scipy has no change-point segmentation, and none that we know of (ruptures
+    included) places a step blurred by a known noise along x. Three stages, all of the face's
+    vertices (x, z) inside ``span``:
+
+    1. pieces: optimal partitioning (dynamic programming over bins of sigma / 2) of z into
+       constant pieces at least 4 sigma long, with the BIC penalty 2 log n per piece against
+       the residual over sigma^2 (sigma: the scan's noise, :func:`_noise_estimate`);
+    2. steps: the x noise blurs a step over a few sigma, where the partitioning puts a short
+       piece of intermediate height; a piece shorter than 6 sigma whose height lies between its
+       neighbours' is merged into one step, and every step is placed by a least-squares fit of
+       the blurred step (normal CDF of width ``noise``) to the vertices within 3 sigma of it;
+    3. heights: the mean z of each piece farther than 2 sigma from its steps (the blur),
+       variance sigma^2 / n.
+
+    A plain strip comes out as one piece (every top-face vertex in its thickness); a notch or a
+    step keeps its edge within a fraction of sigma where band medians had blurred it.
+    """
+    from scipy.special import ndtr
+    lo, hi = span
+    noise = max(noise, 1e-4 * (hi - lo))
+    inside = (x >= lo) & (x <= hi)
+    x, z = x[inside], z[inside]
+    if x.size < 10 or hi <= lo:
+        raise MeshError(f'the noisy scan has {x.size} vertices on a face between its ends; '
+                        'expected a dense scan to average its noise over')
+    nb = int(min(max(np.ceil((hi - lo) / (0.5 * noise)), 1), 2000))
+    w = (hi - lo) / nb
+    k = np.clip(((x - lo) / w).astype(int), 0, nb - 1)
+    count = np.bincount(k, minlength=nb).astype(float)
+    total = np.bincount(k, z, minlength=nb)
+    sigma = noise
+    cum_n, cum_z, cum_q = (np.concatenate([[0.0], np.cumsum(v)]) for v in (
+        count, total, np.bincount(k, z * z, minlength=nb)))
+    beta = 2.0 * math.log(max(x.size, 2))
+    m = max(int(round(4.0 * noise / w)), 1)
+    best = np.full(nb + 1, np.inf)
+    best[0] = -beta
+    back = np.zeros(nb + 1, dtype=int)
+    for j in range(m, nb + 1):
+        if nb - m < j < nb:
+            continue
+        i = np.arange(0, j - m + 1)
+        cnt = cum_n[j] - cum_n[i]
+        s1 = cum_z[j] - cum_z[i]
+        rss = cum_q[j] - cum_q[i] - np.where(cnt > 0, s1 * s1 / np.maximum(cnt, 1.0), 0.0)
+        cost = best[i] + rss / sigma ** 2 + beta
+        pick = int(np.argmin(cost))
+        best[j], back[j] = cost[pick], i[pick]
+    cuts = [nb]
+    while cuts[-1] > 0:
+        cuts.append(int(back[cuts[-1]]))
+    bounds = [lo + w * c for c in cuts[::-1]]
+
+    def heights(edges, guard):
+        level, n = [], []
+        for t in range(len(edges) - 1):
+            a = edges[t] + (guard if t > 0 else 0.0)
+            b = edges[t + 1] - (guard if t < len(edges) - 2 else 0.0)
+            sel = (x >= a) & (x <= b) if b > a else (x >= edges[t]) & (x <= edges[t + 1])
+            if not np.any(sel):
+                sel = (x >= edges[t]) & (x <= edges[t + 1])
+            level.append(float(np.mean(z[sel])) if np.any(sel) else np.nan)
+            n.append(int(np.count_nonzero(sel)))
+        return np.array(level), np.array(n)
+
+    merged = True
+    while merged:   # a short piece between its neighbours' heights is a blurred step
+        merged = False
+        level, _ = heights(bounds, 2.0 * noise)
+        for t in range(1, len(bounds) - 2):
+            short = bounds[t + 1] - bounds[t] < 6.0 * noise
+            if short and (level[t - 1] - level[t]) * (level[t] - level[t + 1]) >= 0.0:
+                bounds[t:t + 2] = [0.5 * (bounds[t] + bounds[t + 1])]
+                merged = True
+                break
+    for t in range(1, len(bounds) - 1):   # each step where the blurred step fits best
+        level, _ = heights(bounds, 2.0 * noise)
+        near = np.abs(x - bounds[t]) <= 3.0 * noise
+        grid = np.linspace(max(bounds[t] - 2.0 * noise, 0.5 * (bounds[t - 1] + bounds[t])),
+                           min(bounds[t] + 2.0 * noise, 0.5 * (bounds[t] + bounds[t + 1])), 101)
+        step = ndtr((x[near][None, :] - grid[:, None]) / noise)
+        fit = level[t - 1] + (level[t] - level[t - 1]) * step
+        bounds[t] = float(grid[int(np.argmin(np.sum((z[near][None, :] - fit) ** 2, axis=1)))])
+    level, n = heights(bounds, 2.0 * noise)
+    if np.any(n == 0):   # a piece without vertices (a gap in the face) takes its neighbour's
+        full = np.flatnonzero(n > 0)
+        nearest = full[np.abs(np.arange(n.size)[:, None] - full[None, :]).argmin(axis=1)]
+        level, n = level[nearest], n[nearest]
+    piece = np.clip(np.searchsorted(bounds, at, side='right') - 1, 0, level.size - 1)
+    return level[piece], sigma ** 2 / np.maximum(n[piece], 1)
 
 
 def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:

@@ -55,6 +55,30 @@ def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh(seed):
     assert abs(value / reference - 1.0) < 0.10
 
 
+@pytest.mark.parametrize('seed', [0, 4, 5])
+def test_a_noisy_notch_keeps_its_edges_and_its_depth(seed):
+    # notched_60 (1 mm deep over 8 mm): band medians put the stations next to the notch's
+    # edges part way (1-3 stations off by 15-36 % in these draws), which made the notch stiffer
+    # (mean -4.5 % of sag over 40 draws); each face's pieces and blurred steps place the edges
+    mesh = make_notched_mesh(0.060, 0.015, 0.002, 0.030, 0.008, 0.001)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    _, clean = _sag(v, f, 'strip_60')
+    _, geometry = _sag(*noisy(*dense(*outer_surface(v, f)), 0.0005, seed), 'strip_60')
+    ratio = geometry.section.thicknesses / clean.section.thicknesses
+    assert np.count_nonzero(clean.section.thicknesses < 0.0015) == 6
+    assert np.all(np.abs(ratio - 1.0) < 0.10), ratio
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_noisy_plain_strip_has_one_thickness_from_all_of_its_faces(seed):
+    _, clean = _sag(*_clean('strip_40'), 'strip_40')
+    _, geometry = _sag(*noisy(*dense(*outer_surface(*_clean('strip_40'))), 0.0005, seed),
+                       'strip_40')
+    h = geometry.section.thicknesses
+    assert np.ptp(h) == 0.0                      # one piece: no band's own noise
+    assert h[0] == pytest.approx(clean.thickness, rel=0.02)
+
+
 @pytest.mark.parametrize('name', ['strip_40', 'strip_60', 'strip_80', 'strip_80_notched',
                                   'strip_80_holed', 'strip_80_tapered'])
 def test_a_scan_from_above_without_its_underside_sags_within_10_percent(name):
