@@ -10,6 +10,8 @@ auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
   one-sided    the clean mesh without its downward faces (scanned from above)
   one-sided-d  the same, dense
   holes        dense, 5 patches of faces of radius 1 mm deleted (seeded)
+  above+noise  one-sided-d + the same vertex noise, seeds 0..N-1 (a scan from above as a
+               scanner makes it; the issue sets no goal for the two together)
 Prints one row per object and condition: sag [mm], error [%], section method, verdict; then per
 object the noise draws' error (mean, sd, range, draws beyond the 5 % goal), the largest error per
 condition against the goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
@@ -98,6 +100,9 @@ def run(args) -> int:
                  ('holes', holed(*thick, holes=5, radius=0.001, seed=1))]
         cases += [(f'noise s{seed}', noisy(*thick, args.sigma, seed))
                   for seed in range(args.seeds)]
+        above = one_sided(*thick)
+        cases += [(f'above+noise s{seed}', noisy(*above, args.sigma, seed))
+                  for seed in range(args.seeds)]
         print(f'{name:<12} {"clean":<14} {len(clean[1]):>6} {reference:8.3f} {"":>7}')
         for condition, mesh in cases:
             started = time.perf_counter()
@@ -106,22 +111,34 @@ def run(args) -> int:
             key = condition.split()[0]
             if value is None:
                 worst[key] = max(worst.get(key, 0.0), float('inf'))
+                draws.setdefault((key, name), []).append(float('nan'))
                 print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {"-":>8} {"-":>7} '
                       f'{method:<12} {took:5.2f}  {verdict}')
                 continue
             error = value / reference - 1.0
             worst[key] = max(worst.get(key, 0.0), abs(error))
-            if key == 'noise':
-                draws.setdefault(name, []).append(100 * error)
+            if key in ('noise', 'above+noise'):
+                draws.setdefault((key, name), []).append(100 * error)
             print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {value:8.3f} '
                   f'{100 * error:+6.2f}% {method:<12} {took:5.2f}  {verdict}')
     print()
-    print(f'noise sigma {1e3 * args.sigma:g} mm, {args.seeds} draws per object: error [%]')
-    for name, errors in draws.items():
-        e = np.array(errors)
-        print(f'{name:<12} mean {e.mean():+5.2f} sd {e.std():4.2f} range {e.min():+5.1f} .. '
-              f'{e.max():+5.1f}  beyond 5 %: {int(np.sum(np.abs(e) > 5.0))} of {e.size}')
-    print()
+    for kind, bound in (('noise', 5.0), ('above+noise', 10.0)):
+        print(f'{kind}: sigma {1e3 * args.sigma:g} mm, {args.seeds} draws per object: error [%]'
+              f'{"" if kind == "noise" else " (refused draws: nan)"}')
+        for (key, name), errors in draws.items():
+            if key != kind:
+                continue
+            e = np.array(errors)
+            ok = e[np.isfinite(e)]
+            refused = e.size - ok.size
+            if not ok.size:
+                print(f'{name:<12} refused in all {e.size}')
+                continue
+            print(f'{name:<12} mean {ok.mean():+5.2f} sd {ok.std():4.2f} range {ok.min():+5.1f}'
+                  f' .. {ok.max():+5.1f}  beyond {bound:g} %: '
+                  f'{int(np.sum(np.abs(ok) > bound)) + refused} of {e.size}'
+                  f'{f" ({refused} refused)" if refused else ""}')
+        print()
     goals = {'noise': 0.05, 'one-sided': 0.10, 'one-sided-d': 0.10}
     for key, value in worst.items():
         goal = goals.get(key)

@@ -51,6 +51,10 @@ class Tolerances:
     profile_stations: int = 201
     #: Slices averaged per section of the robust method (evenly over its band along x).
     band_slices: int = 7
+    #: An open noisy scan is seen from one side (that side up) when its faces' area vectors
+    #: sum, along the thickness, to more than this fraction of its length x width (a scan from
+    #: above: about 1; a closed mesh: 0; five 1 mm holes in a 60 x 15 mm strip: below 0.02).
+    one_sided_facing: float = 0.5
     #: Relative weight of the second-difference smoothing in the NURBS least squares.
     nurbs_smoothing: float = 1e-6
 

@@ -649,7 +649,13 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if _flip_x(rotation[0], heavier, tol, grasp_end, grasp_point, centre):
         rotation[0] *= -1.0
         x_ends = (-x_ends[1], -x_ends[0])
-    if centroid[2] > tol:
+    # up: a noisy scan seen from one side faces up (the principal axes' sign is arbitrary and
+    # its closed-chain centroid lies mid-thickness, on the noise's side); else the centroid's
+    facing = 0.5 * float(normals.sum(axis=0) @ rotation[2])   # [m^2]: 0 over a closed surface
+    if rough and n_open and abs(facing) > TOL.one_sided_facing * length * float(extents[1]):
+        if facing < 0.0:
+            rotation[2] *= -1.0
+    elif centroid[2] > tol:
         rotation[2] *= -1.0
     rotation[1] = np.cross(rotation[2], rotation[0])
     local = (v - centre) @ rotation.T
@@ -981,12 +987,8 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                             f'{stations[k] - stations[0]:.4g} m; expected a dense scan (10 or '
                             'more per section) to average its noise over')
         floor = idx[rim[idx]]
-        if low.size < 0.3 * top.size and floor.size >= 3:
+        if low.size < 0.3 * top.size and floor.size:
             low = floor                                 # seen from above: the walls' rim
-        if low.size < 3:
-            raise MeshError(f'the noisy scan has no underside at s = '
-                            f'{stations[k] - stations[0]:.4g} m ({low.size} vertices facing '
-                            'down, no open rim); expected a closed scan or one from above')
         top_set[top] = True
         low_set[low] = True
         y = local[idx, 1]
@@ -995,6 +997,10 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
         right = y[side & (y > np.quantile(y, 0.85))]
         if left.size >= 5 and right.size >= 5:   # the outer walls' median positions
             width[k] = float(np.median(right) - np.median(left))
+    if np.count_nonzero(low_set) < 10:   # the bottom is fitted over the length: 10 in all
+        raise MeshError(f'the noisy scan has no underside ({np.count_nonzero(low_set)} vertices '
+                        'facing down or on an open rim); expected a closed scan or one from '
+                        'above whose walls reach the support')
     span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
     faces_z = []
     for chosen in (top_set, low_set):   # each face's heights: constant pieces, steps placed

@@ -92,6 +92,22 @@ def test_a_scan_from_above_without_its_underside_sags_within_10_percent(name):
         assert geometry.thickness == pytest.approx(clean.thickness, rel=0.02)
 
 
+@pytest.mark.parametrize('seed', [0, 1, 3])
+def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
+    # a scanner's view from above: no underside, and noise. The principal axes' sign is
+    # arbitrary, and the closed-chain centroid (mid-thickness) fell on the noise's side: these
+    # draws were refused with "0 vertices on its top face" (8 of 10 draws of strip_60)
+    reference, clean = _sag(*_clean('strip_60'), 'strip_60')
+    v, f = noisy(*one_sided(*dense(*outer_surface(*_clean('strip_60')))), 0.0005, seed)
+    value, geometry = _sag(v, f, 'strip_60')
+    assert geometry.quality.method == 'robust' and not geometry.quality.watertight
+    assert float(geometry.rotation[2] @ np.array([0.0, 0.0, 1.0])) > 0.99   # seen side up
+    assert geometry.thickness == pytest.approx(clean.thickness, rel=0.05)
+    # the bottom is the walls' rim alone (~150 vertices): sd 4.8 %, -8.1 .. +12.8 % over 20
+    # draws (docs/benchmarks/scans.md, above+noise); no goal is set for noise and one side
+    assert abs(value / reference - 1.0) < 0.15
+
+
 def test_small_holes_are_bridged_and_flagged():
     reference, clean = _sag(*_clean('strip_60'), 'strip_60')
     v, f = holed(*dense(*_clean('strip_60'), 30000), holes=6, radius=0.001, seed=4)
