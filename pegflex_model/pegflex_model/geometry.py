@@ -1105,6 +1105,8 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
     for t in range(1, len(bounds) - 1):   # each step where the blurred step fits best
         level, _ = heights(bounds, 2.0 * noise)
         near = np.abs(x - bounds[t]) <= 3.0 * noise
+        if not np.all(np.isfinite(level[t - 1:t + 1])) or not np.any(near):
+            continue                                    # a side without vertices: left as cut
         grid = np.linspace(max(bounds[t] - 2.0 * noise, 0.5 * (bounds[t - 1] + bounds[t])),
                            min(bounds[t] + 2.0 * noise, 0.5 * (bounds[t] + bounds[t + 1])), 101)
         step = ndtr((x[near][None, :] - grid[:, None]) / noise)
