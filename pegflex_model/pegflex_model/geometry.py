@@ -921,7 +921,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
                      noise: float, strip: Optional[np.ndarray] = None) -> dict:
     """
-    Return the sections of a noisy scan: band-averaged areas, median thicknesses.
+    Return the sections of a noisy scan: band-averaged areas, thicknesses from the faces' pieces.
 
     Written here: no library gives a noise-tolerant section. Per station a band of the station
     spacing along x (at least 4 sigma wide; kept 3 sigma inside the ends, where noise smears

@@ -38,8 +38,9 @@ Material material
 # its sections were found (README "Your own parts").
 string section_method             # slice: closed, smooth mesh, exact slices | slice_closed: open
                                   # smooth mesh (unseen underside, holes), section chains closed by
-                                  # straight segments | robust: noisy scan, band-averaged areas and
-                                  # median thicknesses, ends where the area falls to half
+                                  # straight segments | robust: noisy scan, band-averaged areas,
+                                  # thicknesses from each face's pieces, ends where the area falls
+                                  # to half
 bool scan_watertight              # no open edge: every edge shared by >= 2 triangles
 uint32 scan_open_edges            # edges used by one triangle only (holes, an unseen underside)
 float64 scan_fill                 # [-] volume over the bounding box (robust box for a noisy scan)

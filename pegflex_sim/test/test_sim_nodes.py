@@ -198,11 +198,19 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     img = images.wait()[-1]
     assert (img.width, img.height, img.encoding) == (160, 120, 'rgb8')
     assert len(img.data) == 160 * 120 * 3
-    # an idle cell renders no more images (at 2 Hz, four would come in 2 s): at most the one
-    # of the final state, if it is still on its way
-    idle = len(images.items)
+    # an idle cell renders no more images. The end of the motion still comes: the image of the
+    # final state and, on a loaded machine, renders begun while the arm moved (the timer's
+    # group is reentrant: two were counted after the result once, where one was allowed); then
+    # the images stop: a cell rendering at 2 Hz sends one every 0.5 s, never a 1.5 s gap
+    deadline = time.monotonic() + 15.0
+    while True:
+        seen = len(images.items)
+        time.sleep(1.5)
+        if len(images.items) == seen:
+            break
+        assert time.monotonic() < deadline, 'the idle cell kept rendering camera images'
     time.sleep(2.0)
-    assert len(images.items) - idle <= 1
+    assert len(images.items) == seen
     action.destroy()
 
 
