@@ -199,9 +199,10 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
     assert (img.width, img.height, img.encoding) == (160, 120, 'rgb8')
     assert len(img.data) == 160 * 120 * 3
     # an idle cell renders no more images. The end of the motion still comes: the image of the
-    # final state and, on a loaded machine, renders begun while the arm moved (the timer's
-    # group is reentrant: two were counted after the result once, where one was allowed); then
-    # the images stop: a cell rendering at 2 Hz sends one every 0.5 s, never a 1.5 s gap
+    # final state (stamped ~0.1-0.4 s after the result here) and, on a loaded machine, images
+    # published while the arm moved that arrive after the result (a topic is not ordered with
+    # the action's result: two came after it in one CI run, where one was allowed); then the
+    # images stop: a cell rendering at 2 Hz sends one every 0.5 s, never a 1.5 s gap
     deadline = time.monotonic() + 15.0
     while True:
         seen = len(images.items)
