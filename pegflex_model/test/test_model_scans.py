@@ -103,7 +103,7 @@ def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
     assert geometry.quality.method == 'robust' and not geometry.quality.watertight
     assert float(geometry.rotation[2] @ np.array([0.0, 0.0, 1.0])) > 0.99   # seen side up
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.05)
-    # the bottom is the walls' rim alone (~150 vertices): sd 4.4 %, -10.3 .. +12.8 % over 40
+    # the bottom is the walls' rim alone (320 vertices): sd 4.4 %, -10.3 .. +12.8 % over 40
     # draws (docs/benchmarks/scans.md, above+noise); no goal is set for noise and one side
     assert abs(value / reference - 1.0) < 0.15
 
