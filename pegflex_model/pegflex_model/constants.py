@@ -52,8 +52,9 @@ class Tolerances:
     #: Slices averaged per section of the robust method (evenly over its band along x).
     band_slices: int = 7
     #: An open noisy scan is seen from one side (that side up) when its faces' area vectors
-    #: sum, along the thickness, to more than this fraction of its length x width (a scan from
-    #: above: about 1; a closed mesh: 0; five 1 mm holes in a 60 x 15 mm strip: below 0.02).
+    #: sum, along the thickness, to more than this fraction of its length x width (0.5 mm of
+    #: noise: a scan from above 0.77-0.89, five 1 mm holes in a closed scan 0.001-0.007, a
+    #: closed mesh 0; strip_40, strip_60 and holed_75).
     one_sided_facing: float = 0.5
     #: Relative weight of the second-difference smoothing in the NURBS least squares.
     nurbs_smoothing: float = 1e-6
