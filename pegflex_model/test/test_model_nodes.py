@@ -116,27 +116,33 @@ def test_services_model_strips_and_refuse_bad_input(nodes, ros_client):
 
 
 def test_topic_path_skips_bad_scans(nodes, ros_client):
+    from pegflex_common.qos import PIPELINE_QOS
     node = ros_client.node
     got_models, got_features = [], []
     done = threading.Event()
-    node.create_subscription(DeformationModel, '/pegflex/deformation', got_models.append, 10)
+    # the nodes' latched profile: a model or features published before feature_node's writer
+    # matched this reader still come (a volatile reader lost them once on CI: no features in
+    # 30 s after 'good' was modelled; the graph's publisher count is no match of this reader)
+    models = node.create_subscription(DeformationModel, '/pegflex/deformation',
+                                      got_models.append, PIPELINE_QOS)
 
     def on_features(msg):
         got_features.append(msg)
         done.set()
-    node.create_subscription(ObjectFeatures, '/pegflex/features', on_features, 10)
+    features = node.create_subscription(ObjectFeatures, '/pegflex/features', on_features,
+                                        PIPELINE_QOS)
     publisher = node.create_publisher(ScannedObject, '/pegflex/scan', 10)
-    deformation, _ = nodes
+    deformation, feature_node = nodes
     deadline = time.monotonic() + 30.0
-    while publisher.get_subscription_count() < 1 or \
-            node.count_publishers('/pegflex/features') < 1:
+    while publisher.get_subscription_count() < 1 or models.get_publisher_count() < 1 or \
+            features.get_publisher_count() < 1:
         assert time.monotonic() < deadline, 'the nodes never matched the test topics'
         time.sleep(0.05)
     for scan, _, _, _ in bad_scans()[:-1]:
         scan.object_id = 'bad'
         publisher.publish(scan)
     publisher.publish(scanned('strip_60', 'good'))
-    assert done.wait(30.0), deformation.output()
+    assert done.wait(30.0), deformation.output() + feature_node.output()
     while not got_models and time.monotonic() < deadline + 30.0:
         time.sleep(0.01)
     assert [m.object_id for m in got_models] == ['good']
