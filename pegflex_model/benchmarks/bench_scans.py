@@ -13,8 +13,9 @@ auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
   above+noise  one-sided-d + the same vertex noise, seeds 0..N-1 (a scan from above as a
                scanner makes it; the issue sets no goal for the two together)
 Prints one row per object and condition: sag [mm], error [%], section method, verdict; then per
-object the noise draws' error (mean, sd, range, draws beyond the 5 % goal), the largest error per
-condition against the goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
+object the noise draws' error (mean, sd, range, draws beyond the 5 % goal) and the above+noise
+draws' (beyond 10 %, refusals counted as misses), the largest error per condition against the
+goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
 Nothing here is tuned; run (workspace root, after `source install/setup.bash`):
 python pegflex_model/benchmarks/bench_scans.py [--sigma 0.0005] [--seeds 3] [--faces 50000]
 [--write docs/benchmarks/scans.md]
