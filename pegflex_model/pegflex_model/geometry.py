@@ -1002,11 +1002,9 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                         'facing down or on an open rim); expected a closed scan or one from '
                         'above whose walls reach the support')
     span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
-    faces_z = []
-    for chosen in (top_set, low_set):   # each face's heights: constant pieces, steps placed
-        level, variance = _step_fit(local[chosen, 0], local[chosen, 2], span, noise, centres)
-        faces_z.append((level, variance))
-    (t, var_t), (bottom, var_b) = faces_z
+    # each face's heights: constant pieces, steps placed
+    t, var_t = _step_fit(local[top_set, 0], local[top_set, 2], span, noise, centres)
+    bottom, var_b = _step_fit(local[low_set, 0], local[low_set, 2], span, noise, centres)
     thickness = t - bottom
     if np.any(thickness <= 0.0):
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
@@ -1057,7 +1055,6 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
     k = np.clip(((x - lo) / w).astype(int), 0, nb - 1)
     count = np.bincount(k, minlength=nb).astype(float)
     total = np.bincount(k, z, minlength=nb)
-    sigma = noise
     cum_n, cum_z, cum_q = (np.concatenate([[0.0], np.cumsum(v)]) for v in (
         count, total, np.bincount(k, z * z, minlength=nb)))
     beta = 2.0 * math.log(max(x.size, 2))
@@ -1072,7 +1069,7 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
         cnt = cum_n[j] - cum_n[i]
         s1 = cum_z[j] - cum_z[i]
         rss = cum_q[j] - cum_q[i] - np.where(cnt > 0, s1 * s1 / np.maximum(cnt, 1.0), 0.0)
-        cost = best[i] + rss / sigma ** 2 + beta
+        cost = best[i] + rss / noise ** 2 + beta
         pick = int(np.argmin(cost))
         best[j], back[j] = cost[pick], i[pick]
     cuts = [nb]
@@ -1118,7 +1115,7 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
         nearest = full[np.abs(np.arange(n.size)[:, None] - full[None, :]).argmin(axis=1)]
         level, n = level[nearest], n[nearest]
     piece = np.clip(np.searchsorted(bounds, at, side='right') - 1, 0, level.size - 1)
-    return level[piece], sigma ** 2 / np.maximum(n[piece], 1)
+    return level[piece], noise ** 2 / np.maximum(n[piece], 1)
 
 
 def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
