@@ -59,8 +59,8 @@ import numpy as np
 
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
 from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
-                          moment_derivatives, moment_table, node_binning, node_grids,
-                          refine_on_grid, search, smooth_nodes)
+                          moment_point, moment_table, node_binning, node_grids, polish,
+                          search, smooth_nodes)
 
 WEIGHTINGS = ('clearance', 'equal')
 
@@ -327,55 +327,76 @@ class FeatureIndex:
         # the scan-or-list decision counts the ball on a sample of at most TOL.scan_sample
         # groups (counting it on every group cost as much as the scan it decides on)
         if sample is not None:
-            self.sample = sample
+            self.sample, self.picked = sample
         elif self.tree.n > TOL.scan_sample:
-            pick = np.random.default_rng(0).choice(self.tree.n, TOL.scan_sample, replace=False)
-            self.sample = cKDTree(self.tree.data[np.sort(pick)])
+            pick = np.sort(np.random.default_rng(0).choice(self.tree.n, TOL.scan_sample,
+                                                           replace=False))
+            self.sample, self.picked = cKDTree(self.tree.data[pick]), pick
         else:
-            self.sample = self.tree
+            self.sample, self.picked = self.tree, np.arange(self.tree.n)
         finite = groups.log_mass[np.isfinite(groups.log_mass)]
         self.log_w_max = float(finite.max()) if finite.size else -math.inf
 
     def support(self, f0: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Return (sorted group indices carrying weight, their log Nd(f0; f_g, t^2))."""
+        """
+        Return (sorted group indices carrying weight, their log Nd(f0; f_g, t^2)).
+
+        The scan-or-list decision takes its ball from the sample's nearest group (any group's
+        mass bounds the total from below, so its ball holds the nearest group's); a scan then
+        finds the nearest group among all (no tree search: in many dimensions, e.g. 10, it
+        costs more than the scan), a listing through the tree, whose ball is the nearest's.
+        """
         g = self.groups
         f0c = np.asarray(f0, dtype=np.float64) - g.f_mean
-        dist, j = self.tree.query(f0c, k=1)
-        j = int(j)
-        e_min = float(dist) ** 2 * self.inv2t2
-        if self.tail.size:             # groups added after the tree was built: scanned
-            d2 = ((g.fc[self.tail] - f0c) ** 2).sum(1)
-            t = int(np.argmin(d2))
-            if float(d2[t]) * self.inv2t2 < e_min:
-                e_min, j = float(d2[t]) * self.inv2t2, int(self.tail[t])
-        if not e_min <= TOL.max_exponent * (1.0 + 1e-9):
-            raise QueryError('no_support', f'no particle carries weight near these features: '
-                             f'the nearest is {math.sqrt(2 * e_min):.3g} sigma_o away')
         size = g.log_mass.size
-        lm_j = float(g.log_mass[j]) + self.log_norm - e_min
-        if not math.isfinite(lm_j):         # the nearest group weighs 0: no cut-off known
-            idx = np.arange(size)
+        dist, js = self.sample.query(f0c, k=1)
+        radius = self._radius(int(self.picked[int(js)]), float(dist) ** 2 * self.inv2t2)
+        if radius is None or (int(self.sample.query_ball_point(f0c, radius, return_length=True))
+                              * TOL.scan_fraction > self.sample.n):
+            # the nearest group weighs 0 (no cut-off known), or most groups are inside the ball
+            # (per-particle features of a few objects): scan them all (same rule, same result)
+            idx = None
+            lf = g.log_factor(f0)
         else:
-            budget = self.log_w_max + self.log_norm - lm_j - math.log(TOL.active_fraction / size)
-            radius = math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
-            inside = int(self.sample.query_ball_point(f0c, radius, return_length=True))
-            if inside * TOL.scan_fraction > self.sample.n:
-                # most groups are inside the ball (per-particle features of a few objects):
-                # scanning them all is cheaper than listing them (same rule, same result)
-                idx = np.arange(size)
+            dist, j = self.tree.query(f0c, k=1)
+            j = int(j)
+            e_min = float(dist) ** 2 * self.inv2t2
+            if self.tail.size:             # groups added after the tree was built: scanned
+                d2 = ((g.fc[self.tail] - f0c) ** 2).sum(1)
+                t = int(np.argmin(d2))
+                if float(d2[t]) * self.inv2t2 < e_min:
+                    e_min, j = float(d2[t]) * self.inv2t2, int(self.tail[t])
+            if not e_min <= TOL.max_exponent * (1.0 + 1e-9):
+                raise QueryError('no_support', f'no particle carries weight near these '
+                                 f'features: the nearest is {math.sqrt(2 * e_min):.3g} sigma_o '
+                                 f'away')
+            radius = self._radius(j, e_min)
+            if radius is None:
+                idx = None
+                lf = g.log_factor(f0)
             else:
                 idx = np.asarray(self.tree.query_ball_point(f0c, radius), dtype=np.int64)
                 if self.tail.size:
                     idx = np.concatenate([idx, self.tail])
                 idx = np.sort(idx) if idx.size else np.array([j])
-        lf = g.log_factor(f0) if idx.size == size else g.subset_log_factor(f0, idx)
-        log_mass = g.log_mass[idx] + lf
+                lf = g.subset_log_factor(f0, idx)
+        log_mass = (g.log_mass if idx is None else g.log_mass[idx]) + lf
         top = float(log_mass.max())
         if not math.isfinite(top):
             raise QueryError('no_support', 'no particle carries weight near these features')
         rel = np.exp(log_mass - top)
         keep = rel > TOL.active_fraction * rel.sum() / size
-        return idx[keep], lf[keep]
+        kept = np.flatnonzero(keep)
+        return (kept if idx is None else idx[kept]), lf[kept]
+
+    def _radius(self, j: int, e_j: float) -> Optional[float]:
+        """Return the cut-off ball's radius from group j at exponent e_j, or None (j weighs 0)."""
+        lm_j = float(self.groups.log_mass[j]) + self.log_norm - e_j
+        if not math.isfinite(lm_j):
+            return None
+        budget = (self.log_w_max + self.log_norm - lm_j
+                  - math.log(TOL.active_fraction / self.groups.log_mass.size))
+        return math.sqrt(max(budget, 0.0) / self.inv2t2) * (1.0 + 1e-9) + 1e-12
 
 
 @dataclass(frozen=True)
@@ -386,10 +407,11 @@ class _ByGroup:
     slot: np.ndarray       # (n,) group of each (ascending)
     start: np.ndarray      # (G + 1,) start of each group's run in these arrays
     u: np.ndarray
-    u_over_s2: np.ndarray  # (3, n) (u / s^2)^T
+    u_over_s2: np.ndarray  # (n, 3) u / s^2
     log_peak: np.ndarray   # (n,) log w + log N3 peak
     base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
-    table: np.ndarray      # (11, n) moment_table(u, clearance)
+    table: np.ndarray      # (n, 11) moment_table(u, clearance)
+    clear: np.ndarray      # (n,) mean clearance
 
 
 class CompoundKDE:
@@ -526,7 +548,7 @@ class CompoundKDE:
         if self._index is not None:
             tree = self._index
             if size - tree.tree.n <= max(64, tree.tree.n // 4):
-                new._index = FeatureIndex(new._groups, tree.tree, tree.sample)
+                new._index = FeatureIndex(new._groups, tree.tree, (tree.sample, tree.picked))
         return new
 
     def _keys(self) -> Dict[bytes, int]:
@@ -618,9 +640,9 @@ class CompoundKDE:
                     m = self._sorted = _ByGroup(
                         ids, slot, np.searchsorted(slot, np.arange(self.groups().log_mass.size
                                                                    + 1)),
-                        u, np.ascontiguousarray(u.T / s2), log_peak,
+                        u, u / s2, log_peak,
                         log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
-                        moment_table(u, self._mean_clear[ids]))
+                        moment_table(u, self._mean_clear[ids]), self._mean_clear[ids])
         return m
 
     def _binned_grid(self, ids: np.ndarray, heights: np.ndarray, s: float,
@@ -923,11 +945,11 @@ class CompoundKDE:
         of the heaviest (the others change the start grid by less than that fraction of its
         best value, well inside ``TOL.multi_ratio``; they still enter the polish), or binned
         from the active kernels when there are too many groups to keep grids; each moved to the
-        vertex of the grid's parabola (:func:`~pegflex_learning.mode_search.refine_on_grid`).
-        Polish: :func:`~pegflex_learning.mode_search.find_mode` as in
-        :func:`~pegflex_learning.mode_search.plateau_search`, on every active kernel
-        (:func:`~pegflex_learning.mode_search.one_bandwidth_derivatives`: no cut-off), so the
-        density and clearance it reports at the answer are exact.
+        vertex of the grid's parabola.
+        Polish: :func:`~pegflex_learning.mode_search.polish` (find_mode's accelerated search,
+        one start at a time) on every active kernel
+        (:func:`~pegflex_learning.mode_search.moment_point`: no cut-off), so the density and
+        clearance it reports at the answer are exact.
         """
         groups = self.groups()
         m = self._by_group()
@@ -936,17 +958,17 @@ class CompoundKDE:
             lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
             lf_all[gidx] = lf - top
             extra = lf_all[m.slot]
-            ids, u, u_over_s2, table, base, peak = (m.ids, m.u, m.u_over_s2, m.table, m.base,
-                                                    m.log_peak)
+            ids, u, u_over_s2, table, clear, base, peak = (
+                m.ids, m.u, m.u_over_s2, m.table, m.clear, m.base, m.log_peak)
         else:                               # the active groups' runs only
             lo, hi = m.start[gidx], m.start[gidx + 1]
             lengths = hi - lo
             ends = np.cumsum(lengths)
             pos = np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))
             extra = np.repeat(lf - top, lengths)
-            ids, u, u_over_s2, table, base, peak = (m.ids[pos], m.u[pos], m.u_over_s2[:, pos],
-                                                    m.table[:, pos], m.base[pos],
-                                                    m.log_peak[pos])
+            # np.take on rows: several times faster than fancy indexing for (n, 11) tables
+            ids, u, u_over_s2, table, clear, base, peak = (np.take(a, pos, axis=0) for a in (
+                m.ids, m.u, m.u_over_s2, m.table, m.clear, m.base, m.log_peak))
         base = base + extra
         s = float(self.kernels.s[0])
         grids = self._group_grids()
@@ -954,26 +976,23 @@ class CompoundKDE:
             rows, n = grids
             mass = groups.log_mass[gidx] + lf
             heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
-            rel = np.zeros(rows.shape[0], dtype=np.float32)   # over every row: no copy
-            rel[gidx[heavy]] = np.exp(mass[heavy] - top)
-            grid = (rel @ rows).reshape((n + 1,) * 3).astype(np.float64)
+            rel = np.exp(mass[heavy] - top).astype(np.float32)
+            if 4 * heavy.size < rows.shape[0]:      # the heavy groups' rows only
+                grid = rel @ np.take(rows, gidx[heavy], axis=0)
+            else:                                   # over every row: no copy
+                full = np.zeros(rows.shape[0], dtype=np.float32)
+                full[gidx[heavy]] = rel
+                grid = full @ rows
+            grid = grid.reshape((n + 1,) * 3).astype(np.float64)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
             grid = self._binned_grid(ids, np.exp(peak + extra), s, n)
         starts = grid_maxima_starts(grid)
         if starts is None:
             starts = np.clip(u[int(np.argmax(peak + extra))], 0.0, 1.0)[None]
-        else:
-            starts = refine_on_grid(grid, starts)
-        s2 = s * s
-
-        def derivatives(rows: np.ndarray, x: np.ndarray) -> Tuple[np.ndarray, ...]:
-            return moment_derivatives(u_over_s2, base, table, s2, x)
-
-        u, dens, csum, it = find_mode(None, self.config.sigma_p, starts,
-                                      derivatives=derivatives,
-                                      max_iterations=TOL.polish_iterations, accelerate=True,
-                                      tolerance=TOL.polish_tolerance, drop=TOL.polish_drop)
+        at, exact = moment_point(u_over_s2, base, table, clear, s * s)
+        u, dens, csum, it = polish(at, starts, self.config.sigma_p, slack=TOL.polish_slack,
+                                   exact=exact)
         kernels = int(groups.size[gidx].sum())
         particles = int(round(float(self._group_count[gidx].sum())))
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),

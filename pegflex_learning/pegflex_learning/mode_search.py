@@ -24,9 +24,10 @@ Every path ends on the exact kernels, so the answer is a maximum of the exact mi
 density and clearance are exact. The density's multi-group path (several feature groups of raw
 particles, :meth:`~pegflex_learning.density.CompoundKDE._multi_query`) uses the helpers at the
 end: :func:`node_grids` (per-group start grids), :func:`node_binning` and
-:func:`smooth_nodes` (the same grid from kernels binned once), :func:`grid_maxima_starts`,
-:func:`refine_on_grid`, and :func:`moment_derivatives` over :func:`moment_table` (the
-derivatives of a one-bandwidth mixture by moments) for :func:`find_mode`.
+:func:`smooth_nodes` (the same grid from kernels binned once), :func:`grid_maxima_starts`
+(refined on the grid), and :func:`moment_point` over :func:`moment_table` (the
+derivatives of a one-bandwidth mixture by moments) for :func:`polish` (find_mode's search from
+one start at a time).
 
 :func:`find_mode` is bound-constrained weighted mean-shift, switched to a Newton step wherever
 the Hessian is negative definite and the step stays within a trust radius, with an ascent
@@ -38,6 +39,7 @@ s_i^2)``, the derivatives it takes are::
     w = sum_i k_i / s_i^2
 """
 
+import functools
 import math
 from typing import Callable, Optional, Tuple
 
@@ -619,79 +621,248 @@ def grid_maxima_starts(g: np.ndarray) -> Optional[np.ndarray]:
     """
     Return starts (k, 3) at the heaviest local maxima of a node grid over the box, or None.
 
-    Those reaching ``TOL.multi_ratio`` of the grid's best, at most ``TOL.plateau_candidates``.
+    The maxima of :func:`_grid_maxima` (those reaching ``TOL.multi_ratio`` of the grid's
+    best, at most ``TOL.plateau_candidates``, best first; None if the grid is not > 0), each
+    moved to the vertex of the parabola through the node and its two neighbours along each
+    axis where both lie in g and the curvature is negative (at most half a cell per axis,
+    staying in the box): it only brings the polish closer (the answer is still polished on
+    the exact kernels). The grid is copied into one padded by a layer of zeros (no candidate,
+    > 0, is below one), so every node's 26 neighbours are fixed flat offsets: a few array
+    calls where :func:`_grid_maxima` clips indices (their per-call cost was most of this
+    step).
     """
-    nodes = _grid_maxima(g, TOL.multi_ratio, TOL.plateau_candidates)
-    return None if nodes is None else nodes / float(g.shape[0] - 1)
+    size = g.shape[0]
+    n = size - 1
+    padded = np.zeros((size + 2,) * 3)
+    padded[1:-1, 1:-1, 1:-1] = g
+    flat = padded.reshape(-1)
+    top = float(flat.max())
+    if not top > 0.0:
+        return None
+    cand = np.flatnonzero(flat >= TOL.multi_ratio * top)
+    cand = cand[flat[cand] >= flat[cand[:, None] + _padded_offsets(size + 2)].max(1)]
+    cand = cand[np.argsort(-flat[cand], kind='stable')][:TOL.plateau_candidates].tolist()
+    plane, row = (size + 2) ** 2, size + 2
+    out = []
+    for at in cand:
+        i, r = divmod(at, plane)
+        node = (i - 1, r // row - 1, r % row - 1)
+        g0 = flat[at]
+        start = []
+        for axis, stride in enumerate((plane, row, 1)):
+            step = 0.0
+            if 0 < node[axis] < n:
+                gl, gh = flat[at - stride], flat[at + stride]
+                curv = gl - 2.0 * g0 + gh
+                if curv < 0.0:
+                    step = min(max(0.5 * (gl - gh) / curv, -0.5), 0.5)
+            start.append(min(max(node[axis] / n + step / n, 0.0), 1.0))
+        out.append(start)
+    return np.array(out, dtype=np.float64)
 
 
-def refine_on_grid(g: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """
-    Return starts moved to the vertex of a parabola through each node and its axis neighbours.
-
-    ``g`` is a node grid over the box (nodes ``j / n``), ``starts`` (k, 3) lie on nodes; the
-    move is at most half a cell per axis and stays in the box. It only brings the Newton polish
-    closer (the answer is still polished on the exact kernels).
-    """
-    n = g.shape[0] - 1
-    idx = np.rint(starts * n).astype(np.int64)
-    out = starts.copy()
-    inner = (idx > 0) & (idx < n)                       # (k, 3): both axis neighbours in g
-    flat = ((idx[:, 0] * (n + 1) + idx[:, 1]) * (n + 1) + idx[:, 2])[:, None]
-    stride = np.where(inner, np.array([(n + 1) ** 2, n + 1, 1]), 0)   # 0: not used
-    gf = g.reshape(-1)
-    g0 = gf[flat]
-    gl = gf[flat - stride]
-    gh = gf[flat + stride]
-    curv = gl - 2.0 * g0 + gh
-    ok = inner & (curv < 0.0)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        step = np.where(ok, np.clip(0.5 * (gl - gh) / np.where(ok, curv, -1.0), -0.5, 0.5), 0.0)
-    out += step / n
-    return np.clip(out, 0.0, 1.0)
+@functools.lru_cache(maxsize=8)
+def _padded_offsets(size: int) -> np.ndarray:
+    """Return the 27 flat offsets of a node's 3x3x3 neighbourhood in a (size,)*3 grid."""
+    return (_OFFSETS @ np.array([size * size, size, 1])).astype(np.int64)
 
 
 def moment_table(u: np.ndarray, clear: np.ndarray) -> np.ndarray:
     """
-    Return (11, n) rows ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_derivatives`.
+    Return (n, 11) rows ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_point`.
 
-    Stored row-wise (contiguous per quantity), so the moments are one matrix-vector product.
+    One row per kernel (a subset of kernels is a row gather), so the moments at a point are
+    one vector-matrix product.
     """
     j, k = np.triu_indices(3)
-    return np.ascontiguousarray(np.vstack([np.ones(u.shape[0]), u.T, (u[:, j] * u[:, k]).T,
-                                           clear]))
+    return np.ascontiguousarray(np.hstack([np.ones((u.shape[0], 1)), u, u[:, j] * u[:, k],
+                                           np.asarray(clear, dtype=np.float64)[:, None]]))
 
 
-def moment_derivatives(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray, s2: float,
-                       x: np.ndarray) -> Tuple[np.ndarray, ...]:
+def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
+                 clear: np.ndarray, s2: float) -> Tuple[Callable, Callable]:
     """
-    Return :func:`_derivatives`' tuple at x (r, 3) for kernels of one bandwidth, by moments.
+    Return ``(at, exact)``: :func:`_derivatives`' quantities at one point, by moments.
 
-    Kernel heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over every kernel, from
-    ``u_over_s2 = (u / s^2)^T (3, n)`` and ``base = log_a - |u|^2 / 2 s^2 (n,)``; one product
-    with :func:`moment_table` gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
-    u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x
-    M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``: two BLAS
-    products over the kernels instead of :func:`_mixture_derivatives`' (r, n, 3)
-    temporaries. Written here because numpy/scipy have no Gaussian-mixture derivative routine.
+    For kernels of one bandwidth s: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over
+    every kernel, from ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)``
+    and ``table`` (:func:`moment_table`, (n, 11)); one product with the table gives ``M0 =
+    sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i u_i^T`` and the clearance sum, and
+    ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x M1^T + M0 x x^T) / s^4 - M0 / s^2
+    I``, the mean-shift target ``M1 / M0``.
+
+    ``at(x)`` (x: 3 floats) returns (density, clearance sum, gradient (3,), Hessian rows (3,
+    3), target (3,)) as floats for :func:`polish`: the exponents in float64 (relative to their
+    largest, so the heights that matter keep 7 digits), the exponential in float32 (numpy's
+    exp has SIMD code for float64 only with AVX-512: elsewhere float32's is about four times
+    faster), the product with the table in float64 (the raw moments cancel by ~(|u| / s)^2 in
+    the Hessian: float32 sums lost 0.2 % of it), the 3 x 3 algebra on floats. Its quantities
+    are good to about 1e-7 relative (the heights'), its point to far below
+    ``TOL.polish_tolerance``;
+    ``exact(x)`` returns the density and clearance sum (``clear (n,)``) in float64 (the
+    answer's). Written
+    here because numpy/scipy have no Gaussian-mixture derivative routine.
     """
-    e = x @ u_over_s2
-    e += base
-    e -= ((x * x).sum(1) * (0.5 / s2))[:, None]
-    # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value, so
-    # that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of the peak
-    np.maximum(e, -700.0, out=e)
-    np.exp(e, out=e)
-    mom = np.stack([table @ row for row in e])              # (r, 11)
-    m0, m1, csum = mom[:, 0], mom[:, 1:4], mom[:, 10]
-    j, k = np.triu_indices(3)
-    m2 = np.empty((x.shape[0], 3, 3))
-    m2[:, j, k] = mom[:, 4:10]
-    m2[:, k, j] = mom[:, 4:10]
-    grad = (m1 - m0[:, None] * x) / s2
-    outer = m1[:, :, None] * x[:, None, :]
-    hess = (m2 - outer - outer.transpose(0, 2, 1) + m0[:, None, None] * x[:, :, None]
-            * x[:, None, :]) / (s2 * s2) - (m0 / s2)[:, None, None] * np.eye(3)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        target = np.where(m0[:, None] > 0, m1 / m0[:, None], x)
-    return m0, csum, grad, hess, target
+    half = 0.5 / s2
+    inv, inv2 = 1.0 / s2, 1.0 / (s2 * s2)
+
+    def exponents(x: Tuple[float, float, float]) -> np.ndarray:
+        e = u_over_s2 @ np.array(x)
+        e += base
+        return e
+
+    def at(x: Tuple[float, float, float]) -> Tuple:
+        x0, x1, x2 = x
+        e = exponents(x)
+        top = float(e.max())
+        e -= top
+        np.maximum(e, -87.0, out=e)     # exp(-87) ~ 1.6e-38: float32 stays out of subnormals
+        e32 = e.astype(np.float32)
+        np.exp(e32, out=e32)
+        m0, a0, a1, a2, q00, q01, q02, q11, q12, q22, csum = (
+            e32.astype(np.float64) @ table).tolist()
+        scale = math.exp(top - (x0 * x0 + x1 * x1 + x2 * x2) * half)
+        si, si2 = scale * inv, scale * inv2
+        grad = ((a0 - m0 * x0) * si, (a1 - m0 * x1) * si, (a2 - m0 * x2) * si)
+        # (M2 - M1 x^T - x M1^T + M0 x x^T) / s^4 - M0 / s^2 I
+        h01 = (q01 - a0 * x1 - x0 * a1 + m0 * x0 * x1) * si2
+        h02 = (q02 - a0 * x2 - x0 * a2 + m0 * x0 * x2) * si2
+        h12 = (q12 - a1 * x2 - x1 * a2 + m0 * x1 * x2) * si2
+        hess = (((q00 - 2.0 * a0 * x0 + m0 * x0 * x0) * si2 - m0 * si, h01, h02),
+                (h01, (q11 - 2.0 * a1 * x1 + m0 * x1 * x1) * si2 - m0 * si, h12),
+                (h02, h12, (q22 - 2.0 * a2 * x2 + m0 * x2 * x2) * si2 - m0 * si))
+        target = (a0 / m0, a1 / m0, a2 / m0) if m0 > 0.0 else (x0, x1, x2)
+        return m0 * scale, csum * scale, grad, hess, target
+
+    def exact(x: Tuple[float, float, float]) -> Tuple[float, float]:
+        e = exponents(x)
+        e -= (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) * half
+        # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value,
+        # so that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of it
+        np.maximum(e, -700.0, out=e)
+        np.exp(e, out=e)
+        return float(e.sum()), float(e @ clear)
+    return at, exact
+
+
+def _newton_step(hess: Tuple, g: Tuple[float, float, float],
+                 fixed: Tuple[bool, bool, bool]) -> Optional[Tuple[float, float, float]]:
+    """
+    Return the Newton step ``-hess^-1 g`` on the free coordinates, or None if not an ascent.
+
+    None when the Hessian restricted to the free coordinates is not negative definite (its
+    negative has no Cholesky factor: the test ``eigvalsh(h).max() < 0`` of :func:`find_mode`);
+    fixed coordinates take no step. A 3 x 3 Cholesky on floats, written out because
+    numpy.linalg's per-call cost is most of the work at this size.
+    """
+    if not (fixed[0] or fixed[1] or fixed[2]):     # the usual case, written out
+        a00, a01, a02 = -hess[0][0], -hess[0][1], -hess[0][2]
+        a11, a12, a22 = -hess[1][1], -hess[1][2], -hess[2][2]
+        if not a00 > 0.0:
+            return None
+        l00 = math.sqrt(a00)
+        l10, l20 = a01 / l00, a02 / l00
+        d1 = a11 - l10 * l10
+        if not d1 > 0.0:
+            return None
+        l11 = math.sqrt(d1)
+        l21 = (a12 - l20 * l10) / l11
+        d2 = a22 - l20 * l20 - l21 * l21
+        if not d2 > 0.0:
+            return None
+        l22 = math.sqrt(d2)
+        y0 = g[0] / l00
+        y1 = (g[1] - l10 * y0) / l11
+        y2 = (g[2] - l20 * y0 - l21 * y1) / l22
+        z2 = y2 / l22
+        z1 = (y1 - l21 * z2) / l11
+        return (y0 - l10 * z1 - l20 * z2) / l00, z1, z2
+    free = [j for j in range(3) if not fixed[j]]
+    n = len(free)
+    if n == 0:
+        return (0.0, 0.0, 0.0)
+    a = [[-hess[free[r]][free[c]] for c in range(n)] for r in range(n)]
+    low = [[0.0] * n for _ in range(n)]
+    for r in range(n):
+        for c in range(r + 1):
+            v = a[r][c] - sum(low[r][k] * low[c][k] for k in range(c))
+            if r == c:
+                if not v > 0.0:
+                    return None
+                low[r][r] = math.sqrt(v)
+            else:
+                low[r][c] = v / low[c][c]
+    y = [0.0] * n                           # low y = g, low^T z = y: z = (-hess)^-1 g
+    for r in range(n):
+        y[r] = (g[free[r]] - sum(low[r][k] * y[k] for k in range(r))) / low[r][r]
+    z = [0.0] * n
+    for r in reversed(range(n)):
+        z[r] = (y[r] - sum(low[k][r] * z[k] for k in range(r + 1, n))) / low[r][r]
+    step = [0.0, 0.0, 0.0]
+    for r, j in enumerate(free):
+        step[j] = z[r]
+    return step[0], step[1], step[2]
+
+
+def polish(at: Callable, starts: np.ndarray, sigma_p: float,
+           max_iterations: int = TOL.polish_iterations,
+           tolerance: float = TOL.polish_tolerance, drop: float = TOL.polish_drop,
+           slack: float = 1e-12,
+           exact: Optional[Callable] = None) -> Tuple[np.ndarray, float, float, int]:
+    """
+    Return (u*, density without scale, clearance sum, iterations): :func:`find_mode` per start.
+
+    The accelerated search of :func:`find_mode` (``accelerate=True``: Newton step within a
+    trust radius, else the lengthened mean-shift step, ascent check, bounds) run from each of
+    ``starts`` in turn (best first) on one point at a time, with ``at`` from
+    :func:`moment_point`; a later path stops from its third iteration on once its density is
+    below ``1 - drop`` times the best finished path's (find_mode compares paths running side
+    by side instead, and merges paths that meet). A step that lowers the density by less than
+    ``slack`` (relative) counts as an ascent (find_mode: 1e-12; float32 sums need more). With
+    ``exact(x) -> (density, clearance sum)`` the best path's end is evaluated by it.
+    Iterations: the longest path's. The multi-group path's polish (most queries have one
+    start): find_mode's vectorised bookkeeping costs more than the kernel sums at this size.
+    """
+    best = (None, -math.inf, 0.0)
+    longest = 0
+    for start in np.asarray(starts, dtype=np.float64).reshape(-1, 3):
+        floor = (1.0 - drop) * best[1] if drop > 0.0 else -math.inf
+        x = tuple(float(v) for v in start)
+        prev_x, prev_d, prev_ms = x, -math.inf, (0.0, 0.0, 0.0)
+        gain, trust = 1.0, float(sigma_p)
+        here = (x, -math.inf, 0.0)
+        it = 0
+        for it in range(1, max_iterations + 1):
+            dens, csum, grad, hess, target = at(x)
+            worse = dens < prev_d * (1.0 - slack)
+            if worse:       # last Newton step went downhill: take the mean-shift step instead
+                x = tuple(min(max(p + m, 0.0), 1.0) for p, m in zip(prev_x, prev_ms))
+                dens, csum, grad, hess, target = at(x)
+                gain, trust = 1.0, 0.25 * trust
+            else:
+                trust = min(2.0 * trust, sigma_p)
+            here = (x, dens, csum)
+            fixed = tuple((v <= 0.0 and d < 0.0) or (v >= 1.0 and d > 0.0)
+                          for v, d in zip(x, grad))
+            g = tuple(0.0 if f else d for f, d in zip(fixed, grad))
+            ms = tuple(0.0 if f else t - v for f, t, v in zip(fixed, target, x))
+            step = _newton_step(hess, g, fixed)
+            if step is None:
+                step = tuple(m * gain for m in ms)
+                length = math.sqrt(sum(v * v for v in step))
+                scale = min(1.0, trust / max(length, 1e-300))
+            else:
+                length = math.sqrt(sum(v * v for v in step))
+                scale = min(1.0, trust / length) if length > 0.0 else 1.0
+            gain = min(2.0 * gain, 1e6)
+            new = tuple(min(max(v + scale * d, 0.0), 1.0) for v, d in zip(x, step))
+            moved = max(abs(a - b) for a, b in zip(new, x))
+            prev_x, prev_d, prev_ms, x = x, dens, ms, new
+            if moved < tolerance or (it >= 3 and dens < floor):
+                break
+        longest = max(longest, it)
+        if here[1] > best[1]:
+            best = here
+    if exact is not None:
+        best = (best[0],) + exact(best[0])
+    return np.array(best[0]), float(best[1]), float(best[2]), longest
