@@ -192,10 +192,7 @@ def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):
         got, want = ext.query(f0), fresh.query(f0)
         ran += gidx.size > 1
         assert got.density == pytest.approx(want.density, rel=1e-9)
-        # the polish sums its moments in float32 (mode_search.moment_point): the extended
-        # density's kernels, in another order, move the answer by ~1e-7 box units (the
-        # polish stops at steps of 1e-5); a wrong kernel set moves it by far more
-        np.testing.assert_allclose(got.u, want.u, atol=1e-6)
+        np.testing.assert_allclose(got.u, want.u, atol=1e-9)
         _assert_exact(ext, f0, got)
     assert ran >= 3
     store.close()
