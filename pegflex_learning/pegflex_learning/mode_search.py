@@ -842,21 +842,26 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
             else:
                 trust = min(2.0 * trust, sigma_p)
             here = (x, dens, csum)
-            fixed = tuple((v <= 0.0 and d < 0.0) or (v >= 1.0 and d > 0.0)
-                          for v, d in zip(x, grad))
-            g = tuple(0.0 if f else d for f, d in zip(fixed, grad))
-            ms = tuple(0.0 if f else t - v for f, t, v in zip(fixed, target, x))
-            step = _newton_step(hess, g, fixed)
-            if step is None:
-                step = tuple(m * gain for m in ms)
-                length = math.sqrt(sum(v * v for v in step))
+            (x0, x1, x2), (g0, g1, g2), (t0, t1, t2) = x, grad, target
+            # a coordinate on a face whose gradient points outward stays fixed
+            f0 = (x0 <= 0.0 and g0 < 0.0) or (x0 >= 1.0 and g0 > 0.0)
+            f1 = (x1 <= 0.0 and g1 < 0.0) or (x1 >= 1.0 and g1 > 0.0)
+            f2 = (x2 <= 0.0 and g2 < 0.0) or (x2 >= 1.0 and g2 > 0.0)
+            ms = (0.0 if f0 else t0 - x0, 0.0 if f1 else t1 - x1, 0.0 if f2 else t2 - x2)
+            step = _newton_step(hess, (0.0 if f0 else g0, 0.0 if f1 else g1,
+                                       0.0 if f2 else g2), (f0, f1, f2))
+            if step is None:        # the mean-shift step, lengthened by the gain
+                s0, s1, s2 = ms[0] * gain, ms[1] * gain, ms[2] * gain
+                length = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
                 scale = min(1.0, trust / max(length, 1e-300))
             else:
-                length = math.sqrt(sum(v * v for v in step))
+                s0, s1, s2 = step
+                length = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
                 scale = min(1.0, trust / length) if length > 0.0 else 1.0
             gain = min(2.0 * gain, 1e6)
-            new = tuple(min(max(v + scale * d, 0.0), 1.0) for v, d in zip(x, step))
-            moved = max(abs(a - b) for a, b in zip(new, x))
+            new = (min(max(x0 + scale * s0, 0.0), 1.0), min(max(x1 + scale * s1, 0.0), 1.0),
+                   min(max(x2 + scale * s2, 0.0), 1.0))
+            moved = max(abs(new[0] - x0), abs(new[1] - x1), abs(new[2] - x2))
             prev_x, prev_d, prev_ms, x = x, dens, ms, new
             if moved < tolerance or (it >= 3 and dens < floor):
                 break
