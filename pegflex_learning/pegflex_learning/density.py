@@ -224,6 +224,27 @@ class QueryResult:
     iterations: int
 
 
+def carries_weight(log_mass: np.ndarray, groups: int) -> np.ndarray:
+    """
+    Return the truncation rule's mask: group masses above ``TOL.active_fraction`` x the mean.
+
+    ``log_mass`` (k,) the log masses ``log W_g + log Nd(f0; f_g, t_g^2)`` of k of the
+    ``groups`` groups (the others weigh too little to count, see :class:`FeatureIndex`);
+    raise QueryError('no_support') if none weighs anything. The masses relative to the
+    largest are exponentiated in float32 (the rule compares them with a threshold at least
+    ``1e-6 / groups`` of the largest: float32's 7 digits decide it but for masses within
+    1e-7 of the threshold; its SIMD exp is about four times numpy's float64 one without
+    AVX-512), those below exp(-87) taken at that value (no subnormals; each far below any
+    threshold).
+    """
+    top = float(log_mass.max()) if log_mass.size else -math.inf
+    if not math.isfinite(top):
+        raise QueryError('no_support', 'no particle carries weight near these features')
+    rel = np.maximum(log_mass - top, -87.0).astype(np.float32)
+    np.exp(rel, out=rel)
+    return rel > TOL.active_fraction * float(rel.sum(dtype=np.float64)) / groups
+
+
 @dataclass(frozen=True)
 class FeatureGroups:
     """
@@ -380,13 +401,8 @@ class FeatureIndex:
                     idx = np.concatenate([idx, self.tail])
                 idx = np.sort(idx) if idx.size else np.array([j])
                 lf = g.subset_log_factor(f0, idx)
-        log_mass = (g.log_mass if idx is None else g.log_mass[idx]) + lf
-        top = float(log_mass.max())
-        if not math.isfinite(top):
-            raise QueryError('no_support', 'no particle carries weight near these features')
-        rel = np.exp(log_mass - top)
-        keep = rel > TOL.active_fraction * rel.sum() / size
-        kept = np.flatnonzero(keep)
+        kept = np.flatnonzero(carries_weight(
+            (g.log_mass if idx is None else g.log_mass[idx]) + lf, size))
         return (kept if idx is None else idx[kept]), lf[kept]
 
     def _radius(self, j: int, e_j: float) -> Optional[float]:
@@ -412,6 +428,7 @@ class _ByGroup:
     base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
     table: np.ndarray      # (n, 11) moment_table(u, clearance)
     clear: np.ndarray      # (n,) mean clearance
+    single: bool           # every group has one kernel (start == arange)
 
 
 class CompoundKDE:
@@ -642,7 +659,9 @@ class CompoundKDE:
                                                                    + 1)),
                         u, u / s2, log_peak,
                         log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
-                        moment_table(u, self._mean_clear[ids]), self._mean_clear[ids])
+                        moment_table(u, self._mean_clear[ids]), self._mean_clear[ids],
+                        bool(ids.size == self.groups().log_mass.size
+                             and (np.diff(slot) == 1).all()))
         return m
 
     def _binned_grid(self, ids: np.ndarray, heights: np.ndarray, s: float,
@@ -791,12 +810,7 @@ class CompoundKDE:
             active[gidx] = True
             return lf, active
         lf = groups.log_factor(f0)
-        log_mass = groups.log_mass + lf
-        top = float(log_mass.max())
-        if not math.isfinite(top):
-            raise QueryError('no_support', 'no particle carries weight near these features')
-        rel = np.exp(log_mass - top)
-        return lf, rel > TOL.active_fraction * rel.sum() / rel.size
+        return lf, carries_weight(groups.log_mass + lf, lf.size)
 
     def _conditional(self, lf: np.ndarray, active_groups: np.ndarray) -> Conditional:
         """Return the mixture over u of the weighted kernels of the active groups."""
@@ -958,20 +972,24 @@ class CompoundKDE:
             lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
             lf_all[gidx] = lf - top
             extra = lf_all[m.slot]
-            ids, u, u_over_s2, table, clear, base, peak = (
-                m.ids, m.u, m.u_over_s2, m.table, m.clear, m.base, m.log_peak)
+            pos = None
+        elif m.single:                      # one kernel per group (per-particle features)
+            pos, extra = gidx, lf - top
         else:                               # the active groups' runs only
             lo, hi = m.start[gidx], m.start[gidx + 1]
             lengths = hi - lo
             ends = np.cumsum(lengths)
             pos = np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))
             extra = np.repeat(lf - top, lengths)
+
+        def take(a: np.ndarray) -> np.ndarray:
             # np.take on rows: several times faster than fancy indexing for (n, 11) tables
-            ids, u, u_over_s2, table, clear, base, peak = (np.take(a, pos, axis=0) for a in (
-                m.ids, m.u, m.u_over_s2, m.table, m.clear, m.base, m.log_peak))
-        base = base + extra
+            return a if pos is None else np.take(a, pos, axis=0)
+        u_over_s2, table, clear = take(m.u_over_s2), take(m.table), take(m.clear)
+        base = take(m.base) + extra
         s = float(self.kernels.s[0])
         grids = self._group_grids()
+        peak = None
         if grids is not None:
             rows, n = grids
             mass = groups.log_mass[gidx] + lf
@@ -986,10 +1004,12 @@ class CompoundKDE:
             grid = grid.reshape((n + 1,) * 3).astype(np.float64)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
-            grid = self._binned_grid(ids, np.exp(peak + extra), s, n)
+            peak = take(m.log_peak) + extra
+            grid = self._binned_grid(take(m.ids), np.exp(peak), s, n)
         starts = grid_maxima_starts(grid)
-        if starts is None:
-            starts = np.clip(u[int(np.argmax(peak + extra))], 0.0, 1.0)[None]
+        if starts is None:                  # the heaviest kernel's centre
+            peak = take(m.log_peak) + extra if peak is None else peak
+            starts = np.clip(take(m.u)[int(np.argmax(peak))], 0.0, 1.0)[None]
         at, exact = moment_point(u_over_s2, base, table, clear, s * s)
         u, dens, csum, it = polish(at, starts, self.config.sigma_p, slack=TOL.polish_slack,
                                    exact=exact)
