@@ -567,20 +567,27 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
 
 def smooth_nodes(g: np.ndarray, s: float, n: int) -> np.ndarray:
     """
-    Return (groups, n+1, n+1, n+1): binned node grids (groups, big, big, big) smoothed.
+    Return (groups, n+1, n+1, n+1) float32: binned node grids (groups, big, big, big) smoothed.
 
     The smoothing of :func:`node_grids` (a Gaussian of variance ``s^2 - h^2 / 6`` per axis,
-    the padding cropped), for grids binned elsewhere (:func:`node_binning`).
+    the padding cropped), for grids binned elsewhere (:func:`node_binning`). Per group, three
+    float32 matrix products, each contracting the grid's leading axis into its last: the
+    grid only places the starts (float32's 7 digits are plenty), and these are about twice
+    as fast as float64 products batched over groups.
     """
-    pad = (g.shape[1] - n - 1) // 2
-    big = g.shape[1]
+    groups, big = g.shape[0], g.shape[1]
+    pad = (big - n - 1) // 2
+    m = n + 1
     var = (s * n) ** 2 - 1.0 / 6.0
-    taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2
-                  / var)                          # (nodes, bins)
-    g = np.matmul(g, taps.T)                      # axis 3
-    g = np.matmul(taps, g)                        # axis 2 (batched over groups and axis 1)
-    g = np.matmul(taps, g.transpose(0, 2, 1, 3)).transpose(0, 2, 1, 3)
-    return np.ascontiguousarray(g)
+    taps = np.exp(-0.5 * (np.arange(m)[:, None] + pad - np.arange(big)[None, :]) ** 2
+                  / var).astype(np.float32)            # (nodes, bins)
+    out = np.empty((groups, m, m, m), dtype=np.float32)
+    for k in range(groups):
+        a = np.asarray(g[k], dtype=np.float32).reshape(big * big, big) @ taps.T  # (b0, b1, m2)
+        a = taps @ a.reshape(big, big, m).transpose(1, 0, 2).reshape(big, big * m)  # (m1, b0, m2)
+        a = taps @ a.reshape(m, big, m).transpose(1, 0, 2).reshape(big, m * m)  # (m0, m1, m2)
+        out[k] = a.reshape(m, m, m)
+    return out
 
 
 def node_binning(u: np.ndarray, s: float, n: int):

@@ -163,7 +163,9 @@ def test_sparse_binning_is_the_direct_binning():
         p, big = node_binning(u, s, n)
         got = smooth_nodes((p @ heights).reshape(1, big, big, big), s, n)[0]
         want = node_grids(u, heights, np.zeros(3000, dtype=np.int64), 1, s, n)[0]
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * want.max())
+        # both smoothed in float32 (mode_search.smooth_nodes): the binned grids, equal to
+        # ~1e-16, may round one float32 step apart
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * want.max())
 
 
 def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):

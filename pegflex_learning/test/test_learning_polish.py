@@ -4,7 +4,8 @@
 import numpy as np
 from pegflex_learning.mixture import Conditional, TOL
 from pegflex_learning.mode_search import (_derivatives, _grid_maxima, _newton_step, find_mode,
-                                          grid_maxima_starts, moment_point, moment_table, polish)
+                                          grid_maxima_starts, moment_point, moment_table, polish,
+                                          smooth_nodes)
 import pytest
 
 
@@ -120,3 +121,17 @@ def test_polish_finds_find_modes_maximum(seed):
     assert dens >= want_d * (1.0 - 1e-7)
     if dens <= want_d * (1.0 + 1e-6):               # the same maximum, not a better one
         assert np.abs(got - want).max() <= 1e-4
+
+
+@pytest.mark.parametrize('s, n, groups', [(0.05, 20, 1), (0.08, 13, 3)])
+def test_grid_smoothing_is_the_separable_gaussian(s, n, groups):
+    rng = np.random.default_rng(9)
+    big = n + 1 + 2 * 4
+    g = rng.uniform(0.0, 1.0, (groups, big, big, big))
+    pad = (big - n - 1) // 2
+    var = (s * n) ** 2 - 1.0 / 6.0
+    taps = np.exp(-0.5 * (np.arange(n + 1)[:, None] + pad - np.arange(big)[None, :]) ** 2 / var)
+    want = np.einsum('ai,bj,ck,gijk->gabc', taps, taps, taps, g)   # float64, every term
+    got = smooth_nodes(g, s, n)
+    assert got.dtype == np.float32 and got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-5)
