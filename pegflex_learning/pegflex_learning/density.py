@@ -295,7 +295,10 @@ class FeatureGroups:
     def log_factor(self, f0: np.ndarray) -> np.ndarray:
         """Return (G,) log Nd(f0; f_g, t_g^2); raise QueryError('no_support') if none."""
         f0c = np.asarray(f0, dtype=np.float64) - self.f_mean
-        e = (self.fn2 - 2.0 * (self.fc @ f0c) + float(f0c @ f0c)) * self.inv2t2
+        e = self.fc @ (-2.0 * f0c)          # in place from here: |f_g - f0|^2 / 2 t_g^2
+        e += self.fn2
+        e += float(f0c @ f0c)
+        e *= self.inv2t2
         np.maximum(e, 0.0, out=e)
         e_min = float(e.min())
         if not e_min <= TOL.max_exponent:
@@ -306,7 +309,10 @@ class FeatureGroups:
     def subset_log_factor(self, f0: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Return log Nd(f0; f_g, t_g^2) for the groups ``idx`` (as :meth:`log_factor`)."""
         f0c = np.asarray(f0, dtype=np.float64) - self.f_mean
-        e = (self.fn2[idx] - 2.0 * (self.fc[idx] @ f0c) + float(f0c @ f0c)) * self.inv2t2[idx]
+        e = np.take(self.fc, idx, axis=0) @ (-2.0 * f0c)
+        e += np.take(self.fn2, idx)
+        e += float(f0c @ f0c)
+        e *= np.take(self.inv2t2, idx)
         np.maximum(e, 0.0, out=e)
         return np.subtract(self.log_norm[idx], e, out=e)
 
@@ -350,11 +356,13 @@ class FeatureIndex:
         if sample is not None:
             self.sample, self.picked = sample
         elif self.tree.n > TOL.scan_sample:
-            pick = np.sort(np.random.default_rng(0).choice(self.tree.n, TOL.scan_sample,
-                                                           replace=False))
-            self.sample, self.picked = cKDTree(self.tree.data[pick]), pick
+            self.picked = np.sort(np.random.default_rng(0).choice(self.tree.n, TOL.scan_sample,
+                                                                  replace=False))
+            self.sample = np.ascontiguousarray(self.tree.data[self.picked])
         else:
-            self.sample, self.picked = self.tree, np.arange(self.tree.n)
+            self.sample, self.picked = np.ascontiguousarray(self.tree.data), \
+                np.arange(self.tree.n)
+        self.sample_n2 = np.einsum('ij,ij->i', self.sample, self.sample)
         finite = groups.log_mass[np.isfinite(groups.log_mass)]
         self.log_w_max = float(finite.max()) if finite.size else -math.inf
 
@@ -370,10 +378,15 @@ class FeatureIndex:
         g = self.groups
         f0c = np.asarray(f0, dtype=np.float64) - g.f_mean
         size = g.log_mass.size
-        dist, js = self.sample.query(f0c, k=1)
-        radius = self._radius(int(self.picked[int(js)]), float(dist) ** 2 * self.inv2t2)
-        if radius is None or (int(self.sample.query_ball_point(f0c, radius, return_length=True))
-                              * TOL.scan_fraction > self.sample.n):
+        # the sample's squared distances, brute force (at most TOL.scan_sample rows: a few
+        # array calls, where two tree searches in many dimensions cost more)
+        d2 = self.sample @ (-2.0 * f0c)
+        d2 += self.sample_n2
+        d2 += float(f0c @ f0c)
+        js = int(np.argmin(d2))
+        radius = self._radius(int(self.picked[js]), max(float(d2[js]), 0.0) * self.inv2t2)
+        if radius is None or (int(np.count_nonzero(d2 <= radius * radius)) * TOL.scan_fraction
+                              > d2.size):
             # the nearest group weighs 0 (no cut-off known), or most groups are inside the ball
             # (per-particle features of a few objects): scan them all (same rule, same result)
             idx = None
