@@ -944,8 +944,10 @@ class CompoundKDE:
             u, log_d, clearance, particles, kernels, it = self.group_mode(g)
             return QueryResult(self.config.box.unstandardise(u), u.copy(),
                                math.exp(log_d + float(lf[0])), clearance, particles, kernels, it)
-        if self._plateau and int(self.groups().size[gidx].sum()) > TOL.merge_above:
-            return self._multi_query(gidx, lf)
+        if self._plateau:
+            kernels = int(np.take(self.groups().size, gidx).sum())
+            if kernels > TOL.merge_above:
+                return self._multi_query(gidx, lf, kernels)
         return self._general_query(gidx, lf)
 
     def _general_query(self, gidx: np.ndarray, lf_active: np.ndarray) -> QueryResult:
@@ -961,7 +963,7 @@ class CompoundKDE:
                            float(dens) * math.exp(cond.log_scale), clearance,
                            int(round(float(cond.count.sum()))), len(cond), it)
 
-    def _multi_query(self, gidx: np.ndarray, lf: np.ndarray) -> QueryResult:
+    def _multi_query(self, gidx: np.ndarray, lf: np.ndarray, kernels: int) -> QueryResult:
         """
         Return the argmax of a mixture of several groups of raw particles (one bandwidth s).
 
@@ -980,8 +982,8 @@ class CompoundKDE:
         """
         groups = self.groups()
         m = self._by_group()
-        top = float((lf + self._log_w_max[gidx]).max())  # log_a below this: no overflow
-        if int(groups.size[gidx].sum()) >= TOL.all_kernels * m.ids.size:
+        top = float((lf + np.take(self._log_w_max, gidx)).max())  # log_a below: no overflow
+        if kernels >= TOL.all_kernels * m.ids.size:
             lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
             lf_all[gidx] = lf - top
             extra = lf_all[m.slot]
@@ -1018,7 +1020,9 @@ class CompoundKDE:
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
             peak = take(m.log_peak) + extra
-            grid = self._binned_grid(take(m.ids), np.exp(peak), s, n)
+            # float32 heights for the start grid (below exp(-87) taken at it: no subnormals)
+            grid = self._binned_grid(take(m.ids), np.exp(np.maximum(peak, -87.0).astype(
+                np.float32)), s, n)
         starts = grid_maxima_starts(grid)
         if starts is None:                  # the heaviest kernel's centre
             peak = take(m.log_peak) + extra if peak is None else peak
@@ -1026,7 +1030,6 @@ class CompoundKDE:
         at, exact = moment_point(u_over_s2, base, table, clear, s * s)
         u, dens, csum, it = polish(at, starts, self.config.sigma_p, slack=TOL.polish_slack,
                                    exact=exact)
-        kernels = int(groups.size[gidx].sum())
-        particles = int(round(float(self._group_count[gidx].sum())))
+        particles = int(round(float(np.take(self._group_count, gidx).sum())))
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)
