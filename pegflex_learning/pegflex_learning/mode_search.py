@@ -826,18 +826,23 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
     below ``1 - drop`` times the best finished path's (find_mode compares paths running side
     by side instead, and merges paths that meet). A step that lowers the density by less than
     ``slack`` (relative) counts as an ascent (find_mode: 1e-12; float32 sums need more). With
-    ``exact(x) -> (density, clearance sum)`` the best path's end is evaluated by it.
+    ``exact(x) -> (density, clearance sum)`` the best path's end is evaluated by it, and a
+    path converging quadratically ends one evaluation early: after two full Newton steps
+    (inside the trust radius and the box) of lengths L' > L with L^3 / L'^2 (the next step's
+    length under quadratic convergence) below a tenth of ``tolerance``, the point after the
+    second is taken if ``exact`` finds it no lower (else the search goes on from it).
     Iterations: the longest path's. The multi-group path's polish (most queries have one
     start): find_mode's vectorised bookkeeping costs more than the kernel sums at this size.
     """
-    best = (None, -math.inf, 0.0)
+    best, best_exact = (None, -math.inf, 0.0), False
     longest = 0
     for start in np.asarray(starts, dtype=np.float64).reshape(-1, 3):
         floor = (1.0 - drop) * best[1] if drop > 0.0 else -math.inf
         x = tuple(float(v) for v in start)
         prev_x, prev_d, prev_ms = x, -math.inf, (0.0, 0.0, 0.0)
         gain, trust = 1.0, float(sigma_p)
-        here = (x, -math.inf, 0.0)
+        here, here_exact = (x, -math.inf, 0.0), False
+        newton = None       # the last full Newton step's length
         it = 0
         for it in range(1, max_iterations + 1):
             dens, csum, grad, hess, target = at(x)
@@ -872,9 +877,18 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
             prev_x, prev_d, prev_ms, x = x, dens, ms, new
             if moved < tolerance or (it >= 3 and dens < floor):
                 break
+            full = (step is not None and scale == 1.0 and not worse
+                    and new == (x0 + s0, x1 + s1, x2 + s2))
+            if (exact is not None and full and newton is not None and length < newton
+                    and length ** 3 < 0.1 * tolerance * newton ** 2):
+                d_new, c_new = exact(new)   # converged: the next step would be below tolerance
+                if d_new >= dens * (1.0 - slack):
+                    here, here_exact = (new, d_new, c_new), True
+                    break
+            newton = length if full else None
         longest = max(longest, it)
         if here[1] > best[1]:
-            best = here
-    if exact is not None:
+            best, best_exact = here, here_exact
+    if exact is not None and not best_exact:
         best = (best[0],) + exact(best[0])
     return np.array(best[0]), float(best[1]), float(best[2]), longest

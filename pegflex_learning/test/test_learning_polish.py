@@ -135,3 +135,27 @@ def test_grid_smoothing_is_the_separable_gaussian(s, n, groups):
     got = smooth_nodes(g, s, n)
     assert got.dtype == np.float32 and got.shape == want.shape
     np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_a_converged_path_ends_one_evaluation_early_at_the_same_point():
+    rng = np.random.default_rng(31)
+    saved = 0
+    for trial in range(12):
+        u, log_a, clear, s2 = _mixture(rng, centres=2)
+        at, exact = _moments(u, log_a, clear, s2)
+        calls = []
+
+        def counted(x, calls=calls, at=at):
+            calls.append(x)
+            return at(x)
+        start = rng.uniform(0.2, 0.8, (1, 3))
+        early = polish(counted, start, 0.05, slack=TOL.polish_slack, exact=exact)
+        n_early = len(calls)
+        calls.clear()
+        full = polish(counted, start, 0.05, slack=TOL.polish_slack)   # ends on its own test
+        # the same point: the early end takes the point the full search evaluates last
+        np.testing.assert_array_equal(early[0], full[0])
+        assert early[1] == pytest.approx(full[1], rel=1e-6)    # float64 against float32 sums
+        assert n_early <= len(calls)
+        saved += len(calls) - n_early
+    assert saved >= 6                   # most paths ended one evaluation early
