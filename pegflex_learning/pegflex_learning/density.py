@@ -986,7 +986,7 @@ class CompoundKDE:
         if kernels >= TOL.all_kernels * m.ids.size:
             lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
             lf_all[gidx] = lf - top
-            extra = lf_all[m.slot]
+            extra = lf_all if m.single else lf_all[m.slot]    # single: slot is arange
             pos = None
         elif m.single:                      # one kernel per group (per-particle features)
             pos, extra = gidx, lf - top
