@@ -366,9 +366,11 @@ def _write(args, rows, inserts, load, cases):
                   'answered from the mode of that group, searched once per density; several '
                   'groups of raw particles take the multi-group path (start grid combined from '
                   'cached per-group grids, or, with per-particle features, binned by one sparse '
-                  'product whose binning is built once per density; exact Newton polish over '
-                  'every active kernel, kept in group order once per density); groups carrying '
-                  'weight are found through a k-d tree over the group features above 64 groups.',
+                  'product whose binning is built once per density; Newton polish over every '
+                  'active kernel, one start at a time, its moments from float32 exponentials '
+                  'summed in float64, the answer evaluated in float64; kernels kept in group '
+                  'order once per density); groups carrying weight are found through a k-d '
+                  'tree over the group features above 64 groups.',
                   '', 'Server ready: from its start until it logs "density_server ready" and '
                   'answers (the store read and the density built); warmed: until its '
                   'background search of the modes, binnings and k-d tree of the groups is done '
