@@ -439,7 +439,8 @@ class _ByGroup:
     u_over_s2: np.ndarray  # (n, 3) u / s^2
     log_peak: np.ndarray   # (n,) log w + log N3 peak
     base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
-    table: np.ndarray      # (n, 11) moment_table(u, clearance)
+    table: np.ndarray      # (n, 11) moment_table(u, clearance): rows, for gathers
+    columns: np.ndarray    # (11, n) the same by columns: the every-kernel product, read faster
     clear: np.ndarray      # (n,) mean clearance
     single: bool           # every group has one kernel (start == arange)
 
@@ -667,12 +668,13 @@ class CompoundKDE:
                     u = self.kernels.u[ids]
                     s2 = float(self._s2[0])
                     log_peak = self._log_w[ids] + np.log(self._norm[ids])
+                    table = moment_table(u, self._mean_clear[ids])
                     m = self._sorted = _ByGroup(
                         ids, slot, np.searchsorted(slot, np.arange(self.groups().log_mass.size
                                                                    + 1)),
                         u, u / s2, log_peak,
                         log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
-                        moment_table(u, self._mean_clear[ids]), self._mean_clear[ids],
+                        table, np.ascontiguousarray(table.T), self._mean_clear[ids],
                         bool(ids.size == self.groups().log_mass.size
                              and (np.diff(slot) == 1).all()))
         return m
@@ -1000,7 +1002,8 @@ class CompoundKDE:
         def take(a: np.ndarray) -> np.ndarray:
             # np.take on rows: several times faster than fancy indexing for (n, 11) tables
             return a if pos is None else np.take(a, pos, axis=0)
-        u_over_s2, table, clear = take(m.u_over_s2), take(m.table), take(m.clear)
+        u_over_s2, clear = take(m.u_over_s2), take(m.clear)
+        table = m.columns if pos is None else take(m.table).T
         base = take(m.base) + extra
         s = float(self.kernels.s[0])
         grids = self._group_grids()

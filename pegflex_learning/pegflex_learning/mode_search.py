@@ -693,7 +693,9 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
 
     For kernels of one bandwidth s: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over
     every kernel, from ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)``
-    and ``table`` (:func:`moment_table`, (n, 11)); one product with the table gives ``M0 =
+    and ``table`` (11, n) (:func:`moment_table` transposed: a view of its rows, or a copy laid
+    out by columns, which numpy's product reads several times faster over large n); one
+    product with the table gives ``M0 =
     sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i u_i^T`` and the clearance sum, and
     ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x M1^T + M0 x x^T) / s^4 - M0 / s^2
     I``, the mean-shift target ``M1 / M0``.
@@ -727,7 +729,7 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
         e32 = e.astype(np.float32)
         np.exp(e32, out=e32)
         m0, a0, a1, a2, q00, q01, q02, q11, q12, q22, csum = (
-            e32.astype(np.float64) @ table).tolist()
+            table @ e32.astype(np.float64)).tolist()
         scale = math.exp(top - (x0 * x0 + x1 * x1 + x2 * x2) * half)
         si, si2 = scale * inv, scale * inv2
         grad = ((a0 - m0 * x0) * si, (a1 - m0 * x1) * si, (a2 - m0 * x2) * si)
