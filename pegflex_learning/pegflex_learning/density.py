@@ -230,18 +230,21 @@ def carries_weight(log_mass: np.ndarray, groups: int) -> np.ndarray:
 
     ``log_mass`` (k,) the log masses ``log W_g + log Nd(f0; f_g, t_g^2)`` of k of the
     ``groups`` groups (the others weigh too little to count, see :class:`FeatureIndex`);
-    raise QueryError('no_support') if none weighs anything. The masses relative to the
-    largest are exponentiated in float32 (the rule compares them with a threshold at least
-    ``1e-6 / groups`` of the largest: float32's 7 digits decide it but for masses within
+    raise QueryError('no_support') if none weighs anything. Beyond 1024 masses, those relative
+    to the largest are exponentiated in float32 (the rule compares them with a threshold at
+    least ``1e-6 / groups`` of the largest: float32's 7 digits decide it but for masses within
     1e-7 of the threshold; its SIMD exp is about four times numpy's float64 one without
     AVX-512), those below exp(-87) taken at that value (no subnormals; each far below any
-    threshold).
+    threshold); fewer take float64 (the casts would cost more than they save).
     """
     top = float(log_mass.max()) if log_mass.size else -math.inf
     if not math.isfinite(top):
         raise QueryError('no_support', 'no particle carries weight near these features')
-    rel = np.maximum(log_mass - top, -87.0).astype(np.float32)
-    np.exp(rel, out=rel)
+    if log_mass.size <= 1024:
+        rel = np.exp(log_mass - top)
+    else:
+        rel = np.maximum(log_mass - top, -87.0).astype(np.float32)
+        np.exp(rel, out=rel)
     return rel > TOL.active_fraction * float(rel.sum(dtype=np.float64)) / groups
 
 

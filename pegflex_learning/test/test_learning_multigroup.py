@@ -253,3 +253,20 @@ def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
 def ExperienceArrays_from(exp):  # noqa: N802 - a column view of one experience
     from pegflex_learning.store import ExperienceArrays
     return ExperienceArrays.from_experiences([exp])
+
+
+def test_the_truncation_rule_in_float32_keeps_the_float64_rules_groups():
+    from pegflex_learning.density import carries_weight
+    rng = np.random.default_rng(70)
+    for size in (5000, 100000):
+        log_mass = rng.normal(0.0, 6.0, size) - rng.exponential(20.0, size)
+        log_mass[rng.integers(0, size, 10)] = -np.inf           # groups of weight 0
+        got = carries_weight(log_mass, size)
+        rel = np.exp(log_mass - log_mass.max())                 # the rule in float64
+        threshold = TOL.active_fraction * rel.sum() / size
+        want = rel > threshold
+        near = np.abs(rel / threshold - 1.0) < 1e-5             # float32 may differ only here
+        np.testing.assert_array_equal(got[~near], want[~near])
+        assert want.sum() > 100 and (~want).sum() > 100        # the rule cut something
+    with pytest.raises(QueryError):
+        carries_weight(np.full(3000, -np.inf), 3000)
