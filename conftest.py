@@ -217,12 +217,49 @@ class RosClient:
         return future.result()
 
     def close(self) -> None:
-        """Shut the executor down, join it, then destroy the node and the context."""
+        """
+        Shut the executor down, join it, let the graph settle, destroy the node and context.
+
+        Settle: the node's view of the graph (nodes, topics, services) unchanged for
+        :data:`GRAPH_QUIET` s, at most :data:`GRAPH_SETTLE` s. Fast DDS 2.14 (rmw_fastrtps,
+        Jazzy) livelocks destroying a participant while a discovery callback about a peer
+        that just left is in flight: ``DomainParticipantImpl::set_listener`` busy-waits for the
+        callback, holding the mutex the callback needs to finish (eProsima/Fast-DDS#6513
+        describes the busy wait). A fresh-clone run hung so for 10 minutes, at 91 % CPU, in
+        ``rcl_node_fini`` after test_replay_skips_a_topic_whose_type_is_not_installed, whose
+        replay process had exited a moment before (gdb: the main thread in ``set_listener``,
+        a ``dds.udp`` thread in ``onReaderDiscovery`` waiting on the mutex). The peers that
+        left before the test ended are then removed before the participant is.
+        """
         import rclpy
         self.executor.shutdown()
         self._thread.join(10)
+        _settle_graph(self.node)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+#: [s] the graph unchanged this long counts as settled (RosClient.close)
+GRAPH_QUIET = 0.25
+#: [s] longest wait for it
+GRAPH_SETTLE = 3.0
+
+
+def _settle_graph(node) -> None:
+    """Wait until ``node``'s view of the graph has not changed for GRAPH_QUIET s (bounded)."""
+    def view():
+        return (sorted(node.get_node_names_and_namespaces()),
+                sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()),
+                sorted((n, tuple(t)) for n, t in node.get_service_names_and_types()))
+    deadline = time.monotonic() + GRAPH_SETTLE
+    last, since = view(), time.monotonic()
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        now = view()
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= GRAPH_QUIET:
+            return
 
 
 @pytest.fixture

@@ -340,10 +340,12 @@ class FeatureIndex:
     ``(2 pi s^2)^-3/2``, so leaving the dropped groups out lowers ``d(cp, f0)`` at any cp by
     less than ``TOL.active_fraction * A * (2 pi s_min^2)^-3/2`` (1e-6 of the total mass, spread
     as the narrowest kernel at its peak). When more than ``1 / TOL.scan_fraction`` of the
-    groups lie inside the ball (per-particle features of a few objects; counted on a sample of
-    ``TOL.scan_sample`` groups), every group is scanned instead (listing them costs more; same
-    rule, same result). Groups added after the tree was
-    built (:meth:`CompoundKDE.extended`) are scanned always (``tail``).
+    groups lie inside the ball (per-particle features of a few objects; counted by brute-force
+    distances on a sample of ``TOL.scan_sample`` groups, in the ball of the sample's nearest
+    group, which holds the nearest group's ball), every group is scanned instead (listing them
+    costs more; same rule, same result). Groups added after the tree was built
+    (:meth:`CompoundKDE.extended`, which hands over ``tree`` and ``sample``: the sample's
+    features and group indices) are scanned always (``tail``).
     """
 
     def __init__(self, groups: FeatureGroups, tree: Optional[object] = None,

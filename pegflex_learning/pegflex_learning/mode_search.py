@@ -695,10 +695,9 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
     every kernel, from ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)``
     and ``table`` (11, n) (:func:`moment_table` transposed: a view of its rows, or a copy laid
     out by columns, which numpy's product reads several times faster over large n); one
-    product with the table gives ``M0 =
-    sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i u_i^T`` and the clearance sum, and
-    ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T - x M1^T + M0 x x^T) / s^4 - M0 / s^2
-    I``, the mean-shift target ``M1 / M0``.
+    product with the table gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
+    u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T -
+    x M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``.
 
     ``at(x)`` (x: 3 floats) returns (density, clearance sum, gradient (3,), Hessian rows (3,
     3), target (3,)) as floats for :func:`polish`: the exponents in float64 (relative to their
@@ -707,10 +706,9 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
     faster), the product with the table in float64 (the raw moments cancel by ~(|u| / s)^2 in
     the Hessian: float32 sums lost 0.2 % of it), the 3 x 3 algebra on floats. Its quantities
     are good to about 1e-7 relative (the heights'), its point to far below
-    ``TOL.polish_tolerance``;
-    ``exact(x)`` returns the density and clearance sum (``clear (n,)``) in float64 (the
-    answer's). Written
-    here because numpy/scipy have no Gaussian-mixture derivative routine.
+    ``TOL.polish_tolerance``; ``exact(x)`` returns the density and clearance sum (``clear
+    (n,)``) in float64 (the answer's). Written here because numpy/scipy have no
+    Gaussian-mixture derivative routine.
     """
     half = 0.5 / s2
     inv, inv2 = 1.0 / s2, 1.0 / (s2 * s2)
