@@ -825,7 +825,7 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
     :func:`moment_point`; a later path stops from its third iteration on once its density is
     below ``1 - drop`` times the best finished path's (find_mode compares paths running side
     by side instead, and merges paths that meet). A step that lowers the density by less than
-    ``slack`` (relative) counts as an ascent (find_mode: 1e-12; float32 sums need more). With
+    ``slack`` (relative) counts as an ascent (find_mode: 1e-12; float32 heights need more). With
     ``exact(x) -> (density, clearance sum)`` the best path's end is evaluated by it, and a
     path converging quadratically ends one evaluation early: after two full Newton steps
     (inside the trust radius and the box) of lengths L' > L with L^3 / L'^2 (the next step's
