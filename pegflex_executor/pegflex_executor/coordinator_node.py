@@ -102,6 +102,8 @@ class SerialisedActionClient(ActionClient):
 
 #: the sources the experience store accepts (pegflex_learning.store.SOURCES)
 EXPERIENCE_SOURCES = ('sim', 'real')
+#: [s] a wait whose server left the graph still takes an answer arriving this much later
+GONE_GRACE = 1.0
 
 
 class Coordinator(Node):
@@ -324,7 +326,11 @@ class Coordinator(Node):
         """
         Block the worker on futures; the first one's result, or None after ``timeout`` s.
 
-        ``alive()``, when given, is asked every 0.5 s; the wait ends (None) once it is False.
+        ``alive()``, when given, is asked every 0.5 s; once it is False the wait ends (None)
+        after at most :data:`GONE_GRACE` s more: an answer the server sent just before it left
+        the graph may still be on its way to the executor (arm_sim's SIGINT sends the goal's
+        CANCELED result, then leaves; a fresh-clone run reported "went away" instead of the
+        arm's reason, the graph's removal having been seen first).
         """
         futures = futures if isinstance(futures, list) else [futures]
         event = threading.Event()
@@ -340,7 +346,10 @@ class Coordinator(Node):
         try:  # the slices only guard against a done callback the executor never ran
             while answered() is None and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
-                if remaining <= 0.0 or (alive is not None and not alive()):
+                if remaining <= 0.0:
+                    break
+                if alive is not None and not alive():
+                    event.wait(min(remaining, GONE_GRACE))
                     break
                 event.wait(min(remaining, 0.5))
         finally:
