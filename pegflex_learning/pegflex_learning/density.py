@@ -1024,7 +1024,7 @@ class CompoundKDE:
                 full = np.zeros(rows.shape[0], dtype=np.float32)
                 full[gidx[heavy]] = rel
                 grid = full @ rows
-            grid = grid.reshape((n + 1,) * 3).astype(np.float64)
+            grid = grid.reshape((n + 1,) * 3)     # float32: grid_maxima_starts reads float64
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
             peak = take(m.log_peak) + extra

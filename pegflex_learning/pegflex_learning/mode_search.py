@@ -759,56 +759,36 @@ def _newton_step(hess: Tuple, g: Tuple[float, float, float],
 
     None when the Hessian restricted to the free coordinates is not negative definite (its
     negative has no Cholesky factor: the test ``eigvalsh(h).max() < 0`` of :func:`find_mode`);
-    fixed coordinates take no step. A 3 x 3 Cholesky on floats, written out because
+    fixed coordinates take no step (their rows and columns replaced by ``-I``'s, as
+    find_mode does, and their gradient by 0). A 3 x 3 Cholesky on floats, written out because
     numpy.linalg's per-call cost is most of the work at this size.
     """
-    if not (fixed[0] or fixed[1] or fixed[2]):     # the usual case, written out
-        a00, a01, a02 = -hess[0][0], -hess[0][1], -hess[0][2]
-        a11, a12, a22 = -hess[1][1], -hess[1][2], -hess[2][2]
-        if not a00 > 0.0:
-            return None
-        l00 = math.sqrt(a00)
-        l10, l20 = a01 / l00, a02 / l00
-        d1 = a11 - l10 * l10
-        if not d1 > 0.0:
-            return None
-        l11 = math.sqrt(d1)
-        l21 = (a12 - l20 * l10) / l11
-        d2 = a22 - l20 * l20 - l21 * l21
-        if not d2 > 0.0:
-            return None
-        l22 = math.sqrt(d2)
-        y0 = g[0] / l00
-        y1 = (g[1] - l10 * y0) / l11
-        y2 = (g[2] - l20 * y0 - l21 * y1) / l22
-        z2 = y2 / l22
-        z1 = (y1 - l21 * z2) / l11
-        return (y0 - l10 * z1 - l20 * z2) / l00, z1, z2
-    free = [j for j in range(3) if not fixed[j]]
-    n = len(free)
-    if n == 0:
-        return (0.0, 0.0, 0.0)
-    a = [[-hess[free[r]][free[c]] for c in range(n)] for r in range(n)]
-    low = [[0.0] * n for _ in range(n)]
-    for r in range(n):
-        for c in range(r + 1):
-            v = a[r][c] - sum(low[r][k] * low[c][k] for k in range(c))
-            if r == c:
-                if not v > 0.0:
-                    return None
-                low[r][r] = math.sqrt(v)
-            else:
-                low[r][c] = v / low[c][c]
-    y = [0.0] * n                           # low y = g, low^T z = y: z = (-hess)^-1 g
-    for r in range(n):
-        y[r] = (g[free[r]] - sum(low[r][k] * y[k] for k in range(r))) / low[r][r]
-    z = [0.0] * n
-    for r in reversed(range(n)):
-        z[r] = (y[r] - sum(low[k][r] * z[k] for k in range(r + 1, n))) / low[r][r]
-    step = [0.0, 0.0, 0.0]
-    for r, j in enumerate(free):
-        step[j] = z[r]
-    return step[0], step[1], step[2]
+    if fixed[0] or fixed[1] or fixed[2]:
+        hess = tuple(tuple(-1.0 if (r == c and fixed[r]) else
+                           0.0 if (fixed[r] or fixed[c]) else hess[r][c] for c in range(3))
+                     for r in range(3))
+        g = tuple(0.0 if fixed[r] else g[r] for r in range(3))
+    a00, a01, a02 = -hess[0][0], -hess[0][1], -hess[0][2]
+    a11, a12, a22 = -hess[1][1], -hess[1][2], -hess[2][2]
+    if not a00 > 0.0:
+        return None
+    l00 = math.sqrt(a00)
+    l10, l20 = a01 / l00, a02 / l00
+    d1 = a11 - l10 * l10
+    if not d1 > 0.0:
+        return None
+    l11 = math.sqrt(d1)
+    l21 = (a12 - l20 * l10) / l11
+    d2 = a22 - l20 * l20 - l21 * l21
+    if not d2 > 0.0:
+        return None
+    l22 = math.sqrt(d2)
+    y0 = g[0] / l00                         # low y = g, low^T z = y: z = (-hess)^-1 g
+    y1 = (g[1] - l10 * y0) / l11
+    y2 = (g[2] - l20 * y0 - l21 * y1) / l22
+    z2 = y2 / l22
+    z1 = (y1 - l21 * z2) / l11
+    return (y0 - l10 * z1 - l20 * z2) / l00, z1, z2
 
 
 def polish(at: Callable, starts: np.ndarray, sigma_p: float,
