@@ -48,12 +48,12 @@ STAGES = (
     (geometry, '_profile', 'profile (201 slices)'),
     (geometry, '_noise_estimate', 'noise estimate'),
     (geometry, '_robust_sections', 'robust sections'),
-    (geometry, '_smoothed_normal_z', 'smoothed normals'),
+    (geometry, '_smoothed_normals', 'smoothed normals'),
     (geometry, '_check_strip', 'strip check (41 slices)'),
     (geometry, 'slice_sections', 'slice_sections (every call)'),
     (pipeline, 'deform', 'beam + NURBS'),
 )
-NESTED = {'slice_sections', '_smoothed_normal_z'}
+NESTED = {'slice_sections', '_smoothed_normals'}
 
 
 def stage_times(v, f, material, grasp_depth) -> dict:

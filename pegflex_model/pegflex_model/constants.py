@@ -56,6 +56,14 @@ class Tolerances:
     #: noise: a scan from above 0.77-0.89, five 1 mm holes in a closed scan 0.001-0.007, a
     #: closed mesh 0; strip_40, strip_60 and holed_75).
     one_sided_facing: float = 0.5
+    #: A noisy scan's end is the mean position of its end face's vertices (smoothed normal
+    #: within 25 deg of the length axis, outward, within ``end_face_window`` sigma of where
+    #: the section area falls to half) when it has at least ``end_face_min`` of them.
+    end_face_min: int = 10
+    end_face_window: float = 4.0
+    #: A noisy scan's thickness axis: the mean of its smoothed vertex normals within this
+    #: angle [deg] of it (its faces'; the principal axes tilt with a step or a notch).
+    face_cone: float = 5.0
     #: Relative weight of the second-difference smoothing in the NURBS least squares.
     nurbs_smoothing: float = 1e-6
 

@@ -599,7 +599,9 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
+        smoothed = _smoothed_normals(v, f)
         rotation, centre, extents = _robust_frame(v)
+        rotation = _face_aligned(rotation, smoothed)
     else:
         corners = _hull_candidates(v, f, unit, not_two)
         rotation, centre, extents = _canonical_frame(v, f, corners)
@@ -630,7 +632,8 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                             'whose walls reach the support')
         if rough:
             noise = _noise_estimate(local)
-            x_ends = _half_area_ends(profile, 3.0 * noise)
+            x_ends = _end_faces(local[:, 0], smoothed @ rotation[0],
+                                _half_area_ends(profile, 3.0 * noise), noise)
             length = x_ends[1] - x_ends[0]
         centroid = (_moments(profile, x_ends)[1] if rough else profile['centroid']) - \
             np.array([0.5 * sum(x_ends), 0.0, 0.0])
@@ -672,6 +675,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     if rough:
         sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise,
+                               smoothed @ rotation.T,
                                _strip_stations(x_ends) if bounds is not None else None)
         cuts = [None, sec.pop('strip_cut')]
     else:
@@ -804,6 +808,30 @@ def _robust_frame(v: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rotation, mean + rotation.T @ ((lo + hi) / 2.0), hi - lo
 
 
+def _face_aligned(rotation: np.ndarray, smoothed: np.ndarray) -> np.ndarray:
+    """
+    Return the rows l, w, t of a noisy strip's frame with t along its faces' normal.
+
+    The principal axes tilt with the part's shape: a step or a notch on one face moves the
+    vertex covariance, so the stepped mesh's length axis lay 0.62 deg off its faces (0.77 mm
+    over its 70 mm), a ramp that the faces' constant pieces then cut into steps. Its faces'
+    smoothed vertex normals within ``TOL.face_cone`` of t (either sign; 4 rounds, each about
+    the last mean) point along the faces' normal: 0.07 deg off on the stepped mesh, 0.03 deg on
+    the others, at 0.5 mm noise. l is the old one with its t part taken out.
+    """
+    t = rotation[2].copy()
+    for _ in range(4):
+        d = smoothed @ t
+        sel = np.abs(d) > math.cos(math.radians(TOL.face_cone))
+        if np.count_nonzero(sel) < 10:
+            return rotation
+        m = (smoothed[sel] * np.sign(d[sel])[:, None]).sum(axis=0)
+        t = m / np.linalg.norm(m)
+    ell = rotation[0] - (rotation[0] @ t) * t
+    ell /= np.linalg.norm(ell)
+    return np.array([ell, np.cross(t, ell), t])
+
+
 def _profile(local: np.ndarray, f: np.ndarray, normals: np.ndarray, open_mask: np.ndarray,
              x_ends: Tuple[float, float]) -> dict:
     """Return the closed-chain section profile over the whole length: x, area, volume."""
@@ -919,7 +947,8 @@ def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
 
 def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
-                     noise: float, strip: Optional[np.ndarray] = None) -> dict:
+                     noise: float, smoothed: np.ndarray,
+                     strip: Optional[np.ndarray] = None) -> dict:
     """
     Return the sections of a noisy scan: band-averaged areas, thicknesses from the faces' pieces.
 
@@ -927,21 +956,24 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     spacing along x (at least 4 sigma wide; kept 3 sigma inside the ends, where noise smears
     the end faces) gives:
 
-    - area A and centroid: the mean of ``TOL.band_slices`` chain-closed slices over the band;
-      an area is linear in the surface, so zero-mean noise leaves it unbiased;
+    - sliced area A_s and centroid: the mean of ``TOL.band_slices`` chain-closed slices over
+      the band; an area is linear in the surface, so zero-mean noise leaves it unbiased;
     - thickness h: the height of the top face minus that of the bottom face at the station,
       each face's height a constant per piece of the length, pieces and steps found from all of
-      the face's vertices (:func:`_step_fit`); a vertex is told to a face by its normal on the
-      smoothed mesh (:func:`_smoothed_normal_z`: walls, outer or a hole's, do not count); an
-      open band with nothing below (seen from above) gives its open-edge vertices (the walls'
-      rim on the support) to the bottom;
-    - width: between the median positions of the outer walls' vertices (normals sideways),
-      else A / h;
-    - I = b (h^3 - 3 h var h) / 12: full-height material across the section (exact for a
-      rectangle, a through-hole, a notch or step across the width, a taper) of the solid
-      width b = A / h median-filtered over 5 sections (scipy ``median_filter``: a sliced
-      area's noise is larger than the levels'), h^3 debiased by the variance of the
-      levels (sigma^2 / n each). I itself is never sliced from the noisy surface:
+      the face's vertices, the held part's too (:func:`_step_fit`), less the slope both faces
+      share (:func:`_common_slope`: what is left of the frame's tilt); a vertex is told to a
+      face by its normal on the smoothed mesh (``smoothed``, :func:`_smoothed_normals`,
+      in the strip's frame: walls, outer or a hole's, do not count); an open band with
+      nothing below (seen from above) gives its open-edge vertices (the walls' rim on the
+      support) to the bottom;
+    - width w: between the outer walls (smoothed normals sideways, outward), each wall's
+      position a line (a taper) plus constant pieces from all of its vertices; else A_s / h;
+    - solid width b = w x the fill A_s / (w h) in constant pieces (:func:`_station_levels`:
+      1 on a strip, less at a slot or a hole through it); the load's area A = b h and
+      I = b (h^3 - 3 h var h) / 12 (full-height material across the section: exact for a
+      rectangle, a through-hole, a notch or step across the width, a taper), h^3 debiased by
+      the variance of the levels (sigma^2 / n each). A and I share b, so a strip's width
+      error leaves its sag (q / EI) alone; I itself is never sliced from the noisy surface:
       the noise enters it squared (+50 % at 0.5 mm on a 2 mm strip).
 
     With ``strip`` stations, the strip check's slices are cut with the bands' (one pass over the
@@ -972,17 +1004,24 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     for i in range(3):
         rim[f[open_mask[:, i], i]] = True
         rim[f[open_mask[:, i], (i + 1) % 3]] = True
-    up = _smoothed_normal_z(local, f)
+    up = smoothed[:, 2]
     sort = np.argsort(local[:, 0])
     xs = local[sort, 0]
     top_set = np.zeros(local.shape[0], dtype=bool)
     low_set = np.zeros(local.shape[0], dtype=bool)
-    width = np.full(n, np.nan)
-    for k in range(n):
-        a, b = np.searchsorted(xs, [centres[k] - half, centres[k] + half])
+    left_set = np.zeros(local.shape[0], dtype=bool)
+    right_set = np.zeros(local.shape[0], dtype=bool)
+    width = np.full(n, np.nan)      # 0: the band has outer walls (fitted below), nan: none
+    # the held part's bands too (its faces' vertices tell the pieces' heights and walls)
+    first = float(np.min(centres)) - half
+    held = first - half - 2.0 * half * np.arange(int(max(
+        (first - x_ends[0] - 3.0 * noise) // (2.0 * half), 0)))
+    for k in range(-held.size, n):
+        centre = held[-k - 1] if k < 0 else centres[k]
+        a, b = np.searchsorted(xs, [centre - half, centre + half])
         idx = sort[a:b]
         top, low = idx[up[idx] > 0.9], idx[up[idx] < -0.9]
-        if top.size < 10:
+        if k >= 0 and top.size < 10:
             raise MeshError(f'the noisy scan has {top.size} vertices on its top face at s = '
                             f'{stations[k] - stations[0]:.4g} m; expected a dense scan (10 or '
                             'more per section) to average its noise over')
@@ -992,38 +1031,95 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
         top_set[top] = True
         low_set[low] = True
         y = local[idx, 1]
-        side = np.abs(up[idx]) < 0.5
-        left = y[side & (y < np.quantile(y, 0.15))]
-        right = y[side & (y > np.quantile(y, 0.85))]
-        if left.size >= 5 and right.size >= 5:   # the outer walls' median positions
-            width[k] = float(np.median(right) - np.median(left))
+        middle = float(np.median(y))
+        left = idx[(smoothed[idx, 1] < -0.9) & (y < middle)]    # outer walls (a hole's face
+        right = idx[(smoothed[idx, 1] > 0.9) & (y > middle)]    # the other way)
+        if left.size >= 5 and right.size >= 5:   # the outer walls' vertices
+            left_set[left] = True
+            right_set[right] = True
+            if k >= 0:
+                width[k] = 0.0
     if np.count_nonzero(low_set) < 10:   # the bottom is fitted over the length: 10 in all
         raise MeshError(f'the noisy scan has no underside ({np.count_nonzero(low_set)} vertices '
                         'facing down or on an open rim); expected a closed scan or one from '
                         'above whose walls reach the support')
     span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
     # each face's heights: constant pieces, steps placed
-    t, var_t = _step_fit(local[top_set, 0], local[top_set, 2], span, noise, centres)
-    bottom, var_b = _step_fit(local[low_set, 0], local[low_set, 2], span, noise, centres)
+    faces = [(local[m, 0], local[m, 2]) for m in (top_set, low_set)]
+    slope = _common_slope(faces, span, noise)      # the frame's tilt left: a shear of z
+    t, var_t = _step_fit(faces[0][0], faces[0][1] - slope * faces[0][0], span, noise,
+                         centres)
+    bottom, var_b = _step_fit(faces[1][0], faces[1][1] - slope * faces[1][0], span, noise,
+                              centres)
+    t, bottom = t + slope * centres, bottom + slope * centres
     thickness = t - bottom
     if np.any(thickness <= 0.0):
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
         raise MeshError(f'the noisy scan has its top face below its bottom at s = '
                         f'{stations[bad] - stations[0]:.4g} m; expected a solid strip')
-    from scipy.ndimage import median_filter
-    solid = median_filter(area / thickness, size=5, mode='nearest')
+    if np.count_nonzero(left_set) >= 10 and np.count_nonzero(right_set) >= 10:
+        # the outer walls' positions: a line (a taper) plus constant pieces (steps in width)
+        wall = []
+        for m in (right_set, left_set):
+            x, y = local[m, 0], local[m, 1]
+            inside = (x >= span[0]) & (x <= span[1])
+            # from the wall's straight line: pieces of a taper would hold most of its slope
+            line = float(np.polyfit(x[inside], y[inside], 1)[0]) if np.count_nonzero(
+                inside) >= 10 else 0.0
+            lean = _common_slope([(x, y)], span, noise, line)
+            wall.append(_step_fit(x, y - lean * x, span, noise, centres)[0] + lean * centres)
+        width = np.where(np.isfinite(width), wall[0] - wall[1], np.nan)
+    outer = np.where(np.isfinite(width) & (width > 0.0), width, area / thickness)
+    # the solid width: the outer one times the fill of the section's box, in constant pieces
+    solid = outer * _station_levels(centres, area / (outer * thickness), 2.0 * half)
     h3 = np.maximum(thickness ** 3 - 3.0 * thickness * (var_t + var_b), 0.25 * thickness ** 3)
     inertia = solid * h3 / 12.0
-    width = np.where(np.isfinite(width), width, area / thickness)
-    return {'area': area, 'inertia': inertia, 'yc': mean['sy'] / area,
+    width = outer
+    return {'area': solid * thickness, 'inertia': inertia, 'yc': mean['sy'] / area,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
             'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
 
 
 def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: float,
               at: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Return (height, variance) at ``at`` of a noisy face (:func:`_step_pieces`)."""
+    bounds, level, n = _step_pieces(x, z, span, noise)
+    piece = np.clip(np.searchsorted(bounds, at, side='right') - 1, 0, level.size - 1)
+    return level[piece], noise ** 2 / np.maximum(n[piece], 1)
+
+
+def _common_slope(faces, span: Tuple[float, float], noise: float,
+                  slope: float = 0.0) -> float:
     """
-    Return (height, variance) at ``at`` of a noisy face: z(x) constant on pieces of the length.
+    Return the slope dz/dx the faces ((x, z) each) share about their constant pieces.
+
+    Least squares over every face's vertices farther than 2 sigma from its steps, x and z
+    centred per piece: what :func:`_face_aligned` leaves of a tilt (0.07 deg on the stepped
+    mesh, from its step's rounded edges: 0.09 mm over its length, +-1.5 % of its two
+    thicknesses, as the one-piece bottom took the mean of the ramp).
+    """
+    for _ in range(2):
+        sxz = sxx = 0.0
+        for x, z in faces:
+            z = z - slope * x
+            bounds, _, _ = _step_pieces(x, z, span, noise)
+            for t in range(len(bounds) - 1):
+                a = bounds[t] + (2.0 * noise if t > 0 else 0.0)
+                b = bounds[t + 1] - (2.0 * noise if t < len(bounds) - 2 else 0.0)
+                sel = (x >= a) & (x <= b)
+                if np.count_nonzero(sel) < 10:
+                    continue
+                dx = x[sel] - x[sel].mean()
+                sxz += float(dx @ (z[sel] - z[sel].mean()))
+                sxx += float(dx @ dx)
+        slope += sxz / sxx if sxx > 0.0 else 0.0
+    return slope
+
+
+def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
+                 noise: float) -> Tuple[list, np.ndarray, np.ndarray]:
+    """
+    Return (bounds, level, n) of a noisy face: z(x) constant on pieces of the length.
 
     Written here: scipy has no change-point segmentation, and none that we know of (ruptures
     included) places a step blurred by a known noise along x. Three stages, all of the face's
@@ -1055,27 +1151,10 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
     k = np.clip(((x - lo) / w).astype(int), 0, nb - 1)
     count = np.bincount(k, minlength=nb).astype(float)
     total = np.bincount(k, z, minlength=nb)
-    cum_n, cum_z, cum_q = (np.concatenate([[0.0], np.cumsum(v)]) for v in (
-        count, total, np.bincount(k, z * z, minlength=nb)))
     beta = 2.0 * math.log(max(x.size, 2))
-    m = max(int(round(4.0 * noise / w)), 1)
-    best = np.full(nb + 1, np.inf)
-    best[0] = -beta
-    back = np.zeros(nb + 1, dtype=int)
-    for j in range(m, nb + 1):
-        if nb - m < j < nb:
-            continue
-        i = np.arange(0, j - m + 1)
-        cnt = cum_n[j] - cum_n[i]
-        s1 = cum_z[j] - cum_z[i]
-        rss = cum_q[j] - cum_q[i] - np.where(cnt > 0, s1 * s1 / np.maximum(cnt, 1.0), 0.0)
-        cost = best[i] + rss / noise ** 2 + beta
-        pick = int(np.argmin(cost))
-        best[j], back[j] = cost[pick], i[pick]
-    cuts = [nb]
-    while cuts[-1] > 0:
-        cuts.append(int(back[cuts[-1]]))
-    bounds = [lo + w * c for c in cuts[::-1]]
+    cuts = _partition(count, total, np.bincount(k, z * z, minlength=nb), noise, beta,
+                      max(int(round(4.0 * noise / w)), 1))
+    bounds = [lo + w * c for c in cuts]
 
     def heights(edges, guard):
         level, n = [], []
@@ -1114,25 +1193,148 @@ def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: fl
         full = np.flatnonzero(n > 0)
         nearest = full[np.abs(np.arange(n.size)[:, None] - full[None, :]).argmin(axis=1)]
         level, n = level[nearest], n[nearest]
-    piece = np.clip(np.searchsorted(bounds, at, side='right') - 1, 0, level.size - 1)
-    return level[piece], noise ** 2 / np.maximum(n[piece], 1)
+    level, n = _pooled_levels(level, n.astype(float), noise, 0.5 * beta)
+    return bounds, level, n
 
 
-def _smoothed_normal_z(local: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
+def _partition(count: np.ndarray, total: np.ndarray, square: np.ndarray, noise: float,
+               penalty: float, shortest: int) -> list:
     """
-    Return the z of each vertex normal of the mesh smoothed (trimesh ``filter_laplacian``).
+    Return the bin edges (0 .. nb) of the optimal partition of binned samples into pieces.
+
+    Each piece constant: least squares over ``noise`` ^ 2 plus ``penalty`` per piece, each piece
+    at least ``shortest`` bins (dynamic programming, O(nb^2); the last piece too).
+
+    ``count``, ``total``, ``square``: per bin, the number of samples, their sum and their sum of
+    squares. Written here: scipy has no change-point segmentation (see :func:`_step_fit`).
+    """
+    nb = count.size
+    cum_n, cum_z, cum_q = (np.concatenate([[0.0], np.cumsum(v)]) for v in (count, total, square))
+    best = np.full(nb + 1, np.inf)
+    best[0] = -penalty
+    back = np.zeros(nb + 1, dtype=int)
+    for j in range(shortest, nb + 1):
+        if nb - shortest < j < nb:
+            continue
+        i = np.arange(0, j - shortest + 1)
+        cnt = cum_n[j] - cum_n[i]
+        s1 = cum_z[j] - cum_z[i]
+        rss = cum_q[j] - cum_q[i] - np.where(cnt > 0, s1 * s1 / np.maximum(cnt, 1.0), 0.0)
+        cost = best[i] + rss / noise ** 2 + penalty
+        pick = int(np.argmin(cost))
+        best[j], back[j] = cost[pick], i[pick]
+    cuts = [nb]
+    while cuts[-1] > 0:
+        cuts.append(int(back[cuts[-1]]))
+    return cuts[::-1]
+
+
+def _pooled_levels(level: np.ndarray, n: np.ndarray, noise: float,
+                   penalty: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (level, n) of pieces with the levels the data do not tell apart pooled.
+
+    Greedy: the two pieces (adjacent or not) whose pooling adds least to the residual, in units
+    of ``noise`` ^ 2, share their weighted mean level while that addition is below ``penalty``
+    (the BIC of one level parameter). A notch's or a slot's two sides, at one height or width,
+    then carry all of their samples: on the notched mesh at 0.5 mm noise the part beyond the
+    notch had its own, 2-3x noisier, height. Pieces with n = 0 are not pooled.
+    """
+    group = np.arange(level.size)
+    lv, cn = level.astype(float).copy(), n.astype(float).copy()
+    while True:
+        ids = np.unique(group)
+        ids = ids[cn[ids] > 0]
+        if ids.size < 2:
+            break
+        a, b = np.triu_indices(ids.size, 1)
+        i, j = ids[a], ids[b]
+        cost = cn[i] * cn[j] / (cn[i] + cn[j]) * (lv[i] - lv[j]) ** 2 / noise ** 2
+        pick = int(np.argmin(cost))
+        if cost[pick] >= penalty:
+            break
+        i, j = int(i[pick]), int(j[pick])
+        lv[i] = (cn[i] * lv[i] + cn[j] * lv[j]) / (cn[i] + cn[j])
+        cn[i] += cn[j]
+        group[group == j] = i
+    return lv[group], cn[group]
+
+
+def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarray:
+    """
+    Return ``values`` at stations ``at`` fitted by constant pieces (a strip's solid width).
+
+    A band-averaged section's area carries the noise of the surface around its band (4-5 % per
+    station on the 40 mm strip at 0.5 mm), which the load and the stiffness took station by
+    station (a median over 5 stations kept most of it). Constant pieces (:func:`_partition`,
+    then :func:`_pooled_levels`) keep a slot's change and average the rest. Stations sharing
+    one band (clipped at the ends) count once. Neighbouring bands overlap (a band spans k
+    stations), so the noise is taken from differences k stations apart (1.4826 MAD / sqrt 2)
+    and counted sqrt(k) larger for the pieces (the variance of a mean of m correlated
+    stations is about k sigma^2 / m); the penalty is 2 log(100 n) per piece, a false split
+    about once in a hundred scans over n stations (with the BIC's 2 log n, 1 of the 40
+    plain 40 mm strips got a -6 % step). Fewer than 4 k + 4 bands, or no spread: a median
+    over 5 stations.
+    """
+    from scipy.ndimage import median_filter
+    centres, back = np.unique(at, return_inverse=True)
+    back = back.ravel()
+    unique = np.array([float(np.mean(values[back == i])) for i in range(centres.size)])
+    k = max(int(np.ceil(band / max(float(np.median(np.diff(centres))), 1e-12))), 1) \
+        if centres.size > 1 else 1
+    if unique.size >= 4 * k + 4:
+        lag = unique[k:] - unique[:-k]
+        noise = 1.4826 * float(np.median(np.abs(lag - np.median(lag)))) * math.sqrt(k / 2.0)
+        if noise > 0.0:
+            penalty = 2.0 * math.log(100.0 * unique.size)
+            cuts = _partition(np.ones(unique.size), unique, unique * unique, noise, penalty, 1)
+            count = np.diff(cuts).astype(float)
+            level = np.array([unique[a:b].mean() for a, b in zip(cuts[:-1], cuts[1:])])
+            level, _ = _pooled_levels(level, count, noise, 0.5 * penalty)
+            return np.repeat(level, np.diff(cuts))[back]
+    return median_filter(values, size=5, mode='nearest')
+
+
+def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """
+    Return the (n, 3) unit vertex normals of the mesh smoothed (trimesh ``filter_laplacian``).
 
     The noisy normals point anywhere; after smoothing over a few millimetres, a top face's
-    point up (> 0.9), a bottom face's down and a wall's (an outer one or a hole's) sideways,
-    so a vertex's own, noisy height is counted on the face it belongs to.
+    point up (z > 0.9 in the strip's frame), a bottom face's down, a wall's (an outer one or
+    a hole's) sideways and an end face's along the length, so a vertex's own, noisy position
+    is counted on the face it belongs to. The smoothing commutes with a rigid motion: the
+    normals are found once, in the mesh's frame, and turned with the strip's axes.
     """
     import trimesh
-    mesh = trimesh.Trimesh(vertices=local.copy(), faces=f, process=False, validate=False)
+    mesh = trimesh.Trimesh(vertices=v.copy(), faces=f, process=False, validate=False)
     # its operator as CSR: trimesh builds COO, whose product is ~2x slower per iteration
     operator = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
     trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
                                        volume_constraint=False, laplacian_operator=operator)
-    return np.asarray(mesh.vertex_normals)[:, 2]
+    return np.asarray(mesh.vertex_normals)
+
+
+def _end_faces(x: np.ndarray, nx: np.ndarray, guess: Tuple[float, float],
+               noise: float) -> Tuple[float, float]:
+    """
+    Return (x_start, x_end) of a noisy strip: the mean x of each end face's own vertices.
+
+    A vertex is on the end face at x_start (x_end) when its smoothed normal points out of
+    that end (``nx`` below -0.9, above 0.9) and it lies within ``TOL.end_face_window`` sigma
+    of ``guess`` (:func:`_half_area_ends`; a notch's or step's wall facing along x farther in
+    does not count). Their mean is the face's position to sigma / sqrt(n), unbiased, where the
+    half-area crossing of the sliced profile carries the noise of every face near the end (on
+    the 40 mm strip at 0.5 mm: 0.04 against 0.12 mm in length, sd over 20 draws). An end
+    with fewer than ``TOL.end_face_min`` such vertices (a rounded or pointed end) keeps the
+    guess.
+    """
+    window = TOL.end_face_window * noise
+    ends = []
+    for guessed, sign in ((guess[0], -1.0), (guess[1], 1.0)):
+        face = (sign * nx > 0.9) & (np.abs(x - guessed) <= window)
+        ends.append(float(np.mean(x[face])) if np.count_nonzero(face) >= TOL.end_face_min
+                    else guessed)
+    return ends[0], ends[1]
 
 
 def _flat_bottom(sec: dict, s: np.ndarray, yc0: float, zc0: float,
