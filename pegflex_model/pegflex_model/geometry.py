@@ -1031,9 +1031,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
         top_set[top] = True
         low_set[low] = True
         y = local[idx, 1]
-        middle = float(np.median(y))
-        left = idx[(smoothed[idx, 1] < -0.9) & (y < middle)]    # outer walls (a hole's face
-        right = idx[(smoothed[idx, 1] > 0.9) & (y > middle)]    # the other way)
+        left, right = _outer_walls(idx, y, smoothed[idx, 1], noise)
         if left.size >= 5 and right.size >= 5:   # the outer walls' vertices
             left_set[left] = True
             right_set[right] = True
@@ -1044,31 +1042,29 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                         'facing down or on an open rim); expected a closed scan or one from '
                         'above whose walls reach the support')
     span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
-    # each face's heights: constant pieces, steps placed
+    # each face's heights: constant pieces, steps placed; at the stations themselves (the
+    # bands next to the ends are held inside them: a taper's width or a step beyond counts)
     faces = [(local[m, 0], local[m, 2]) for m in (top_set, low_set)]
     slope = _common_slope(faces, span, noise)      # the frame's tilt left: a shear of z
     t, var_t = _step_fit(faces[0][0], faces[0][1] - slope * faces[0][0], span, noise,
-                         centres)
+                         stations)
     bottom, var_b = _step_fit(faces[1][0], faces[1][1] - slope * faces[1][0], span, noise,
-                              centres)
-    t, bottom = t + slope * centres, bottom + slope * centres
+                              stations)
+    t, bottom = t + slope * stations, bottom + slope * stations
     thickness = t - bottom
     if np.any(thickness <= 0.0):
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
         raise MeshError(f'the noisy scan has its top face below its bottom at s = '
                         f'{stations[bad] - stations[0]:.4g} m; expected a solid strip')
     if np.count_nonzero(left_set) >= 10 and np.count_nonzero(right_set) >= 10:
-        # the outer walls' positions: a line (a taper) plus constant pieces (steps in width)
+        # the outer walls' positions: a line (a taper) plus constant pieces (steps in width),
+        # at every station (a band without wall vertices of its own lies on them too)
         wall = []
         for m in (right_set, left_set):
             x, y = local[m, 0], local[m, 1]
-            inside = (x >= span[0]) & (x <= span[1])
-            # from the wall's straight line: pieces of a taper would hold most of its slope
-            line = float(np.polyfit(x[inside], y[inside], 1)[0]) if np.count_nonzero(
-                inside) >= 10 else 0.0
-            lean = _common_slope([(x, y)], span, noise, line)
-            wall.append(_step_fit(x, y - lean * x, span, noise, centres)[0] + lean * centres)
-        width = np.where(np.isfinite(width), wall[0] - wall[1], np.nan)
+            lean = _lean(x, y, span, noise)
+            wall.append(_step_fit(x, y - lean * x, span, noise, stations)[0] + lean * stations)
+        width = wall[0] - wall[1]
     outer = np.where(np.isfinite(width) & (width > 0.0), width, area / thickness)
     # the solid width: the outer one times the fill of the section's box, in constant pieces
     solid = outer * _station_levels(centres, area / (outer * thickness), 2.0 * half)
@@ -1114,6 +1110,47 @@ def _common_slope(faces, span: Tuple[float, float], noise: float,
                 sxx += float(dx @ dx)
         slope += sxz / sxx if sxx > 0.0 else 0.0
     return slope
+
+
+def _outer_walls(idx: np.ndarray, y: np.ndarray, ny: np.ndarray,
+                 noise: float) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the vertices ``idx`` of a band on its outer walls: (facing -y, facing +y).
+
+    A wall facing out whose vertices lie within 5 sigma of the outermost such wall's (its 95 %
+    quantile): a hole's or a slot's walls face the same ways farther in (the band's median y
+    put some of them on the 80 mm holed strip's outer walls, whose bars the mesh tessellates
+    differently). 5 sigma keeps all but 3e-4 of the outer wall's own vertices.
+    """
+    out = []
+    for sign in (-1.0, 1.0):
+        facing = sign * ny > 0.9
+        if np.count_nonzero(facing) < 5:
+            out.append(idx[:0])
+            continue
+        edge = float(np.quantile(sign * y[facing], 0.95))
+        out.append(idx[facing & (sign * y > edge - 5.0 * noise)])
+    return out[0], out[1]
+
+
+def _lean(x: np.ndarray, y: np.ndarray, span: Tuple[float, float], noise: float) -> float:
+    """
+    Return a wall's slope dy/dx about its constant pieces, 0 where the data do not show one.
+
+    Started from the wall's straight line (least squares over the span: the pieces of a taper
+    would hold most of its slope, and :func:`_common_slope` from 0 took 5 rounds to find it);
+    kept when that line's slope is significant (BIC: its t^2 above log n): a straight wall's
+    slope from noise alone tilted the 80 mm notched strip's width by 0.14 mm end to end.
+    """
+    inside = (x >= span[0]) & (x <= span[1])
+    if np.count_nonzero(inside) < 10:
+        return 0.0
+    xs, ys = x[inside], y[inside]
+    dx = xs - xs.mean()
+    line = float(dx @ (ys - ys.mean()) / (dx @ dx))
+    if line * line * float(dx @ dx) / noise ** 2 <= math.log(xs.size):
+        return 0.0
+    return _common_slope([(x, y)], span, noise, line)
 
 
 def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
@@ -1271,10 +1308,11 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
     one band (clipped at the ends) count once. Neighbouring bands overlap (a band spans k
     stations), so the noise is taken from differences k stations apart (1.4826 MAD / sqrt 2)
     and counted sqrt(k) larger for the pieces (the variance of a mean of m correlated
-    stations is about k sigma^2 / m); the penalty is 2 log(100 n) per piece, a false split
-    about once in a hundred scans over n stations (with the BIC's 2 log n, 1 of the 40
-    plain 40 mm strips got a -6 % step). Fewer than 4 k + 4 bands, or no spread: a median
-    over 5 stations.
+    stations is about k sigma^2 / m); a piece's level leaves out the bands straddling its
+    changes (a slot came out 5 % too solid with them); the penalty is 2 log(100 n) per
+    piece, a false split about once in a hundred scans over n stations (with the BIC's
+    2 log n, 1 of the 40 plain 40 mm strips got a -6 % step). Fewer than 4 k + 4 bands, or
+    no spread: a median over 5 stations.
     """
     from scipy.ndimage import median_filter
     centres, back = np.unique(at, return_inverse=True)
@@ -1288,9 +1326,16 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
         if noise > 0.0:
             penalty = 2.0 * math.log(100.0 * unique.size)
             cuts = _partition(np.ones(unique.size), unique, unique * unique, noise, penalty, 1)
-            count = np.diff(cuts).astype(float)
-            level = np.array([unique[a:b].mean() for a, b in zip(cuts[:-1], cuts[1:])])
-            level, _ = _pooled_levels(level, count, noise, 0.5 * penalty)
+            level, count = [], []
+            guard = (k + 1) // 2      # a band straddling a change is part of both pieces
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                lo = a + (guard if a > 0 else 0)
+                hi = b - (guard if b < unique.size else 0)
+                inner = unique[lo:hi]
+                inner = inner if inner.size else unique[a:b]
+                level.append(float(inner.mean()))
+                count.append(float(inner.size))
+            level, _ = _pooled_levels(np.array(level), np.array(count), noise, 0.5 * penalty)
             return np.repeat(level, np.diff(cuts))[back]
     return median_filter(values, size=5, mode='nearest')
 

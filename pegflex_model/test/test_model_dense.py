@@ -35,7 +35,7 @@ CATALOGUE_SAGS = {
 #: stiffness from one solid width in pieces (geometry._station_levels) since, 8.9847 mm before
 SCAN_SAGS = {
     ('strip_60', 'dense'): (0.009187522289226365, 'slice'),
-    ('strip_60', 'noisy'): (0.009146291415647085, 'robust'),
+    ('strip_60', 'noisy'): (0.009158757758442805, 'robust'),
     ('strip_60', 'above'): (0.009187522289226363, 'slice_closed'),
     ('strip_60', 'holes'): (0.009179313625812298, 'slice_closed'),
 }

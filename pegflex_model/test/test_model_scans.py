@@ -2,8 +2,8 @@
 """Scans as scanners make them (issue #12 items 3, 4): noisy, one-sided, holed; non-strips."""
 
 import numpy as np
-from pegflex_model.catalogue import CATALOGUE, make_notched_mesh
-from pegflex_model.geometry import analyse_mesh, NotAStrip, SizeBounds
+from pegflex_model.catalogue import _boxes, CATALOGUE, make_notched_mesh
+from pegflex_model.geometry import _pooled_levels, analyse_mesh, NotAStrip, SizeBounds
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.scans import dense, holed, noisy, non_strips, one_sided, outer_surface
 import pytest
@@ -21,9 +21,10 @@ def _clean(name):
 
 
 @pytest.mark.parametrize('name, goal', [
-    ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips: the goal
-    # varying sections: up to 13 % on some draws (docs/benchmarks/scans.md), not the goal
-    ('strip_80_tapered', 0.10), ('strip_80_holed', 0.10), ('strip_80_notched', 0.10)])
+    ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips
+    # varying sections: within the goal on all but 1 of 280 draws of the shipped meshes
+    # (docs/benchmarks/scans.md)
+    ('strip_80_tapered', 0.05), ('strip_80_holed', 0.05), ('strip_80_notched', 0.05)])
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name, goal, seed):
     reference, clean = _sag(*_clean(name), name)
@@ -77,6 +78,81 @@ def test_a_noisy_plain_strip_has_one_thickness_from_all_of_its_faces(seed):
     h = geometry.section.thicknesses
     assert np.ptp(h) == 0.0                      # one piece: no band's own noise
     assert h[0] == pytest.approx(clean.thickness, rel=0.02)
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_a_noisy_scan_is_as_long_as_its_end_faces(seed):
+    # the ends from the end faces' own vertices: 0.04 mm sd in length over 20 draws of the
+    # 40 mm strip; where the sliced area falls to half, the noise of every face near an end
+    # counted (0.12 mm sd; 0.13 and 0.22 mm off in draws 1 and 4: 1.4 % of sag sd)
+    scan = noisy(*dense(*outer_surface(*_clean('strip_40'))), 0.0005, seed)
+    _, geometry = _sag(*scan, 'strip_40')
+    assert geometry.length == pytest.approx(0.040, abs=0.00012)
+
+
+STEPPED = ((0.0, 0.030, 0.0, 0.015, 0.0, 0.003), (0.030, 0.070, 0.0, 0.015, 0.0, 0.002))
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_a_noisy_step_keeps_both_thicknesses_in_a_level_frame(seed):
+    # pegflex_lab's stepped_70: the principal axes of a part stepped on one face tilt (0.62 deg
+    # here, a 0.77 mm ramp over its length, which the faces' pieces cut into steps: the thin
+    # part 12.5 % thin in draw 0); the faces' normals and the slope they share level it
+    mesh = _boxes(list(STEPPED))
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    reference, _ = _sag(v, f, 'strip_60')
+    value, geometry = _sag(*noisy(*dense(*outer_surface(v, f)), 0.0005, seed), 'strip_60')
+    h = geometry.section.thicknesses
+    assert h.max() == pytest.approx(0.003, rel=0.015)
+    assert h.min() == pytest.approx(0.002, rel=0.015)
+    assert abs(float(geometry.rotation[0][2])) < np.sin(np.radians(0.2))   # along the faces
+    assert abs(value / reference - 1.0) < 0.05
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_noisy_taper_keeps_its_width_to_the_tip(seed):
+    # each outer wall a line plus pieces: a staircase of pieces was 1-5 % off, the band medians
+    # 4 % (the last bands, held inside the ends, gave the tip the width 1.5 mm further in)
+    _, clean = _sag(*_clean('strip_80_tapered'), 'strip_80_tapered')
+    scan = noisy(*dense(*outer_surface(*_clean('strip_80_tapered'))), 0.0005, seed)
+    _, geometry = _sag(*scan, 'strip_80_tapered')
+    assert np.allclose(geometry.section.widths, clean.section.widths, rtol=0.005)
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_noisy_strip_carries_one_solid_width_in_its_load_and_stiffness(seed):
+    # a band's sliced area varies 4-5 % from station to station by noise alone; load and
+    # stiffness took it station by station (2.4 % sd of sag on the 40 mm strip, 1.0 % now)
+    scan = noisy(*dense(*outer_surface(*_clean('strip_40'))), 0.0005, seed)
+    _, geometry = _sag(*scan, 'strip_40')
+    section = geometry.section
+    assert np.ptp(section.area) == 0.0 and np.ptp(section.inertia) == 0.0
+    assert section.area[0] == pytest.approx(0.015 * 0.002, rel=0.02)
+    assert 12.0 * section.inertia[0] / section.area[0] == pytest.approx(
+        section.thicknesses[0] ** 2, rel=0.01)
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_noisy_slot_keeps_its_solid_width_and_the_rest_is_one(seed):
+    _, clean = _sag(*_clean('strip_80_holed'), 'strip_80_holed')
+    scan = noisy(*dense(*outer_surface(*_clean('strip_80_holed'))), 0.0005, seed)
+    _, geometry = _sag(*scan, 'strip_80_holed')
+    ratio = geometry.section.area / clean.section.area
+    slot = clean.section.area < 0.8 * clean.section.area.max()
+    edge = np.convolve(slot, [1, 1, 1], mode='same') % 3 != 0   # next to a slot's end
+    assert np.count_nonzero(slot) >= 8
+    assert np.all(np.abs(ratio[slot & ~edge] - 1.0) < 0.05), ratio
+    assert np.all(np.abs(ratio[~slot & ~edge] - 1.0) < 0.02), ratio
+
+
+def test_levels_the_data_cannot_tell_apart_are_pooled():
+    # a notch's two sides at one height share their vertices; a real step stays
+    level, n = _pooled_levels(np.array([1.0, 0.0, 1.001]), np.array([1000.0, 500.0, 800.0]),
+                              0.5, 8.0)
+    assert level[0] == level[2] == pytest.approx((1000.0 + 0.8 * 1000.0 * 1.001) / 1800.0)
+    assert n[0] == n[2] == 1800.0 and level[1] == 0.0 and n[1] == 500.0
+    level, _ = _pooled_levels(np.array([1.0, 0.9]), np.array([1000.0, 1000.0]), 0.5, 8.0)
+    assert level[0] == 1.0 and level[1] == 0.9          # 0.1 / (0.5 sqrt(2 / 1000)) = 4.5
 
 
 @pytest.mark.parametrize('name', ['strip_40', 'strip_60', 'strip_80', 'strip_80_notched',
