@@ -631,7 +631,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                             'closed (a bare surface?); expected a solid, or a scan from above '
                             'whose walls reach the support')
         if rough:
-            noise = _noise_estimate(local)
+            noise = _noise_estimate(local, f, smoothed @ rotation[2])
             x_ends = _end_faces(local[:, 0], smoothed @ rotation[0],
                                 _half_area_ends(profile, 3.0 * noise), noise)
             length = x_ends[1] - x_ends[0]
@@ -882,12 +882,22 @@ def _heavier_half(profile: dict, x_ends: Tuple[float, float]) -> float:
     return -1.0 if halves[0] >= halves[1] else 1.0      # abs: an inverted winding
 
 
-def _noise_estimate(local: np.ndarray) -> float:
+def _noise_estimate(local: np.ndarray, f: np.ndarray, up: np.ndarray) -> float:
     """
-    Return the vertex noise sigma [m] of a noisy strip: 1.4826 MAD of its top face's heights.
+    Return the vertex noise sigma [m] of a noisy strip, from its faces' mesh edges.
 
-    Taken over the middle half of the length and of the width, above the median height.
+    Over every edge whose two vertices lie on one face (``up``, their smoothed normals' t
+    component, beyond 0.9 with one sign), the height difference is the two vertices' noise:
+    1.4826 MAD / sqrt 2. A step or a notch moves the faces' heights, not the difference along
+    an edge: the heights' own spread, taken before over the middle of the top face, read the
+    stepped mesh at 0.5 mm as 0.62-0.70 mm. Fewer than 20 such edges: that spread (the middle
+    half of the length and of the width, above the median height), 0 below 10 vertices.
     """
+    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    same = (np.abs(up[a]) > 0.9) & (up[a] * up[b] > 0.81)
+    if np.count_nonzero(same) >= 20:
+        dz = local[a[same], 2] - local[b[same], 2]
+        return float(1.4826 * np.median(np.abs(dz - np.median(dz))) / math.sqrt(2.0))
     x, y, z = local[:, 0], local[:, 1], local[:, 2]
     xq = np.quantile(x, [0.25, 0.75])
     yq = np.quantile(y, [0.25, 0.75])
@@ -1050,8 +1060,8 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                          stations)
     bottom, var_b = _step_fit(faces[1][0], faces[1][1] - slope * faces[1][0], span, noise,
                               stations)
-    t, bottom = t + slope * stations, bottom + slope * stations
-    thickness = t - bottom
+    thickness = t - bottom                          # the shear cancels (to the bit)
+    bottom = bottom + slope * stations
     if np.any(thickness <= 0.0):
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
         raise MeshError(f'the noisy scan has its top face below its bottom at s = '

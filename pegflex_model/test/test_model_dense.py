@@ -32,10 +32,11 @@ CATALOGUE_SAGS = {
 #: (the strip's two ends weigh the same: which one is heavier is the noise's; 9.1444 mm before);
 #: its thickness from each face's pieces (geometry._step_fit) since, 9.0545 mm with band medians;
 #: its ends from the end faces' vertices, its frame along its faces' normals, its load and
-#: stiffness from one solid width in pieces (geometry._station_levels) since, 8.9847 mm before
+#: stiffness from one solid width in pieces (geometry._station_levels), its noise from its
+#: faces' mesh edges since, 8.9847 mm before
 SCAN_SAGS = {
     ('strip_60', 'dense'): (0.009187522289226365, 'slice'),
-    ('strip_60', 'noisy'): (0.009158757758442805, 'robust'),
+    ('strip_60', 'noisy'): (0.00915778901320757, 'robust'),
     ('strip_60', 'above'): (0.009187522289226363, 'slice_closed'),
     ('strip_60', 'holes'): (0.009179313625812298, 'slice_closed'),
 }

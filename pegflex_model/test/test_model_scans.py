@@ -34,7 +34,7 @@ def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name,
     assert abs(value / reference - 1.0) < goal
     quality = geometry.quality
     assert quality.method == 'robust' and quality.watertight
-    assert quality.noise == pytest.approx(0.0005, rel=0.3)
+    assert quality.noise == pytest.approx(0.0005, rel=0.05)   # 0.3 with the faces' spread
     # the length is the part's, not its outermost noisy vertices' (57.9 mm for 55 before)
     assert abs(geometry.length - clean.length) < 0.0005
     assert np.ptp(scan[0] @ geometry.rotation[0]) > clean.length + 0.002
@@ -106,6 +106,9 @@ def test_a_noisy_step_keeps_both_thicknesses_in_a_level_frame(seed):
     assert h.max() == pytest.approx(0.003, rel=0.015)
     assert h.min() == pytest.approx(0.002, rel=0.015)
     assert abs(float(geometry.rotation[0][2])) < np.sin(np.radians(0.2))   # along the faces
+    # its noise from height differences along its faces' edges: the heights' spread over the
+    # middle of the top face, across the step, read 0.62-0.70 mm
+    assert geometry.quality.noise == pytest.approx(0.0005, rel=0.05)
     assert abs(value / reference - 1.0) < 0.05
 
 
