@@ -53,7 +53,7 @@ STAGES = (
     (geometry, 'slice_sections', 'slice_sections (every call)'),
     (pipeline, 'deform', 'beam + NURBS'),
 )
-NESTED = {'slice_sections', '_smoothed_normals'}
+NESTED = {'slice_sections'}
 
 
 def stage_times(v, f, material, grasp_depth) -> dict:

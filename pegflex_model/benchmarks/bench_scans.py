@@ -12,13 +12,18 @@ auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
   holes        dense, 5 patches of faces of radius 1 mm deleted (seeded)
   above+noise  one-sided-d + the same vertex noise, seeds 0..N-1 (a scan from above as a
                scanner makes it; the issue sets no goal for the two together)
+  oracle       a reference, not a method: the dense clean mesh with each of its planes moved
+               along its normal by the mean noise of the plane's own vertices (the draw's
+               noise, seeds 0..N-1), modelled exactly: what a model that knew which face every
+               vertex lies on, and averaged each face's noise, would get (a vertex on several
+               planes moves by the sum: exact where they meet square, close on the taper)
 Prints one row per object and condition: sag [mm], error [%], section method, verdict; then per
-object the noise draws' error (mean, sd, range, draws beyond the 5 % goal) and the above+noise
-draws' (beyond 10 %, refusals counted as misses), the largest error per condition against the
-goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
+object the noise draws' error (mean, sd, range, draws beyond the 5 % goal), the oracle's and
+the above+noise draws' (beyond 10 %, refusals counted as misses), the largest error per
+condition against the goals (5 % for noise, 10 % for one-sided) and the non-strips' refusals.
 Nothing here is tuned; run (workspace root, after `source install/setup.bash`):
 python pegflex_model/benchmarks/bench_scans.py [--sigma 0.0005] [--seeds 3] [--faces 50000]
-[--write docs/benchmarks/scans.md]
+[--objects strip_40,notched_60] [--write docs/benchmarks/scans.md]
 """
 
 import argparse
@@ -56,6 +61,26 @@ def objects() -> dict:
     return out
 
 
+def oracle(vertices: np.ndarray, faces: np.ndarray, sigma: float, seed: int) -> tuple:
+    """Return the oracle mesh of a noise draw (the module docstring): planes moved, exact."""
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    key = np.column_stack([np.round(n, 3), np.round((n * tri[:, 0]).sum(1) * 1e5)])
+    _, plane = np.unique(key, axis=0, return_inverse=True)
+    plane = plane.ravel()
+    pairs = np.unique(np.column_stack([np.repeat(plane, 3), f.reshape(-1)]), axis=0)
+    normal = np.zeros((plane.max() + 1, 3))
+    normal[plane] = n
+    noise = noisy(v, f, sigma, seed)[0] - v
+    along = np.einsum('ij,ij->i', noise[pairs[:, 1]], normal[pairs[:, 0]])
+    offset = np.bincount(pairs[:, 0], along) / np.bincount(pairs[:, 0])
+    moved = v.copy()
+    np.add.at(moved, pairs[:, 1], offset[pairs[:, 0]][:, None] * normal[pairs[:, 0]])
+    return moved, f
+
+
 def sag(mesh) -> tuple:
     """Return (tip deflection [mm], method, verdict) of a mesh, or (None, '-', refusal)."""
     material = CATALOGUE['strip_60'].material
@@ -73,6 +98,8 @@ def main() -> int:
     parser.add_argument('--sigma', type=float, default=0.0005, help='[m] vertex noise')
     parser.add_argument('--seeds', type=int, default=3, help='noise draws per object')
     parser.add_argument('--faces', type=int, default=50000, help='faces of the dense mesh')
+    parser.add_argument('--objects', default='', help='comma-separated object names '
+                        '(default: all; the non-strips only with all)')
     parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
                         'page with its command and commit (docs/benchmarks/scans.md)')
     args = parser.parse_args()
@@ -93,13 +120,24 @@ def run(args) -> int:
     draws = {}
     print(f'{"object":<12} {"condition":<14} {"faces":>6} {"sag mm":>8} {"error":>7} '
           f'{"method":<12} {"s":>5}  verdict')
-    for name, clean in objects().items():
+    chosen = [n for n in args.objects.split(',') if n]
+    every = objects()
+    unknown = sorted(set(chosen) - set(every))
+    if unknown:
+        print(f'bench_scans: unknown objects {", ".join(unknown)}; expected some of '
+              f'{", ".join(every)}', file=sys.stderr)
+        return 2
+    for name, clean in every.items():
+        if chosen and name not in chosen:
+            continue
         reference, _, _ = sag(clean)
         thick = dense(*outer_surface(*clean), target_faces=args.faces)
         cases = [('dense', thick), ('one-sided', one_sided(*clean)),
                  ('one-sided-d', one_sided(*thick)),
                  ('holes', holed(*thick, holes=5, radius=0.001, seed=1))]
         cases += [(f'noise s{seed}', noisy(*thick, args.sigma, seed))
+                  for seed in range(args.seeds)]
+        cases += [(f'oracle s{seed}', oracle(*thick, args.sigma, seed))
                   for seed in range(args.seeds)]
         above = one_sided(*thick)
         cases += [(f'above+noise s{seed}', noisy(*above, args.sigma, seed))
@@ -118,14 +156,14 @@ def run(args) -> int:
                 continue
             error = value / reference - 1.0
             worst[key] = max(worst.get(key, 0.0), abs(error))
-            if key in ('noise', 'above+noise'):
+            if key in ('noise', 'oracle', 'above+noise'):
                 draws.setdefault((key, name), []).append(100 * error)
             print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {value:8.3f} '
                   f'{100 * error:+6.2f}% {method:<12} {took:5.2f}  {verdict}')
     print()
-    for kind, bound in (('noise', 5.0), ('above+noise', 10.0)):
+    for kind, bound in (('noise', 5.0), ('oracle', 5.0), ('above+noise', 10.0)):
         print(f'{kind}: sigma {1e3 * args.sigma:g} mm, {args.seeds} draws per object: error [%]'
-              f'{"" if kind == "noise" else " (refused draws: nan)"}')
+              f'{" (refused draws: nan)" if kind == "above+noise" else ""}')
         for (key, name), errors in draws.items():
             if key != kind:
                 continue
@@ -146,6 +184,8 @@ def run(args) -> int:
         text = f' (goal {100 * goal:.0f} %: {"met" if value <= goal else "MISSED"})' \
             if goal else ''
         print(f'largest |error| {key:<12} {100 * value:6.2f} %{text}')
+    if chosen:
+        return 0
     print()
     for name, mesh in non_strips().items():
         value, _, verdict = sag(mesh)

@@ -569,9 +569,10 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     The sections come from one of :data:`SECTION_METHODS`, chosen from the mesh: ``slice``
     (closed and smooth: exact, as it always was), ``slice_closed`` (open and smooth, e.g. a
     scan from above without its underside, or with small holes: the section chains closed by
-    straight segments, see :func:`slice_sections`) or ``robust`` (a noisy scan: ends where the
-    section area falls to half, areas averaged over a band, the thickness from the faces'
-    pieces; see :func:`_robust_sections`).
+    straight segments, see :func:`slice_sections`) or ``robust`` (a noisy scan: its frame
+    along its faces' normals, its ends from its end faces' vertices, the thickness from the
+    faces' pieces, the width from the outer walls', one solid width for load and stiffness;
+    see :func:`_face_aligned`, :func:`_end_faces`, :func:`_robust_sections`).
 
     :param vertices: (n, 3) float, [m], any rigid frame.
     :param faces: (m, 3) int, triangles (either winding; inverted meshes are flipped).
