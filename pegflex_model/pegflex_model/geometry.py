@@ -1131,7 +1131,8 @@ def _outer_walls(idx: np.ndarray, y: np.ndarray, ny: np.ndarray,
     A wall facing out whose vertices lie within 5 sigma of the outermost such wall's (its 95 %
     quantile): a hole's or a slot's walls face the same ways farther in (the band's median y
     put some of them on the 80 mm holed strip's outer walls, whose bars the mesh tessellates
-    differently). 5 sigma keeps all but 3e-4 of the outer wall's own vertices.
+    differently). 5 sigma below its 95 % quantile (+1.64 sigma) keeps all but 4e-4 of the outer
+    wall's own vertices.
     """
     out = []
     for sign in (-1.0, 1.0):
@@ -1158,8 +1159,11 @@ def _lean(x: np.ndarray, y: np.ndarray, span: Tuple[float, float], noise: float)
         return 0.0
     xs, ys = x[inside], y[inside]
     dx = xs - xs.mean()
-    line = float(dx @ (ys - ys.mean()) / (dx @ dx))
-    if line * line * float(dx @ dx) / noise ** 2 <= math.log(xs.size):
+    spread = float(dx @ dx)
+    if spread <= 0.0:
+        return 0.0
+    line = float(dx @ (ys - ys.mean())) / spread
+    if line * line * spread / noise ** 2 <= math.log(xs.size):
         return 0.0
     return _common_slope([(x, y)], span, noise, line)
 
