@@ -75,10 +75,11 @@ class CellExecutor(Executor):
         self._held_back = 0  # times a task still in the pool was yielded again
         self._stopping = False
 
-    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
-        """Wait for one ready callback and hand it to the pool."""
+    def spin_once(self, timeout_sec: Optional[float] = None,
+                  condition: Callable[[], bool] = lambda: False) -> None:
+        """Wait for one ready callback and hand it to the pool; return once ``condition()``."""
         try:
-            handler, entity, node = self.wait_for_ready_callbacks(timeout_sec)
+            handler, entity, node = self.wait_for_ready_callbacks(timeout_sec, None, condition)
         except (ShutdownException, ExternalShutdownException, TimeoutException,
                 ConditionReachedException):
             return
@@ -213,28 +214,31 @@ def validate_start_parameters(node: Node, validator: Callable) -> None:
         raise StartupRefused(f'invalid start-up parameter: {result.reason}')
 
 
-# the signals received (init's handler), and whether one raises now (spin_until_stopped's spin)
+# the signals received (init's handler), and the stop they ask for (set by the handler or,
+# sooner, by spin_until_stopped's watcher of the wakeup fd)
 _SIGNALS: List[int] = []
-_ARMED = threading.Event()
+_STOP = threading.Event()
 
 
 def _on_signal(signum, frame) -> None:
     _SIGNALS.append(signum)
-    if _ARMED.is_set():
-        raise KeyboardInterrupt
+    _STOP.set()
 
 
 def init(args: Optional[List[str]] = None) -> None:
     """
     ``rclpy.init`` with pegflex's signal handling in place of rclpy's; call it from main.
 
-    SIGINT and SIGTERM are recorded; while :func:`spin_until_stopped` spins they raise
-    KeyboardInterrupt in the main thread (Python's own SIGINT behaviour, SIGTERM alike), and
-    one that came before (while the node or its executor was being built) ends the spin as it
-    starts. The context stays up: the process stops in order, as :func:`run_node` does after
-    its spin (stop a motion, finish a file, destroy the node, then shut rclpy down). Raised at
-    any time, the interrupt could land in the middle of building the executor, which then
-    never existed for the stop (a signal right after a node's ready line, under load).
+    SIGINT and SIGTERM are recorded; :func:`spin_until_stopped` ends its spin at the next
+    callback boundary and raises KeyboardInterrupt there, from its own frame (a signal that came
+    before, while the node or its executor was being built, ends the spin as it starts). The
+    context stays up: the process stops in order, as :func:`run_node` does after its spin (stop
+    a motion, finish a file, destroy the node, then shut rclpy down). The handler raises
+    nothing itself: an interrupt raised wherever the main thread happens to be landed inside
+    rclpy's own bookkeeping (a Task half built in ``Future.__init__``, whose ``__del__`` then
+    printed an AttributeError traceback at a busy node's stop in a fresh-clone CI run), or
+    in the middle of building the executor, which then never existed for the stop. A callback
+    the main thread runs is not interrupted: the stop waits for it to return.
     rclpy's handler instead shuts the context down from its own thread, under whatever the
     process's threads are doing with it: an executor just making its wait set fails
     (``RCLError: failed to initialize wait set: the given context is not valid``, rclpy's
@@ -242,8 +246,6 @@ def init(args: Optional[List[str]] = None) -> None:
     fresh-clone suite run), and a publish or take can crash (exit -11: replay in CI before it
     stopped this way). A plain rclpy node spinning a 0.2 ms timer, stopped 80 times by SIGINT
     or SIGTERM: 10 failures (that RCLError) in one run, a -11 and a hang in others; 0 here.
-    KeyboardInterrupt may land in a callback the main thread runs, as with Python's default
-    SIGINT handler.
     """
     import signal
     import rclpy
@@ -257,12 +259,15 @@ def spin_until_stopped(executor: Executor) -> None:
     """
     Spin ``executor`` in the main thread until a signal (:func:`init`) or its context's end.
 
+    :raises KeyboardInterrupt: after a signal, once the callback in hand has returned.
+
     The main thread may be blocked in the executor's wait, where Python cannot run a signal
     handler: the signal's byte on ``signal.set_wakeup_fd``'s pipe wakes a watcher thread,
-    which wakes the executor (``Executor.wake``, a guard condition), and the handler's
-    KeyboardInterrupt is raised as the wait returns. Written here: rclpy offers its own
-    handler or none. An error of the spin once the context is down (shut down meanwhile by
-    another thread) ends the spin as the shutdown does.
+    which sets the stop and wakes the executor (``Executor.wake``, a guard condition); each
+    wait is made with the stop as its condition (rclpy's ``wait_for_ready_callbacks``), so it
+    returns at once. Written here: rclpy offers its own handler or none. An error of the spin
+    once the context is down (shut down meanwhile by another thread) ends the spin as the
+    shutdown does.
     """
     import os
     import signal
@@ -272,24 +277,43 @@ def spin_until_stopped(executor: Executor) -> None:
 
     def watch() -> None:
         while os.read(read, 64):
+            _STOP.set()
             executor.wake()
         os.close(read)
     previous = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
     threading.Thread(target=watch, name='signal_watch', daemon=True).start()
+    stop = _STOP.is_set
     try:
-        _ARMED.set()
-        if _SIGNALS:   # a signal while the node was being built
-            raise KeyboardInterrupt
-        executor.spin()
+        # rclpy's own spin() is this loop over spin_once (its _is_shutdown has no accessor)
+        while not stop() and executor.context.ok() and not executor._is_shutdown:
+            _spin_once(executor, stop)
     except ExternalShutdownException:
         pass
     except RuntimeError:  # RCLError: a wait set on a context shut down meanwhile
         if rclpy.ok(context=executor.context):
             raise
     finally:
-        _ARMED.clear()  # the stop that follows is not interrupted by a second signal
         signal.set_wakeup_fd(previous)
         os.close(write)  # the watcher reads the pipe's end and returns
+    if stop():
+        raise KeyboardInterrupt
+
+
+#: the longest wait [s] of an executor that takes no stop condition (see _spin_once)
+STOP_POLL = 0.1
+
+
+def _spin_once(executor: Executor, stop: Callable[[], bool]) -> None:
+    """Run one ready callback of ``executor``; its wait returns once ``stop()``."""
+    if isinstance(executor, CellExecutor):
+        executor.spin_once(condition=stop)
+    elif hasattr(executor, '_spin_once_impl'):
+        # rclpy's SingleThreadedExecutor and MultiThreadedExecutor: spin_once with a wait
+        # condition (its public form, spin_once_until_future_complete, adds a done callback to
+        # the future on every call: a node's lifetime of them)
+        executor._spin_once_impl(None, stop)
+    else:
+        executor.spin_once(timeout_sec=STOP_POLL)
 
 
 def run_node(factory: Callable[[], Node],
