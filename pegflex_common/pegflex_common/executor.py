@@ -214,14 +214,12 @@ def validate_start_parameters(node: Node, validator: Callable) -> None:
         raise StartupRefused(f'invalid start-up parameter: {result.reason}')
 
 
-# the signals received (init's handler), and the stop they ask for (set by the handler or,
-# sooner, by spin_until_stopped's watcher of the wakeup fd)
-_SIGNALS: List[int] = []
+# the stop a signal asks for (set by init's handler or, sooner, by spin_until_stopped's
+# watcher of the wakeup fd)
 _STOP = threading.Event()
 
 
 def _on_signal(signum, frame) -> None:
-    _SIGNALS.append(signum)
     _STOP.set()
 
 

@@ -1022,7 +1022,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     low_set = np.zeros(local.shape[0], dtype=bool)
     left_set = np.zeros(local.shape[0], dtype=bool)
     right_set = np.zeros(local.shape[0], dtype=bool)
-    width = np.full(n, np.nan)      # 0: the band has outer walls (fitted below), nan: none
+    width = np.full(n, np.nan)      # the walls' fit below, where it can be made
     # the held part's bands too (its faces' vertices tell the pieces' heights and walls)
     first = float(np.min(centres)) - half
     held = first - half - 2.0 * half * np.arange(int(max(
@@ -1046,8 +1046,6 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
         if left.size >= 5 and right.size >= 5:   # the outer walls' vertices
             left_set[left] = True
             right_set[right] = True
-            if k >= 0:
-                width[k] = 0.0
     if np.count_nonzero(low_set) < 10:   # the bottom is fitted over the length: 10 in all
         raise MeshError(f'the noisy scan has no underside ({np.count_nonzero(low_set)} vertices '
                         'facing down or on an open rim); expected a closed scan or one from '
@@ -1076,7 +1074,7 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
             lean = _lean(x, y, span, noise)
             wall.append(_step_fit(x, y - lean * x, span, noise, stations)[0] + lean * stations)
         width = wall[0] - wall[1]
-    outer = np.where(np.isfinite(width) & (width > 0.0), width, area / thickness)
+    outer = np.where(width > 0.0, width, area / thickness)     # nan > 0 is False
     # the solid width: the outer one times the fill of the section's box, in constant pieces
     solid = outer * _station_levels(centres, area / (outer * thickness), 2.0 * half)
     h3 = np.maximum(thickness ** 3 - 3.0 * thickness * (var_t + var_b), 0.25 * thickness ** 3)
@@ -1332,7 +1330,7 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
     from scipy.ndimage import median_filter
     centres, back = np.unique(at, return_inverse=True)
     back = back.ravel()
-    unique = np.array([float(np.mean(values[back == i])) for i in range(centres.size)])
+    unique = np.bincount(back, values) / np.bincount(back)
     k = max(int(np.ceil(band / max(float(np.median(np.diff(centres))), 1e-12))), 1) \
         if centres.size > 1 else 1
     if unique.size >= 4 * k + 4:
