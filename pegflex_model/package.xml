@@ -16,6 +16,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-trimesh-pip</exec_depend>
+  <!-- pegflex_model.scans.dense: netgen's surface mesher (the ngsolve wheel) -->
+  <exec_depend>python3-ngsolve-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
 

@@ -3,7 +3,7 @@
 Issue #12 item 6 (core) measured: the model of a dense (~50k-face) scan, stage by stage.
 
 Object: the catalogue's strip_60 (60 x 15 x 2 mm, silicone Shore A 60, grasp depth 6.8 mm,
-pitch 0, beam model auto) subdivided to ~50k faces (pegflex_model.scans.dense); cases
+pitch 0, beam model auto) remeshed uniformly to ~50k faces (pegflex_model.scans.dense); cases
   clean   the dense mesh as it is (section method 'slice')
   noisy   + isotropic Gaussian vertex noise sigma (default 0.5 mm), seed 0 ('robust')
   above   the dense mesh without its downward faces, scanned from above ('slice_closed')

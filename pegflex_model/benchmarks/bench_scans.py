@@ -5,7 +5,8 @@ Issue #12 items 3 and 4 measured: the sag of scans as scanners make them against
 Objects: the paper's strips (40/60/80 x 15 x 2 mm, pegflex_model.validate) and the four shipped
 meshes (pegflex_lab/data/meshes), silicone Shore A 60, grasp depth 6.8 mm, pitch 0, beam model
 auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
-  dense        its outer surface (scans.outer_surface) subdivided to ~50k faces, no noise
+  dense        its outer surface (scans.outer_surface) remeshed uniformly to ~50k faces
+               (scans.dense: netgen, as a scanner's reconstruction), no noise
   noise        dense + isotropic Gaussian vertex noise sigma (default 0.5 mm), seeds 0..N-1
   one-sided    the clean mesh without its downward faces (scanned from above)
   one-sided-d  the same, dense

@@ -300,8 +300,8 @@ def _hull_candidates(v: np.ndarray, f: np.ndarray, unit: np.ndarray,
     Written here (no library has it): a vertex is dropped when every face around it has the
     same unit normal (to 1e-12 per component, the rounding of a flat face's normals) and each
     edge at it is used by exactly two faces: it then lies inside a flat patch of the surface,
-    a mean of its neighbours, never a corner. A subdivided strip keeps only its box edges'
-    vertices (652 of 27k): qhull's time goes with its input, most of it points on the facets.
+    a mean of its neighbours, never a corner. A dense strip keeps only its box edges'
+    vertices (992 of 25k): qhull's time goes with its input, most of it points on the facets.
     Unused vertices are kept (the hull is of all vertices, as before).
     """
     n = v.shape[0]

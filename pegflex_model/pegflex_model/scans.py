@@ -6,6 +6,9 @@ The tests and ``benchmarks/bench_scans.py`` measure the model on these; each tak
 (vertices (n, 3) [m], faces (m, 3)) so that any mesh source fits.
 """
 
+import contextlib
+import os
+import sys
 from typing import Tuple
 
 import numpy as np
@@ -37,13 +40,82 @@ def outer_surface(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
 
 
 def dense(vertices: np.ndarray, faces: np.ndarray, target_faces: int = 50000) -> Mesh:
-    """Return the mesh subdivided (trimesh ``subdivide_to_size``) to about ``target_faces``."""
+    """
+    Return the surface remeshed with uniform triangles, about ``target_faces`` of them.
+
+    As a scanner's reconstruction gives them: near-equilateral triangles of one size over the
+    whole surface (netgen's STL surface mesher, edge ``h = sqrt(4 A / (sqrt(3) N))`` for area A
+    and N faces; within a few % of N on the shipped meshes), every vertex on the input surface
+    and its sharp edges kept. Midpoint subdivision (trimesh's ``subdivide_to_size``, used
+    before) can only multiply a face by 4^k: it landed the 40 mm strip at 19k faces and the
+    stepped one at 29k for 50k, and kept the long thin triangles of a box (vertices 4x farther
+    apart along a strip than across it). The mesh is taken to be in metres (netgen meshes
+    the STL in mm), its outer surface (:func:`outer_surface`) closed. A remeshing takes ~7 s
+    at 50k faces: the last ``_KEPT`` results are kept, by the input's bytes, and handed out
+    as copies.
+    """
+    import hashlib
     import trimesh
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    # a subdivided flat mesh has about 18 triangles per max_edge^2 of surface
-    edge = float(np.sqrt(18.0 * mesh.area / target_faces))
-    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=edge)
-    return np.asarray(v), np.asarray(f)
+    v, f = outer_surface(vertices, faces)
+    v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+    if not trimesh.Trimesh(vertices=v, faces=f, process=False).is_watertight:
+        # netgen's STL mesher needs a closed surface (on open or inner faces it ran out of
+        # 16 GB of memory)
+        raise ValueError('dense() needs a closed surface; expected a watertight mesh (make '
+                         'it one-sided or holed after remeshing)')
+    key = hashlib.sha1(v.tobytes() + f.tobytes() + str((v.shape, f.shape, int(target_faces)))
+                       .encode()).hexdigest()
+    if key not in _REMESHED:
+        _REMESHED[key] = _remeshed(v, f, int(target_faces))
+        while len(_REMESHED) > _KEPT:
+            _REMESHED.pop(next(iter(_REMESHED)))
+    points, tri = _REMESHED[key]
+    return points.copy(), tri.copy()
+
+
+_KEPT = 16
+_REMESHED: dict = {}
+
+
+def _remeshed(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> Mesh:
+    """Return netgen's uniform surface mesh of about ``target_faces`` (:func:`dense`)."""
+    import tempfile
+    import trimesh
+    from netgen.meshing import MeshingStep, SetMessageImportance
+    from netgen.stl import STLGeometry
+    SetMessageImportance(0)
+    mesh = trimesh.Trimesh(vertices=vertices * 1e3, faces=faces, process=False)
+    edge = float(np.sqrt(4.0 * mesh.area / (np.sqrt(3.0) * target_faces)))
+    with tempfile.TemporaryDirectory() as tmp, _quiet():
+        path = os.path.join(tmp, 'surface.stl')
+        mesh.export(path)
+        ngmesh = STLGeometry(path).GenerateMesh(maxh=edge,
+                                                perfstepsend=MeshingStep.MESHSURFACE)
+    points = np.array([p.p for p in ngmesh.Points()], dtype=np.float64) * 1e-3
+    tri = np.array([[v.nr - 1 for v in e.vertices] for e in ngmesh.Elements2D()],
+                   dtype=np.int64).reshape(-1, 3)
+    if tri.shape[0] < 0.5 * target_faces:
+        raise ValueError(f'netgen meshed the surface into {tri.shape[0]} triangles; expected '
+                         f'about {target_faces} (a closed surface in metres)')
+    return points, tri
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Send what C++ code prints (netgen's notes on the slivers it mends) to /dev/null."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved + [null]:
+            os.close(fd)
 
 
 def noisy(vertices: np.ndarray, faces: np.ndarray, sigma: float, seed: int) -> Mesh:

@@ -7,7 +7,6 @@ the speed-up changed no arithmetic (the same operations on the same values, in t
 order), so the results agree to the last bits; a change of method must update them knowingly.
 """
 
-
 import numpy as np
 from pegflex_model.catalogue import CATALOGUE
 from pegflex_model.features import feature_vector
@@ -26,19 +25,21 @@ CATALOGUE_SAGS = {
     'strip_80_notched': 0.03255292788080047, 'strip_80_holed': 0.02737119759620959,
 }
 
-#: Tip deflection [m] of scans of strip_60 (pegflex_model.scans: its outer surface at ~54k
-#: faces; noise 0.5 mm, seed 0; from above; five 1 mm holes, seed 1), and the section method.
-#: The noisy one is held by the other end since its centroid is taken between its robust ends
-#: (the strip's two ends weigh the same: which one is heavier is the noise's; 9.1444 mm before);
-#: its thickness from each face's pieces (geometry._step_fit) since, 9.0545 mm with band medians;
-#: its ends from the end faces' vertices, its frame along its faces' normals, its load and
-#: stiffness from one solid width in pieces (geometry._station_levels), its noise from its
-#: faces' mesh edges since, 8.9847 mm before
+#: Tip deflection [m] of scans of strip_60 (pegflex_model.scans: its outer surface remeshed
+#: uniformly at ~50k faces; noise 0.5 mm, seed 0; from above; five 1 mm holes, seed 1), and the
+#: section method. The scan is netgen's uniform surface mesh since (scans.dense; midpoint
+#: subdivision's 54k faces before: dense and above 9.1875 mm, holes 9.1793 mm,
+#: noisy 9.1578 mm). The noisy one is held by the other end since its centroid is taken
+#: between its robust ends (the strip's two ends weigh the same: which one is heavier is the
+#: noise's; 9.1444 mm before); its thickness from each face's pieces (geometry._step_fit)
+#: since, 9.0545 mm with band medians; its ends from the end faces' vertices, its frame along
+#: its faces' normals, its load and stiffness from one solid width in pieces
+#: (geometry._station_levels), its noise from its faces' mesh edges since, 8.9847 mm before
 SCAN_SAGS = {
-    ('strip_60', 'dense'): (0.009187522289226365, 'slice'),
-    ('strip_60', 'noisy'): (0.00915778901320757, 'robust'),
-    ('strip_60', 'above'): (0.009187522289226363, 'slice_closed'),
-    ('strip_60', 'holes'): (0.009179313625812298, 'slice_closed'),
+    ('strip_60', 'dense'): (0.009187522289226369, 'slice'),
+    ('strip_60', 'noisy'): (0.009188492153435101, 'robust'),
+    ('strip_60', 'above'): (0.009187522289226369, 'slice_closed'),
+    ('strip_60', 'holes'): (0.00917488182651781, 'slice_closed'),
 }
 
 
@@ -47,9 +48,12 @@ def _mesh(name):
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
+def _dense(name):
+    return dense(*outer_surface(*_mesh(name)))     # ~7 s the first time (then kept)
+
+
 def _scan(name, kind):
-    v, f = _mesh(name)
-    thick = dense(*outer_surface(v, f))
+    thick = _dense(name)
     return {'dense': lambda: thick, 'noisy': lambda: noisy(*thick, 0.0005, 0),
             'above': lambda: one_sided(*thick),
             'holes': lambda: holed(*thick, holes=5, radius=0.001, seed=1)}[kind]()
@@ -67,7 +71,8 @@ def test_the_catalogue_objects_sag_as_before(name):
 def test_dense_scans_sag_as_before_and_as_the_coarse_mesh(name, kind):
     obj = CATALOGUE[name]
     v, f = _scan(name, kind)
-    assert 30000 <= f.shape[0] <= 60000
+    assert 45000 <= _dense(name)[1].shape[0] <= 55000
+    assert f.shape[0] >= 25000          # from above: the top and the walls' upper parts
     result = model_mesh(v, f, obj.material, obj.grasp_depth)
     sag, method = SCAN_SAGS[(name, kind)]
     assert result.geometry.quality.method == method

@@ -115,22 +115,30 @@ def test_a_noisy_step_keeps_both_thicknesses_in_a_level_frame(seed):
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_noisy_taper_keeps_its_width_to_the_tip(seed):
     # each outer wall a line plus pieces: a staircase of pieces was 1-5 % off, the band medians
-    # 4 % (the last bands, held inside the ends, gave the tip the width 1.5 mm further in)
+    # 4 % (the last bands, held inside the ends, gave the tip the width 1.5 mm further in).
+    # A uniform 50k-face scan has ~900 vertices per outer wall: the width's error over 6 draws
+    # had mean +0.006 mm and sd 0.035 mm (at most 0.09 mm, 0.9 % of the 10 mm tip)
     _, clean = _sag(*_clean('strip_80_tapered'), 'strip_80_tapered')
     scan = noisy(*dense(*outer_surface(*_clean('strip_80_tapered'))), 0.0005, seed)
     _, geometry = _sag(*scan, 'strip_80_tapered')
-    assert np.allclose(geometry.section.widths, clean.section.widths, rtol=0.005)
+    assert np.allclose(geometry.section.widths, clean.section.widths, rtol=0, atol=0.00015)
 
 
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_noisy_strip_carries_one_solid_width_in_its_load_and_stiffness(seed):
     # a band's sliced area varies 4-5 % from station to station by noise alone; load and
-    # stiffness took it station by station (2.4 % sd of sag on the 40 mm strip, 1.0 % now)
+    # stiffness took it station by station (2.4 % sd of sag on the 40 mm strip, 1.0 % now).
+    # One solid width: constant, or a line where a wall's slope passes the BIC (about 1 % of
+    # a straight strip's walls by chance: seed 1's); no station's own noise. Its level is the
+    # sliced area's: where the noise exceeds the mesh's edge (0.5 mm against 0.3 mm at 50k
+    # faces) the crumpled surface's enclosed volume varies ~1.3 % per draw
     scan = noisy(*dense(*outer_surface(*_clean('strip_40'))), 0.0005, seed)
     _, geometry = _sag(*scan, 'strip_40')
     section = geometry.section
-    assert np.ptp(section.area) == 0.0 and np.ptp(section.inertia) == 0.0
-    assert section.area[0] == pytest.approx(0.015 * 0.002, rel=0.02)
+    for q in (section.area, section.inertia):
+        assert np.allclose(np.diff(q, 2), 0.0, rtol=0, atol=1e-9 * q.max())   # a line
+        assert np.ptp(q) <= 0.02 * q.max()
+    assert np.mean(section.area) == pytest.approx(0.015 * 0.002, rel=0.04)
     assert 12.0 * section.inertia[0] / section.area[0] == pytest.approx(
         section.thicknesses[0] ** 2, rel=0.01)
 
@@ -193,7 +201,11 @@ def test_small_holes_are_bridged_and_flagged():
     value, geometry = _sag(v, f, 'strip_60')
     assert geometry.quality.method == 'slice_closed' and not geometry.quality.watertight
     assert abs(value / reference - 1.0) < 0.02
-    assert np.allclose(geometry.section.area, clean.section.area, rtol=0.03)
+    # a slice through a hole is closed by a chord: at a corner it cuts off at most 2 r^2
+    # (6.7 % of the 30 mm^2 section for r = 1 mm; seed 4 cuts one station by 6.1 %)
+    error = geometry.section.area / clean.section.area - 1.0
+    assert np.all(np.abs(error) <= 2.0 * 0.001 ** 2 / clean.section.area)
+    assert np.mean(np.abs(error) < 0.01) >= 0.9
     assert np.allclose(geometry.section.inertia, clean.section.inertia, rtol=0.08)
 
 
