@@ -22,8 +22,8 @@ def _clean(name):
 
 @pytest.mark.parametrize('name, goal', [
     ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips
-    # varying sections: within the goal on all but 1 of 280 draws of the shipped meshes
-    # (docs/benchmarks/scans.md)
+    # varying sections: within the goal on the 280 draws of docs/benchmarks/scans.md, on all
+    # but 4 of 400 of the notched mesh (scans_notched.md)
     ('strip_80_tapered', 0.05), ('strip_80_holed', 0.05), ('strip_80_notched', 0.05)])
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name, goal, seed):
@@ -190,8 +190,8 @@ def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
     assert geometry.quality.method == 'robust' and not geometry.quality.watertight
     assert float(geometry.rotation[2] @ np.array([0.0, 0.0, 1.0])) > 0.99   # seen side up
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.05)
-    # the bottom is the walls' rim alone (320 vertices): sd 4.4 %, -10.3 .. +12.8 % over 40
-    # draws (docs/benchmarks/scans.md, above+noise); no goal is set for noise and one side
+    # the bottom is the walls' rim alone: sd 2.8 %, -12.0 .. +4.1 % over 40 draws
+    # (docs/benchmarks/scans.md, above+noise); no goal is set for noise and one side
     assert abs(value / reference - 1.0) < 0.15
 
 
