@@ -444,8 +444,7 @@ class _ByGroup:
     u_over_s2: np.ndarray  # (n, 3) u / s^2
     log_peak: np.ndarray   # (n,) log w + log N3 peak
     base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
-    table: np.ndarray      # (n, 11) moment_table(u, clearance): rows, for gathers
-    columns: np.ndarray    # (11, n) the same by columns: the every-kernel product, read faster
+    columns: np.ndarray    # (11, n) moment_table(u, clearance): a row per quantity
     clear: np.ndarray      # (n,) mean clearance
     single: bool           # every group has one kernel (start == arange)
 
@@ -679,7 +678,7 @@ class CompoundKDE:
                                                                    + 1)),
                         u, u / s2, log_peak,
                         log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
-                        table, np.ascontiguousarray(table.T), self._mean_clear[ids],
+                        table, self._mean_clear[ids],
                         bool(ids.size == self.groups().log_mass.size
                              and (np.diff(slot) == 1).all()))
         return m
@@ -1007,8 +1006,10 @@ class CompoundKDE:
         def take(a: np.ndarray) -> np.ndarray:
             # np.take on rows: several times faster than fancy indexing for (n, 11) tables
             return a if pos is None else np.take(a, pos, axis=0)
-        u_over_s2, clear = take(m.u_over_s2), take(m.clear)
-        table = m.columns if pos is None else take(m.table).T
+        # by columns (11, n): the product at each polish step reads them several times faster
+        # than a transposed view of gathered rows, and gathering columns costs as much as rows
+        table = m.columns if pos is None else np.take(m.columns, pos, axis=1)
+        u_over_s2, clear = take(m.u_over_s2), table[10]     # the table's last row: clearance
         base = take(m.base) + extra
         s = float(self.kernels.s[0])
         grids = self._group_grids()

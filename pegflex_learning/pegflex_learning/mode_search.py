@@ -676,14 +676,22 @@ def _padded_offsets(size: int) -> np.ndarray:
 
 def moment_table(u: np.ndarray, clear: np.ndarray) -> np.ndarray:
     """
-    Return (n, 11) rows ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_point`.
+    Return (11, n) ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_point`.
 
-    One row per kernel (a subset of kernels is a row gather), so the moments at a point are
-    one vector-matrix product.
+    One column per kernel, each quantity a contiguous row (a subset of kernels is a gather
+    along axis 1), so the moments at a point are one matrix-vector product, which numpy reads
+    several times faster by rows than through a transposed (n, 11) array; built row by row
+    (a transposed copy of the (n, 11) table cost as much as the rest of a 1M-kernel build).
     """
+    n = u.shape[0]
+    out = np.empty((11, n))
+    ut = np.asarray(u, dtype=np.float64).T
+    out[0] = 1.0
+    out[1:4] = ut
     j, k = np.triu_indices(3)
-    return np.ascontiguousarray(np.hstack([np.ones((u.shape[0], 1)), u, u[:, j] * u[:, k],
-                                           np.asarray(clear, dtype=np.float64)[:, None]]))
+    np.multiply(ut[j], ut[k], out=out[4:10])
+    out[10] = clear
+    return out
 
 
 def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
@@ -693,8 +701,7 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
 
     For kernels of one bandwidth s: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over
     every kernel, from ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)``
-    and ``table`` (11, n) (:func:`moment_table` transposed: a view of its rows, or a copy laid
-    out by columns, which numpy's product reads several times faster over large n); one
+    and ``table`` (11, n) (:func:`moment_table`, or a gather of its columns); one
     product with the table gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
     u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T -
     x M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``.

@@ -18,7 +18,7 @@ def _mixture(rng, n=3000, s=0.05, centres=3):
 
 def _moments(u, log_a, clear, s2):
     base = log_a - np.einsum('ij,ij->i', u, u) * (0.5 / s2)
-    return moment_point(u / s2, base, moment_table(u, clear).T, clear, s2)
+    return moment_point(u / s2, base, moment_table(u, clear), clear, s2)
 
 
 @pytest.mark.parametrize('seed', range(4))
