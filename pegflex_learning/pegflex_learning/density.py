@@ -449,6 +449,71 @@ class _ByGroup:
     single: bool           # every group has one kernel (start == arange)
 
 
+@dataclass(frozen=True)
+class _Blocks:
+    """
+    The multi-group path's kernels in group order: a main block and the rows added since.
+
+    ``main`` holds the positive-weight kernels of the density it was built for (its first
+    ``main_kernels`` kernels, groups ``0 .. G_main - 1``, as they were then); ``shift (G_main,)``
+    is the change of log weight of each main group's kernels since (eq. 14 changes an object's
+    weights by a common factor when it gets rows, and every weight by the factor of the object
+    count), -inf for a group moved to the tail; ``tail`` (or None) holds, in group order and
+    with today's weights, the positive-weight kernels added after ``main_kernels`` and every
+    kernel of the moved groups: those of an object whose weights no longer scale together (its
+    clearance sum left 0, so eq. 14 switched it from counts to clearances) or of a group
+    spanning several objects. ``rep (G_main,)`` is the index of each main group's first
+    kernel (-1 if none) and ``rep_log_w`` its log weight when main was built, ``group_obj``
+    the object of each main group (-1: several), ``main_obj_clear`` and ``obj_clear`` the
+    clearance sum per object then and today. So an insert costs the tail's build, not the main
+    block's (all kernels).
+    """
+
+    main: _ByGroup
+    main_kernels: int
+    shift: np.ndarray
+    tail: Optional[_ByGroup]
+    rep: np.ndarray
+    rep_log_w: np.ndarray
+    group_obj: np.ndarray
+    main_obj_clear: np.ndarray
+    obj_clear: np.ndarray
+    tail_groups: np.ndarray     # the groups with kernels in the tail (sorted)
+
+    @property
+    def tail_size(self) -> int:
+        """Return the tail's kernel count."""
+        return 0 if self.tail is None else int(self.tail.ids.size)
+
+
+def _selection(m: Optional[_ByGroup], gidx: np.ndarray,
+               rel_lf: np.ndarray) -> Optional[Tuple[_ByGroup, Optional[np.ndarray], np.ndarray]]:
+    """
+    Return (block, positions or None for every kernel, extra log weight per kernel), or None.
+
+    The kernels of block ``m`` in the groups ``gidx`` (sorted, each with its log feature
+    factor relative to the query's top, ``rel_lf``): every kernel of the block (the others'
+    extra -inf: they weigh 0) when they are at least ``TOL.all_kernels`` of it, else their
+    positions (per-particle features: position = group).
+    """
+    if m is None or gidx.size == 0:
+        return None
+    lo, hi = m.start[gidx], m.start[gidx + 1]
+    lengths = hi - lo
+    count = int(lengths.sum())
+    if count == 0:
+        return None
+    if count >= TOL.all_kernels * m.ids.size:
+        lf_all = np.full(m.start.size - 1, -math.inf)   # the inactive groups weigh 0
+        lf_all[gidx] = rel_lf
+        return m, None, (lf_all if m.single else lf_all[m.slot])    # single: slot is arange
+    if m.single:                        # one kernel per group (per-particle features)
+        return m, gidx, rel_lf
+    ends = np.cumsum(lengths)           # the active groups' runs only
+    return m, np.repeat(lo - ends + lengths, lengths) + np.arange(count), \
+        np.repeat(rel_lf, lengths)
+
+
 class CompoundKDE:
     """
     An immutable compound KDE (eq. 12-13) over kernels; thread-safe to query.
@@ -516,8 +581,9 @@ class CompoundKDE:
         changes, or its rule between clearance and count flips), and for every object by the
         common factor of N; ``'equal'`` weights change by a common factor alone. So a group
         keeps its cache unless it got rows or (clearance weighting) holds a kernel of an
-        object that got rows. Caches of the multi-group path (kernels of active sets) are
-        not kept.
+        object that got rows. The multi-group path's kernels in group order keep their main
+        block, each group's weight change carried as a shift, and put the new rows into a tail
+        (:class:`_Blocks`; rebuilt in full once the tail outgrows ``TOL.tail_fraction`` of it).
         """
         m0 = len(self.kernels)
         if len(kernels) < m0 or self._groups is None or m0 == 0:
@@ -562,7 +628,7 @@ class CompoundKDE:
             new._ranges = (order, start)
         changed = np.zeros(size, dtype=bool)
         changed[tail_index] = True
-        if self.config.weighting == 'clearance':
+        if self.config.weighting == 'clearance' and (self._modes or self._grids is not None):
             touched = np.unique(kernels.obj[m0:])
             changed[np.unique(index[np.isin(kernels.obj, touched)])] = True
         delta = log_mass[:size0] - old_g.log_mass
@@ -580,6 +646,7 @@ class CompoundKDE:
                     grid_rows[redo] = new._grid_rows(redo, n)
                 new._grids = (grid_rows, n)
         new._bins = self._bins           # the appended rows are binned per query (_binning)
+        new._sorted = self._extended_blocks(new)
         if self._index is not None:
             tree = self._index
             if size - tree.tree.n <= max(64, tree.tree.n // 4):
@@ -659,29 +726,93 @@ class CompoundKDE:
             r = self._ranges = (order, start)
         return r
 
-    def _by_group(self) -> _ByGroup:
+    def _by_group(self) -> _Blocks:
         """Return every positive-weight kernel in group order (built once per density)."""
-        m = self._sorted
-        if m is None:
+        b = self._sorted
+        if b is None:
             with self._lock:
-                m = self._sorted
-                if m is None:
+                b = self._sorted
+                if b is None:
                     order, _ = self._group_ranges()
-                    ids = order[self._positive[order]]
-                    slot = self.groups().index[ids]
-                    u = self.kernels.u[ids]
-                    s2 = float(self._s2[0])
-                    log_peak = self._log_w[ids] + np.log(self._norm[ids])
-                    table = moment_table(u, self._mean_clear[ids])
-                    m = self._sorted = _ByGroup(
-                        ids, slot, np.searchsorted(slot, np.arange(self.groups().log_mass.size
-                                                                   + 1)),
-                        u, u / s2, log_peak,
-                        log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2),
-                        table, self._mean_clear[ids],
-                        bool(ids.size == self.groups().log_mass.size
-                             and (np.diff(slot) == 1).all()))
-        return m
+                    b = self._sorted = self._main_blocks(
+                        self._in_group_order(order[self._positive[order]]))
+        return b
+
+    def _in_group_order(self, ids: np.ndarray) -> _ByGroup:
+        """Return the :class:`_ByGroup` of kernels ``ids`` (already in group order)."""
+        size = self.groups().log_mass.size
+        slot = self.groups().index[ids]
+        u = self.kernels.u[ids]
+        s2 = float(self._s2[0])
+        log_peak = self._log_w[ids] + np.log(self._norm[ids])
+        table = moment_table(u, self._mean_clear[ids])
+        return _ByGroup(ids, slot, np.searchsorted(slot, np.arange(size + 1)), u, u / s2,
+                        log_peak, log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2), table,
+                        self._mean_clear[ids],
+                        bool(ids.size == size and (np.diff(slot) == 1).all()))
+
+    def _main_blocks(self, main: _ByGroup) -> _Blocks:
+        """Return the blocks of a main block built for this density (no tail)."""
+        size = main.start.size - 1
+        nonempty = np.flatnonzero(main.start[1:] > main.start[:-1])
+        rep = np.full(size, -1, dtype=np.int64)
+        rep[nonempty] = main.ids[main.start[nonempty]]
+        rep_log_w = np.full(size, -math.inf)
+        rep_log_w[nonempty] = self._log_w[rep[nonempty]]
+        group_obj = np.full(size, -1, dtype=np.int64)
+        if nonempty.size:
+            obj = self.kernels.obj[main.ids]
+            lo = np.minimum.reduceat(obj, main.start[nonempty])
+            group_obj[nonempty] = np.where(lo == np.maximum.reduceat(obj, main.start[nonempty]),
+                                           lo, -1)
+        clear = np.bincount(self.kernels.obj, weights=self.kernels.csum)
+        return _Blocks(main, len(self.kernels), np.zeros(size), None, rep, rep_log_w,
+                       group_obj, clear, clear, np.zeros(0, dtype=np.int64))
+
+    def _extended_blocks(self, new: 'CompoundKDE') -> Optional[_Blocks]:
+        """
+        Return the blocks of ``new`` (this density plus appended rows) from this one's, or None.
+
+        The main block carries over with each group's weight change (``shift``, from its first
+        kernel); the tail is built anew: the positive-weight kernels added since the main block
+        and every kernel of the groups moved out of it (see :class:`_Blocks`). None (rebuilt
+        in full on first use) when there are no blocks yet or the tail would exceed
+        ``TOL.tail_fraction`` of the main block (at least ``TOL.tail_kernels``).
+        """
+        b = self._sorted
+        if b is None:
+            return None
+        k = new.kernels
+        later = np.arange(b.main_kernels, len(k))
+        later = later[new._positive[later]]
+        added = np.bincount(k.obj[len(self.kernels):], weights=k.csum[len(self.kernels):])
+        obj_clear = np.zeros(max(b.obj_clear.size, added.size))
+        obj_clear[:b.obj_clear.size] = b.obj_clear
+        obj_clear[:added.size] += added
+        moved = (b.rep >= 0) & (b.group_obj < 0)      # several objects: weights apart
+        if self.config.weighting == 'clearance':      # counts -> clearances: not one factor
+            flipped = (b.main_obj_clear == 0.0) & (obj_clear[:b.main_obj_clear.size] > 0.0)
+            if flipped.any():
+                moved |= (b.group_obj >= 0) & flipped[np.maximum(b.group_obj, 0)]
+        shift = np.full(b.rep.size, -math.inf)
+        keep = np.flatnonzero((b.rep >= 0) & ~moved)
+        shift[keep] = new._log_w[b.rep[keep]] - b.rep_log_w[keep]
+        redo = np.flatnonzero(moved)
+        if redo.size:
+            lo, hi = b.main.start[redo], b.main.start[redo + 1]
+            lengths = hi - lo
+            ends = np.cumsum(lengths)
+            old = b.main.ids[np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))]
+            later = np.concatenate([np.sort(old[new._positive[old]]), later])
+        if later.size > max(TOL.tail_kernels, TOL.tail_fraction * b.main_kernels):
+            return None
+        tail, groups = None, np.zeros(0, dtype=np.int64)
+        if later.size:
+            tail = new._in_group_order(later[np.argsort(new.groups().index[later],
+                                                        kind='stable')])
+            groups = tail.slot[np.flatnonzero(np.diff(tail.slot, prepend=-1))]
+        return _Blocks(b.main, b.main_kernels, shift, tail, b.rep, b.rep_log_w, b.group_obj,
+                       b.main_obj_clear, obj_clear, groups)
 
     def _binned_grid(self, ids: np.ndarray, heights: np.ndarray, s: float,
                      n: int) -> np.ndarray:
@@ -987,30 +1118,38 @@ class CompoundKDE:
         clearance it reports at the answer are exact.
         """
         groups = self.groups()
-        m = self._by_group()
+        b = self._by_group()
         top = float((lf + np.take(self._log_w_max, gidx)).max())  # log_a below: no overflow
-        if kernels >= TOL.all_kernels * m.ids.size:
-            lf_all = np.full(groups.log_mass.size, -math.inf)   # the inactive groups weigh 0
-            lf_all[gidx] = lf - top
-            extra = lf_all if m.single else lf_all[m.slot]    # single: slot is arange
-            pos = None
-        elif m.single:                      # one kernel per group (per-particle features)
-            pos, extra = gidx, lf - top
-        else:                               # the active groups' runs only
-            lo, hi = m.start[gidx], m.start[gidx + 1]
-            lengths = hi - lo
-            ends = np.cumsum(lengths)
-            pos = np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))
-            extra = np.repeat(lf - top, lengths)
+        rel_lf = lf - top
+        gm, lm, gt, lt = gidx, rel_lf, gidx[:0], rel_lf[:0]
+        if b.tail is not None:                  # an extended density's blocks
+            size = b.main.start.size - 1        # the main block's groups (the others: tail)
+            if int(gidx[-1]) >= size:
+                gm, lm = gidx[gidx < size], rel_lf[gidx < size]
+            lm = lm + np.take(b.shift, gm)
+            if not np.isfinite(lm).all():       # groups moved to the tail
+                gm, lm = gm[np.isfinite(lm)], lm[np.isfinite(lm)]
+            at = np.minimum(np.searchsorted(gidx, b.tail_groups), gidx.size - 1)
+            hit = gidx[at] == b.tail_groups     # the active groups with kernels in the tail
+            gt, lt = b.tail_groups[hit], rel_lf[at[hit]]
+        parts = [p for p in (_selection(b.main, gm, lm), _selection(b.tail, gt, lt))
+                 if p is not None]
 
-        def take(a: np.ndarray) -> np.ndarray:
-            # np.take on rows: several times faster than fancy indexing for (n, 11) tables
-            return a if pos is None else np.take(a, pos, axis=0)
+        def take(name: str) -> np.ndarray:
+            out = [a if pos is None else np.take(a, pos, axis=0)
+                   for a, pos in ((getattr(m, name), pos) for m, pos, _ in parts)]
+            return out[0] if len(out) == 1 else np.concatenate(out)
         # by columns (11, n): the product at each polish step reads them several times faster
         # than a transposed view of gathered rows, and gathering columns costs as much as rows
-        table = m.columns if pos is None else np.take(m.columns, pos, axis=1)
-        u_over_s2, clear = take(m.u_over_s2), table[10]     # the table's last row: clearance
-        base = take(m.base) + extra
+        blocks = [(m.u_over_s2 if pos is None else np.take(m.u_over_s2, pos, axis=0),
+                   (m.base if pos is None else np.take(m.base, pos)) + extra,
+                   m.columns if pos is None else np.take(m.columns, pos, axis=1))
+                  for m, pos, extra in parts]
+
+        def log_peaks() -> np.ndarray:
+            out = [(m.log_peak if pos is None else np.take(m.log_peak, pos)) + extra
+                   for m, pos, extra in parts]
+            return out[0] if len(out) == 1 else np.concatenate(out)
         s = float(self.kernels.s[0])
         grids = self._group_grids()
         peak = None
@@ -1028,15 +1167,15 @@ class CompoundKDE:
             grid = grid.reshape((n + 1,) * 3)     # float32: grid_maxima_starts reads float64
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
-            peak = take(m.log_peak) + extra
+            peak = log_peaks()
             # float32 heights for the start grid (below exp(-87) taken at it: no subnormals)
-            grid = self._binned_grid(take(m.ids), np.exp(np.maximum(peak, -87.0).astype(
+            grid = self._binned_grid(take('ids'), np.exp(np.maximum(peak, -87.0).astype(
                 np.float32)), s, n)
         starts = grid_maxima_starts(grid)
         if starts is None:                  # the heaviest kernel's centre
-            peak = take(m.log_peak) + extra if peak is None else peak
-            starts = np.clip(take(m.u)[int(np.argmax(peak))], 0.0, 1.0)[None]
-        at, exact = moment_point(u_over_s2, base, table, clear, s * s)
+            peak = log_peaks() if peak is None else peak
+            starts = np.clip(take('u')[int(np.argmax(peak))], 0.0, 1.0)[None]
+        at, exact = moment_point(blocks, s * s)
         u, dens, csum, it = polish(at, starts, self.config.sigma_p, slack=TOL.polish_slack,
                                    exact=exact)
         particles = int(round(float(np.take(self._group_count, gidx).sum())))

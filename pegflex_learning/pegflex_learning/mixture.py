@@ -52,6 +52,8 @@ class Tolerances:
     group_grid_cells: float = 1.0   # multi-group path: start-grid cells per bandwidth s
     group_grid_values: int = 4_000_000  # per-group start grids kept up to this many values
     all_kernels: float = 0.6        # multi-group path: this fraction active: every kernel
+    tail_fraction: float = 0.0625   # multi-group path: rows added since the main block beyond
+    tail_kernels: int = 4096        # ... this fraction of it (and this many): rebuilt in full
     grid_mass: float = 1e-3         # multi-group path: lighter groups left out of the start grid
     multi_ratio: float = 0.9        # multi-group path: grid maxima below this x the best: dropped
 

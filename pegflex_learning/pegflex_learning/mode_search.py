@@ -41,7 +41,7 @@ s_i^2)``, the derivatives it takes are::
 
 import functools
 import math
-from typing import Callable, Optional, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -694,14 +694,16 @@ def moment_table(u: np.ndarray, clear: np.ndarray) -> np.ndarray:
     return out
 
 
-def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
-                 clear: np.ndarray, s2: float) -> Tuple[Callable, Callable]:
+def moment_point(blocks: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]],
+                 s2: float) -> Tuple[Callable, Callable]:
     """
     Return ``(at, exact)``: :func:`_derivatives`' quantities at one point, by moments.
 
-    For kernels of one bandwidth s: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over
-    every kernel, from ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)``
-    and ``table`` (11, n) (:func:`moment_table`, or a gather of its columns); one
+    For kernels of one bandwidth s, given in blocks ``(u_over_s2, base, table)`` whose moments
+    add up: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over every kernel, from
+    ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)`` and ``table`` (11,
+    n) (:func:`moment_table`, or a gather of its columns; its last row, the clearance, is
+    ``clear`` below); one
     product with the table gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
     u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T -
     x M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``.
@@ -713,28 +715,35 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
     faster), the product with the table in float64 (the raw moments cancel by ~(|u| / s)^2 in
     the Hessian: float32 sums lost 0.2 % of it), the 3 x 3 algebra on floats. Its quantities
     are good to about 1e-7 relative (the heights'), its point to far below
-    ``TOL.polish_tolerance``; ``exact(x)`` returns the density and clearance sum (``clear
-    (n,)``) in float64 (the answer's). Written here because numpy/scipy have no
+    ``TOL.polish_tolerance``; ``exact(x)`` returns the density and clearance sum in float64
+    (the answer's). Written here because numpy/scipy have no
     Gaussian-mixture derivative routine.
     """
     half = 0.5 / s2
     inv, inv2 = 1.0 / s2, 1.0 / (s2 * s2)
 
-    def exponents(x: Tuple[float, float, float]) -> np.ndarray:
-        e = u_over_s2 @ np.array(x)
-        e += base
-        return e
+    def exponents(x: Tuple[float, float, float]) -> List[np.ndarray]:
+        xv = np.array(x)
+        out = []
+        for u_over_s2, base, _ in blocks:
+            e = u_over_s2 @ xv
+            e += base
+            out.append(e)
+        return out
 
     def at(x: Tuple[float, float, float]) -> Tuple:
         x0, x1, x2 = x
-        e = exponents(x)
-        top = float(e.max())
-        e -= top
-        np.maximum(e, -87.0, out=e)     # exp(-87) ~ 1.6e-38: float32 stays out of subnormals
-        e32 = e.astype(np.float32)
-        np.exp(e32, out=e32)
-        m0, a0, a1, a2, q00, q01, q02, q11, q12, q22, csum = (
-            table @ e32.astype(np.float64)).tolist()
+        es = exponents(x)
+        top = max(float(e.max()) for e in es)
+        moments = None
+        for e, (_, _, table) in zip(es, blocks):
+            e -= top
+            np.maximum(e, -87.0, out=e)  # exp(-87) ~ 1.6e-38: float32 stays out of subnormals
+            e32 = e.astype(np.float32)
+            np.exp(e32, out=e32)
+            part = table @ e32.astype(np.float64)
+            moments = part if moments is None else moments + part
+        m0, a0, a1, a2, q00, q01, q02, q11, q12, q22, csum = moments.tolist()
         scale = math.exp(top - (x0 * x0 + x1 * x1 + x2 * x2) * half)
         si, si2 = scale * inv, scale * inv2
         grad = ((a0 - m0 * x0) * si, (a1 - m0 * x1) * si, (a2 - m0 * x2) * si)
@@ -749,13 +758,17 @@ def moment_point(u_over_s2: np.ndarray, base: np.ndarray, table: np.ndarray,
         return m0 * scale, csum * scale, grad, hess, target
 
     def exact(x: Tuple[float, float, float]) -> Tuple[float, float]:
-        e = exponents(x)
-        e -= (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) * half
-        # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that value,
-        # so that no subnormal reaches exp (slow on x86); their sum stays below 1e-298 of it
-        np.maximum(e, -700.0, out=e)
-        np.exp(e, out=e)
-        return float(e.sum()), float(e @ clear)
+        dens = csum = 0.0
+        for e, (_, _, table) in zip(exponents(x), blocks):
+            e -= (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) * half
+            # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that
+            # value, so that no subnormal reaches exp (slow on x86); their sum stays below
+            # 1e-298 of it
+            np.maximum(e, -700.0, out=e)
+            np.exp(e, out=e)
+            dens += float(e.sum())
+            csum += float(e @ table[10])
+        return dens, csum
     return at, exact
 
 

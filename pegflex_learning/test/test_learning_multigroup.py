@@ -7,7 +7,7 @@ from learning_oracle import brute_force_argmax
 import numpy as np
 from pegflex_learning import density as density_module
 from pegflex_learning.density import CompoundKDE, DensityConfig, QueryError, TOL
-from pegflex_learning.synthetic import many_objects
+from pegflex_learning.synthetic import many_objects, select
 import pytest
 
 CONFIG = DensityConfig(sigma_p=0.05, sigma_o=0.1)
@@ -141,10 +141,11 @@ def test_cached_kernel_order_gives_the_same_answer():
     feats = _queries(a, np.random.default_rng(30), 12)
     first = [kde.query(f0) for f0 in feats]
     by_group = kde._sorted
-    assert by_group is not None and by_group.ids.size == int(kde._positive.sum())
+    assert by_group is not None and by_group.main.ids.size == int(kde._positive.sum())
+    assert by_group.tail is None                # a fresh density: one block
     # each group's run holds exactly its positive-weight kernels
     g = kde.groups()
-    np.testing.assert_array_equal(np.diff(by_group.start), g.size)
+    np.testing.assert_array_equal(np.diff(by_group.main.start), g.size)
     cold = _kde(5000, 40, 30)[1]
     for f0, r in zip(feats[::-1], first[::-1]):
         again, fresh = kde.query(f0), cold.query(f0)
@@ -247,6 +248,73 @@ def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
         snap = ext
     kept = len(ext._modes)
     assert kept > 0                       # modes of untouched groups carried over
+    store.close()
+
+
+def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path, monkeypatch):
+    from pegflex_learning.live import LiveDensity
+    from pegflex_learning.store import Experience, ExperienceStore
+    a = many_objects(6000, 60, spacing=0.15, seed=44)
+    twin = select(a, np.flatnonzero(a.object_id == 'obj-7')[:20])
+    twin.object_id[:] = 'twin-7'        # a second object with obj-7's features: one group
+    twin.cp[:] += 0.05
+    a = _append(a, twin)
+    zero = a.object_id == 'obj-3'
+    a.min_clearance[zero] = 0.0         # eq. 14 weighs this object's particles by count
+    store = ExperienceStore(str(tmp_path / 'b.sqlite'))
+    store.add_arrays(a)
+    live = LiveDensity(store, CONFIG)
+    snap = live.snapshot()
+    feats = _queries(a, np.random.default_rng(44), 8)
+    for f0 in feats:
+        snap.query(f0)
+    main = snap._sorted.main
+    g3 = int(snap.groups().index[np.flatnonzero(zero)[0]])
+    g7 = int(snap.groups().index[np.flatnonzero(a.object_id == 'obj-7')[0]])
+    # obj-3's first clearance > 0 (its weights switch from counts to clearances: moved to the
+    # tail; the group of obj-7 and twin-7 is moved too, its objects' weights scale apart), a
+    # new object sharing obj-1's features (its group's main kernels are obj-1's: shifted in
+    # place), a row of obj-1, then a tail too long (rebuilt in full)
+    adds = [Experience('obj-3', a.features[zero][0], [0.5, 0.5, 0.5], True, 0.003),
+            Experience('new-1', a.features[a.object_id == 'obj-1'][0], [0.3, 0.6, 0.5], True,
+                       0.002),
+            Experience('obj-1', a.features[a.object_id == 'obj-1'][0], [0.6, 0.4, 0.5], True,
+                       0.004),
+            Experience('obj-2', a.features[a.object_id == 'obj-2'][0], [0.4, 0.5, 0.6], True,
+                       0.001)]
+    rows = a
+    for i, exp in enumerate(adds):
+        if i == len(adds) - 1:
+            monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(
+                TOL, tail_kernels=0, tail_fraction=0.0))
+        live.record(exp)
+        rows = _append(rows, ExperienceArrays_from(exp))
+        ext = live.snapshot()
+        blocks = ext._sorted
+        if i < len(adds) - 1:
+            assert blocks is not None and blocks.main is main     # carried over
+            assert blocks.shift[g3] == -np.inf                     # moved to the tail
+            assert blocks.shift[g7] == -np.inf
+            assert np.isfinite(blocks.shift[[g for g in range(len(blocks.shift))
+                                             if g not in (g3, g7)]]).all()
+        else:
+            assert blocks is None             # rebuilt in full on first use
+        fresh = CompoundKDE.from_particles(rows.object_id[rows.success],
+                                           rows.features[rows.success], rows.cp[rows.success],
+                                           rows.min_clearance[rows.success], CONFIG)
+        if blocks is not None:  # the tail: the positive-weight rows added or of moved groups
+            moved = np.isin(rows.object_id, ['obj-3', 'obj-7', 'twin-7'])
+            moved[len(a):] = True
+            assert blocks.tail_size == int((moved & (fresh.weights > 0)).sum())
+            assert blocks.tail_size < 300     # obj-3's old rows weigh 0 now (clearance 0)
+        for f0 in feats + [np.asarray(exp.features) + 0.003]:
+            got, want = ext.query(f0), fresh.query(f0)
+            assert got.density == pytest.approx(want.density, rel=1e-9)
+            np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+            assert (got.particles, got.kernels) == (want.particles, want.kernels)
+        if i == len(adds) - 1:
+            assert ext._sorted.main is not main and ext._sorted.tail is None
+        snap = ext
     store.close()
 
 

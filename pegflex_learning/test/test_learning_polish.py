@@ -16,16 +16,21 @@ def _mixture(rng, n=3000, s=0.05, centres=3):
     return u, np.log(rng.uniform(0.1, 1.0, n)), rng.uniform(0.0, 0.005, n), s * s
 
 
-def _moments(u, log_a, clear, s2):
+def _moments(u, log_a, clear, s2, cuts=()):
+    """moment_point over the kernels, split into blocks at the indices ``cuts``."""
     base = log_a - np.einsum('ij,ij->i', u, u) * (0.5 / s2)
-    return moment_point(u / s2, base, moment_table(u, clear), clear, s2)
+    table = moment_table(u, clear)
+    edges = [0, *cuts, len(u)]
+    return moment_point([(u[a:b] / s2, base[a:b], table[:, a:b])
+                         for a, b in zip(edges[:-1], edges[1:])], s2)
 
 
 @pytest.mark.parametrize('seed', range(4))
 def test_moments_at_a_point_are_the_kernel_sums(seed):
     rng = np.random.default_rng(seed)
     u, log_a, clear, s2 = _mixture(rng)
-    at, exact = _moments(u, log_a, clear, s2)
+    # one block, or the kernels in three blocks (a density's main block and tails): the same
+    at, exact = _moments(u, log_a, clear, s2, () if seed % 2 else (len(u) // 3, len(u) - 7))
     cond = Conditional(u, np.full(len(u), s2), np.exp(log_a), clear, np.ones(len(u)), 0.0)
     for x in rng.uniform(0.0, 1.0, (6, 3)):
         dens, csum, grad, hess, target = _derivatives(cond, x[None])
