@@ -253,7 +253,8 @@ def main() -> int:
 
 
 def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoint, qos, n):
-    """Time 300 sequential add_experience calls alone, then 300 while a thread queries."""
+    """Time 300 sequential add_experience calls alone, 100 each followed by a query, then 300
+    while a thread queries, then 400 with 8 in flight."""
     add = node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=qos)
     assert add.wait_for_service(timeout_sec=30)
     d = data.features.shape[1]
@@ -268,6 +269,16 @@ def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoin
     _settle(add, a_req(-1))
     alone = _rtt(add, a_req, 300)
     feats = _features(data, 'between', 4000, rng)
+
+    def q_req(i):
+        return GetControlPoint.Request(features=feats[i % len(feats)].tolist())
+    # online learning one object at a time: each query right after an acknowledged insert
+    # (its density rebuilt first), beside the same queries with no insert between
+    after = []
+    for i in range(100):
+        _rtt(add, lambda _i, i=i: a_req(1000 + i), 1)
+        after.append(_rtt(query, lambda _i, i=i: q_req(i), 1)[0])
+    steady = _rtt(query, q_req, 100)
     stop = threading.Event()
     answered = []
 
@@ -305,11 +316,13 @@ def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoin
     node.destroy_client(add)
     res = (n, 1e3 / alone.mean(), np.percentile(alone, 50), 300 / wall,
            np.percentile(busy, 50), before, np.percentile(answered[:before], 50), d,
-           400 / wall8, len(answered) - before)
+           400 / wall8, len(answered) - before, np.percentile(after, 50),
+           np.percentile(steady, 50))
     print(f'add_experience ({n} particles, lattice200): {res[1]:.0f} durable inserts/s alone '
           f'(p50 {res[2]:.2f} ms); {res[3]:.0f}/s while a thread queried (p50 {res[4]:.2f} ms, '
           f'{res[5]} queries answered meanwhile, p50 {res[6]:.2f} ms); {res[8]:.0f}/s with 8 '
-          f'calls in flight while querying ({res[9]} queries meanwhile)', flush=True)
+          f'calls in flight while querying ({res[9]} queries meanwhile); a query right after '
+          f'each insert p50 {res[10]:.2f} ms ({res[11]:.2f} ms with none between)', flush=True)
     return res
 
 
@@ -351,7 +364,8 @@ def _write(args, rows, inserts, load, cases):
         lines.append(f'| {n} | {case} | {kind} | {qp50:.2f} | {qp99:.2f} | {tp50:.2f} | '
                      f'{tp99:.2f} | {qp50 / tp50:.1f}x | {qp99 / tp50:.1f}x | {start:.1f} | '
                      f'{warmed:.1f} |')
-    for n, rate, p50, busy_rate, busy_p50, answered, q50, d, rate8, answered8 in inserts:
+    for n, rate, p50, busy_rate, busy_p50, answered, q50, d, rate8, answered8, after, \
+            steady in inserts:
         lines += ['', f'add_experience ({n}-particle lattice200 store, each call a new particle '
                   'of one existing object, answered after its SQLite commit, WAL, '
                   f'synchronous=FULL): {rate:.0f} durable inserts/s sequential alone (p50 '
@@ -359,7 +373,10 @@ def _write(args, rows, inserts, load, cases):
                   f'client kept querying between objects ({answered} queries answered '
                   f'meanwhile, p50 {q50:.2f} ms); {rate8:.0f}/s with 8 calls in flight while '
                   f'querying ({answered8} queries meanwhile; concurrent inserts share one '
-                  'commit, LiveDensity.record).']
+                  'commit, LiveDensity.record). Online learning one object at a time (a query '
+                  'between objects right after each of 100 acknowledged inserts, so that its '
+                  f'density is rebuilt first): get_control_point p50 {after:.2f} ms, against '
+                  f'{steady:.2f} ms for 100 such queries with no insert between.']
     if not args.inserts_only:
         lines += ['', 'p99 ratio: get_control_point p99 over Trigger p50 (a round trip). '
                   'Paths (CompoundKDE.query): a query whose support is one feature group is '

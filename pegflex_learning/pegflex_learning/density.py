@@ -434,6 +434,60 @@ class FeatureIndex:
 
 
 @dataclass(frozen=True)
+class _GroupGrids:
+    """
+    The multi-group path's per-group start grids (float32 rows of ``(n + 1)^3`` nodes).
+
+    Group g's row is ``rows[slot[g]]``, or, for ``slot[g] < 0``, ``redone[-1 - slot[g]]``: an
+    extended density shares its predecessor's ``rows`` and adds only the rows of the groups
+    an insert changed (copying the others cost more than the insert at a few hundred groups),
+    until they outnumber ``TOL.tail_fraction`` of the rows (then one array again).
+    """
+
+    rows: np.ndarray
+    slot: np.ndarray
+    redone: np.ndarray
+    n: int
+
+    @staticmethod
+    def of(rows: np.ndarray, n: int) -> '_GroupGrids':
+        """Return the grids of one (G, nodes) array, row g for group g."""
+        return _GroupGrids(rows, np.arange(rows.shape[0]), rows[:0], n)
+
+    def combined(self, gidx: np.ndarray, rel: np.ndarray) -> np.ndarray:
+        """Return ``sum_k rel[k] row(gidx[k])`` (nodes,): the start grid of a mixture."""
+        slot = np.take(self.slot, gidx)
+        own = slot >= 0
+        grid = None
+        if own.any():
+            rows, w = (slot, rel) if self.redone.shape[0] == 0 else (slot[own], rel[own])
+            if 4 * rows.size < self.rows.shape[0]:      # the heavy groups' rows only
+                grid = w @ np.take(self.rows, rows, axis=0)
+            else:                                       # over every row: no copy
+                full = np.zeros(self.rows.shape[0], dtype=np.float32)
+                full[rows] = w
+                grid = full @ self.rows
+        if not own.all():
+            part = rel[~own] @ np.take(self.redone, -1 - slot[~own], axis=0)
+            grid = part if grid is None else grid + part
+        return grid
+
+    def updated(self, size: int, redo: np.ndarray, rows: np.ndarray) -> '_GroupGrids':
+        """Return the grids of ``size`` groups with groups ``redo`` given ``rows`` (new ones)."""
+        slot = np.full(size, -1, dtype=np.int64)
+        slot[:self.slot.size] = self.slot
+        redone = np.concatenate([self.redone, rows]) if self.redone.shape[0] else rows
+        slot[redo] = -1 - (redone.shape[0] - rows.shape[0] + np.arange(redo.size))
+        if redone.shape[0] <= max(16, TOL.tail_fraction * self.rows.shape[0]):
+            return _GroupGrids(self.rows, slot, redone, self.n)
+        out = np.empty((size, self.rows.shape[1]), dtype=np.float32)
+        own = slot >= 0
+        out[own] = self.rows[slot[own]]
+        out[~own] = redone[-1 - slot[~own]]
+        return _GroupGrids.of(out, self.n)
+
+
+@dataclass(frozen=True)
 class _ByGroup:
     """Every positive-weight kernel in group order, with its moment rows (cached per density)."""
 
@@ -552,7 +606,7 @@ class CompoundKDE:
         self._modes: Dict[int, Tuple] = {}
         self._index: Optional[FeatureIndex] = None
         self._ranges: Optional[Tuple[np.ndarray, np.ndarray]] = None
-        self._grids: Optional[Tuple[np.ndarray, int]] = None
+        self._grids: Optional[_GroupGrids] = None
         self._sorted: Optional[_ByGroup] = None
         self._lock = threading.Lock()
         self._log_w_max_cache: Optional[np.ndarray] = None
@@ -637,14 +691,12 @@ class CompoundKDE:
                 u, log_d, clearance, particles, count, it = mode
                 new._modes[g] = (u, log_d + float(delta[g]), clearance, particles, count, it)
         if self._grids is not None:
-            rows_old, n = self._grids
+            n = self._grids.n
             if size * (n + 1) ** 3 <= TOL.group_grid_values:
                 redo = np.flatnonzero(changed)
-                grid_rows = np.empty((size, rows_old.shape[1]), dtype=np.float32)
-                grid_rows[:size0] = rows_old
-                if redo.size:
-                    grid_rows[redo] = new._grid_rows(redo, n)
-                new._grids = (grid_rows, n)
+                rows = new._grid_rows(redo, n) if redo.size else \
+                    self._grids.rows[:0]
+                new._grids = self._grids.updated(size, redo, rows)
         new._bins = self._bins           # the appended rows are binned per query (_binning)
         new._sorted = self._extended_blocks(new)
         if self._index is not None:
@@ -852,14 +904,14 @@ class CompoundKDE:
                     b = self._bins = (p, big, m)
         return b
 
-    def _group_grids(self) -> Optional[Tuple[np.ndarray, int]]:
+    def _group_grids(self) -> Optional[_GroupGrids]:
         """
-        Return (per-group start grids, n) of the multi-group path, or None.
+        Return the per-group start grids of the multi-group path, or None.
 
         :func:`~pegflex_learning.mode_search.node_grids` of every group's own cp mixture
         (heights ``w_i N3`` peak) divided by the group's mass (float32 rows of ``(n + 1)^3``
-        nodes in one (G, nodes) array, so that a group whose weights only scale keeps its row
-        across densities, see :meth:`extended`), built once per density when ``G * nodes``
+        nodes, so that a group whose weights only scale keeps its row across densities, see
+        :meth:`extended` and :class:`_GroupGrids`), built once per density when ``G * nodes``
         stays within ``TOL.group_grid_values``; None beyond (per-particle features: the grid
         is :meth:`_binned_grid` of the active kernels per query instead).
         """
@@ -873,7 +925,8 @@ class CompoundKDE:
             with self._lock:
                 grids = self._grids
                 if grids is None:
-                    grids = self._grids = (self._grid_rows(np.arange(size), n), n)
+                    grids = self._grids = _GroupGrids.of(self._grid_rows(np.arange(size), n),
+                                                         n)
         return grids
 
     def _grid_rows(self, gidx: np.ndarray, n: int) -> np.ndarray:
@@ -1154,17 +1207,12 @@ class CompoundKDE:
         grids = self._group_grids()
         peak = None
         if grids is not None:
-            rows, n = grids
+            n = grids.n
             mass = groups.log_mass[gidx] + lf
             heavy = np.flatnonzero(mass >= float(mass.max()) + math.log(TOL.grid_mass))
             rel = np.exp(mass[heavy] - top).astype(np.float32)
-            if 4 * heavy.size < rows.shape[0]:      # the heavy groups' rows only
-                grid = rel @ np.take(rows, gidx[heavy], axis=0)
-            else:                                   # over every row: no copy
-                full = np.zeros(rows.shape[0], dtype=np.float32)
-                full[gidx[heavy]] = rel
-                grid = full @ rows
-            grid = grid.reshape((n + 1,) * 3)     # float32: grid_maxima_starts reads float64
+            # float32: grid_maxima_starts reads float64
+            grid = grids.combined(gidx[heavy], rel).reshape((n + 1,) * 3)
         else:
             n = int(math.ceil(TOL.group_grid_cells / s))
             peak = log_peaks()

@@ -309,13 +309,38 @@ def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path,
             assert blocks.tail_size < 300     # obj-3's old rows weigh 0 now (clearance 0)
         for f0 in feats + [np.asarray(exp.features) + 0.003]:
             got, want = ext.query(f0), fresh.query(f0)
-            assert got.density == pytest.approx(want.density, rel=1e-9)
-            np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+            # the same maximum, each found to TOL.polish_tolerance (1e-5 box units) from starts
+            # that differ in float32's last bits (the start grid summed from shared and redone
+            # rows): the points within 10 tolerances, the densities within 1e-7 (a point 1e-5
+            # off a maximum of width s = 0.05 loses about 2e-8 of its density)
+            assert got.density == pytest.approx(want.density, rel=1e-7)
+            np.testing.assert_allclose(got.u, want.u, atol=1e-4)
             assert (got.particles, got.kernels) == (want.particles, want.kernels)
         if i == len(adds) - 1:
             assert ext._sorted.main is not main and ext._sorted.tail is None
         snap = ext
     store.close()
+
+
+def test_start_grids_with_redone_rows_combine_as_one_array():
+    from pegflex_learning.density import _GroupGrids
+    rng = np.random.default_rng(80)
+    dense = rng.random((40, 27)).astype(np.float32)
+    grids = _GroupGrids.of(dense.copy(), 2)
+    for step in range(30):              # some rows redone, sometimes a new group
+        size = dense.shape[0] + (step % 3 == 0)
+        redo = np.unique(np.append(rng.integers(0, dense.shape[0], 2), size - 1))
+        rows = rng.random((redo.size, 27)).astype(np.float32)
+        dense = np.vstack([dense, np.zeros((size - dense.shape[0], 27), np.float32)])
+        dense[redo] = rows
+        before = grids
+        grids = grids.updated(size, redo, rows)
+        assert grids.rows is before.rows or grids.redone.shape[0] == 0   # shared, or one again
+        for k in (3, 30):               # a few heavy groups, or most (every row's product)
+            gidx = np.sort(rng.choice(size, k, replace=False))
+            rel = rng.random(k).astype(np.float32)
+            np.testing.assert_allclose(grids.combined(gidx, rel), rel @ dense[gidx], rtol=1e-5)
+    assert grids.redone.shape[0] <= 16
 
 
 def ExperienceArrays_from(exp):  # noqa: N802 - a column view of one experience
