@@ -253,8 +253,12 @@ def main() -> int:
 
 
 def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoint, qos, n):
-    """Time 300 sequential add_experience calls alone, 100 each followed by a query, then 300
-    while a thread queries, then 400 with 8 in flight."""
+    """
+    Time add_experience calls, alone and beside queries.
+
+    300 sequential calls alone, 100 each followed by a query, 300 while a thread queries, 400
+    with 8 in flight.
+    """
     add = node.create_client(AddExperience, '/pegflex/add_experience', qos_profile=qos)
     assert add.wait_for_service(timeout_sec=30)
     d = data.features.shape[1]
