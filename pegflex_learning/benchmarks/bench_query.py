@@ -5,7 +5,7 @@ Benchmark: in-process CompoundKDE.query CPU time, this tree against another comm
 Run from the workspace root after ``source install/setup.bash``::
 
     python pegflex_learning/benchmarks/bench_query.py [--ref main] [--sizes 10000,100000]
-        [--cases sweep,lattice20,lattice200,jitter] [--queries 40]
+        [--cases sweep,lattice20,lattice200,jitter] [--queries 40] [--inserts N]
 
 The density modules (density, mixture, mode_search) of ``--ref`` are exported with ``git show``
 into a temporary package, so both versions run in one process on the same stores (those of
@@ -14,6 +14,11 @@ CPU time (``time.process_time``, less sensitive than wall time to a shared machi
 one ``query``, after every density's ``warm``. It also prints the largest difference between
 the two answers (box units, relative density). No DDS: bench_learning.py measures the round
 trip.
+
+With ``--inserts N`` it times online learning instead: N times, one new particle of an
+existing object (its features, a cp near the store's centre, clearance 1 mm) is appended to both
+densities (``CompoundKDE.extended``, as LiveDensity.snapshot does after an insert) and a query
+between objects follows; the figure is the median CPU time of the extension plus that query.
 """
 
 import argparse
@@ -54,6 +59,8 @@ def main() -> int:
     ap.add_argument('--sizes', default='10000,100000')
     ap.add_argument('--cases', default='sweep,lattice20,lattice200,jitter')
     ap.add_argument('--queries', type=int, default=40)
+    ap.add_argument('--inserts', type=int, default=0, metavar='N',
+                    help='time N inserts, each extending the density and followed by a query')
     args = ap.parse_args()
     bench = importlib.import_module('bench_learning')   # beside this file: stores, queries
     from pegflex_common.machine import cpu_model
@@ -63,9 +70,12 @@ def main() -> int:
     head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=HERE, check=True,
                           capture_output=True, text=True).stdout.strip()
     load = os.getloadavg()
+    what = (f'median CPU ms of an insert (the density extended by one particle) and the query '
+            f'after it, over {args.inserts} inserts' if args.inserts else
+            f'median CPU ms per query over {args.queries} queries')
     print(f'# {time.strftime("%Y-%m-%dT%H:%M:%S")}, CPU {cpu_model()} ({os.cpu_count()} CPUs),'
           f' load {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}; {args.ref} = {rev}, this tree '
-          f'at {head}; median CPU ms per query over {args.queries} queries', flush=True)
+          f'at {head}; {what}', flush=True)
     print('| particles | store | queries | ref [ms] | this [ms] | speed-up | max du | '
           'max rel density diff |')
     print('|---|---|---|---|---|---|---|---|', flush=True)
@@ -81,6 +91,10 @@ def main() -> int:
                         data.object_id, data.features, data.cp, data.min_clearance, config)
                     kdes[name].warm()
                 rng = np.random.default_rng(7)
+                if args.inserts:
+                    _inserts(args.inserts, bench, data, kdes, {'ref': ref, 'this': this}, n,
+                             case, rng)
+                    continue
                 for kind in ('at', 'between'):
                     feats = bench._features(data, kind, args.queries + 3, rng)
                     for f0 in feats[:3]:
@@ -100,6 +114,34 @@ def main() -> int:
                     print(f'| {n} | {case} | {kind} | {a:.2f} | {b:.2f} | {a / b:.2f}x | '
                           f'{du:.1e} | {dd:.1e} |', flush=True)
     return 0
+
+
+def _inserts(count, bench, data, kdes, mods, n, case, rng):
+    """Print the row of ``count`` inserts, each extending both densities, then a query."""
+    feats = bench._features(data, 'between', count + 3, rng)
+    for f0 in feats[:3]:                # the caches an insert carries over, built
+        for kde in kdes.values():
+            kde.query(f0)
+    _, obj = np.unique(np.asarray(data.object_id, dtype=str), return_inverse=True)
+    cpu = {'ref': [], 'this': []}
+    du = dd = 0.0
+    for i in range(count):
+        j = int(rng.integers(0, len(data)))
+        cp = np.clip(data.cp[j] + rng.normal(0.0, 0.01, 3), -0.5, 1.5)[None]
+        out = {}
+        for name, kde in kdes.items():
+            mod = mods[name]
+            row = mod.Kernels.raw(kde.config.box.standardise(cp), data.features[j:j + 1],
+                                  obj[j:j + 1], np.array([0.001]), kde.config)
+            t0 = time.process_time()
+            kdes[name] = mod.CompoundKDE.extended(kde, mod.Kernels.concat([kde.kernels, row]))
+            out[name] = kdes[name].query(feats[3 + i])
+            cpu[name].append(time.process_time() - t0)
+        du = max(du, float(np.abs(out['ref'].u - out['this'].u).max()))
+        dd = max(dd, abs(out['this'].density / out['ref'].density - 1.0))
+    a, b = (float(np.median(cpu[k])) * 1e3 for k in ('ref', 'this'))
+    print(f'| {n} | {case} | after an insert | {a:.2f} | {b:.2f} | {a / b:.2f}x | {du:.1e} | '
+          f'{dd:.1e} |', flush=True)
 
 
 if __name__ == '__main__':

@@ -200,9 +200,13 @@ def kernel_weights(obj: np.ndarray, count: np.ndarray, csum: np.ndarray,
     present = m_obj > 0
     n_present = int(present.sum())
     c_i = c_obj[obj]
-    with np.errstate(divide='ignore', invalid='ignore'):
-        w = np.where(c_i > 0, csum / np.where(c_i > 0, c_i, 1.0), count / m_obj[obj])
-    return w / n_present
+    if (c_obj[present] > 0).all():      # every object by clearance: the same values, fewer passes
+        w = csum / c_i
+    else:
+        with np.errstate(divide='ignore', invalid='ignore'):
+            w = np.where(c_i > 0, csum / np.where(c_i > 0, c_i, 1.0), count / m_obj[obj])
+    w /= n_present
+    return w
 
 
 @dataclass(frozen=True)
