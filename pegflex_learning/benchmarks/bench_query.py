@@ -100,20 +100,25 @@ def main() -> int:
                     for f0 in feats[:3]:
                         for kde in kdes.values():
                             kde.query(f0)
-                    cpu = {'ref': [], 'this': []}
-                    du = dd = 0.0
+                    cpu, outs = {'ref': [], 'this': []}, []
                     for f0 in feats[3:]:
                         out = {}
                         for name, kde in kdes.items():
                             t0 = time.process_time()
                             out[name] = kde.query(f0)
                             cpu[name].append(time.process_time() - t0)
-                        du = max(du, float(np.abs(out['ref'].u - out['this'].u).max()))
-                        dd = max(dd, abs(out['this'].density / out['ref'].density - 1.0))
-                    a, b = (float(np.median(cpu[k])) * 1e3 for k in ('ref', 'this'))
-                    print(f'| {n} | {case} | {kind} | {a:.2f} | {b:.2f} | {a / b:.2f}x | '
-                          f'{du:.1e} | {dd:.1e} |', flush=True)
+                        outs.append(out)
+                    _row(n, case, kind, cpu, outs)
     return 0
+
+
+def _row(n, case, kind, cpu, outs):
+    """Print one table row: median CPU times and the largest answer differences."""
+    du = max(float(np.abs(o['ref'].u - o['this'].u).max()) for o in outs)
+    dd = max(abs(o['this'].density / o['ref'].density - 1.0) for o in outs)
+    a, b = (float(np.median(cpu[k])) * 1e3 for k in ('ref', 'this'))
+    print(f'| {n} | {case} | {kind} | {a:.2f} | {b:.2f} | {a / b:.2f}x | {du:.1e} | {dd:.1e} |',
+          flush=True)
 
 
 def _inserts(count, bench, data, kdes, mods, n, case, rng):
@@ -123,8 +128,7 @@ def _inserts(count, bench, data, kdes, mods, n, case, rng):
         for kde in kdes.values():
             kde.query(f0)
     _, obj = np.unique(np.asarray(data.object_id, dtype=str), return_inverse=True)
-    cpu = {'ref': [], 'this': []}
-    du = dd = 0.0
+    cpu, outs = {'ref': [], 'this': []}, []
     for i in range(count):
         j = int(rng.integers(0, len(data)))
         cp = np.clip(data.cp[j] + rng.normal(0.0, 0.01, 3), -0.5, 1.5)[None]
@@ -137,11 +141,8 @@ def _inserts(count, bench, data, kdes, mods, n, case, rng):
             kdes[name] = mod.CompoundKDE.extended(kde, mod.Kernels.concat([kde.kernels, row]))
             out[name] = kdes[name].query(feats[3 + i])
             cpu[name].append(time.process_time() - t0)
-        du = max(du, float(np.abs(out['ref'].u - out['this'].u).max()))
-        dd = max(dd, abs(out['this'].density / out['ref'].density - 1.0))
-    a, b = (float(np.median(cpu[k])) * 1e3 for k in ('ref', 'this'))
-    print(f'| {n} | {case} | after an insert | {a:.2f} | {b:.2f} | {a / b:.2f}x | {du:.1e} | '
-          f'{dd:.1e} |', flush=True)
+        outs.append(out)
+    _row(n, case, 'after an insert', cpu, outs)
 
 
 if __name__ == '__main__':
