@@ -1172,14 +1172,16 @@ class CompoundKDE:
         Polish: :func:`~pegflex_learning.mode_search.polish` (find_mode's accelerated search,
         one start at a time) on every active kernel
         (:func:`~pegflex_learning.mode_search.moment_point`: no cut-off), so the density and
-        clearance it reports at the answer are exact.
+        clearance it reports at the answer are exact. The kernels come from :meth:`_by_group`'s
+        blocks: the main block's active groups (their weight change since it was built added
+        to their log factor) and the tail's.
         """
         groups = self.groups()
         b = self._by_group()
         top = float((lf + np.take(self._log_w_max, gidx)).max())  # log_a below: no overflow
         rel_lf = lf - top
         gm, lm, gt, lt = gidx, rel_lf, gidx[:0], rel_lf[:0]
-        if b.tail is not None:                  # an extended density's blocks
+        if b.main_kernels < len(self.kernels):  # an extended density: shifts and a tail
             size = b.main.start.size - 1        # the main block's groups (the others: tail)
             if int(gidx[-1]) >= size:
                 gm, lm = gidx[gidx < size], rel_lf[gidx < size]
@@ -1192,9 +1194,9 @@ class CompoundKDE:
         parts = [p for p in (_selection(b.main, gm, lm), _selection(b.tail, gt, lt))
                  if p is not None]
 
-        def take(name: str) -> np.ndarray:
-            out = [a if pos is None else np.take(a, pos, axis=0)
-                   for a, pos in ((getattr(m, name), pos) for m, pos, _ in parts)]
+        def take(name: str) -> np.ndarray:      # one per-kernel array of every part
+            out = [getattr(m, name) if pos is None else np.take(getattr(m, name), pos, axis=0)
+                   for m, pos, _ in parts]
             return out[0] if len(out) == 1 else np.concatenate(out)
         # by columns (11, n): the product at each polish step reads them several times faster
         # than a transposed view of gathered rows, and gathering columns costs as much as rows

@@ -322,6 +322,31 @@ def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path,
     store.close()
 
 
+def test_an_insert_of_zero_weight_keeps_the_blocks_without_a_tail(tmp_path):
+    from pegflex_learning.live import LiveDensity
+    from pegflex_learning.store import Experience, ExperienceStore
+    a = many_objects(3000, 30, spacing=0.15, seed=45)
+    store = ExperienceStore(str(tmp_path / 'z.sqlite'))
+    store.add_arrays(a)
+    live = LiveDensity(store, CONFIG)
+    snap = live.snapshot()
+    feats = _queries(a, np.random.default_rng(45), 6)
+    for f0 in feats:
+        snap.query(f0)
+    # a success at clearance 0 of an object whose clearance sum is > 0: eq. 14 weighs it 0
+    live.record(Experience('obj-2', a.features[a.object_id == 'obj-2'][0], [0.5, 0.5, 0.5],
+                           True, 0.0))
+    ext = live.snapshot()
+    assert ext._sorted.main is snap._sorted.main and ext._sorted.tail is None
+    assert not ext._sorted.shift[np.isfinite(ext._sorted.shift)].any()
+    for f0 in feats:        # the same kernels and weights (its start grid redone: see above)
+        got, want = ext.query(f0), snap.query(f0)
+        assert got.density == pytest.approx(want.density, rel=1e-7)
+        np.testing.assert_allclose(got.u, want.u, atol=1e-4)
+        assert (got.particles, got.kernels) == (want.particles, want.kernels)
+    store.close()
+
+
 def test_start_grids_with_redone_rows_combine_as_one_array():
     from pegflex_learning.density import _GroupGrids
     rng = np.random.default_rng(80)
