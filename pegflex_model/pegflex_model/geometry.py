@@ -255,6 +255,21 @@ def _checked(vertices: np.ndarray, faces: np.ndarray) -> Tuple[np.ndarray, ...]:
     return v, f, normals, norm
 
 
+def _referenced(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (v, f) without the vertices no triangle uses, the triangles renumbered.
+
+    A mesh whose faces were deleted (a scan's unseen underside, holes) may keep their vertices:
+    they are no surface that was seen, so no frame, end or level may count them (and the
+    smoothing of the normals would divide by their zero neighbours).
+    """
+    used = np.zeros(v.shape[0], dtype=bool)
+    used[f.reshape(-1)] = True
+    if used.all():
+        return v, f
+    return v[used], (np.cumsum(used) - 1)[f]
+
+
 def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """
     Return (b - a) x (c - b) of every face (m, 3): ``trimesh.triangles.cross(v[f])``, its bits.
@@ -594,6 +609,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
     v, f, normals, norm = _checked(vertices, faces)
+    v, f = _referenced(v, f)
     unit = normals / norm[:, None]
     open_mask, angle, not_two = _edges(v, f, normals, unit)
     n_open = int(open_mask.sum())
