@@ -39,10 +39,11 @@ PROGRESS_WAIT = 0.005
 
 
 class _Work:
-    """One callback step handed to the pool: what it is and the thread running it."""
+    """One callback step handed to the pool: what it is, its task and the thread running it."""
 
-    def __init__(self, what: str) -> None:
+    def __init__(self, what: str, handler=None) -> None:
         self.what = what
+        self.handler = handler
         self.thread: Optional[int] = None
 
 
@@ -91,7 +92,7 @@ class CellExecutor(Executor):
                 return
             raise
         work = _Work(f'{node.get_name() if node is not None else "executor"} '
-                     f'{type(entity).__name__ if entity is not None else "task"}')
+                     f'{type(entity).__name__ if entity is not None else "task"}', handler)
         if entity is not None and entity in self._inline and self._inline_if():
             self._run(handler, work)
             return
@@ -172,13 +173,18 @@ class CellExecutor(Executor):
         """
         with self._lock:
             self._stopping = True
-            pending = list(self._in_flight)
+            pending = list(self._in_flight.items())
         # rclpy's part: the spin loop ends, the nodes are forgotten (its own wait is a no-op).
         super().shutdown(timeout_sec=0)
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for future, work in pending:
+            if future.cancelled() and work.handler is not None:
+                # never started: rclpy's Task.cancel closes its coroutine, which would otherwise
+                # be collected unawaited ("RuntimeWarning: coroutine ... was never awaited")
+                work.handler.cancel()
         # the queued ones are cancelled now; concurrent.futures.wait() would never count a future
         # cancelled that way as done (no worker notifies its waiters), so wait for the others only
-        running = [f for f in pending if not f.cancelled()]
+        running = [f for f, _ in pending if not f.cancelled()]
         _, still = concurrent.futures.wait(running, timeout=timeout_sec)
         return not still
 
