@@ -702,8 +702,7 @@ def moment_point(blocks: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]],
     For kernels of one bandwidth s, given in blocks ``(u_over_s2, base, table)`` whose moments
     add up: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over every kernel, from
     ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)`` and ``table`` (11,
-    n) (:func:`moment_table`, or a gather of its columns; its last row, the clearance, is
-    ``clear`` below); one
+    n) (:func:`moment_table`, or a gather of its columns; its last row is the clearance); one
     product with the table gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
     u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T -
     x M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``.
