@@ -41,6 +41,26 @@ def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name,
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.1)
 
 
+def test_vertices_no_triangle_uses_do_not_count():
+    # a scan from above whose underside was cut out keeps the underside's vertices (as
+    # scans.one_sided makes it, and an OBJ or PLY may): they are no surface that was seen. Add
+    # stray ones too, 10 mm below and beyond an end: every method models the mesh as without them
+    thick = dense(*outer_surface(*_clean('strip_60')))
+    v, f = noisy(*one_sided(*thick), 0.0005, 3)
+    used = np.unique(f)
+    stray = np.array([[0.0, 0.0, -0.01], [0.08, 0.0, 0.0]]) + v.mean(axis=0)
+    for mesh in ((v, f), _clean('strip_60')):
+        vv, ff = mesh
+        lean = np.unique(ff)
+        remap = np.zeros(vv.shape[0], dtype=np.int64)
+        remap[lean] = np.arange(lean.size)
+        want, want_geometry = _sag(vv[lean], remap[ff], 'strip_60')
+        got, geometry = _sag(np.vstack([vv, stray]), ff, 'strip_60')
+        assert got == want and geometry.length == want_geometry.length
+        assert geometry.quality.method == want_geometry.quality.method
+    assert used.size < v.shape[0]              # the cut-out underside's vertices were there
+
+
 @pytest.mark.parametrize('seed', [18, 20, 32, 35])
 def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh(seed):
     # pegflex_lab's notched_60 (tools/make_meshes.py): its centroid lies 0.29 mm past the
