@@ -270,6 +270,28 @@ def _referenced(v: np.ndarray, f: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return v[used], (np.cumsum(used) - 1)[f]
 
 
+def _merged(v: np.ndarray, f: np.ndarray,
+            open_mask: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """
+    Return (v, f) with the open edges' vertices of identical coordinates merged, or None.
+
+    A triangle soup (every face its own three vertices, as an STL read without merging gives
+    it) or a mesh split at seams is closed where its copies meet: unmerged, every such edge
+    counts as open, the verdict says open, and a noisy soup has no neighbours to smooth its
+    normals over (it was refused as filling 27 % of its box). Only exact copies are merged
+    (an STL repeats a corner's bits); None if there are none.
+    """
+    ends = np.concatenate([f[open_mask], f[:, [1, 2, 0]][open_mask]])
+    cand = np.unique(ends)
+    key = np.ascontiguousarray(v[cand]).view(np.dtype((np.void, 24))).reshape(-1)
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if first.size == cand.size:
+        return None
+    remap = np.arange(v.shape[0])
+    remap[cand] = cand[first][inverse.reshape(-1)]
+    return _referenced(v, remap[f])
+
+
 def _face_cross(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """
     Return (b - a) x (c - b) of every face (m, 3): ``trimesh.triangles.cross(v[f])``, its bits.
@@ -612,6 +634,11 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     v, f = _referenced(v, f)
     unit = normals / norm[:, None]
     open_mask, angle, not_two = _edges(v, f, normals, unit)
+    if open_mask.any():     # a triangle soup, or an OBJ's seams: copies of one vertex?
+        merged = _merged(v, f, open_mask)
+        if merged is not None:
+            v, f = merged
+            open_mask, angle, not_two = _edges(v, f, normals, unit)
     n_open = int(open_mask.sum())
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')

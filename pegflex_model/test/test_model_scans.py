@@ -61,6 +61,22 @@ def test_vertices_no_triangle_uses_do_not_count():
     assert used.size < v.shape[0]              # the cut-out underside's vertices were there
 
 
+@pytest.mark.parametrize('kind', ['clean', 'noisy', 'above'])
+def test_a_triangle_soup_is_modelled_as_its_merged_mesh(kind):
+    # every face its own three vertices, as an STL read without merging gives it: its copies
+    # are merged, so it is as closed as the mesh (the noisy soup was refused as filling 27 % of
+    # its box, a clean one called open by 148572 edges)
+    thick = dense(*outer_surface(*_clean('strip_60')))
+    v, f = {'clean': lambda: thick, 'noisy': lambda: noisy(*thick, 0.0005, 0),
+            'above': lambda: one_sided(*thick)}[kind]()
+    soup = v[f].reshape(-1, 3), np.arange(f.size).reshape(-1, 3)
+    want, want_geometry = _sag(v, f, 'strip_60')
+    got, geometry = _sag(*soup, 'strip_60')
+    assert got == pytest.approx(want, rel=1e-9)
+    assert geometry.quality.method == want_geometry.quality.method
+    assert geometry.quality.watertight == want_geometry.quality.watertight == (kind != 'above')
+
+
 @pytest.mark.parametrize('seed', [18, 20, 32, 35])
 def test_a_noisy_scan_is_held_by_the_same_heavier_end_as_the_clean_mesh(seed):
     # pegflex_lab's notched_60 (tools/make_meshes.py): its centroid lies 0.29 mm past the
