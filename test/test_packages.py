@@ -60,7 +60,8 @@ def _imports(path: Path) -> Iterator[Tuple[str, int]]:
 def _undeclared(package: str) -> Dict[str, str]:
     root = PACKAGES[package]
     run, test = _depends(package)
-    local = LOCAL | {p.stem for p in (root / 'test').glob('*.py')}
+    # a test's or a benchmark's sibling modules (learning_oracle, bench_scans) are its own
+    local = LOCAL | {p.stem for d in ('test', 'benchmarks') for p in (root / d).glob('*.py')}
     missing: Dict[str, str] = {}
     for path in root.rglob('*.py'):
         if path.name == 'setup.py':
