@@ -169,14 +169,20 @@ def test_sparse_binning_is_the_direct_binning():
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * want.max())
 
 
-def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):
+def _live(tmp_path, a, config=CONFIG):
+    """Return (store, LiveDensity, its first snapshot) over the rows ``a`` in a new store."""
     from pegflex_learning.live import LiveDensity
-    from pegflex_learning.store import Experience, ExperienceStore
-    a = many_objects(4000, 3, seed=50, jitter=0.02)
-    store = ExperienceStore(str(tmp_path / 'j.sqlite'))
+    from pegflex_learning.store import ExperienceStore
+    store = ExperienceStore(str(tmp_path / 'store.sqlite'))
     store.add_arrays(a)
-    live = LiveDensity(store, CONFIG)
-    snap = live.snapshot()
+    live = LiveDensity(store, config)
+    return store, live, live.snapshot()
+
+
+def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):
+    from pegflex_learning.store import Experience
+    a = many_objects(4000, 3, seed=50, jitter=0.02)
+    store, live, snap = _live(tmp_path, a)
     snap.warm()
     assert snap._group_grids() is None and snap._bins is not None   # too many groups to keep
     rng = np.random.default_rng(50)
@@ -209,14 +215,10 @@ def _append(a, b):
 
 @pytest.mark.parametrize('weighting', ['clearance', 'equal'])
 def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
-    from pegflex_learning.live import LiveDensity
-    from pegflex_learning.store import Experience, ExperienceStore
+    from pegflex_learning.store import Experience
     config = DensityConfig(sigma_p=0.05, sigma_o=0.1, weighting=weighting)
     a = many_objects(6000, 100, spacing=0.15, seed=40)
-    store = ExperienceStore(str(tmp_path / 'x.sqlite'))
-    store.add_arrays(a)
-    live = LiveDensity(store, config)
-    snap = live.snapshot()
+    store, live, snap = _live(tmp_path, a, config)
     snap.warm(1000)
     feats = _queries(a, np.random.default_rng(40), 8)
     for f0 in feats:
@@ -252,8 +254,7 @@ def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
 
 
 def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path, monkeypatch):
-    from pegflex_learning.live import LiveDensity
-    from pegflex_learning.store import Experience, ExperienceStore
+    from pegflex_learning.store import Experience
     a = many_objects(6000, 60, spacing=0.15, seed=44)
     twin = select(a, np.flatnonzero(a.object_id == 'obj-7')[:20])
     twin.object_id[:] = 'twin-7'        # a second object with obj-7's features: one group
@@ -261,10 +262,7 @@ def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path,
     a = _append(a, twin)
     zero = a.object_id == 'obj-3'
     a.min_clearance[zero] = 0.0         # eq. 14 weighs this object's particles by count
-    store = ExperienceStore(str(tmp_path / 'b.sqlite'))
-    store.add_arrays(a)
-    live = LiveDensity(store, CONFIG)
-    snap = live.snapshot()
+    store, live, snap = _live(tmp_path, a)
     feats = _queries(a, np.random.default_rng(44), 8)
     for f0 in feats:
         snap.query(f0)
@@ -323,13 +321,9 @@ def test_an_insert_keeps_the_main_block_and_answers_as_a_fresh_density(tmp_path,
 
 
 def test_an_insert_of_zero_weight_keeps_the_blocks_without_a_tail(tmp_path):
-    from pegflex_learning.live import LiveDensity
-    from pegflex_learning.store import Experience, ExperienceStore
+    from pegflex_learning.store import Experience
     a = many_objects(3000, 30, spacing=0.15, seed=45)
-    store = ExperienceStore(str(tmp_path / 'z.sqlite'))
-    store.add_arrays(a)
-    live = LiveDensity(store, CONFIG)
-    snap = live.snapshot()
+    store, live, snap = _live(tmp_path, a)
     feats = _queries(a, np.random.default_rng(45), 6)
     for f0 in feats:
         snap.query(f0)
