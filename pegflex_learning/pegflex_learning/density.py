@@ -544,6 +544,13 @@ class _Blocks:
         return 0 if self.tail is None else int(self.tail.ids.size)
 
 
+def _run_positions(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Return the positions of the runs ``[lo[k], hi[k])``, one after the other (no loop)."""
+    lengths = hi - lo
+    ends = np.cumsum(lengths)
+    return np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]) if ends.size else 0)
+
+
 def _selection(m: Optional[_ByGroup], gidx: np.ndarray,
                rel_lf: np.ndarray) -> Optional[Tuple[_ByGroup, Optional[np.ndarray], np.ndarray]]:
     """
@@ -567,9 +574,7 @@ def _selection(m: Optional[_ByGroup], gidx: np.ndarray,
         return m, None, (lf_all if m.single else lf_all[m.slot])    # single: slot is arange
     if m.single:                        # one kernel per group (per-particle features)
         return m, gidx, rel_lf
-    ends = np.cumsum(lengths)           # the active groups' runs only
-    return m, np.repeat(lo - ends + lengths, lengths) + np.arange(count), \
-        np.repeat(rel_lf, lengths)
+    return m, _run_positions(lo, hi), np.repeat(rel_lf, lengths)   # the active groups' runs
 
 
 class CompoundKDE:
@@ -855,10 +860,7 @@ class CompoundKDE:
         shift[keep] = new._log_w[b.rep[keep]] - b.rep_log_w[keep]
         redo = np.flatnonzero(moved)
         if redo.size:
-            lo, hi = b.main.start[redo], b.main.start[redo + 1]
-            lengths = hi - lo
-            ends = np.cumsum(lengths)
-            old = b.main.ids[np.repeat(lo - ends + lengths, lengths) + np.arange(int(ends[-1]))]
+            old = b.main.ids[_run_positions(b.main.start[redo], b.main.start[redo + 1])]
             later = np.concatenate([np.sort(old[new._positive[old]]), later])
         if later.size > max(TOL.tail_kernels, TOL.tail_fraction * b.main_kernels):
             return None
@@ -936,10 +938,8 @@ class CompoundKDE:
     def _grid_rows(self, gidx: np.ndarray, n: int) -> np.ndarray:
         """Return the start-grid rows (float32, divided by the group mass) of groups ``gidx``."""
         order, start = self._group_ranges()
-        lengths = start[gidx + 1] - start[gidx]
-        slot = np.repeat(np.arange(gidx.size), lengths)
-        ids = order[start[gidx][slot] + np.arange(int(lengths.sum()))
-                    - np.repeat(np.cumsum(lengths) - lengths, lengths)]
+        slot = np.repeat(np.arange(gidx.size), start[gidx + 1] - start[gidx])
+        ids = order[_run_positions(start[gidx], start[gidx + 1])]
         g = node_grids(self.kernels.u[ids], self.weights[ids] * self._norm[ids], slot,
                        gidx.size, float(self.kernels.s[0]), n).reshape(gidx.size, -1)
         mass = np.exp(self.groups().log_mass[gidx])
