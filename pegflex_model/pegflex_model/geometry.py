@@ -643,7 +643,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
-        smoothed = _smoothed_normals(v, f)
+        smoothed, neighbours = _smoothed_normals(v, f)
         rotation, centre, extents = _robust_frame(v)
         rotation = _face_aligned(rotation, smoothed)
     else:
@@ -719,7 +719,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     if rough:
         sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise,
-                               smoothed @ rotation.T,
+                               smoothed @ rotation.T, neighbours,
                                _strip_stations(x_ends) if bounds is not None else None)
         cuts = [None, sec.pop('strip_cut')]
     else:
@@ -1001,7 +1001,7 @@ def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
 
 def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
-                     noise: float, smoothed: np.ndarray,
+                     noise: float, smoothed: np.ndarray, neighbours,
                      strip: Optional[np.ndarray] = None) -> dict:
     """
     Return the sections of a noisy scan: band-averaged areas, thicknesses from the faces' pieces.
@@ -1015,7 +1015,10 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     - thickness h: the height of the top face minus that of the bottom face at the station,
       each face's height a constant per piece of the length, pieces and steps found from all of
       the face's vertices, the held part's too (:func:`_step_fit`), less the slope both faces
-      share (:func:`_common_slope`: what is left of the frame's tilt); a vertex is told to a
+      share (:func:`_common_slope`: what is left of the frame's tilt); a vertex counts for
+      its piece by its position along x averaged with its mesh neighbours' (``neighbours``,
+      the umbrella operator of :func:`_smoothed_normals`; :func:`_ring_mean`), so the
+      vertices next to a step count too; a vertex is told to a
       face by its normal on the smoothed mesh (``smoothed``, :func:`_smoothed_normals`,
       in the strip's frame: walls, outer or a hole's, do not count); an open band with
       nothing below (seen from above) gives its open-edge vertices (the walls' rim on the
@@ -1098,10 +1101,11 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     # bands next to the ends are held inside them: a taper's width or a step beyond counts)
     faces = [(local[m, 0], local[m, 2]) for m in (top_set, low_set)]
     slope = _common_slope(faces, span, noise)      # the frame's tilt left: a shear of z
+    along, blur = _ring_mean(local[:, 0], neighbours, noise)
     t, var_t = _step_fit(faces[0][0], faces[0][1] - slope * faces[0][0], span, noise,
-                         stations)
+                         stations, (along[top_set], blur))
     bottom, var_b = _step_fit(faces[1][0], faces[1][1] - slope * faces[1][0], span, noise,
-                              stations)
+                              stations, (along[low_set], blur))
     thickness = t - bottom                          # the shear cancels (to the bit)
     bottom = bottom + slope * stations
     if np.any(thickness <= 0.0):
@@ -1128,10 +1132,28 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
             'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
 
 
+def _ring_mean(values: np.ndarray, neighbours, noise: float) -> Tuple[np.ndarray, float]:
+    """
+    Return each vertex's value averaged with its mesh neighbours', and that mean's noise.
+
+    Equal weights over the vertex and its d neighbours (``neighbours``: the mesh's umbrella
+    operator, rows averaging the neighbours, as trimesh's ``laplacian_calculation`` gives it):
+    the noise of an x falls from sigma to sigma / sqrt(d + 1) (0.38 sigma at d = 6; the
+    value returned is its 90 % quantile over the vertices), while the neighbours of a uniform
+    mesh lie around the vertex, so the mean keeps its place (a step's wall and corner keep
+    theirs too: their neighbours lie on both sides). A vertex's own z is not averaged: its
+    face's height comes from its own noisy z, unbiased.
+    """
+    degree = np.diff(neighbours.indptr).astype(float)
+    mean = (values + degree * (neighbours @ values)) / (degree + 1.0)
+    return mean, noise * float(np.quantile(1.0 / np.sqrt(degree + 1.0), 0.9))
+
+
 def _step_fit(x: np.ndarray, z: np.ndarray, span: Tuple[float, float], noise: float,
-              at: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+              at: np.ndarray, along: Optional[Tuple[np.ndarray, float]] = None
+              ) -> Tuple[np.ndarray, np.ndarray]:
     """Return (height, variance) at ``at`` of a noisy face (:func:`_step_pieces`)."""
-    bounds, level, n = _step_pieces(x, z, span, noise)
+    bounds, level, n = _step_pieces(x, z, span, noise, along)
     piece = np.clip(np.searchsorted(bounds, at, side='right') - 1, 0, level.size - 1)
     return level[piece], noise ** 2 / np.maximum(n[piece], 1)
 
@@ -1210,7 +1232,8 @@ def _lean(x: np.ndarray, y: np.ndarray, span: Tuple[float, float], noise: float)
 
 
 def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
-                 noise: float) -> Tuple[list, np.ndarray, np.ndarray]:
+                 noise: float, along: Optional[Tuple[np.ndarray, float]] = None
+                 ) -> Tuple[list, np.ndarray, np.ndarray]:
     """
     Return (bounds, level, n) of a noisy face: z(x) constant on pieces of the length.
 
@@ -1219,14 +1242,25 @@ def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
     vertices (x, z) inside ``span``:
 
     1. pieces: optimal partitioning (dynamic programming over bins of sigma / 2) of z into
-       constant pieces at least 4 sigma long, with the BIC penalty 2 log n per piece against
-       the residual over sigma^2 (sigma: the scan's noise, :func:`_noise_estimate`);
+       constant pieces at least 4 sigma long, with the penalty 3 log n per piece against the
+       residual over sigma^2 (sigma: the scan's noise, :func:`_noise_estimate`): the
+       modified BIC of Zhang and Siegmund (2007), which counts a change's unknown place
+       beside its level; with the BIC's 2 log n a flat face of a dense scan was cut by a
+       step of a few hundredths of a millimetre in about 1 of 60 draws (strip_60's top
+       face in draw 31, 0.043 mm: sag -2.9 %; the notched mesh's bottom in draw 328:
+       -5.4 %), where pure Gaussian noise on a flat face is not cut by either;
     2. steps: the x noise blurs a step over a few sigma, where the partitioning puts a short
        piece of intermediate height; a piece shorter than 6 sigma whose height lies between its
        neighbours' is merged into one step, and every step is placed by a least-squares fit of
        the blurred step (normal CDF of width ``noise``) to the vertices within 3 sigma of it;
     3. heights: the mean z of each piece farther than 2 sigma from its steps (the blur),
-       variance sigma^2 / n.
+       variance sigma^2 / n; with ``along`` = (x', sigma'), the vertices' x averaged with
+       their mesh neighbours' and its noise (:func:`_ring_mean`), a vertex belongs to the
+       piece its x' lies in, farther than 2 sigma' from its steps: a narrow notch's floor
+       then keeps the vertices of the two bands next to its walls that the 2 sigma guard
+       on the noisy x left out (docs/benchmarks/scans_notched.md; what is left out lies
+       within about half a millimetre of the walls, where the normals do not tell the
+       floor from the walls).
 
     A plain strip comes out as one piece (every top-face vertex in its thickness); a notch or a
     step keeps its edge within a fraction of sigma where band medians had blurred it.
@@ -1236,6 +1270,8 @@ def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
     noise = max(noise, 1e-4 * (hi - lo))
     inside = (x >= lo) & (x <= hi)
     x, z = x[inside], z[inside]
+    if along is not None:   # inside the span by its own x: the end pieces keep it
+        along = (np.clip(along[0][inside], lo, hi), along[1])
     if x.size < 10 or hi <= lo:
         raise MeshError(f'the noisy scan has {x.size} vertices on a face between its ends; '
                         'expected a dense scan to average its noise over')
@@ -1244,8 +1280,8 @@ def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
     k = np.clip(((x - lo) / w).astype(int), 0, nb - 1)
     count = np.bincount(k, minlength=nb).astype(float)
     total = np.bincount(k, z, minlength=nb)
-    beta = 2.0 * math.log(max(x.size, 2))
-    cuts = _partition(count, total, np.bincount(k, z * z, minlength=nb), noise, beta,
+    log_n = math.log(max(x.size, 2))
+    cuts = _partition(count, total, np.bincount(k, z * z, minlength=nb), noise, 3.0 * log_n,
                       max(int(round(4.0 * noise / w)), 1))
     bounds = [lo + w * c for c in cuts]
 
@@ -1281,12 +1317,14 @@ def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
         step = ndtr((x[near][None, :] - grid[:, None]) / noise)
         fit = level[t - 1] + (level[t] - level[t - 1]) * step
         bounds[t] = float(grid[int(np.argmin(np.sum((z[near][None, :] - fit) ** 2, axis=1)))])
-    level, n = heights(bounds, 2.0 * noise)
+    if along is not None:
+        x = along[0]
+    level, n = heights(bounds, 2.0 * (noise if along is None else along[1]))
     if np.any(n == 0):   # a piece without vertices (a gap in the face) takes its neighbour's
         full = np.flatnonzero(n > 0)
         nearest = full[np.abs(np.arange(n.size)[:, None] - full[None, :]).argmin(axis=1)]
         level, n = level[nearest], n[nearest]
-    level, n = _pooled_levels(level, n.astype(float), noise, 0.5 * beta)
+    level, n = _pooled_levels(level, n.astype(float), noise, log_n)
     return bounds, level, n
 
 
@@ -1396,9 +1434,13 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
     return median_filter(values, size=5, mode='nearest')
 
 
-def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.ndarray:
+def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> tuple:
     """
-    Return the (n, 3) unit vertex normals of the mesh smoothed (trimesh ``filter_laplacian``).
+    Return the mesh's smoothed unit vertex normals (n, 3) and its umbrella operator.
+
+    The normals are those of the mesh smoothed (trimesh ``filter_laplacian``); the operator
+    is the one it smoothed with (CSR, (n, n): each row the mean of a vertex's neighbours;
+    :func:`_ring_mean`).
 
     The noisy normals point anywhere; after smoothing over a few millimetres, a top face's
     point up (z > 0.9 in the strip's frame), a bottom face's down, a wall's (an outer one or
@@ -1412,7 +1454,7 @@ def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> np.
     operator = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
     trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
                                        volume_constraint=False, laplacian_operator=operator)
-    return np.asarray(mesh.vertex_normals)
+    return np.asarray(mesh.vertex_normals), operator
 
 
 def _end_faces(x: np.ndarray, nx: np.ndarray, guess: Tuple[float, float],

@@ -3,7 +3,8 @@
 
 import numpy as np
 from pegflex_model.catalogue import _boxes, CATALOGUE, make_notched_mesh
-from pegflex_model.geometry import _pooled_levels, analyse_mesh, NotAStrip, SizeBounds
+from pegflex_model.geometry import _pooled_levels, _ring_mean, analyse_mesh, NotAStrip, \
+    SizeBounds
 from pegflex_model.pipeline import model_mesh
 from pegflex_model.scans import dense, holed, noisy, non_strips, one_sided, outer_surface
 import pytest
@@ -106,14 +107,35 @@ def test_a_noisy_notch_keeps_its_edges_and_its_depth(seed):
     assert np.all(np.abs(ratio - 1.0) < 0.10), ratio
 
 
-@pytest.mark.parametrize('seed', [0, 1])
-def test_a_noisy_plain_strip_has_one_thickness_from_all_of_its_faces(seed):
-    _, clean = _sag(*_clean('strip_40'), 'strip_40')
-    _, geometry = _sag(*noisy(*dense(*outer_surface(*_clean('strip_40'))), 0.0005, seed),
-                       'strip_40')
+@pytest.mark.parametrize('name, seed', [('strip_40', 0), ('strip_40', 1), ('strip_60', 31)])
+def test_a_noisy_plain_strip_has_one_thickness_from_all_of_its_faces(name, seed):
+    # strip_60 seed 31: with the BIC's 2 log n per piece its top face was cut by a 0.043 mm
+    # step (sag -2.9 %); the modified BIC's 3 log n keeps it whole (geometry._step_pieces)
+    _, clean = _sag(*_clean(name), name)
+    _, geometry = _sag(*noisy(*dense(*outer_surface(*_clean(name))), 0.0005, seed), name)
     h = geometry.section.thicknesses
     assert np.ptp(h) == 0.0                      # one piece: no band's own noise
     assert h[0] == pytest.approx(clean.thickness, rel=0.02)
+
+
+def test_a_vertex_counts_at_its_neighbours_mean_x():
+    # geometry._ring_mean: the mean keeps a vertex's place on a clean uniform mesh and carries
+    # sigma / sqrt(d + 1) of the noise (the value returned: its 90 % quantile over the mesh)
+    import trimesh
+    v, f = dense(*outer_surface(*_clean('strip_60')))
+    mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
+    neighbours = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
+    sigma = 0.0005
+    clean_mean, _ = _ring_mean(v[:, 0], neighbours, sigma)
+    assert np.mean(np.abs(clean_mean - v[:, 0])) < 0.1 * sigma
+    errors = []
+    for seed in range(3):
+        mean, spread = _ring_mean(noisy(v, f, sigma, seed)[0][:, 0], neighbours, sigma)
+        errors.append(mean - clean_mean)
+    sd = float(np.std(np.concatenate(errors)))
+    degree = np.diff(neighbours.indptr)
+    assert sd == pytest.approx(sigma * np.sqrt(np.mean(1.0 / (degree + 1.0))), rel=0.02)
+    assert spread == pytest.approx(sd, rel=0.1) and spread < 0.4 * sigma
 
 
 @pytest.mark.parametrize('seed', range(6))
