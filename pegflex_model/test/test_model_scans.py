@@ -24,7 +24,7 @@ def _clean(name):
 @pytest.mark.parametrize('name, goal', [
     ('strip_40', 0.05), ('strip_60', 0.05), ('strip_80', 0.05),  # the paper's strips
     # varying sections: within the goal on the 280 draws of docs/benchmarks/scans.md, on all
-    # but 4 of 400 of the notched mesh (scans_notched.md)
+    # but 2 of 400 of the notched mesh (scans_notched.md)
     ('strip_80_tapered', 0.05), ('strip_80_holed', 0.05), ('strip_80_notched', 0.05)])
 @pytest.mark.parametrize('seed', [0, 1])
 def test_a_dense_scan_with_half_a_millimetre_of_noise_sags_within_the_goal(name, goal, seed):
