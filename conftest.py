@@ -4,7 +4,11 @@ Workspace-wide pytest setup: a private DDS domain per run and helpers to run rea
 
 Every test run takes a ROS_DOMAIN_ID no other pegflex test run on this machine holds (an
 flock on /tmp/pegflex-domain-<id>.lock) and limits discovery to localhost, so parallel runs
-never see each other's nodes. Subprocesses inherit both through the environment.
+never see each other's nodes. Subprocesses inherit both through the environment, and the nodes a
+test spawns hold the lock too (its file descriptor is passed to them): a run killed before its
+teardown (SIGKILL, a CI job's timeout) leaves its nodes running, and they keep the domain, so the
+next run takes another one instead of answering its tests with them (seen: a node of a killed
+run's deformation_node with other parameters answered the next run's service calls).
 """
 
 import fcntl
@@ -36,6 +40,11 @@ def _claim_domain() -> int:
 
 
 os.environ['ROS_DOMAIN_ID'] = str(_claim_domain())
+
+
+def domain_lock():
+    """Return the open lock file of this run's domain (held while it or a child has it open)."""
+    return _claim_domain.handle
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ['PYTHONUNBUFFERED'] = '1'
@@ -49,7 +58,7 @@ class Process:
         self.log = log
         self._out = open(log, 'wb')
         self.popen = subprocess.Popen(argv, stdout=self._out, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+                                      start_new_session=True, pass_fds=(domain_lock().fileno(),))
 
     def output(self) -> str:
         """Everything the process printed so far."""
