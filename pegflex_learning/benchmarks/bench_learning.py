@@ -167,7 +167,7 @@ def main() -> int:
     from pegflex_common.qos import SERVICE_QOS
     from pegflex_learning.store import ExperienceStore
     from pegflex_msgs.msg import ControlPoint
-    from pegflex_msgs.srv import AddExperience, GetControlPoint
+    from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
     from std_srvs.srv import Trigger
@@ -215,6 +215,8 @@ def main() -> int:
                     query = node.create_client(GetControlPoint, '/pegflex/get_control_point',
                                                qos_profile=SERVICE_QOS)
                     assert query.wait_for_service(timeout_sec=30)
+                    info = node.create_client(GetDensityInfo, '/pegflex/get_density_info',
+                                              qos_profile=SERVICE_QOS)
                     for kind in () if args.inserts_only else ('at', 'between'):
                         feats = _features(data, kind, args.calls + 10, rng)
 
@@ -228,17 +230,21 @@ def main() -> int:
                             tq.append(_rtt(query, lambda _i, i=i: q_req(i + 10), 1)[0])
                             tt.append(_rtt(trig, lambda _i: Trigger.Request(), 1)[0])
                         tq, tt = np.array(tq), np.array(tt)
+                        # the server's own time of the same calls: its last args.calls queries
+                        own = np.array(_server_times(info, GetDensityInfo)[-args.calls:])
                         rows.append((n, case, kind, np.percentile(tq, 50), np.percentile(tq, 99),
-                                     np.percentile(tt, 50), np.percentile(tt, 99), startup,
-                                     warmed))
+                                     np.percentile(own, 50), np.percentile(tt, 50),
+                                     np.percentile(tt, 99), startup, warmed))
                         r = rows[-1]
                         print(f'{n} {case} {kind}: get_control_point p50 {r[3]:.2f} ms p99 '
-                              f'{r[4]:.2f} ms; Trigger p50 {r[5]:.2f} ms p99 {r[6]:.2f} ms; '
-                              f'{r[3] / r[5]:.1f}x; server start {startup:.1f} s', flush=True)
+                              f'{r[4]:.2f} ms (the server itself p50 {r[5]:.2f} ms); Trigger '
+                              f'p50 {r[6]:.2f} ms p99 {r[7]:.2f} ms; {r[3] / r[6]:.1f}x; server '
+                              f'start {startup:.1f} s', flush=True)
                     if case == 'lattice200' and (args.inserts_only or n == sizes[0]):
                         inserts.append(_inserts(node, query, data, rng, AddExperience,
                                                 ControlPoint, GetControlPoint, SERVICE_QOS, n))
                     node.destroy_client(query)
+                    node.destroy_client(info)
                 finally:
                     _stop(server)
     finally:
@@ -250,6 +256,17 @@ def main() -> int:
         shutil.rmtree(tmp, ignore_errors=True)        # the stores (about 150 MB per 1M)
     _write(args, rows, inserts, load, cases)
     return 0
+
+
+def _server_times(info, GetDensityInfo):
+    """Return the server's own times [ms] of its last queries (get_density_info)."""
+    assert info.wait_for_service(timeout_sec=30)
+    done = threading.Event()
+    fut = info.call_async(GetDensityInfo.Request())
+    fut.add_done_callback(lambda _f: done.set())
+    if not done.wait(60):
+        raise RuntimeError('get_density_info: no answer within 60 s')
+    return list(fut.result().recent_query_ms)
 
 
 def _inserts(node, query, data, rng, AddExperience, ControlPoint, GetControlPoint, qos, n):
@@ -361,13 +378,13 @@ def _write(args, rows, inserts, load, cases):
             + '. Queries "at": the features of a particle + N(0, 0.003); "between": the '
             'midpoint of the features of two objects.', '',
             '| particles | store | queries | get_control_point p50 [ms] | p99 [ms] | '
-            'Trigger p50 [ms] | p99 [ms] | p50 ratio | p99 ratio | server ready [s] | '
-            'warmed [s] |',
-            '|---|---|---|---|---|---|---|---|---|---|---|']
-    for n, case, kind, qp50, qp99, tp50, tp99, start, warmed in rows:
-        lines.append(f'| {n} | {case} | {kind} | {qp50:.2f} | {qp99:.2f} | {tp50:.2f} | '
-                     f'{tp99:.2f} | {qp50 / tp50:.1f}x | {qp99 / tp50:.1f}x | {start:.1f} | '
-                     f'{warmed:.1f} |')
+            'the server itself p50 [ms] | Trigger p50 [ms] | p99 [ms] | p50 ratio | '
+            'p99 ratio | server ready [s] | warmed [s] |',
+            '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for n, case, kind, qp50, qp99, own, tp50, tp99, start, warmed in rows:
+        lines.append(f'| {n} | {case} | {kind} | {qp50:.2f} | {qp99:.2f} | {own:.2f} | '
+                     f'{tp50:.2f} | {tp99:.2f} | {qp50 / tp50:.1f}x | {qp99 / tp50:.1f}x | '
+                     f'{start:.1f} | {warmed:.1f} |')
     for n, rate, p50, busy_rate, busy_p50, answered, q50, d, rate8, answered8, after, \
             steady in inserts:
         lines += ['', f'add_experience ({n}-particle lattice200 store, each call a new particle '
@@ -382,7 +399,12 @@ def _write(args, rows, inserts, load, cases):
                   f'density is rebuilt first): get_control_point p50 {after:.2f} ms, against '
                   f'{steady:.2f} ms for 100 such queries with no insert between.']
     if not args.inserts_only:
-        lines += ['', 'p99 ratio: get_control_point p99 over Trigger p50 (a round trip). '
+        lines += ['', "The server itself: its own time for the same calls (the density's "
+                  "snapshot and query, from get_density_info's recent_query_ms), the rest of "
+                  'a round trip being the transport and the two executors (each query here '
+                  'follows an idle gap of about one Trigger round trip; bench_query.py times '
+                  'queries back to back in one process).',
+                  '', 'p99 ratio: get_control_point p99 over Trigger p50 (a round trip). '
                   'Paths (CompoundKDE.query): a query whose support is one feature group is '
                   'answered from the mode of that group, searched once per density; several '
                   'groups of raw particles take the multi-group path (start grid combined from '

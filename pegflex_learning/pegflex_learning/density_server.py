@@ -14,6 +14,7 @@ snapshot is immutable, and neither waits for the other: LiveDensity); inserts ar
 together are committed in one transaction (LiveDensity.record's group commit).
 """
 
+import collections
 import os
 import sys
 import threading
@@ -38,6 +39,8 @@ from .live import LiveDensity
 from .store import Bounds, Integrity, open_store, StoreRefused, validate
 
 DEFAULT_STORE = os.path.join('~', '.ros', 'pegflex', 'experiences.sqlite')
+#: get_density_info's recent_query_ms holds the server's own time of this many last queries
+RECENT_QUERIES = 1000
 
 
 def _validate_parameters(parameters) -> SetParametersResult:
@@ -121,6 +124,11 @@ class DensityServer(Node):
             f'density of {self._live.particles} particles; sigma_p {config.sigma_p}, sigma_o '
             f'{config.sigma_o}, weighting {config.weighting}, box {config.box.lower}..'
             f'{config.box.upper}, sparse {p["sparse"]} (target {p["sparse_target"]})')
+        # the server's own time per query [ms], newest last, and the count (queries answered
+        # in the pool and inline may end together)
+        self._query_ms: collections.deque = collections.deque(maxlen=RECENT_QUERIES)
+        self._queries = 0
+        self._timing = threading.Lock()
         queries = ReentrantCallbackGroup()
         # reentrant: concurrent inserts wait in LiveDensity.record for one group commit
         self._insert_group = ReentrantCallbackGroup()
@@ -184,10 +192,16 @@ class DensityServer(Node):
 
     def _on_query(self, request: GetControlPoint.Request,
                   response: GetControlPoint.Response) -> GetControlPoint.Response:
+        started = time.perf_counter()
         try:
             return fill_query_response(response, self._live.snapshot().query(request.features))
         except QueryError as e:
             return fill_query_error(response, e)
+        finally:
+            took = (time.perf_counter() - started) * 1e3
+            with self._timing:
+                self._query_ms.append(took)
+                self._queries += 1
 
     def _on_add(self, request: AddExperience.Request,
                 response: AddExperience.Response) -> AddExperience.Response:
@@ -228,6 +242,9 @@ class DensityServer(Node):
         response.sigma_o = self._config.sigma_o
         response.weighting = self._config.weighting
         response.store_path = self._store_path
+        with self._timing:
+            response.recent_query_ms = list(self._query_ms)
+            response.queries = self._queries
         return response
 
     def _on_timer(self) -> None:

@@ -216,8 +216,15 @@ def cmd_status(args: argparse.Namespace) -> int:
     if res is None:
         return 2
     for name in ('success', 'message', 'experiences', 'particles', 'kernels', 'objects',
-                 'feature_dimension', 'sigma_p', 'sigma_o', 'weighting', 'store_path'):
+                 'feature_dimension', 'sigma_p', 'sigma_o', 'weighting', 'store_path',
+                 'queries'):
         print(f'{name}: {getattr(res, name)}')
+    recent = list(res.recent_query_ms)
+    if recent:
+        import numpy as np
+        p50, p99 = np.percentile(recent, [50, 99])
+        print(f'query_ms: p50 {p50:.2f} p99 {p99:.2f} over the last {len(recent)} queries '
+              "(the server's own time, not the transport)")
     return 0
 
 

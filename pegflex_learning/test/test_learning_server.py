@@ -3,6 +3,7 @@
 
 import os
 from pathlib import Path
+import re
 import signal
 import time
 
@@ -104,6 +105,10 @@ def test_server_answers_and_rejects(spawn, ros_exe, ros_client, tmp_path):
     assert (inf.experiences, inf.particles, inf.objects, inf.feature_dimension) == \
         (len(data), particles, 2, D)
     assert inf.weighting == 'clearance' and inf.kernels == particles
+    # every get_control_point answered so far, refusals too, timed by the server itself (the
+    # resend of a query unanswered after 2 s could add one: at least the ones sent)
+    assert inf.queries == len(inf.recent_query_ms) >= 6
+    assert all(0.0 < t < 30e3 for t in inf.recent_query_ms), list(inf.recent_query_ms)
 
 
 def test_a_query_after_an_acknowledged_add_sees_it(spawn, ros_exe, ros_client, tmp_path):
@@ -320,3 +325,7 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     status = spawn(tool, 'status')
     assert status.popen.wait(60) == 0, status.output()
     assert f'experiences: {len(data) + 1}' in status.output(), status.output()
+    # the two queries above (a resend may add one), timed by the server
+    timed = re.search(r'^queries: (\d+)\nquery_ms: p50 [0-9.]+ p99 [0-9.]+ over the last '
+                      r'(\d+) queries', status.output(), re.M)
+    assert timed and int(timed[1]) == int(timed[2]) >= 2, status.output()
