@@ -4,11 +4,14 @@ Workspace-wide pytest setup: a private DDS domain per run and helpers to run rea
 
 Every test run takes a ROS_DOMAIN_ID no other pegflex test run on this machine holds (an
 flock on /tmp/pegflex-domain-<id>.lock) and limits discovery to localhost, so parallel runs
-never see each other's nodes. Subprocesses inherit both through the environment, and the nodes a
-test spawns hold the lock too (its file descriptor is passed to them): a run killed before its
-teardown (SIGKILL, a CI job's timeout) leaves its nodes running, and they keep the domain, so the
-next run takes another one instead of answering its tests with them (seen: a node of a killed
-run's deformation_node with other parameters answered the next run's service calls).
+never see each other's nodes. Subprocesses inherit both through the environment, and the
+processes a test starts through the ``spawn`` fixture (:class:`Process`: the nodes of the node
+tests) hold the lock too (its file descriptor is passed to them): a run killed before its
+teardown (SIGKILL, a CI job's timeout) leaves them running, and they keep the domain, so the
+next run takes another one instead of answering its tests with them (seen: a killed run's
+deformation_node, with other parameters, answered the next run's service calls). Their own
+children, and what a test starts otherwise (``ros2 launch``'s nodes, cold_start's), do not hold
+it.
 """
 
 import fcntl

@@ -14,6 +14,11 @@ def test_a_spawned_node_holds_the_domain_lock_of_the_run(spawn):
     node = spawn(NODE)
     node.wait_for_output('signal_node ready', timeout=30)
     fd_dir = f'/proc/{node.popen.pid}/fd'
-    held = {os.readlink(os.path.join(fd_dir, fd)) for fd in os.listdir(fd_dir)}
+    held = set()
+    for fd in os.listdir(fd_dir):
+        try:
+            held.add(os.readlink(os.path.join(fd_dir, fd)))
+        except FileNotFoundError:   # closed meanwhile by one of the node's threads
+            pass
     assert lock in held, f'{lock} not among the node\'s open files {sorted(held)}'
     assert node.stop() == 0, node.output()
