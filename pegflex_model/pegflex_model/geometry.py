@@ -1141,8 +1141,12 @@ def _ring_mean(values: np.ndarray, neighbours, noise: float) -> Tuple[np.ndarray
     the noise of an x falls from sigma to sigma / sqrt(d + 1) (0.38 sigma at d = 6; the
     value returned is its 90 % quantile over the vertices), while the neighbours of a uniform
     mesh lie around the vertex, so the mean keeps its place (a step's wall and corner keep
-    theirs too: their neighbours lie on both sides). A vertex's own z is not averaged: its
-    face's height comes from its own noisy z, unbiased.
+    theirs too: their neighbours lie on both sides). On an open rim (a scan from above) a
+    vertex has fewer neighbours, on one side (trimesh builds the operator from the faces'
+    directed edges): its mean is noisier than the value returned and shifted along the rim's
+    normal by a fraction of the edge length (~0.06 mm on the one-sided dense strip_60); such a
+    scan's bottom, its rim, is one piece on the catalogue's parts, where neither matters. A
+    vertex's own z is not averaged: its face's height comes from its own noisy z, unbiased.
     """
     degree = np.diff(neighbours.indptr).astype(float)
     mean = (values + degree * (neighbours @ values)) / (degree + 1.0)
@@ -1284,6 +1288,7 @@ def _step_pieces(x: np.ndarray, z: np.ndarray, span: Tuple[float, float],
     cuts = _partition(count, total, np.bincount(k, z * z, minlength=nb), noise, 3.0 * log_n,
                       max(int(round(4.0 * noise / w)), 1))
     bounds = [lo + w * c for c in cuts]
+    bounds[-1] = hi     # not lo + w nb, which may lie an ulp below: the x' clipped to hi count
 
     def heights(edges, guard):
         level, n = [], []

@@ -36,10 +36,12 @@ CATALOGUE_SAGS = {
 #: its faces' normals, its load and stiffness from one solid width in pieces
 #: (geometry._station_levels), its noise from its faces' mesh edges since, 8.9847 mm before;
 #: its faces' pieces with the modified BIC (3 log n) and its vertices counted by their
-#: neighbour-averaged x (geometry._ring_mean) since, 9.1885 mm before
+#: neighbour-averaged x (geometry._ring_mean) since, 9.1885 mm before (9.1956 mm while the
+#: last piece's end lay an ulp below the span's, which left out the vertices whose
+#: neighbour-averaged x was clipped to it)
 SCAN_SAGS = {
     ('strip_60', 'dense'): (0.009187522289226369, 'slice'),
-    ('strip_60', 'noisy'): (0.009195636171950381, 'robust'),
+    ('strip_60', 'noisy'): (0.009188492153435096, 'robust'),
     ('strip_60', 'above'): (0.009187522289226369, 'slice_closed'),
     ('strip_60', 'holes'): (0.00917488182651781, 'slice_closed'),
 }
