@@ -43,14 +43,14 @@ def _claim_domain() -> int:
 
 
 os.environ['ROS_DOMAIN_ID'] = str(_claim_domain())
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ['PYTHONUNBUFFERED'] = '1'
 
 
 def domain_lock():
     """Return the open lock file of this run's domain (held while it or a child has it open)."""
     return _claim_domain.handle
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-os.environ['PYTHONUNBUFFERED'] = '1'
 
 
 class Process:
