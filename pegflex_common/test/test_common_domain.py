@@ -20,5 +20,5 @@ def test_a_spawned_node_holds_the_domain_lock_of_the_run(spawn):
             held.add(os.readlink(os.path.join(fd_dir, fd)))
         except FileNotFoundError:   # closed meanwhile by one of the node's threads
             pass
-    assert lock in held, f'{lock} not among the node\'s open files {sorted(held)}'
+    assert lock in held, f"{lock} not among the node's open files {sorted(held)}"
     assert node.stop() == 0, node.output()
