@@ -19,7 +19,6 @@ import dataclasses
 import datetime
 import os
 import platform
-import sys
 import tempfile
 import time
 
@@ -94,14 +93,9 @@ def main() -> int:
     parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
                         'page with its command and commit (docs/benchmarks/fem_truth.md)')
     args = parser.parse_args()
-    if not args.write:
-        return run(args)
     from pegflex_common.machine import run_to_page
     return run_to_page(lambda: run(args), args.write,
-                       'The FEM truth: Table 2 and its cost (bench_fem_truth.py)',
-                       'python pegflex_lab/benchmarks/bench_fem_truth.py '
-                       + ' '.join(sys.argv[1:]),
-                       os.path.dirname(os.path.abspath(__file__)))
+                       'The FEM truth: Table 2 and its cost (bench_fem_truth.py)', __file__)
 
 
 def run(args) -> int:

@@ -104,12 +104,9 @@ def main() -> int:
     parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
                         'page with its command and commit (docs/benchmarks/scans.md)')
     args = parser.parse_args()
-    if not args.write:
-        return run(args)
     return run_to_page(lambda: run(args), args.write,
                        'Scans as scanners make them: sag against the clean mesh (bench_scans.py)',
-                       'python pegflex_model/benchmarks/bench_scans.py ' + ' '.join(sys.argv[1:]),
-                       HERE)
+                       __file__)
 
 
 def run(args) -> int:

@@ -94,12 +94,8 @@ def main() -> int:
     parser.add_argument('--write', metavar='PAGE', help='also write the output as a Markdown '
                         'page with its command and commit')
     args = parser.parse_args()
-    if not args.write:
-        return run(args)
     return run_to_page(lambda: run(args), args.write,
-                       "Where a noisy scan's sag error comes from (decompose_scans.py)",
-                       'python pegflex_model/benchmarks/decompose_scans.py '
-                       + ' '.join(sys.argv[1:]), HERE)
+                       "Where a noisy scan's sag error comes from (decompose_scans.py)", __file__)
 
 
 if __name__ == '__main__':
