@@ -13,6 +13,8 @@ auto. Conditions (pegflex_model.scans), each against the clean mesh's own sag:
   holes        dense, 5 patches of faces of radius 1 mm deleted (seeded)
   above+noise  one-sided-d + the same vertex noise, seeds 0..N-1 (a scan from above as a
                scanner makes it; the issue sets no goal for the two together)
+  above+support  the same draws with the plane the part lies on given (the clean mesh's
+               lowest plane, normal +z: the conveyor the cell knows; analyse_mesh's support)
   oracle       a reference, not a method: the dense clean mesh with each of its planes moved
                along its normal by the mean noise of the plane's own vertices (the draw's
                noise, seeds 0..N-1), modelled exactly: what a model that knew which face every
@@ -82,11 +84,11 @@ def oracle(vertices: np.ndarray, faces: np.ndarray, sigma: float, seed: int) -> 
     return moved, f
 
 
-def sag(mesh) -> tuple:
+def sag(mesh, support=None) -> tuple:
     """Return (tip deflection [mm], method, verdict) of a mesh, or (None, '-', refusal)."""
     material = CATALOGUE['strip_60'].material
     try:
-        result = model_mesh(mesh[0], mesh[1], material, DEFAULT_GRASP_DEPTH)
+        result = model_mesh(mesh[0], mesh[1], material, DEFAULT_GRASP_DEPTH, support=support)
     except MeshError as exc:
         return None, '-', f'refused: {exc}'
     quality = result.geometry.quality
@@ -116,7 +118,7 @@ def run(args) -> int:
           f'{os.getloadavg()[0]:.1f})')
     worst = {}
     draws = {}
-    print(f'{"object":<12} {"condition":<14} {"faces":>6} {"sag mm":>8} {"error":>7} '
+    print(f'{"object":<12} {"condition":<18} {"faces":>6} {"sag mm":>8} {"error":>7} '
           f'{"method":<12} {"s":>5}  verdict')
     chosen = [n for n in args.objects.split(',') if n]
     every = objects()
@@ -140,28 +142,32 @@ def run(args) -> int:
         above = one_sided(*thick)
         cases += [(f'above+noise s{seed}', noisy(*above, args.sigma, seed))
                   for seed in range(args.seeds)]
-        print(f'{name:<12} {"clean":<14} {len(clean[1]):>6} {reference:8.3f} {"":>7}')
+        cases += [(f'above+support s{seed}', noisy(*above, args.sigma, seed))
+                  for seed in range(args.seeds)]
+        floor = (np.array([0.0, 0.0, float(np.min(clean[0][:, 2]))]), np.array([0.0, 0.0, 1.0]))
+        print(f'{name:<12} {"clean":<18} {len(clean[1]):>6} {reference:8.3f} {"":>7}')
         for condition, mesh in cases:
             started = time.perf_counter()
-            value, method, verdict = sag(mesh)
-            took = time.perf_counter() - started
             key = condition.split()[0]
+            value, method, verdict = sag(mesh, floor if key == 'above+support' else None)
+            took = time.perf_counter() - started
             if value is None:
                 worst[key] = max(worst.get(key, 0.0), float('inf'))
                 draws.setdefault((key, name), []).append(float('nan'))
-                print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {"-":>8} {"-":>7} '
+                print(f'{"":<12} {condition:<18} {len(mesh[1]):>6} {"-":>8} {"-":>7} '
                       f'{method:<12} {took:5.2f}  {verdict}')
                 continue
             error = value / reference - 1.0
             worst[key] = max(worst.get(key, 0.0), abs(error))
-            if key in ('noise', 'oracle', 'above+noise'):
+            if key in ('noise', 'oracle', 'above+noise', 'above+support'):
                 draws.setdefault((key, name), []).append(100 * error)
-            print(f'{"":<12} {condition:<14} {len(mesh[1]):>6} {value:8.3f} '
+            print(f'{"":<12} {condition:<18} {len(mesh[1]):>6} {value:8.3f} '
                   f'{100 * error:+6.2f}% {method:<12} {took:5.2f}  {verdict}')
     print()
-    for kind, bound in (('noise', 5.0), ('oracle', 5.0), ('above+noise', 10.0)):
+    for kind, bound in (('noise', 5.0), ('oracle', 5.0), ('above+noise', 10.0),
+                        ('above+support', 5.0)):
         print(f'{kind}: sigma {1e3 * args.sigma:g} mm, {args.seeds} draws per object: error [%]'
-              f'{" (refused draws: nan)" if kind == "above+noise" else ""}')
+              f'{" (refused draws: nan)" if kind.startswith("above") else ""}')
         for (key, name), errors in draws.items():
             if key != kind:
                 continue

@@ -88,6 +88,15 @@ def scan_mesh(scan) -> Tuple[np.ndarray, np.ndarray]:
     return vertices.reshape(-1, 3), faces.astype(np.int64).reshape(-1, 3)
 
 
+def support_from_msg(scan) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """Return a ScannedObject's support plane (point, normal), or None (a zero normal)."""
+    n = scan.support_normal
+    if n.x == 0.0 and n.y == 0.0 and n.z == 0.0:
+        return None
+    p = scan.support_point
+    return np.array([p.x, p.y, p.z]), np.array([n.x, n.y, n.z])
+
+
 def pack_mesh(vertices: np.ndarray, faces: np.ndarray) -> Tuple[array, array]:
     """Return (mesh_vertices, mesh_triangles) of a ScannedObject's packed mesh."""
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1)
@@ -179,6 +188,7 @@ def deformation_to_msg(deformation, object_id: str = '', stamp=None) -> Deformat
         msg.scan_fill = float(quality.fill)
         msg.scan_section_variation = float(quality.section_variation)
         msg.scan_noise = float(quality.noise)
+        msg.scan_on_support = -1.0 if quality.on_support is None else float(quality.on_support)
         msg.scan_verdict = quality.summary()
     return msg
 

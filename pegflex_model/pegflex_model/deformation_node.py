@@ -10,7 +10,7 @@ from pegflex_common.qos import PIPELINE_QOS, STREAM_QOS
 from pegflex_model.beam import SolverError
 from pegflex_model.constants import MODELS
 from pegflex_model.conversions import (deformation_to_msg, material_from_msg, scan_mesh,
-                                       warm_up_scan)
+                                       support_from_msg, warm_up_scan)
 from pegflex_model.geometry import GraspError, MeshError, SizeBounds
 from pegflex_model.pipeline import model_mesh, NurbsOptions
 from pegflex_msgs.msg import DeformationModel, ScannedObject
@@ -129,7 +129,8 @@ class DeformationNode(Node):
                                 bounds=SizeBounds(p('min_length').value, p('max_length').value,
                                                   p('min_fill').value),
                                 grasp_end=obj.grasp_end, grasp_point=np.array(
-                                    [obj.grasp_point.x, obj.grasp_point.y, obj.grasp_point.z]))
+                                    [obj.grasp_point.x, obj.grasp_point.y, obj.grasp_point.z]),
+                                support=support_from_msg(obj))
         except MeshError as exc:
             return Codes.INVALID_MESH, str(exc), None
         except GraspError as exc:

@@ -101,6 +101,10 @@ class ScanQuality:
     section_variation : float, [-], std / mean of the section area along the free length
     noise : float, [m], the estimated vertex noise (sigma; 0 unless the method is robust)
     method : str, one of :data:`SECTION_METHODS`
+    on_support : float or None, [-], the fraction of the free length's stations whose bottom
+        is the support plane given with the scan (:func:`analyse_mesh`'s ``support``); None
+        when no plane was given, 0 when one was given but not used (see ``support_note``)
+    support_note : str, why a given plane was not used ('' otherwise)
     """
 
     watertight: bool
@@ -109,6 +113,8 @@ class ScanQuality:
     section_variation: float
     noise: float
     method: str
+    on_support: Optional[float] = None
+    support_note: str = ''
 
     def summary(self) -> str:
         """Return the one-line verdict: what the scan is and how it was modelled."""
@@ -117,8 +123,14 @@ class ScanQuality:
                'slice_closed': 'slices with the open chains closed (unseen underside or holes '
                                'bridged)',
                'robust': f'robust sections (noise ~{1e3 * self.noise:.2f} mm)'}[self.method]
-        return (f'{shell}, fills {100 * self.fill:.0f} % of its box, section area varies '
+        text = (f'{shell}, fills {100 * self.fill:.0f} % of its box, section area varies '
                 f'{100 * self.section_variation:.0f} %: {how}')
+        if self.on_support is None:
+            return text
+        if self.on_support > 0.0:
+            return text + f'; bottom on the support plane at {100 * self.on_support:.0f} % of ' \
+                'the stations'
+        return text + f'; the support plane given was not used: {self.support_note}'
 
 
 def check_size(length: float, bounds: SizeBounds) -> None:
@@ -599,7 +611,8 @@ def _closing_segments(station: np.ndarray, y1: np.ndarray, z1: np.ndarray, y2: n
 def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                  n_sections: int = 41, n_across: int = 9,
                  bounds: Optional[SizeBounds] = None, grasp_end: str = 'heavier',
-                 grasp_point: Optional[np.ndarray] = None) -> ObjectGeometry:
+                 grasp_point: Optional[np.ndarray] = None,
+                 support: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> ObjectGeometry:
     """
     Return the object's geometry in frame gripper, with the scan's :class:`ScanQuality`.
 
@@ -620,6 +633,11 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     :param grasp_end: which end the jaws hold (:data:`GRASP_ENDS`; '' = heavier).
     :param grasp_point: (3,) [m], mesh frame: with ``grasp_end='point'``, the held end is the
         one nearer this point.
+    :param support: (point (3,) [m], normal (3,)), mesh frame: the plane the object lies on
+        (a conveyor the scanner knows), its normal pointing into the object; None: not known.
+        A noisy scan's bottom is taken from it where the scan's own bottom agrees with it
+        (:func:`_robust_sections`); the verdict says where (:attr:`ScanQuality.on_support`).
+    :raises ValueError: a support plane that is not finite or has a zero normal.
     :raises MeshError: invalid mesh, zero thickness, or a section with no material.
     :raises SizeError: the length lies outside ``bounds`` (the message names a likely unit).
     :raises NotAStrip: the part fills less than ``bounds.min_fill`` of its bounding box, its
@@ -630,6 +648,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     grasp_end = grasp_end or 'heavier'
     if grasp_end not in GRASP_ENDS:
         raise GraspError(f'grasp_end must be one of {", ".join(GRASP_ENDS)}, got {grasp_end!r}')
+    plane = None if support is None else _support_plane(support)
     v, f, normals, norm = _checked(vertices, faces)
     v, f = _referenced(v, f)
     unit = normals / norm[:, None]
@@ -643,7 +662,8 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
-        smoothed, neighbours = _smoothed_normals(v, f)
+        smoothed, neighbours = _smoothed_normals(v, f, np.unique(f[open_mask]) if n_open
+                                                 else None)
         rotation, centre, extents = _robust_frame(v)
         rotation = _face_aligned(rotation, smoothed)
     else:
@@ -717,11 +737,18 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     clamp = x_min + grasp_depth
     free_length = x_max - clamp
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
+    on_support, support_note = (None, '') if plane is None else \
+        (0.0, 'only a noisy scan\'s bottom is taken from it (this one is sliced as given)')
     if rough:
+        local_plane = None if plane is None else (rotation @ (plane[0] - centre),
+                                                  rotation @ plane[1])
         sec = _robust_sections(local, f, normals_local, open_mask, clamp + s, x_ends, noise,
                                smoothed @ rotation.T, neighbours,
-                               _strip_stations(x_ends) if bounds is not None else None)
+                               _strip_stations(x_ends) if bounds is not None else None,
+                               support=local_plane)
         cuts = [None, sec.pop('strip_cut')]
+        if plane is not None:
+            on_support, support_note = sec.pop('on_support'), sec.pop('support_note')
     else:
         inset = TOL.slice_inset * length
         stations = np.clip(clamp + s, x_min + inset, x_max - inset)
@@ -757,12 +784,27 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
                      bounds, smooth=not rough, cut=cuts[1])
     quality = ScanQuality(watertight=n_open == 0, open_edges=n_open, fill=float(min(fill, 1.0)),
                           section_variation=float(np.std(area) / np.mean(area)),
-                          noise=float(noise), method=method)
+                          noise=float(noise), method=method, on_support=on_support,
+                          support_note=support_note)
     return ObjectGeometry(length=length, width=section.width, thickness=section.thickness,
                           grasp_depth=grasp_depth, free_length=free_length,
                           slenderness=section.slenderness, section=section, rotation=rotation,
                           origin=origin, bottom_points=points, bottom_u=u, bottom_v=vv,
                           grasp_end=grasp_end, quality=quality)
+
+
+def _support_plane(support) -> Tuple[np.ndarray, np.ndarray]:
+    """Return a support plane (point, normal) as arrays, the normal unit; raise ValueError."""
+    try:
+        point, normal = (np.asarray(support[k], dtype=np.float64).reshape(3) for k in (0, 1))
+    except (TypeError, ValueError, IndexError):
+        raise ValueError(f'support must be (point (3,), normal (3,)) [m], got {support!r}')
+    length = float(np.linalg.norm(normal))
+    if not (np.all(np.isfinite(point)) and math.isfinite(length) and length > 0.0):
+        raise ValueError(f'the support plane needs a finite point and a finite non-zero normal '
+                         f'(pointing into the object), got point {point.tolist()}, normal '
+                         f'{normal.tolist()}')
+    return point, normal / length
 
 
 def _not_filled(fill: float, length: float, extents, bounds: SizeBounds) -> 'NotAStrip':
@@ -1002,7 +1044,8 @@ def _sliced_sections(cut: dict, s: np.ndarray) -> dict:
 def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                      open_mask: np.ndarray, stations: np.ndarray, x_ends: Tuple[float, float],
                      noise: float, smoothed: np.ndarray, neighbours,
-                     strip: Optional[np.ndarray] = None) -> dict:
+                     strip: Optional[np.ndarray] = None,
+                     support: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> dict:
     """
     Return the sections of a noisy scan: band-averaged areas, thicknesses from the faces' pieces.
 
@@ -1022,7 +1065,14 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       face by its normal on the smoothed mesh (``smoothed``, :func:`_smoothed_normals`,
       in the strip's frame: walls, outer or a hole's, do not count); an open band with
       nothing below (seen from above) gives its open-edge vertices (the walls' rim on the
-      support) to the bottom;
+      support) to the bottom; with a ``support`` plane (point, unit normal in the strip's
+      frame: the conveyor the part lies on), a station's bottom is the plane's height there
+      (at the section's centroid y, variance 0) when the face's own bottom lies within 4 of
+      its standard errors of it (sigma / sqrt(n) of its piece: ~0.1 mm from a 60 mm strip's
+      rim at 0.5 mm noise), so that a scan from above, whose bottom is its walls' rim of a
+      few hundred vertices, takes its thickness from the top face alone (a wrong plane, or
+      an underside step off the plane, is left to the rim; ``on_support``: the fraction of
+      stations taken from the plane, ``support_note``: why none was);
     - width w: between the outer walls (smoothed normals sideways, outward), each wall's
       position a line (a taper) plus constant pieces from all of its vertices; else A_s / h;
     - solid width b = w x the fill A_s / (w h) in constant pieces (:func:`_station_levels`:
@@ -1108,6 +1158,19 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                               stations, (along[low_set], blur))
     thickness = t - bottom                          # the shear cancels (to the bit)
     bottom = bottom + slope * stations
+    on_support, support_note = 0.0, ''
+    if support is not None:
+        plane, near, support_note = _on_support(
+            support, stations, np.where(area > 0.0, mean['sy'] / area, 0.0), bottom, var_b)
+        if near.any():      # the top again, sheared by the plane's slope (not the faces')
+            k = -float(support[1][0] / support[1][2])
+            top, var_top = _step_fit(faces[0][0], faces[0][1] - k * faces[0][0], span, noise,
+                                     stations, (along[top_set], blur))
+            thickness = np.where(near, top + k * stations - plane, thickness)
+            var_t = np.where(near, var_top, var_t)
+            var_b = np.where(near, 0.0, var_b)
+            bottom = np.where(near, plane, bottom)
+            on_support = float(np.count_nonzero(near)) / near.size
     if np.any(thickness <= 0.0):
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
         raise MeshError(f'the noisy scan has its top face below its bottom at s = '
@@ -1129,7 +1192,37 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
     width = outer
     return {'area': solid * thickness, 'inertia': inertia, 'yc': mean['sy'] / area,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
-            'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None}
+            'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None,
+            'on_support': on_support, 'support_note': support_note}
+
+
+def _on_support(support: Tuple[np.ndarray, np.ndarray], stations: np.ndarray, yc: np.ndarray,
+                bottom: np.ndarray, var_b: np.ndarray) -> Tuple[np.ndarray, np.ndarray, str]:
+    """
+    Return (the plane's height at the stations, the stations that take it, why none does).
+
+    See :func:`_robust_sections`: a station takes the plane when its fitted bottom lies within
+    4 standard errors of it, and none does when the plane is not under the bottom face.
+    """
+    point, normal = support
+    none = np.zeros(stations.size, dtype=bool)
+    if normal[2] < 0.9:         # the plane is not under the bottom face (within 25 deg)
+        where = 'against the top face (the scan turned over)' if normal[2] <= -0.9 else \
+            f'{math.degrees(math.acos(max(min(float(normal[2]), 1.0), -1.0))):.0f} deg from ' \
+            'under the bottom face'
+        return bottom, none, f'the plane lies {where}; expected it under the bottom face ' \
+            '(within 25 deg): the part lies on it flat'
+    plane = point[2] - (normal[0] * (stations - point[0]) + normal[1] * (yc - point[1])) \
+        / normal[2]
+    gap = np.abs(bottom - plane)
+    bound = 4.0 * np.sqrt(var_b)
+    near = gap <= bound
+    if near.any():
+        return plane, near, ''
+    k = int(np.argmin(gap - bound))
+    return plane, none, (f"the scan's own bottom lies {1e3 * gap[k]:.2f} mm from it (at least; 4 "
+                         f'standard errors of the fit: {1e3 * bound[k]:.2f} mm): a wrong plane, '
+                         'or the part does not rest on it')
 
 
 def _ring_mean(values: np.ndarray, neighbours, noise: float) -> Tuple[np.ndarray, float]:
@@ -1439,13 +1532,19 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
     return median_filter(values, size=5, mode='nearest')
 
 
-def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> tuple:
+def _smoothed_normals(v: np.ndarray, f: np.ndarray, pinned: Optional[np.ndarray] = None,
+                      iterations: int = 30) -> tuple:
     """
     Return the mesh's smoothed unit vertex normals (n, 3) and its umbrella operator.
 
     The normals are those of the mesh smoothed (trimesh ``filter_laplacian``); the operator
     is the one it smoothed with (CSR, (n, n): each row the mean of a vertex's neighbours;
-    :func:`_ring_mean`).
+    :func:`_ring_mean`), but for the ``pinned`` vertices (an open rim's), which keep their
+    place while the rest is smoothed (their rows the identity's in the smoothing): a free
+    rim, its neighbours all on one side, is drawn up its wall by the smoothing, which then
+    tilts the wall's normals up over about a millimetre, so that on a notched strip scanned
+    from above the side walls' upper parts counted as the notch's floor (twice the closed
+    scan's vertices within 0.5 mm of the sides: its depth +18 um against +8 um over 16 draws).
 
     The noisy normals point anywhere; after smoothing over a few millimetres, a top face's
     point up (z > 0.9 in the strip's frame), a bottom face's down, a wall's (an outer one or
@@ -1457,8 +1556,14 @@ def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> tup
     mesh = trimesh.Trimesh(vertices=v.copy(), faces=f, process=False, validate=False)
     # its operator as CSR: trimesh builds COO, whose product is ~2x slower per iteration
     operator = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
+    smoothing = operator
+    if pinned is not None and len(pinned):
+        from scipy.sparse import diags
+        keep = np.ones(v.shape[0])
+        keep[pinned] = 0.0
+        smoothing = (diags(keep) @ operator + diags(1.0 - keep)).tocsr()
     trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
-                                       volume_constraint=False, laplacian_operator=operator)
+                                       volume_constraint=False, laplacian_operator=smoothing)
     return np.asarray(mesh.vertex_normals), operator
 
 

@@ -7,7 +7,7 @@ The full core path: mesh + material + grasp -> geometry, section, beam, NURBS S_
 """
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -93,8 +93,8 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
                model: str = 'auto', nurbs: NurbsOptions = NurbsOptions(),
                centerline_samples: int = 51, section_samples: int = 41,
                gravity: float = GRAVITY, bounds: Optional[SizeBounds] = SizeBounds(),
-               grasp_end: str = 'heavier', grasp_point: Optional[np.ndarray] = None
-               ) -> Deformation:
+               grasp_end: str = 'heavier', grasp_point: Optional[np.ndarray] = None,
+               support: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> Deformation:
     """
     Model a scanned object held by the gripper.
 
@@ -110,6 +110,8 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
     :param bounds: the lengths the cell can hold (None: any); a scan outside is refused.
     :param grasp_end: which end the jaws hold (pegflex_model.geometry.GRASP_ENDS).
     :param grasp_point: (3,) [m], mesh frame, with ``grasp_end='point'``.
+    :param support: (point, normal) [m], mesh frame: the plane the object lies on (None: not
+        known; pegflex_model.geometry.analyse_mesh).
     :raises pegflex_model.geometry.SizeError: the length lies outside ``bounds``.
     :raises pegflex_model.geometry.MeshError: invalid mesh.
     :raises pegflex_model.geometry.GraspError: grasp_depth outside [0, length).
@@ -117,5 +119,6 @@ def model_mesh(vertices: np.ndarray, faces: np.ndarray, material: Material,
     :raises pegflex_model.beam.SolverError: the elastica did not converge.
     """
     geometry = analyse_mesh(vertices, faces, grasp_depth, n_sections=section_samples,
-                            bounds=bounds, grasp_end=grasp_end, grasp_point=grasp_point)
+                            bounds=bounds, grasp_end=grasp_end, grasp_point=grasp_point,
+                            support=support)
     return deform(geometry, material, pitch, model, nurbs, centerline_samples, gravity)

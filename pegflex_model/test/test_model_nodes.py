@@ -344,6 +344,19 @@ def test_noisy_and_one_sided_scans_are_modelled_with_their_verdict_and_non_strip
     assert abs(m.tip_deflection / reference - 1.0) < 0.10
     assert m.section_method == 'slice_closed' and not m.scan_watertight
     assert m.scan_open_edges > 0 and 'open (' in m.scan_verdict
+    assert clean.model.scan_on_support == m.scan_on_support == -1.0   # no support plane given
+    # a noisy scan from above with the conveyor's plane (the mesh frame's z = its floor): the
+    # bottom is the plane, not the walls' noisy rim
+    scan = scanned('strip_60', 'above-noisy-on-its-support')
+    scan.mesh = mesh_to_msg(*noisy(*one_sided(*dense(obj.mesh.vertices, obj.mesh.faces)),
+                                   0.0005, 0))
+    scan.support_point.z = float(np.min(np.asarray(obj.mesh.vertices)[:, 2]))
+    scan.support_normal.z = 1.0
+    on = ros_client.call(compute, ComputeDeformation.Request(object=scan), timeout=60.0)
+    assert on.success, on.message
+    assert on.model.section_method == 'robust' and on.model.scan_on_support == 1.0
+    assert 'bottom on the support plane' in on.model.scan_verdict
+    assert abs(on.model.tip_deflection / reference - 1.0) < 0.05
     for name, text in (('L thick', 'the centreline is not straight'),
                        ('fork', 'the part branches')):
         refused = ask(*non_strips()[name], name)

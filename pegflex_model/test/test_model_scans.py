@@ -253,6 +253,44 @@ def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
     assert abs(value / reference - 1.0) < 0.15
 
 
+@pytest.mark.parametrize('name', ['strip_60', 'strip_80_notched'])
+def test_a_noisy_scan_from_above_takes_its_bottom_from_the_support_it_lies_on(name):
+    # the conveyor's plane, which the cell knows: the bottom is no longer the walls' rim of a
+    # few hundred noisy vertices (sd 4.4 % on the notched mesh, docs/benchmarks/scans.md) but
+    # the plane, where the rim agrees with it; a plane the rim does not meet is not used
+    reference, clean = _sag(*_clean(name), name)
+    v, f = noisy(*one_sided(*dense(*outer_surface(*_clean(name)))), 0.0005, 0)
+    floor = float(_clean(name)[0][:, 2].min())
+    obj = CATALOGUE[name]
+
+    def run(point, normal):
+        support = None if point is None else (np.asarray(point), np.asarray(normal))
+        return model_mesh(v, f, obj.material, obj.grasp_depth, support=support)
+    on = run([0.01, -0.002, floor], [0.0, 0.0, 2.0])        # any point of it, any normal length
+    quality = on.geometry.quality
+    assert quality.on_support == 1.0 and quality.support_note == ''
+    assert 'bottom on the support plane at 100 % of the stations' in quality.summary()
+    assert abs(on.solution.tip_deflection / reference - 1.0) < 0.05
+    assert np.allclose(on.geometry.section.thicknesses, np.interp(
+        on.geometry.section.s, clean.section.s, clean.section.thicknesses), rtol=0.05)
+    none = run(None, None)
+    assert none.geometry.quality.on_support is None and 'support' not in \
+        none.geometry.quality.summary()
+    below = run([0.0, 0.0, floor - 0.001], [0.0, 0.0, 1.0])   # 1 mm off: not used, said so
+    assert below.geometry.quality.on_support == 0.0
+    assert "the scan's own bottom lies" in below.geometry.quality.support_note
+    assert below.solution.tip_deflection == none.solution.tip_deflection
+    edge = run([0.0, 0.0, floor], [0.0, 1.0, 0.0])           # on its side: not used, said so
+    assert edge.geometry.quality.on_support == 0.0
+    assert '90 deg from under the bottom face' in edge.geometry.quality.support_note
+    clean_on = model_mesh(*_clean(name), obj.material, obj.grasp_depth,
+                          support=(np.array([0.0, 0.0, floor]), np.array([0.0, 0.0, 1.0])))
+    assert clean_on.geometry.quality.on_support == 0.0          # sliced as given: exact
+    assert clean_on.solution.tip_deflection == reference
+    with pytest.raises(ValueError, match='finite non-zero normal'):
+        run([0.0, 0.0, floor], [0.0, 0.0, 0.0])
+
+
 def test_small_holes_are_bridged_and_flagged():
     reference, clean = _sag(*_clean('strip_60'), 'strip_60')
     v, f = holed(*dense(*_clean('strip_60'), 30000), holes=6, radius=0.001, seed=4)

@@ -46,4 +46,5 @@ uint32 scan_open_edges            # edges used by one triangle only (holes, an u
 float64 scan_fill                 # [-] volume over the bounding box (robust box for a noisy scan)
 float64 scan_section_variation    # [-] std / mean of section_area along the free length
 float64 scan_noise                # [m] estimated vertex noise sigma (0 unless section_method robust)
+float64 scan_on_support           # [-] fraction of the stations whose bottom is the ScannedObject's support plane; -1: none given; 0: given but not used (scan_verdict says why)
 string scan_verdict               # one line summarising the above

@@ -9,3 +9,5 @@ Material material
 float64 grasp_depth               # [m] length held between the jaws, measured from the grasped end (>= 0, < length)
 string grasp_end                  # the end the jaws hold: heavier (or empty: the heavier half) | min_x | max_x (the end toward the mesh frame's -x / +x) | point
 geometry_msgs/Point grasp_point   # [m] frame header: with grasp_end point, the end nearer this point is held
+geometry_msgs/Point support_point # [m] frame header: a point of the plane the object lies on (the conveyor the scanner knows), with support_normal
+geometry_msgs/Vector3 support_normal  # that plane's normal, pointing into the object; zero (the default): no plane known. A noisy scan's bottom is taken from it where its own bottom agrees (DeformationModel scan_on_support)

@@ -63,12 +63,23 @@ MESH_ENCODINGS = ('packed', 'shape_msgs')
 
 def scanned_object_msg(object_id: str, vertices: np.ndarray, faces: np.ndarray, material: Any,
                        grasp_depth: float, stamp: Time, frame_id: str,
-                       grasp_end: str = 'heavier', encoding: str = 'packed') -> ScannedObject:
-    """Return the ScannedObject message of a scan (its mesh in ``encoding``)."""
+                       grasp_end: str = 'heavier', encoding: str = 'packed',
+                       support: Optional[Tuple[Sequence[float], Sequence[float]]] = None
+                       ) -> ScannedObject:
+    """
+    Return the ScannedObject message of a scan (its mesh in ``encoding``).
+
+    ``support``: (point, normal) [m] in the mesh frame, the plane the object lies on (None:
+    not known; the message's zero normal).
+    """
     from pegflex_model.conversions import material_to_msg, mesh_to_msg, pack_mesh
     msg = ScannedObject(header=Header(stamp=stamp, frame_id=frame_id), object_id=object_id,
                         material=material_to_msg(material), grasp_depth=float(grasp_depth),
                         grasp_end=grasp_end)
+    if support is not None:
+        (px, py, pz), (nx, ny, nz) = ((float(c) for c in v) for v in support)
+        msg.support_point = Point(x=px, y=py, z=pz)
+        msg.support_normal = Vector3(x=nx, y=ny, z=nz)
     if encoding == 'packed':
         msg.mesh_vertices, msg.mesh_triangles = pack_mesh(vertices, faces)
     elif encoding == 'shape_msgs':
