@@ -738,7 +738,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     free_length = x_max - clamp
     s = np.linspace(0.0, free_length, max(int(n_sections), 4))
     on_support, support_note = (None, '') if plane is None else \
-        (0.0, 'only a noisy scan\'s bottom is taken from it (this one is sliced as given)')
+        (0.0, "only a noisy scan's bottom is taken from it (this one is sliced as given)")
     if rough:
         local_plane = None if plane is None else (rotation @ (plane[0] - centre),
                                                   rotation @ plane[1])
