@@ -662,8 +662,7 @@ def analyse_mesh(vertices: np.ndarray, faces: np.ndarray, grasp_depth: float,
     rough = f.shape[0] >= TOL.rough_min_faces and angle > TOL.rough_angle
     method = 'robust' if rough else ('slice' if n_open == 0 else 'slice_closed')
     if rough:
-        smoothed, neighbours = _smoothed_normals(v, f, np.unique(f[open_mask]) if n_open
-                                                 else None)
+        smoothed, neighbours = _smoothed_normals(v, f)
         rotation, centre, extents = _robust_frame(v)
         rotation = _face_aligned(rotation, smoothed)
     else:
@@ -1532,38 +1531,31 @@ def _station_levels(at: np.ndarray, values: np.ndarray, band: float) -> np.ndarr
     return median_filter(values, size=5, mode='nearest')
 
 
-def _smoothed_normals(v: np.ndarray, f: np.ndarray, pinned: Optional[np.ndarray] = None,
-                      iterations: int = 30) -> tuple:
+def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> tuple:
     """
     Return the mesh's smoothed unit vertex normals (n, 3) and its umbrella operator.
 
     The normals are those of the mesh smoothed (trimesh ``filter_laplacian``); the operator
     is the one it smoothed with (CSR, (n, n): each row the mean of a vertex's neighbours;
-    :func:`_ring_mean`), but for the ``pinned`` vertices (an open rim's), which keep their
-    place while the rest is smoothed (their rows the identity's in the smoothing): a free
-    rim, its neighbours all on one side, is drawn up its wall by the smoothing, which then
-    tilts the wall's normals up over about a millimetre, so that on a notched strip scanned
-    from above the side walls' upper parts counted as the notch's floor (twice the closed
-    scan's vertices within 0.5 mm of the sides: its depth +18 um against +8 um over 16 draws).
+    :func:`_ring_mean`).
 
     The noisy normals point anywhere; after smoothing over a few millimetres, a top face's
     point up (z > 0.9 in the strip's frame), a bottom face's down, a wall's (an outer one or
     a hole's) sideways and an end face's along the length, so a vertex's own, noisy position
     is counted on the face it belongs to. The smoothing commutes with a rigid motion: the
-    normals are found once, in the mesh's frame, and turned with the strip's axes.
+    normals are found once, in the mesh's frame, and turned with the strip's axes. An open
+    rim (a scan from above) is drawn up its wall by the smoothing, which tilts the wall's
+    normals up over about a millimetre: on the notched mesh seen from above, twice the closed
+    scan's vertices within 0.5 mm of the sides count for the notch's floor (its depth +18 um
+    against +8 um closed over 16 draws); keeping the rim in place fixed that but cut the tip's
+    end into a false step in some draws (+15 % sag): not done.
     """
     import trimesh
     mesh = trimesh.Trimesh(vertices=v.copy(), faces=f, process=False, validate=False)
     # its operator as CSR: trimesh builds COO, whose product is ~2x slower per iteration
     operator = trimesh.smoothing.laplacian_calculation(mesh).tocsr()
-    smoothing = operator
-    if pinned is not None and len(pinned):
-        from scipy.sparse import diags
-        keep = np.ones(v.shape[0])
-        keep[pinned] = 0.0
-        smoothing = (diags(keep) @ operator + diags(1.0 - keep)).tocsr()
     trimesh.smoothing.filter_laplacian(mesh, lamb=0.5, iterations=iterations,
-                                       volume_constraint=False, laplacian_operator=smoothing)
+                                       volume_constraint=False, laplacian_operator=operator)
     return np.asarray(mesh.vertex_normals), operator
 
 
