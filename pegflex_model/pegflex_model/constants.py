@@ -64,6 +64,11 @@ class Tolerances:
     #: A noisy scan's thickness axis: the mean of its smoothed vertex normals within this
     #: angle [deg] of it (its faces'; the principal axes tilt with a step or a notch).
     face_cone: float = 5.0
+    #: A noisy scan seen from above: its top face's vertices count only farther than this
+    #: [sigma] inside its outer walls (their fit), where the smoothing drew the open rim up
+    #: the side walls and tilted their upper vertices' normals up (the notched mesh's notch
+    #: came out 18 um deeper from above against 8 um closed, over 16 draws; 8 um with it).
+    rim_wall_guard: float = 1.0
     #: Relative weight of the second-difference smoothing in the NURBS least squares.
     nurbs_smoothing: float = 1e-6
 

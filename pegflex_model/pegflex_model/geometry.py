@@ -29,7 +29,7 @@ decimated: every step is one numpy pass over the faces or the cut face-plane pai
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Tuple
+from typing import Callable, Optional, Tuple
 
 import numpy as np
 
@@ -1064,7 +1064,9 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       face by its normal on the smoothed mesh (``smoothed``, :func:`_smoothed_normals`,
       in the strip's frame: walls, outer or a hole's, do not count); an open band with
       nothing below (seen from above) gives its open-edge vertices (the walls' rim on the
-      support) to the bottom; with a ``support`` plane (point, unit normal in the strip's
+      support) to the bottom, and such a scan's top face keeps only the vertices farther than
+      ``TOL.rim_wall_guard`` sigma inside its outer walls (the smoothing draws an open rim up
+      its walls, whose upper vertices then face up); with a ``support`` plane (point, unit normal in the strip's
       frame: the conveyor the part lies on), a station's bottom is the plane's height there
       (at the section's centroid y, variance 0) when the face's own bottom lies within 4 of
       its standard errors of it (sigma / sqrt(n) of its piece: ~0.1 mm from a 60 mm strip's
@@ -1146,6 +1148,15 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
                         'facing down or on an open rim); expected a closed scan or one from '
                         'above whose walls reach the support')
     span = (x_ends[0] + 3.0 * noise, x_ends[1] - 3.0 * noise)
+    walls = None
+    if np.count_nonzero(left_set) >= 10 and np.count_nonzero(right_set) >= 10:
+        # the outer walls' positions: a line (a taper) plus constant pieces (steps in width)
+        walls = [_wall(local[m, 0], local[m, 1], span, noise) for m in (right_set, left_set)]
+        if np.count_nonzero(low_set & rim) > 0.5 * np.count_nonzero(low_set):  # from above
+            tx, ty = local[top_set, 0], local[top_set, 1]
+            guard = TOL.rim_wall_guard * noise
+            inside = (ty < walls[0](tx) - guard) & (ty > walls[1](tx) + guard)
+            top_set[np.flatnonzero(top_set)[~inside]] = False
     # each face's heights: constant pieces, steps placed; at the stations themselves (the
     # bands next to the ends are held inside them: a taper's width or a step beyond counts)
     faces = [(local[m, 0], local[m, 2]) for m in (top_set, low_set)]
@@ -1174,15 +1185,8 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
         bad = int(np.nonzero(thickness <= 0.0)[0][0])
         raise MeshError(f'the noisy scan has its top face below its bottom at s = '
                         f'{stations[bad] - stations[0]:.4g} m; expected a solid strip')
-    if np.count_nonzero(left_set) >= 10 and np.count_nonzero(right_set) >= 10:
-        # the outer walls' positions: a line (a taper) plus constant pieces (steps in width),
-        # at every station (a band without wall vertices of its own lies on them too)
-        wall = []
-        for m in (right_set, left_set):
-            x, y = local[m, 0], local[m, 1]
-            lean = _lean(x, y, span, noise)
-            wall.append(_step_fit(x, y - lean * x, span, noise, stations)[0] + lean * stations)
-        width = wall[0] - wall[1]
+    if walls is not None:   # at every station (a band without wall vertices lies on them too)
+        width = walls[0](stations) - walls[1](stations)
     outer = np.where(width > 0.0, width, area / thickness)     # nan > 0 is False
     # the solid width: the outer one times the fill of the section's box, in constant pieces
     solid = outer * _station_levels(centres, area / (outer * thickness), 2.0 * half)
@@ -1193,6 +1197,17 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
             'zc': mean['sz'] / area, 'width': width, 'thickness': thickness,
             'bottom': bottom, 'strip_cut': cuts[1] if strip is not None else None,
             'on_support': on_support, 'support_note': support_note}
+
+
+def _wall(x: np.ndarray, y: np.ndarray, span: Tuple[float, float], noise: float) -> Callable:
+    """Return an outer wall's position y(x): a line (:func:`_lean`) plus constant pieces."""
+    lean = _lean(x, y, span, noise)
+    bounds, level, _ = _step_pieces(x, y - lean * x, span, noise)
+
+    def at(where: np.ndarray) -> np.ndarray:
+        piece = np.clip(np.searchsorted(bounds, where, side='right') - 1, 0, level.size - 1)
+        return level[piece] + lean * where
+    return at
 
 
 def _on_support(support: Tuple[np.ndarray, np.ndarray], stations: np.ndarray, yc: np.ndarray,
