@@ -25,7 +25,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
 DEPENDENCIES = ['std_msgs/Header', 'builtin_interfaces/Time', 'shape_msgs/Mesh',
-                'shape_msgs/MeshTriangle', 'geometry_msgs/Point', 'pegflex_msgs/Material']
+                'shape_msgs/MeshTriangle', 'geometry_msgs/Point', 'pegflex_msgs/Material',
+                'geometry_msgs/Vector3']
 
 
 def test_schema_has_every_dependency_once():
