@@ -11,7 +11,10 @@ depth unless given.
 A mesh file may carry a sidecar beside it with the same stem (``part.stl`` -> ``part.yaml``)
 that says what the file cannot: ``unit`` (of the mesh's coordinates: m, mm or inch; default m),
 ``grasp_end`` (heavier, min_x or max_x: which end the jaws hold; default heavier),
-``youngs_modulus`` [Pa], ``density`` [kg/m^3], ``poisson_ratio`` [-] and ``grasp_depth`` [m].
+``youngs_modulus`` [Pa], ``density`` [kg/m^3], ``poisson_ratio`` [-], ``grasp_depth`` [m] and
+``support_point`` with ``support_normal`` (three numbers each, the point in the mesh's unit: the
+plane the part lay on when it was scanned, its normal pointing into the part; the model takes a
+noisy scan's bottom from it, pegflex_model.geometry.analyse_mesh's ``support``).
 Every key is optional; an unknown key or a bad value is refused with the file and key named.
 Arguments given to :func:`resolve` win over the sidecar, except ``unit``: a file's own sidecar
 says more than a default for the whole queue (the scanner's ``mesh_unit``).
@@ -20,7 +23,7 @@ says more than a default for the whole queue (the scanner's ``mesh_unit``).
 from dataclasses import dataclass, replace
 import math
 import os
-from typing import Any, Dict, Iterator, List, Optional
+from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 from pegflex_model.constants import MESH_UNITS
@@ -33,7 +36,9 @@ UNITS = MESH_UNITS
 SIDECAR_GRASP_ENDS = tuple(end for end in GRASP_ENDS if end != 'point')
 #: The keys a mesh's sidecar may hold (see the module docstring).
 SIDECAR_KEYS = ('unit', 'grasp_end', 'youngs_modulus', 'density', 'poisson_ratio',
-                'grasp_depth')
+                'grasp_depth', 'support_point', 'support_normal')
+#: The sidecar's positive numbers.
+_POSITIVE_KEYS = ('youngs_modulus', 'density', 'poisson_ratio', 'grasp_depth')
 
 
 class ObjectError(ValueError):
@@ -48,6 +53,7 @@ class SimObject:
     vertices : (n, 3) float, [m], object frame; faces : (m, 3) int
     material : pegflex_model.material.Material; grasp_depth : [m]
     grasp_end : which end the jaws hold (pegflex_model.geometry.GRASP_ENDS but ``point``)
+    support : (point (3,) [m], normal (3,)) of the plane the part lies on, object frame, or None
     """
 
     object_id: str
@@ -57,6 +63,7 @@ class SimObject:
     grasp_depth: float
     source: str = ''
     grasp_end: str = 'heavier'
+    support: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
 
 def catalogue_names() -> List[str]:
@@ -110,9 +117,12 @@ def resolve(name_or_path: str, material: Any = None,
         grasp_depth = side.get('grasp_depth', DEFAULT_GRASP_DEPTH)
     if unit not in UNITS:
         raise ObjectError(f'mesh unit must be one of {", ".join(UNITS)}, got {unit!r}')
-    return SimObject(object_id, vertices * UNITS[side.get('unit', unit)], faces, material,
+    scale = UNITS[side.get('unit', unit)]
+    support = (side['support_point'] * scale, side['support_normal']) \
+        if 'support_point' in side else None
+    return SimObject(object_id, vertices * scale, faces, material,
                      float(grasp_depth), os.path.abspath(name_or_path),
-                     side.get('grasp_end', 'heavier'))
+                     side.get('grasp_end', 'heavier'), support)
 
 
 def sidecar_path(mesh_path: str) -> str:
@@ -147,10 +157,30 @@ def read_sidecar(mesh_path: str) -> Dict[str, Any]:
     if data.get('grasp_end', 'heavier') not in SIDECAR_GRASP_ENDS:
         raise ObjectError(f'sidecar {path!r}: grasp_end must be one of '
                           f'{", ".join(SIDECAR_GRASP_ENDS)}, got {data["grasp_end"]!r}')
-    for key in SIDECAR_KEYS[2:]:
+    for key in _POSITIVE_KEYS:
         if key in data:
             data[key] = _positive(path, key, data[key])
+    if ('support_point' in data) != ('support_normal' in data):
+        raise ObjectError(f'sidecar {path!r}: support_point and support_normal go together (the '
+                          'plane the part lay on: a point of it and its normal)')
+    for key in ('support_point', 'support_normal'):
+        if key in data:
+            data[key] = _vector(path, key, data[key])
+    if 'support_normal' in data and not np.any(data['support_normal']):
+        raise ObjectError(f'sidecar {path!r}: support_normal must not be zero (it points from '
+                          'the plane into the part)')
     return data
+
+
+def _vector(path: str, key: str, value: Any) -> np.ndarray:
+    try:
+        out = np.array([float(v) if not isinstance(v, bool) else math.nan for v in value])
+    except (TypeError, ValueError):
+        out = np.zeros(0)
+    if out.shape != (3,) or not np.all(np.isfinite(out)):
+        raise ObjectError(f'sidecar {path!r}: {key} must be three finite numbers (x, y, z), '
+                          f'got {value!r}')
+    return out
 
 
 def _positive(path: str, key: str, value: Any) -> float:
@@ -193,7 +223,7 @@ def model(obj: SimObject, pitch: float = 0.0, beam_model: str = 'auto') -> Any:
     """Return the pegflex_model Deformation of an object (raises the model's ValueErrors)."""
     from pegflex_model.pipeline import model_mesh
     return model_mesh(obj.vertices, obj.faces, obj.material, obj.grasp_depth, pitch,
-                      beam_model, grasp_end=obj.grasp_end)
+                      beam_model, grasp_end=obj.grasp_end, support=obj.support)
 
 
 def scan_noise(vertices: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:

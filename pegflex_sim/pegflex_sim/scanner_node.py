@@ -114,7 +114,7 @@ class Scanner(Node):
         self._pub.publish(scanned_object_msg(scan.object_id, scan.vertices, obj.faces,
                                              obj.material, obj.grasp_depth,
                                              self.get_clock().now().to_msg(), self._frame,
-                                             obj.grasp_end, self._encoding))
+                                             obj.grasp_end, self._encoding, obj.support))
         return f'scanned {scan.object_id} ({len(scan.vertices)} vertices)'
 
     def _done(self) -> str:

@@ -444,7 +444,8 @@ def test_scanner_reads_meshes_in_the_unit_given(spawn, ros_exe, ros_client, tmp_
     import trimesh
     trimesh.creation.box(extents=(50.0, 15.0, 2.0)).export(tmp_path / 'cad.stl')  # mm
     trimesh.creation.box(extents=(0.07, 0.015, 0.002)).export(tmp_path / 'own.stl')
-    (tmp_path / 'own.yaml').write_text('unit: m\n')  # the file's own sidecar wins
+    (tmp_path / 'own.yaml').write_text('unit: m\nsupport_point: [0, 0, -0.001]\n'
+                                       'support_normal: [0, 0, 1]\n')  # its own sidecar wins
     node = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'objects:=[""]',
                  '-p', f'folder:={tmp_path}', '-p', 'period:=0.2', '-p', 'mesh_unit:=mm')
     node.wait_for_output('scanner ready', timeout=60)
@@ -453,6 +454,9 @@ def test_scanner_reads_meshes_in_the_unit_given(spawn, ros_exe, ros_client, tmp_
     for name, length in (('cad', 0.05), ('own', 0.07)):
         x = scan_mesh(scans[name])[0][:, 0]
         assert max(x) - min(x) == pytest.approx(length)
+    own, cad = scans['own'], scans['cad']      # the plane the part lay on, as its sidecar says
+    assert (own.support_point.z, own.support_normal.z) == (-0.001, 1.0)
+    assert (cad.support_normal.x, cad.support_normal.y, cad.support_normal.z) == (0.0, 0.0, 0.0)
     bad = spawn(ros_exe('pegflex_sim', 'scanner'), '--ros-args', '-p', 'mesh_unit:=cm')
     assert bad.popen.wait(60) == 2, bad.output()
     assert 'mesh_unit must be one of m, mm, inch' in bad.output()

@@ -41,6 +41,10 @@ def test_the_sidecar_gives_the_unit_and_the_material(tmp_path):
     ('poisson_ratio: 0.7\n', 'Poisson ratio must be in'),
     ('- 1\n- 2\n', 'must be a mapping'),
     ('unit: [\n', 'could not be read'),
+    ('support_point: [0, 0, 0]\n', 'support_point and support_normal go together'),
+    ('support_point: [0, 0]\nsupport_normal: [0, 0, 1]\n', 'support_point must be three'),
+    ('support_point: [0, 0, 0]\nsupport_normal: [0, 0, 0]\n', 'support_normal must not be'),
+    ('support_point: [0, 0, a]\nsupport_normal: [0, 0, 1]\n', 'support_point must be three'),
 ])
 def test_a_bad_sidecar_is_refused_naming_the_file_and_the_key(tmp_path, text, match):
     path = _strip(tmp_path / 'part.stl')
@@ -48,6 +52,19 @@ def test_a_bad_sidecar_is_refused_naming_the_file_and_the_key(tmp_path, text, ma
     with pytest.raises(ObjectError, match=match) as info:
         resolve(str(path))
     assert 'part.yaml' in str(info.value)
+
+
+def test_the_sidecar_gives_the_plane_the_part_lay_on_in_its_unit(tmp_path):
+    from pegflex_sim.objects import model
+    path = _strip(tmp_path / 'cad.stl', scale=1e3)     # millimetres, 2 mm thick about z = 0
+    (tmp_path / 'cad.yaml').write_text('unit: mm\nsupport_point: [0, 0, -1]\n'
+                                       'support_normal: [0, 0, 1]\n')
+    obj = resolve(str(path))
+    point, normal = obj.support
+    assert np.allclose(point, [0.0, 0.0, -0.001]) and np.allclose(normal, [0.0, 0.0, 1.0])
+    assert resolve(str(_strip(tmp_path / 'plain.stl'))).support is None
+    quality = model(obj).geometry.quality          # a clean mesh: sliced as given, plane unused
+    assert quality.method == 'slice' and quality.on_support == 0.0
 
 
 def test_a_written_study_mesh_is_the_same_object_as_its_name(tmp_path):
