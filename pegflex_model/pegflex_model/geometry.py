@@ -1066,8 +1066,8 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       nothing below (seen from above) gives its open-edge vertices (the walls' rim on the
       support) to the bottom, and such a scan's top face keeps only the vertices farther than
       ``TOL.rim_wall_guard`` sigma inside its outer walls (the smoothing draws an open rim up
-      its walls, whose upper vertices then face up); with a ``support`` plane (point, unit normal in the strip's
-      frame: the conveyor the part lies on), a station's bottom is the plane's height there
+      its walls, whose upper vertices then face up); with a ``support`` plane (point, unit
+      normal in the strip's frame: the conveyor the part lies on), a station's bottom is the plane's height there
       (at the section's centroid y, variance 0) when the face's own bottom lies within 4 of
       its standard errors of it (sigma / sqrt(n) of its piece: ~0.1 mm from a 60 mm strip's
       rim at 0.5 mm noise), so that a scan from above, whose bottom is its walls' rim of a
