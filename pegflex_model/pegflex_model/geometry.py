@@ -1067,12 +1067,13 @@ def _robust_sections(local: np.ndarray, f: np.ndarray, normals: np.ndarray,
       support) to the bottom, and such a scan's top face keeps only the vertices farther than
       ``TOL.rim_wall_guard`` sigma inside its outer walls (the smoothing draws an open rim up
       its walls, whose upper vertices then face up); with a ``support`` plane (point, unit
-      normal in the strip's frame: the conveyor the part lies on), a station's bottom is the plane's height there
-      (at the section's centroid y, variance 0) when the face's own bottom lies within 4 of
-      its standard errors of it (sigma / sqrt(n) of its piece: ~0.1 mm from a 60 mm strip's
-      rim at 0.5 mm noise), so that a scan from above, whose bottom is its walls' rim of a
-      few hundred vertices, takes its thickness from the top face alone (a wrong plane, or
-      an underside step off the plane, is left to the rim; ``on_support``: the fraction of
+      normal in the strip's frame: the conveyor the part lies on), a station's bottom is the
+      plane's height there (at the section's centroid y, variance 0) when the face's own
+      bottom lies within 4 of its standard errors of it (sigma / sqrt(n) of its piece: ~0.1
+      mm from a 60 mm strip's rim at 0.5 mm noise), and the top face is fitted again with the
+      plane's slope, so that a scan from above, whose bottom is its walls' rim of a few
+      hundred vertices, takes its thickness from the top face alone (a wrong plane, or an
+      underside step off the plane, is left to the rim; ``on_support``: the fraction of
       stations taken from the plane, ``support_note``: why none was);
     - width w: between the outer walls (smoothed normals sideways, outward), each wall's
       position a line (a taper) plus constant pieces from all of its vertices; else A_s / h;
