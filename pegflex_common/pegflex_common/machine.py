@@ -34,7 +34,9 @@ def run_to_page(run, page: Optional[str], title: str, script: str) -> int:
     ``script``: the benchmark's own file (``__file__``). The page says its command as typed at
     the workspace root (``python <script relative to the checkout> <this process's
     arguments>``) and the checkout's commit above the output, so a figure on it is regenerated
-    by running that command. Without a ``page`` (None or empty) ``run()`` just runs.
+    by running that command: the commit as the run started (the code it imported), not as it
+    ended (a commit made during a long run named the later one). Without a ``page`` (None or
+    empty) ``run()`` just runs.
     """
     if not page:
         return run()
@@ -43,6 +45,8 @@ def run_to_page(run, page: Optional[str], title: str, script: str) -> int:
     import os
     import sys
     out = io.StringIO()
+    where = os.path.dirname(os.path.abspath(script))
+    revision = commit(where)
 
     class Tee(io.TextIOBase):
         def write(self, text):
@@ -51,13 +55,12 @@ def run_to_page(run, page: Optional[str], title: str, script: str) -> int:
             return out.write(text)
     with contextlib.redirect_stdout(Tee()):
         code = run()
-    where = os.path.dirname(os.path.abspath(script))
     command = 'python ' + ' '.join([os.path.relpath(os.path.abspath(script), _toplevel(where))]
                                    + sys.argv[1:])
     os.makedirs(os.path.dirname(os.path.abspath(page)), exist_ok=True)
     with open(page, 'w') as f:
         f.write(f'# {title}\n\nCommand (workspace root, after `source install/setup.bash`, '
-                f'commit {commit(where)}): `{command}`\n\n```\n{out.getvalue()}```\n')
+                f'commit {revision}): `{command}`\n\n```\n{out.getvalue()}```\n')
     return code
 
 

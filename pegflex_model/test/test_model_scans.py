@@ -248,7 +248,7 @@ def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
     assert geometry.quality.method == 'robust' and not geometry.quality.watertight
     assert float(geometry.rotation[2] @ np.array([0.0, 0.0, 1.0])) > 0.99   # seen side up
     assert geometry.thickness == pytest.approx(clean.thickness, rel=0.05)
-    # the bottom is the walls' rim alone: sd 2.8 %, -12.0 .. +4.1 % over 40 draws
+    # the bottom is the walls' rim alone: strip_60 sd 2.4 %, -6.6 .. +4.3 % over 40 draws
     # (docs/benchmarks/scans.md, above+noise); no goal is set for noise and one side
     assert abs(value / reference - 1.0) < 0.15
 
@@ -256,7 +256,7 @@ def test_a_noisy_scan_from_above_is_modelled_with_its_seen_side_up(seed):
 @pytest.mark.parametrize('name', ['strip_60', 'strip_80_notched'])
 def test_a_noisy_scan_from_above_takes_its_bottom_from_the_support_it_lies_on(name):
     # the conveyor's plane, which the cell knows: the bottom is no longer the walls' rim of a
-    # few hundred noisy vertices (sd 4.4 % on the notched mesh, docs/benchmarks/scans.md) but
+    # few hundred noisy vertices (sd 4.0 % on the notched mesh, docs/benchmarks/scans.md) but
     # the plane, where the rim agrees with it; a plane the rim does not meet is not used
     reference, clean = _sag(*_clean(name), name)
     v, f = noisy(*one_sided(*dense(*outer_surface(*_clean(name)))), 0.0005, 0)
