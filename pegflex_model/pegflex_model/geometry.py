@@ -1561,10 +1561,10 @@ def _smoothed_normals(v: np.ndarray, f: np.ndarray, iterations: int = 30) -> tup
     is counted on the face it belongs to. The smoothing commutes with a rigid motion: the
     normals are found once, in the mesh's frame, and turned with the strip's axes. An open
     rim (a scan from above) is drawn up its wall by the smoothing, which tilts the wall's
-    normals up over about a millimetre: on the notched mesh seen from above, twice the closed
-    scan's vertices within 0.5 mm of the sides count for the notch's floor (its depth +18 um
-    against +8 um closed over 16 draws); keeping the rim in place fixed that but cut the tip's
-    end into a false step in some draws (+15 % sag): not done.
+    normals up over about a millimetre: :func:`_robust_sections` keeps such a scan's top
+    face inside its outer walls (``TOL.rim_wall_guard``). Keeping the rim in place during the
+    smoothing fixed the same (the notched mesh's notch 8 um deep too much, as closed, against
+    18 um) but cut the tip's end of the bottom into a false step in some draws (+15 % sag).
     """
     import trimesh
     mesh = trimesh.Trimesh(vertices=v.copy(), faces=f, process=False, validate=False)
