@@ -232,6 +232,9 @@ class RosClient:
         """
         Shut the executor down, join it, let the graph settle, destroy the node and context.
 
+        The node's action clients and servers are destroyed here too: a test leaves them to
+        this (destroying one while the executor spins races its wait set).
+
         Settle: the node's view of the graph (nodes, topics, services) unchanged for
         :data:`GRAPH_QUIET` s, at most :data:`GRAPH_SETTLE` s. Fast DDS 2.14 (rmw_fastrtps,
         Jazzy) livelocks destroying a participant while a discovery callback about a peer
@@ -244,8 +247,30 @@ class RosClient:
         left before the test ended are then removed before the participant is.
         """
         import rclpy
+        from rclpy.action import ActionClient, ActionServer
+        # the callbacks and tasks in flight end first (at most 10 s): rclpy's (Jazzy)
+        # Executor.shutdown waits for neither (it tests `not self._is_shutdown` right after
+        # setting it; tasks are not tracked) and destroys its guard condition, so that an
+        # action server's goal still ending then, whose result's done callbacks make a task,
+        # failed on it (test_coordinator_stopped_during_an_insertion_exits_at_once: "The
+        # following exception was never retrieved: 'NoneType' object has no attribute
+        # 'trigger'" after the run's summary, traced to ActionServer._execute_goal)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not (
+                self.executor._work_tracker.wait(0.0)
+                and all(task.done() for task, _, _ in list(self.executor._tasks))):
+            time.sleep(0.01)
         self.executor.shutdown()
         self._thread.join(10)
+        # a test's action clients and servers, destroyed here, where nothing spins: destroyed
+        # from the test while the executor spins, one was added to a wait set after its handle
+        # was gone ("Failed to add 'rcl_action_client_t' to wait set: action client pointer is
+        # invalid", the spin thread's end, in a fresh-clone run; rclpy's destroy does not wait
+        # for a wait set being built from the node's waitables), and the node does not destroy
+        # them itself
+        for waitable in list(self.node.waitables):
+            if isinstance(waitable, (ActionClient, ActionServer)):
+                waitable.destroy()
         _settle_graph(self.node)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)

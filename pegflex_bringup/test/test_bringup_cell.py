@@ -147,7 +147,6 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
         assert not outcome.success
         assert outcome.failure_reason == 'insert: goal rejected by /pegflex/execute_insertion'
         assert math.isnan(outcome.min_clearance)
-    server.destroy()
 
 
 def test_an_unanswered_grasp_is_sent_again_and_a_vanished_arm_is_named(spawn, ros_exe,
@@ -230,7 +229,6 @@ def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, r
         assert 'did not stop' not in procs[-1].output()
     finally:
         release.set()
-        server.destroy()
 
 
 def test_an_arm_stopped_during_an_insertion_fails_the_object_and_is_no_experience(

@@ -470,7 +470,6 @@ def test_action_feedback_is_recorded_read_back_and_replayed(spawn, ros_exe, ros_
     assert [m.feedback.progress for m in messages] == pytest.approx(progress)
     assert all(bytes(m.goal_id.uuid) == bytes(handle.goal_id.uuid) for m in messages)
 
-    server.destroy()
     received = _collect(ros_client, ExecuteInsertion.Impl.FeedbackMessage, FEEDBACK_TOPIC)
     replay = spawn(ros_exe('pegflex_executor', 'replay'), str(path), '--topics', FEEDBACK_TOPIC,
                    '--delay', '0.2', '--wait-subscribers', '30', '--quiet')

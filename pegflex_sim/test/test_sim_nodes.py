@@ -212,7 +212,6 @@ def test_arm_sim_grasp_execute_feedback_cancel_and_bad_input(spawn, ros_exe, ros
         assert time.monotonic() < deadline, 'the idle cell kept rendering camera images'
     time.sleep(2.0)
     assert len(images.items) == seen
-    action.destroy()
 
 
 # [s] the cancel takes effect in the node within 0.1 s (measured there, from the cancel
@@ -287,7 +286,6 @@ def test_arm_sim_cancels_a_goal_whose_next_pose_is_an_hour_away(spawn, ros_exe, 
     _, result = send(ros_client, action, goal)
     res = ros_client.wait(result, 90.0).result
     assert res.success and res.error_code == ExecuteInsertion.Result.NONE, res.message
-    action.destroy()
 
 
 def test_arm_sim_exits_cleanly_on_sigint_during_a_goal(spawn, ros_exe, ros_client):
@@ -306,7 +304,6 @@ def test_arm_sim_exits_cleanly_on_sigint_during_a_goal(spawn, ros_exe, ros_clien
     assert code == 0, node.output()
     assert elapsed < SIGINT_BOUND, (elapsed, node.output())
     assert 'Traceback' not in node.output(), node.output()
-    action.destroy()
 
 
 def test_arm_sim_refuses_goals_it_must_not_follow_and_says_why(spawn, ros_exe, ros_client):
@@ -355,7 +352,6 @@ def test_arm_sim_refuses_goals_it_must_not_follow_and_says_why(spawn, ros_exe, r
     _, result = send(ros_client, action, goal)
     res = ros_client.wait(result, 90.0).result
     assert res.success and res.error_code == ExecuteInsertion.Result.NONE, res.message
-    action.destroy()
 
 
 def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
@@ -384,7 +380,6 @@ def test_arm_sim_dynamic_mode_inserts_and_reports(spawn, ros_exe, ros_client):
     received = feedback.of(handle)
     assert 1 <= len(received) <= 5.0 * elapsed + 2, (len(received), elapsed)
     assert len(received) < len(traj.poses)
-    action.destroy()
 
 
 def test_scanner_on_request_with_bad_entries(spawn, ros_exe, ros_client, tmp_path):
