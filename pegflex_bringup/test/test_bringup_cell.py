@@ -129,9 +129,11 @@ def test_a_rejected_goal_fails_the_object_and_the_cell_goes_on(spawn, ros_exe, r
         response.message = 'held'
         return response
 
-    server = ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
-                          execute_callback=lambda handle: ExecuteInsertion.Result(),
-                          goal_callback=on_goal)
+    # the node holds it (RosClient.close destroys it, where nothing spins)
+
+    ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
+                 execute_callback=lambda handle: ExecuteInsertion.Result(),
+                 goal_callback=on_goal)
     ros_client.node.create_service(GraspObject, '/pegflex/grasp', on_grasp)
     outcomes, statuses = _listen(ros_client)
     procs = _start(spawn, ros_exe, *_planning(tmp_path), ('pegflex_executor', 'coordinator'))
@@ -204,9 +206,9 @@ def test_coordinator_stopped_during_an_insertion_exits_at_once(spawn, ros_exe, r
         return response
 
     group = ReentrantCallbackGroup()
-    server = ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
-                          execute_callback=execute, goal_callback=on_goal,
-                          callback_group=group)
+    # the node holds it (RosClient.close destroys it, where nothing spins)
+    ActionServer(ros_client.node, ExecuteInsertion, '/pegflex/execute_insertion',
+                 execute_callback=execute, goal_callback=on_goal, callback_group=group)
     ros_client.node.create_service(GraspObject, '/pegflex/grasp', on_grasp, callback_group=group)
     try:
         procs = _start(spawn, ros_exe,

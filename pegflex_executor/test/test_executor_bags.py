@@ -450,7 +450,8 @@ def test_action_feedback_is_recorded_read_back_and_replayed(spawn, ros_exe, ros_
         return ExecuteInsertion.Result(success=True)
 
     node = ros_client.node
-    server = ActionServer(node, ExecuteInsertion, '/pegflex/execute_insertion', execute)
+    # the node holds it (RosClient.close destroys it, where nothing spins)
+    ActionServer(node, ExecuteInsertion, '/pegflex/execute_insertion', execute)
     path = tmp_path / 'action.mcap'
     recorder = spawn(ros_exe('pegflex_executor', 'recorder'), '--ros-args',
                      '-p', f'output:={path}', '-p', 'discovery_period:=0.1')
