@@ -156,6 +156,19 @@ class CellExecutor(Executor):
         with self._lock:
             return [work.what for work in self._in_flight.values()]
 
+    def tasks_pending(self) -> bool:
+        """
+        Return whether a task handed to this executor is not done yet.
+
+        A future's done callbacks run as such tasks (rclpy's Future schedules them with
+        ``create_task``): an action server sends a goal's result from one, after the goal's
+        execute callback has returned, so a node that lets its goals end before it stops
+        spins until none is pending (arm_sim: the coordinator otherwise saw the server leave
+        without the CANCELED result it had logged, once in a fresh-clone run).
+        """
+        with self._tasks_lock:
+            return any(not task.done() for task, _, _ in self._tasks)
+
     def stacks(self) -> str:
         """Return the Python stacks of the pool threads still running a callback."""
         frames = sys._current_frames()

@@ -400,10 +400,13 @@ def _let_the_goal_end(node: ArmSim, executor: CellExecutor) -> None:
     """On the way out: stop the motion, then let the stopped goal end on the graph."""
     node.stop_motion()  # SIGINT leaves the context up: stop the goal before waiting for it
     # let the stopped goal end on the graph (its result, rclpy's status updates) before
-    # the executor drops its queued work: bounded, and only while the context is up
-    deadline = time.monotonic() + 0.5
+    # the executor drops its queued work: bounded, and only while the context is up. The
+    # result goes out from a task the result's future schedules once the execute callback
+    # has returned (tasks_pending), after the goal stopped running and its callback left
+    # the pool
+    deadline = time.monotonic() + 1.0
     while node.context.ok() and time.monotonic() < deadline and \
-            (node.goal_running() or executor.in_flight()):
+            (node.goal_running() or executor.in_flight() or executor.tasks_pending()):
         executor.spin_once(timeout_sec=0.02)
 
 
