@@ -143,12 +143,7 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
     from rclpy.executors import SingleThreadedExecutor
     from pegflex_common.qos import SERVICE_QOS
     from pegflex_common.resend import first_answer, spun
-    from rclpy.signals import SignalHandlerOptions
-    # Python's own SIGINT handler: Ctrl-C is a KeyboardInterrupt wherever it lands (main);
-    # rclpy's shuts the context down first, so that a wait then failed on it instead
-    # ("failed to check service availability: rcl node's context is invalid", a fresh-clone
-    # run) or raised the interrupt, by timing
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init()
     node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
