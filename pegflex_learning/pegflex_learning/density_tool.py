@@ -155,13 +155,9 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
                             RESEND_AFTER if again else None)
     try:
         client = node.create_client(srv_type, name, qos_profile=SERVICE_QOS)
-        if not client.wait_for_service(timeout_sec=min(0.5, timeout)):
-            # said, so that a wait is not taken for a hang (Ctrl-C ends it: main)
-            print(f'waiting for service {name} (at most {timeout:g} s)', file=sys.stderr,
-                  flush=True)
-            if not client.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
-                print(f'service {name} not available after {timeout} s', file=sys.stderr)
-                return None
+        if not client.wait_for_service(timeout_sec=timeout):
+            print(f'service {name} not available after {timeout} s', file=sys.stderr)
+            return None
         if probe is not None and send(probe, True) is None:
             print(f'no answer from {name} within {timeout} s', file=sys.stderr)
             return None
@@ -290,9 +286,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (ValueError, QueryError, OSError, StoreRefused) as e:
         print(f'density_tool {args.command}: {e}', file=sys.stderr)
         return 1
-    except KeyboardInterrupt:   # Ctrl-C, e.g. while waiting for a service: no traceback
-        print(f'density_tool {args.command}: interrupted', file=sys.stderr)
-        return 130
 
 
 if __name__ == '__main__':

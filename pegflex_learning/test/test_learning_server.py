@@ -296,17 +296,6 @@ def test_sigkill_mid_stream_loses_no_acknowledged_experience(spawn, ros_exe, ros
     assert inf.particles >= sum(1 for i in acked if i % 5 != 0)
 
 
-def test_density_tool_says_it_waits_for_a_service_and_stops_on_ctrl_c(spawn, ros_exe):
-    # no density_server on the graph: the tool says what it waits for, and SIGINT (Ctrl-C)
-    # ends the wait with a line, not a KeyboardInterrupt traceback
-    tool = spawn(ros_exe('pegflex_learning', 'density_tool'), 'status', '--timeout', '60')
-    tool.wait_for_output('waiting for service /pegflex/get_density_info (at most 60 s)',
-                         timeout=30)
-    assert tool.stop(signal.SIGINT) == 130, tool.output()
-    assert 'density_tool status: interrupted' in tool.output()
-    assert 'Traceback' not in tool.output(), tool.output()
-
-
 def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     store = tmp_path / 't.sqlite'
     data = _prefill(store, 600)
