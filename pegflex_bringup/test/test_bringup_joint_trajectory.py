@@ -28,6 +28,10 @@ def _run(spawn, ros_exe, ros_client, tmp_path, *backend):
     procs = _start(spawn, ros_exe, *_planning(tmp_path),
                    ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.0', *names),
                    ('pegflex_executor', 'coordinator', *names, *backend))
+    if backend:     # the test's JointTrajectory subscription has discovered the coordinator's
+        # publisher before the first object comes (a fresh-clone run's subscription missed a
+        # trajectory the coordinator sent and arm_sim followed: 3 insertions, fewer than 3 seen)
+        assert _wait_until(lambda: ros_client.node.count_publishers(TOPIC) >= 1)
     procs += _start(spawn, ros_exe, ('pegflex_sim', 'scanner', '-p', f'objects:={STRIPS}',
                                      '-p', 'period:=0.3', '-p', 'min_subscribers:=2'))
     assert _wait_until(lambda: len(outcomes) >= 3), \
