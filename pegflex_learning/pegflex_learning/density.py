@@ -39,10 +39,15 @@ the same truncation rule, a documented cut-off radius and the same bound on the 
 and a query carried by several groups of raw particles takes :meth:`CompoundKDE._multi_query`
 (starts from per-group grids cached per density or, with per-particle features, from one
 sparse product over the kernels binned once per density; an exact Newton polish over every
-active kernel). Caches live on the density (an immutable snapshot): the group modes, the
-per-group grids, the kernel binning, every kernel in group order with its moment rows.
-:meth:`CompoundKDE.extended` builds the density after an insert from the previous one and keeps
-what the insert left valid (the binning too: the appended rows are binned per query).
+active kernel). A store whose particles carry their own features (online learning: every
+scan differs a little) but belong to few objects takes :meth:`CompoundKDE._cluster_query`
+instead: its kernels kept object by object (:mod:`pegflex_learning.clusters`), a query
+computes the feature factors and bins the start grid of the objects near f0 only, with the
+same truncation rule. Caches live on the density (an immutable snapshot): the group modes, the
+per-group grids, the kernel binning, every kernel in group order with its moment rows, the
+kernels by object. :meth:`CompoundKDE.extended` builds the density after an insert from the
+previous one and keeps what the insert left valid (the binning and the kernels by object too:
+the appended rows are binned or scanned per query).
 
 This module is the model: configuration, kernels, weights, feature groups and
 :class:`CompoundKDE`. The conditional mixture and the tolerances :data:`TOL` live in
@@ -53,10 +58,11 @@ of both that callers use are importable from here too.
 from dataclasses import dataclass, field
 import math
 import threading
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .clusters import ObjectClusters, tail_block
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
 from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
                           moment_point, moment_table, node_binning, node_grids, polish,
@@ -622,6 +628,9 @@ class CompoundKDE:
         self._group_count_cache: Optional[np.ndarray] = None
         self._bins: Optional[Tuple[object, int, int]] = None
         self._keymap: Optional[Dict[bytes, int]] = None
+        self._clusters: Optional[ObjectClusters] = None     # per-particle path
+        self._cluster_choice: Optional[bool] = None
+        self._cluster_w: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
     def groups(self) -> 'FeatureGroups':
         """Return the kernels' feature grouping, built once per density on first use."""
@@ -707,6 +716,10 @@ class CompoundKDE:
                     self._grids.rows[:0]
                 new._grids = self._grids.updated(size, redo, rows)
         new._bins = self._bins           # the appended rows are binned per query (_binning)
+        c = self._clusters               # the appended rows are scanned as its tail
+        if c is not None and len(kernels) - c.count <= max(TOL.tail_kernels,
+                                                           TOL.tail_fraction * c.count):
+            new._clusters, new._cluster_choice = c, True
         new._sorted = self._extended_blocks(new)
         if self._index is not None:
             tree = self._index
@@ -1107,6 +1120,9 @@ class CompoundKDE:
             anyway).
         """
         count = len(self.groups().log_mass)
+        if self._object_clusters() is not None:     # per-particle features: by object
+            self._cluster_log_w(self._object_clusters())
+            return 0
         self.feature_index()
         if count > 1 and self._plateau:     # the multi-group path's start grids
             if self._group_grids() is None:
@@ -1129,9 +1145,13 @@ class CompoundKDE:
         exactly (not approximated). Several groups of raw particles with more than
         ``TOL.merge_above`` kernels together take :meth:`_multi_query` (starts from cached
         per-group grids, polish on the kernels near each start, exact evaluation over every
-        active kernel). Otherwise the mixture of the active groups' kernels is searched.
+        active kernel). Per-particle features of few objects take :meth:`_cluster_query`.
+        Otherwise the mixture of the active groups' kernels is searched.
         """
         f0 = self.check_features(f0)
+        clusters = self._object_clusters()
+        if clusters is not None:
+            return self._cluster_query(f0, clusters)
         gidx, lf = self._active(f0)
         if gidx.size == 1:
             g = int(gidx[0])
@@ -1235,3 +1255,168 @@ class CompoundKDE:
         particles = int(round(float(np.take(self._group_count, gidx).sum())))
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)
+
+    def _object_clusters(self) -> Optional[ObjectClusters]:
+        """
+        Return the kernels by object (:mod:`pegflex_learning.clusters`), or None if not used.
+
+        Used for raw particles of one bandwidth pair (s, t) whose features are mostly their
+        own (feature groups above ``TOL.cluster_groups`` of the kernels) and belong to few
+        objects (at most ``groups / TOL.cluster_objects``), more than ``TOL.merge_above`` of
+        them; built once per density on first use and kept by :meth:`extended` (the appended
+        rows scanned as a tail) until the tail outgrows ``TOL.tail_fraction`` of it (at least
+        ``TOL.tail_kernels``).
+        """
+        c = self._clusters
+        if c is not None or self._cluster_choice is False:
+            return c
+        k = self.kernels
+        m = len(k)
+        use = False
+        if self._plateau and m > TOL.merge_above and float(k.t.max()) == float(k.t.min()):
+            size = self.groups().log_mass.size
+            objects = int(np.count_nonzero(np.bincount(k.obj)))
+            use = size >= TOL.cluster_groups * m and objects * TOL.cluster_objects <= size
+        if not use:
+            self._cluster_choice = False
+            return None
+        with self._lock:
+            c = self._clusters
+            if c is None:
+                s = float(k.s[0])
+                c = self._clusters = ObjectClusters.of(
+                    k.u, k.f.reshape(m, -1), k.obj, self._mean_clear, s,
+                    int(math.ceil(TOL.group_grid_cells / s)))
+                self._cluster_choice = True
+        return c
+
+    def _cluster_log_w(self, c: ObjectClusters) -> Tuple[np.ndarray, np.ndarray]:
+        """Return (log weights in c's order, the largest per cluster) of this density."""
+        r = self._cluster_w
+        if r is None:
+            lw = self._log_w[c.order]
+            r = self._cluster_w = (lw, np.maximum.reduceat(lw, c.start[:-1]))
+        return r
+
+    def _cluster_query(self, f0: np.ndarray, c: ObjectClusters) -> QueryResult:
+        """
+        Return the argmax for per-particle features, touching only the objects near f0.
+
+        Support: the truncation rule of :meth:`query` (a particle is kept when its mass
+        ``w_i Nd(f0; f_i, t^2)`` exceeds ``TOL.active_fraction`` times the mean group mass
+        ``A / G``), applied to the particles of the clusters taken in order of their bound
+        (:meth:`~pegflex_learning.clusters.ObjectClusters.candidates`) until the next bound
+        falls below ``TOL.active_fraction`` times the mass summed so far over G: each cluster
+        left out holds only particles the rule drops, and, as for :class:`FeatureIndex`, A is
+        summed over the clusters taken (at most the dropped fraction below the full sum), so
+        the kept particles are the brute-force rule's, plus any within that margin of its
+        threshold. The rows appended after the structure (inserts) are scanned. Then, as
+        :meth:`_multi_query`: a start grid binned from the kept particles' peak heights, the
+        polish over them (each cluster's run one block, dropped members at weight 0; more than
+        ``TOL.cluster_runs`` runs gathered into one) and the answer's density and clearance
+        in float64 over every kept particle.
+        """
+        k = self.kernels
+        m = len(k)
+        s = float(k.s[0])
+        s2 = s * s
+        t = float(k.t[0])
+        inv2t2 = 0.5 / (t * t)
+        log_norm = -0.5 * f0.size * math.log(2.0 * math.pi * t * t)
+        log_peak = -1.5 * math.log(2.0 * math.pi * s2)
+        lw, lw_max = self._cluster_log_w(c)
+        e_min = math.inf
+        total = -math.inf
+        tail_mass = None
+        if m > c.count:
+            e = ((k.f[c.count:].reshape(m - c.count, -1) - f0) ** 2).sum(1) * inv2t2
+            e_min = float(e.min())
+            tail_mass = self._log_w[c.count:] + (log_norm - e)
+            total = _log_sum(tail_mass)
+        by, bound, least = c.candidates(f0, lw_max, log_norm, inv2t2)
+        cut = math.log(TOL.active_fraction / self.groups().log_mass.size)
+        taken: List[Tuple[int, np.ndarray]] = []
+        for j, b in zip(by.tolist(), bound.tolist()):
+            if b == -math.inf or b < total + cut:
+                break
+            lf = c.log_factor(j, f0, log_norm, inv2t2)
+            lo, hi = int(c.start[j]), int(c.start[j + 1])
+            mass = lw[lo:hi] + lf
+            e_min = min(e_min, log_norm - float(lf.max()))
+            total = np.logaddexp(total, _log_sum(mass))
+            taken.append((j, mass))
+        if not e_min <= TOL.max_exponent:   # the nearest particle, among every cluster
+            for j in by[least < e_min].tolist():
+                lf = c.log_factor(j, f0, log_norm, inv2t2)
+                e_min = min(e_min, log_norm - float(lf.max()))
+            if not e_min <= TOL.max_exponent:
+                raise QueryError('no_support', f'no particle carries weight near these '
+                                 f'features: the nearest is {math.sqrt(2 * e_min):.3g} sigma_o '
+                                 f'away')
+        masses = [mass for _, mass in taken] + ([] if tail_mass is None else [tail_mass])
+        every = masses[0] if len(masses) == 1 else np.concatenate(masses) if masses else \
+            np.full(1, -math.inf)
+        kept = carries_weight(every, self.groups().log_mass.size)
+        top = float(every[kept].max())
+        runs, blocks, at = [], [], 0
+        count = 0.0
+        for j, mass in taken:
+            keep = kept[at:at + mass.size]
+            at += mass.size
+            if not keep.any():
+                continue
+            lo, hi = int(c.start[j]), int(c.start[j + 1])
+            extra = np.where(keep, mass - top, -math.inf)
+            runs.append((j, lo, hi, extra))
+            count += float(k.count[c.order[lo:hi][keep]].sum())
+        kernels = int(np.count_nonzero(kept))
+        if len(runs) > TOL.cluster_runs:
+            pos = _run_positions(np.array([r[1] for r in runs]), np.array([r[2] for r in runs]))
+            extra = np.concatenate([r[3] for r in runs])
+            blocks.append((np.take(c.u_over_s2, pos, axis=0), np.take(c.base0, pos) + extra,
+                           np.take(c.columns, pos, axis=1)))
+        else:
+            blocks.extend((c.u_over_s2[lo:hi], c.base0[lo:hi] + extra, c.columns[:, lo:hi])
+                          for _, lo, hi, extra in runs)
+        heights = [(j, np.exp(np.maximum(extra + log_peak, -87.0))) for j, _, _, extra in runs]
+        grid = smooth_nodes(c.start_grid(heights).reshape((1,) + (c.big,) * 3), s,
+                            c.n_grid)[0]
+        if tail_mass is not None:
+            keep = kept[at:]
+            if keep.any():
+                rows = np.flatnonzero(keep) + c.count
+                u_t = k.u[rows]
+                log_h = tail_mass[keep] - top + log_peak
+                count += float(k.count[rows].sum())
+                blocks.append(tail_block(u_t, log_h - np.einsum('ij,ij->i', u_t, u_t) * (0.5 / s2),
+                                         self._mean_clear[rows], s2))
+                grid += node_grids(u_t, np.exp(np.maximum(log_h, -87.0)),
+                                   np.zeros(rows.size, dtype=np.int64), 1, s, c.n_grid)[0]
+        starts = grid_maxima_starts(grid)
+        if starts is None:                  # the heaviest kernel's centre
+            best = int(np.argmax(every))
+            starts = np.clip(k.u[self._cluster_kernel(c, taken, best)], 0.0, 1.0)[None]
+        at_point, exact = moment_point(blocks, s2)
+        u, dens, csum, it = polish(at_point, starts, self.config.sigma_p,
+                                   slack=TOL.polish_slack, exact=exact)
+        return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
+                           float(csum / dens) if dens > 0 else 0.0, int(round(count)), kernels,
+                           it)
+
+    @staticmethod
+    def _cluster_kernel(c: ObjectClusters, taken: List[Tuple[int, np.ndarray]],
+                        position: int) -> int:
+        """Return the kernel index of ``position`` in the taken clusters' masses (then tail)."""
+        for j, mass in taken:
+            if position < mass.size:
+                return int(c.order[int(c.start[j]) + position])
+            position -= mass.size
+        return c.count + position
+
+
+def _log_sum(x: np.ndarray) -> float:
+    """Return log(sum(exp(x))) (-inf for none or all -inf)."""
+    top = float(x.max()) if x.size else -math.inf
+    if not math.isfinite(top):
+        return -math.inf
+    return top + math.log(float(np.exp(x - top).sum()))

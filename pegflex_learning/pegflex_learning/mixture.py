@@ -56,6 +56,9 @@ class Tolerances:
     tail_kernels: int = 4096        # ... this fraction of it (and this many): rebuilt in full
     grid_mass: float = 1e-3         # multi-group path: lighter groups left out of the start grid
     multi_ratio: float = 0.9        # multi-group path: grid maxima below this x the best: dropped
+    cluster_groups: float = 0.5     # per-particle path: feature groups above this x kernels ...
+    cluster_objects: float = 8.0    # ... and objects at most groups / this: kernels by object
+    cluster_runs: int = 4           # per-particle path: more objects carrying weight: gathered
 
 
 TOL = Tolerances()

@@ -590,36 +590,54 @@ def smooth_nodes(g: np.ndarray, s: float, n: int) -> np.ndarray:
     return out
 
 
-def node_binning(u: np.ndarray, s: float, n: int):
+def node_corners(u: np.ndarray, s: float, n: int) -> Tuple[np.ndarray, np.ndarray, int]:
     """
-    Return (P, big): :func:`node_grids`' trilinear binning of ``u (k, 3)`` as a sparse matrix.
+    Return (rows (k, 8) int64, weights (k, 8), big): each kernel's trilinear binning.
 
-    ``P`` (``big^3 x k``, scipy CSR, 8 entries per kernel inside the padded grid) maps peak
-    heights ``a (k,)`` to the binned grid ``P @ a`` (``big`` nodes per axis, padding
-    included), so that ``smooth_nodes((P @ a).reshape(1, big, big, big), s, n)`` is
-    ``node_grids(u, a, 0, 1, s, n)``: the positions are binned once (per density) and a query
-    whose heights change with f0 for every kernel (per-particle features) pays one sparse
-    product instead of the binning.
+    The 8 padded-grid nodes around each of ``u (k, 3)`` (flat indices into ``big^3``) and
+    their weights, as :func:`node_grids` bins them; a kernel outside the padded grid gets
+    row 0 and weight 0 (node_grids leaves it out).
     """
-    from scipy.sparse import csr_matrix
     h = 1.0 / n
     pad = int(math.ceil(TOL.grid_reach * s / h))
     big = n + 1 + 2 * pad
     t = u * n + pad
     i0 = np.floor(t).astype(np.int64)
-    inside = np.flatnonzero(((i0 >= 0) & (i0 < big - 1)).all(1))
-    t, i0 = t[inside], i0[inside]
+    inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
+    i0[~inside] = 0
     fr = t - i0
-    rows, weights = [], []
     base = (i0[:, 0] * big + i0[:, 1]) * big + i0[:, 2]
+    rows = np.empty((u.shape[0], 8), dtype=np.int64)
+    weights = np.empty((u.shape[0], 8))
+    k = 0
     for cx in range(2):
         for cy in range(2):
             for cz in range(2):
-                weights.append((fr[:, 0] if cx else 1.0 - fr[:, 0])
-                               * (fr[:, 1] if cy else 1.0 - fr[:, 1])
-                               * (fr[:, 2] if cz else 1.0 - fr[:, 2]))
-                rows.append(base + (cx * big + cy) * big + cz)
-    p = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.tile(inside, 8))),
+                weights[:, k] = ((fr[:, 0] if cx else 1.0 - fr[:, 0])
+                                 * (fr[:, 1] if cy else 1.0 - fr[:, 1])
+                                 * (fr[:, 2] if cz else 1.0 - fr[:, 2]))
+                rows[:, k] = base + (cx * big + cy) * big + cz
+                k += 1
+    weights[~inside] = 0.0
+    return rows, weights, big
+
+
+def node_binning(u: np.ndarray, s: float, n: int):
+    """
+    Return (P, big): :func:`node_grids`' trilinear binning of ``u (k, 3)`` as a sparse matrix.
+
+    ``P`` (``big^3 x k``, scipy CSR, 8 entries per kernel inside the padded grid, from
+    :func:`node_corners`) maps peak heights ``a (k,)`` to the binned grid ``P @ a`` (``big``
+    nodes per axis, padding included), so that ``smooth_nodes((P @ a).reshape(1, big, big,
+    big), s, n)`` is ``node_grids(u, a, 0, 1, s, n)``: the positions are binned once (per
+    density) and a query whose heights change with f0 for every kernel (per-particle
+    features) pays one sparse product instead of the binning.
+    """
+    from scipy.sparse import csr_matrix
+    rows, weights, big = node_corners(u, s, n)
+    inside = np.flatnonzero(weights.any(1))
+    p = csr_matrix((weights[inside].T.reshape(-1), (rows[inside].T.reshape(-1),
+                                                    np.tile(inside, 8))),
                    shape=(big ** 3, u.shape[0]))
     return p, big
 

@@ -117,6 +117,42 @@ def test_multi_group_answers_agree_with_brute_force(case):
         assert kde._group_grids() is None      # too many groups to keep grids: binned path
 
 
+@pytest.mark.parametrize('case', [
+    {'n': 6000, 'objects': 3, 'seed': 70, 'jitter': 0.004, 'dimension': 10},
+    {'n': 6000, 'objects': 60, 'seed': 71, 'jitter': 0.01},     # many clusters: one block
+    {'n': 5000, 'objects': 30, 'seed': 72, 'jitter': 0.02, 'spacing': 0.15,
+     'config': DensityConfig(sigma_p=0.05, sigma_o=0.1, weighting='equal')},
+])
+def test_per_particle_features_by_object_answer_as_the_multi_group_path(case, monkeypatch):
+    a, kde = _kde(**case)
+    assert kde._object_clusters() is not None
+    monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(TOL, cluster_groups=2.0))
+    _, ref = _kde(**case)
+    assert ref._object_clusters() is None
+    monkeypatch.undo()
+    rng = np.random.default_rng(case['seed'])
+    runs = 0
+    for f0 in _queries(a, rng, 8):
+        got = kde.query(f0)
+        monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(TOL, cluster_groups=2.0))
+        want = ref.query(f0)
+        gidx, _ = ref._active(ref.check_features(f0))
+        monkeypatch.undo()
+        # the same particles kept (the rule's), the same maximum to the polish's tolerance
+        assert (got.particles, got.kernels) == (want.particles, want.kernels)
+        assert got.kernels == int(ref.groups().size[gidx].sum())
+        assert got.density == pytest.approx(want.density, rel=1e-7)
+        np.testing.assert_allclose(got.u, want.u, atol=1e-4)
+        objects = np.unique(kde.kernels.obj[np.isin(ref.groups().index, gidx)]).size
+        runs = max(runs, objects)
+    if case['objects'] > 3:
+        assert runs > TOL.cluster_runs           # some query gathered its clusters into one
+    _assert_exact(kde, f0, got, points=21)
+    with pytest.raises(QueryError) as e:
+        kde.query(a.features[0] + 100.0)
+    assert e.value.code == 'no_support' and 'sigma_o away' in str(e.value)
+
+
 @pytest.mark.parametrize('seed', range(3))
 def test_multi_group_path_keeps_the_previous_answers(seed):
     # the previous search (one conditional, plateau search) and the new path find the same
@@ -179,29 +215,43 @@ def _live(tmp_path, a, config=CONFIG):
     return store, live, live.snapshot()
 
 
-def test_binned_start_grid_of_an_extended_per_particle_density(tmp_path):
+@pytest.mark.parametrize('by_object', [True, False])
+def test_an_extended_per_particle_density_answers_as_a_fresh_one(by_object, tmp_path):
+    # by_object: 3 objects whose particles each carry their own features (the kernels by
+    # object, clusters.py); else every particle its own object (too many objects to cluster:
+    # the multi-group path's binned start grid)
     from pegflex_learning.store import Experience
     a = many_objects(4000, 3, seed=50, jitter=0.02)
+    if not by_object:
+        a.object_id[:] = np.array([f'p-{i}' for i in range(len(a))])
     store, live, snap = _live(tmp_path, a)
     snap.warm()
-    assert snap._group_grids() is None and snap._bins is not None   # too many groups to keep
+    if by_object:
+        assert snap._object_clusters() is not None and snap._bins is None
+    else:       # too many groups to keep grids: binned
+        assert snap._object_clusters() is None
+        assert snap._group_grids() is None and snap._bins is not None
     rng = np.random.default_rng(50)
-    for i in range(3):              # new particles, each its own features: a binned tail
+    for i in range(3):              # new particles, each its own features: a scanned tail
         f = a.features[rng.integers(len(a))] + rng.normal(0.0, 0.01, 3)
         live.record(Experience(f'obj-{i}', np.maximum(f, 0.0), rng.uniform(0.3, 0.7, 3), True,
                                0.003))
     ext = live.snapshot()
-    assert ext._bins is snap._bins and ext._bins[2] < len(ext.kernels)
+    if by_object:
+        assert ext._clusters is snap._clusters and ext._clusters.count < len(ext.kernels)
+    else:
+        assert ext._bins is snap._bins and ext._bins[2] < len(ext.kernels)
     s = store.arrays()
     fresh = CompoundKDE.from_particles(s.object_id[s.success], s.features[s.success],
                                        s.cp[s.success], s.min_clearance[s.success], CONFIG)
     ran = 0
     for f0 in _queries(a, rng, 6):
-        gidx, _ = ext._active(ext.check_features(f0))
+        gidx, _ = fresh._active(fresh.check_features(f0))
         got, want = ext.query(f0), fresh.query(f0)
         ran += gidx.size > 1
         assert got.density == pytest.approx(want.density, rel=1e-9)
         np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+        assert (got.particles, got.kernels) == (want.particles, want.kernels)
         _assert_exact(ext, f0, got)
     assert ran >= 3
     store.close()
