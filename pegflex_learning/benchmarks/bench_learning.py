@@ -413,7 +413,10 @@ def _write(args, rows, inserts, load, cases):
                   'active kernel, one start at a time, its moments from float32 exponentials '
                   'summed in float64, the answer evaluated in float64; kernels kept in group '
                   'order once per density); groups carrying weight are found through a k-d '
-                  'tree over the group features above 64 groups.',
+                  'tree over the group features above 64 groups; per-particle features of few '
+                  'objects (the jitter store) take the path by object (clusters.py: the '
+                  'objects near f0 alone get feature factors and are binned into the start '
+                  'grid, per-object sparse binnings built once per density; the same polish).',
                   '', 'Server ready: from its start until it logs "density_server ready" and '
                   'answers (the store read and the density built); warmed: until its '
                   'background search of the modes, binnings and k-d tree of the groups is done '
