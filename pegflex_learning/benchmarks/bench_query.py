@@ -7,13 +7,13 @@ Run from the workspace root after ``source install/setup.bash``::
     python pegflex_learning/benchmarks/bench_query.py [--ref main] [--sizes 10000,100000]
         [--cases sweep,lattice20,lattice200,jitter] [--queries 40] [--inserts N]
 
-The density modules (density, mixture, mode_search) of ``--ref`` are exported with ``git show``
-into a temporary package, so both versions run in one process on the same stores (those of
-bench_learning.py) and the same queries, alternating query by query; the figure is the median
-CPU time (``time.process_time``, less sensitive than wall time to a shared machine's load) of
-one ``query``, after every density's ``warm``. It also prints the largest difference between
-the two answers (box units, relative density). No DDS: bench_learning.py measures the round
-trip.
+The density modules (density, mixture, mode_search, clusters) of ``--ref`` are exported with
+``git show`` into a temporary package, so both versions run in one process on the same stores
+(those of bench_learning.py) and the same queries, alternating query by query; the figure is
+the median CPU time (``time.process_time``, less sensitive than wall time to a shared machine's
+load) of one ``query``, after every density's ``warm``. It also prints the largest difference
+between the two answers (box units, relative density). No DDS: bench_learning.py measures the
+round trip.
 
 With ``--inserts N`` it times online learning instead: N times, one new particle of an
 existing object (its features, a cp near the store's centre, clearance 1 mm) is appended to both
@@ -43,11 +43,13 @@ def _export(ref: str, root: Path) -> object:
     pkg = root / 'pegflex_learning_ref'
     pkg.mkdir()
     (pkg / '__init__.py').write_text('')
-    for name in ('density', 'mixture', 'mode_search'):
-        text = subprocess.run(['git', 'show', f'{ref}:pegflex_learning/pegflex_learning/'
-                               f'{name}.py'], cwd=HERE, check=True, capture_output=True,
-                              text=True).stdout
-        (pkg / f'{name}.py').write_text(text)
+    for name in ('density', 'mixture', 'mode_search', 'clusters'):
+        got = subprocess.run(['git', 'show', f'{ref}:pegflex_learning/pegflex_learning/'
+                              f'{name}.py'], cwd=HERE, capture_output=True, text=True)
+        if got.returncode and name == 'clusters':   # before the path by object (8739fb7)
+            continue
+        got.check_returncode()
+        (pkg / f'{name}.py').write_text(got.stdout)
     sys.path.insert(0, str(root))
     return importlib.import_module('pegflex_learning_ref.density')
 

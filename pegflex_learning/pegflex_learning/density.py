@@ -1251,7 +1251,7 @@ class CompoundKDE:
             starts = np.clip(take('u')[int(np.argmax(peak))], 0.0, 1.0)[None]
         at, exact = moment_point(blocks, s * s)
         u, dens, csum, it = polish(at, starts, self.config.sigma_p, slack=TOL.polish_slack,
-                                   exact=exact)
+                                   exact=exact, prune=TOL.polish_prune)
         particles = int(round(float(np.take(self._group_count, gidx).sum())))
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, particles, kernels, it)
@@ -1398,7 +1398,8 @@ class CompoundKDE:
             starts = np.clip(k.u[self._cluster_kernel(c, taken, best)], 0.0, 1.0)[None]
         at_point, exact = moment_point(blocks, s2)
         u, dens, csum, it = polish(at_point, starts, self.config.sigma_p,
-                                   slack=TOL.polish_slack, exact=exact)
+                                   slack=TOL.polish_slack, exact=exact,
+                                   prune=TOL.polish_prune)
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, int(round(count)), kernels,
                            it)

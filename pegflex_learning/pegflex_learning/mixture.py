@@ -43,6 +43,9 @@ class Tolerances:
     polish_iterations: int = 40     # polish iteration cap (Newton from a grid maximum)
     polish_tolerance: float = 1e-5  # [box units] polish converged when every step is below
     polish_drop: float = 0.005      # polish: paths this fraction below the best stop early
+    polish_prune: float = 0.01      # multi-group polish: a later start whose Newton model's
+    #                                 maximum lies this fraction below the best found stops
+    prune_step: float = 0.25        # [s] ... when its first Newton step is at most this long
     polish_slack: float = 1e-6      # multi-group polish (float32 heights): a step lowering the
     #                                 density by less than this fraction still counts as ascent
     local_above: int = 20_000       # polish: larger conditionals use kernels near each point

@@ -832,7 +832,8 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
            max_iterations: int = TOL.polish_iterations,
            tolerance: float = TOL.polish_tolerance, drop: float = TOL.polish_drop,
            slack: float = 1e-12,
-           exact: Optional[Callable] = None) -> Tuple[np.ndarray, float, float, int]:
+           exact: Optional[Callable] = None,
+           prune: float = 0.0) -> Tuple[np.ndarray, float, float, int]:
     """
     Return (u*, density without scale, clearance sum, iterations): :func:`find_mode` per start.
 
@@ -841,7 +842,12 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
     ``starts`` in turn (best first) on one point at a time, with ``at`` from
     :func:`moment_point`; a later path stops from its third iteration on once its density is
     below ``1 - drop`` times the best finished path's (find_mode compares paths running side
-    by side instead, and merges paths that meet). A step that lowers the density by less than
+    by side instead, and merges paths that meet); with ``prune`` > 0 a later path stops after
+    its first evaluation when its Newton step is at most ``TOL.prune_step`` s long (the start
+    lies near a maximum, where the quadratic model holds to about (step / s)^3) and that
+    model's maximum ``density + g . step / 2`` lies more than ``prune`` below the best
+    finished path's density (the multi-group path's grid maxima within ``TOL.multi_ratio`` of
+    the best are mostly such nearby lower maxima). A step that lowers the density by less than
     ``slack`` (relative) counts as an ascent (find_mode: 1e-12; float32 heights need more). With
     ``exact(x) -> (density, clearance sum)`` the best path's end is evaluated by it, and a
     path converging quadratically ends one evaluation early: after two full Newton steps
@@ -853,6 +859,7 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
     """
     best, best_exact = (None, -math.inf, 0.0), False
     longest = 0
+    reach = TOL.prune_step * float(sigma_p)
     for start in np.asarray(starts, dtype=np.float64).reshape(-1, 3):
         floor = (1.0 - drop) * best[1] if drop > 0.0 else -math.inf
         x = tuple(float(v) for v in start)
@@ -894,6 +901,9 @@ def polish(at: Callable, starts: np.ndarray, sigma_p: float,
             prev_x, prev_d, prev_ms, x = x, dens, ms, new
             if moved < tolerance or (it >= 3 and dens < floor):
                 break
+            if (prune > 0.0 and it == 1 and step is not None and length <= reach
+                    and dens + 0.5 * (g0 * s0 + g1 * s1 + g2 * s2) < (1.0 - prune) * best[1]):
+                break       # a later start whose nearby maximum lies well below the best
             full = (step is not None and scale == 1.0 and not worse
                     and new == (x0 + s0, x1 + s1, x2 + s2))
             if (exact is not None and full and newton is not None and length < newton

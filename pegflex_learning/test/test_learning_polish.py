@@ -164,3 +164,42 @@ def test_a_converged_path_ends_one_evaluation_early_at_the_same_point():
         assert n_early <= len(calls)
         saved += len(calls) - n_early
     assert saved >= 6                   # most paths ended one evaluation early
+
+
+def test_pruned_starts_end_on_the_same_maximum_with_fewer_evaluations():
+    # two blobs, the second's weights 4-8 % below the first's: where both grid maxima are starts
+    # (within TOL.multi_ratio of the best), the second, whose Newton model's maximum lies more
+    # than TOL.polish_prune below the best found, stops after one evaluation; the answer is the
+    # unpruned search's, bit for bit
+    rng = np.random.default_rng(41)
+    x = np.linspace(0.0, 1.0, 21)
+    nodes = np.stack(np.meshgrid(x, x, x, indexing='ij'), -1).reshape(-1, 3)
+    pruned = 0
+    for trial in range(8):
+        c = np.array([[0.3, 0.3, 0.4], [0.7, 0.65, 0.6]]) + rng.uniform(-0.05, 0.05, (2, 3))
+        which = rng.integers(0, 2, 2000)
+        u = c[which] + rng.normal(0.0, 0.08, (2000, 3))
+        log_a = np.log(np.where(which, 1.0 - rng.uniform(0.04, 0.08), 1.0)
+                       * rng.uniform(0.9, 1.0, 2000))
+        clear, s2 = rng.uniform(0.0, 0.005, 2000), 0.05 ** 2
+        at, exact = _moments(u, log_a, clear, s2)
+        cond = Conditional(u, np.full(len(u), s2), np.exp(log_a), clear, np.ones(len(u)), 0.0)
+        starts = grid_maxima_starts(cond.evaluate(nodes)[0].reshape(21, 21, 21))
+        counts, answers = [], []
+        for prune in (0.0, TOL.polish_prune):
+            calls = []
+
+            def counted(p, calls=calls, at=at):
+                calls.append(p)
+                return at(p)
+            answers.append(polish(counted, starts, 0.05, slack=TOL.polish_slack, exact=exact,
+                                  prune=prune))
+            counts.append(len(calls))
+        np.testing.assert_array_equal(answers[1][0], answers[0][0])
+        assert answers[1][1:3] == answers[0][1:3]
+        if len(starts) > 1:             # (one start where the second peak fell below 0.9)
+            assert counts[1] < counts[0]
+            pruned += 1
+        else:
+            assert counts[1] == counts[0]
+    assert pruned >= 3
