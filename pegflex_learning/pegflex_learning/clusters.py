@@ -14,6 +14,12 @@ cancellation against a distant mean), and a cluster whose particles can carry no
 left untouched: every particle of cluster c lies at least ``max(|f0 - f_c| - r_c, 0)`` from
 f0, which bounds its log mass by ``max_i log w_i + log Nd(that distance)``.
 
+Written here rather than through scipy's cKDTree (which the feature groups use): a query
+between objects keeps tens of thousands of particles, which a ball query over every particle's
+features lists one by one (slower than the scan it replaces, see FeatureIndex); the objects
+are a one-level tree whose leaves are contiguous runs, so a query costs per object, and each
+run is a block the polish reads in place.
+
 ROS-free and independent of :mod:`pegflex_learning.density` (which builds and queries it):
 the structure depends on the kernels' positions, features and clearances only (the weights
 are read from the density per query), so a density extended by inserts keeps it and scans
@@ -37,7 +43,7 @@ class ObjectClusters:
     ``order (n,)`` kernel index of each position (object by object, ascending within one);
     ``start (C + 1,)`` each cluster's run; ``centre (C, d)`` mean features; ``reach (C,)``
     largest distance of a member from the centre; ``delta (n, d)`` ``f_i - f_c``; ``dn2 (n,)``
-    ``|delta|^2``; ``u (n, 3)``; ``u_over_s2 (n, 3)``; ``base0 (n,)`` ``log N3 peak - |u|^2 /
+    ``|delta|^2``; ``u_over_s2 (n, 3)`` (u / s^2); ``base0 (n,)`` ``log N3 peak - |u|^2 /
     2 s^2`` (the log weight is added per query); ``columns (11, n)``
     (:func:`~pegflex_learning.mode_search.moment_table`); ``bins`` per cluster the start
     grid's trilinear binning of its members (:func:`~pegflex_learning.mode_search.
@@ -52,7 +58,6 @@ class ObjectClusters:
     reach: np.ndarray
     delta: np.ndarray
     dn2: np.ndarray
-    u: np.ndarray
     u_over_s2: np.ndarray
     base0: np.ndarray
     columns: np.ndarray
@@ -83,7 +88,7 @@ class ObjectClusters:
         bins = tuple(csc_matrix((weights[lo:hi].reshape(-1), rows[lo:hi].reshape(-1),
                                  np.arange(0, 8 * (hi - lo) + 1, 8)), shape=(big ** 3, hi - lo))
                      for lo, hi in zip(start[:-1].tolist(), start[1:].tolist()))
-        return ObjectClusters(m, order, start, centre, reach, delta, dn2, uo, uo / s2, base0,
+        return ObjectClusters(m, order, start, centre, reach, delta, dn2, uo / s2, base0,
                               moment_table(uo, clearance[order]), bins, big, n_grid)
 
     def candidates(self, f0: np.ndarray, log_w_max: np.ndarray, log_norm: float,
