@@ -1260,12 +1260,12 @@ class CompoundKDE:
         """
         Return the kernels by object (:mod:`pegflex_learning.clusters`), or None if not used.
 
-        Used for raw particles of one bandwidth pair (s, t) whose features are mostly their
-        own (feature groups above ``TOL.cluster_groups`` of the kernels) and belong to few
-        objects (at most ``groups / TOL.cluster_objects``), more than ``TOL.merge_above`` of
-        them; built once per density on first use and kept by :meth:`extended` (the appended
-        rows scanned as a tail) until the tail outgrows ``TOL.tail_fraction`` of it (at least
-        ``TOL.tail_kernels``).
+        Used for raw particles of one bandwidth pair (s, t), more than ``TOL.merge_above`` of
+        them, whose features are mostly their own (feature groups above
+        ``TOL.cluster_groups`` of the kernels) and which belong to few objects (at most
+        ``groups / TOL.cluster_objects``); built once per density on first use and kept by
+        :meth:`extended` (the appended rows scanned as a tail) until the tail outgrows
+        ``TOL.tail_fraction`` of it (at least ``TOL.tail_kernels``).
         """
         c = self._clusters
         if c is not None or self._cluster_choice is False:
@@ -1356,7 +1356,7 @@ class CompoundKDE:
         masses = [mass for _, mass in taken] + ([] if tail_mass is None else [tail_mass])
         every = masses[0] if len(masses) == 1 else np.concatenate(masses) if masses else \
             np.full(1, -math.inf)
-        kept = carries_weight(every, self.groups().log_mass.size)
+        kept = self._cluster_rule(c, taken, every)
         top = float(every[kept].max())
         runs, blocks, at = [], [], 0
         count = 0.0
@@ -1403,6 +1403,35 @@ class CompoundKDE:
         return QueryResult(self.config.box.unstandardise(u), u, float(dens) * math.exp(top),
                            float(csum / dens) if dens > 0 else 0.0, int(round(count)), kernels,
                            it)
+
+    def _cluster_rule(self, c: ObjectClusters, taken: List[Tuple[int, np.ndarray]],
+                      every: np.ndarray) -> np.ndarray:
+        """
+        Return the truncation rule's mask over ``every``: per feature group, as query's.
+
+        ``every``: the taken clusters' masses, then the tail's. Where every group is one
+        kernel that is the rule on the masses themselves; otherwise (particles sharing
+        features, e.g. two cps tried on one scan) the masses are summed per group first and a
+        kept group keeps its members of weight > 0. A group whose members lie partly in
+        clusters not taken misses their mass, each of which is below the rule's threshold.
+        """
+        groups = self.groups()
+        size = groups.log_mass.size
+        if size == len(self.kernels):
+            return carries_weight(every, size)
+        ids = [c.order[int(c.start[j]):int(c.start[j + 1])] for j, _ in taken]
+        if len(self.kernels) > c.count:
+            ids.append(np.arange(c.count, len(self.kernels)))
+        gid = groups.index[np.concatenate(ids)] if ids else np.zeros(0, dtype=np.int64)
+        top = float(every.max()) if every.size else -math.inf
+        if not math.isfinite(top):
+            return carries_weight(every, size)          # raises no_support
+        mass = np.bincount(gid, weights=np.exp(every - top), minlength=size)
+        present = np.flatnonzero(np.bincount(gid, minlength=size))
+        with np.errstate(divide='ignore'):
+            keep = np.zeros(size, dtype=bool)
+            keep[present[carries_weight(np.log(mass[present]) + top, size)]] = True
+        return keep[gid] & np.isfinite(every)
 
     @staticmethod
     def _cluster_kernel(c: ObjectClusters, taken: List[Tuple[int, np.ndarray]],

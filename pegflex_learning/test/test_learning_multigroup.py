@@ -153,6 +153,42 @@ def test_per_particle_features_by_object_answer_as_the_multi_group_path(case, mo
     assert e.value.code == 'no_support' and 'sigma_o away' in str(e.value)
 
 
+def test_particles_sharing_features_answer_by_object_as_the_multi_group_path(
+        tmp_path, monkeypatch):
+    # the truncation rule is per feature group: a store whose scans each gave two particles
+    # (groups of two), and a density extended by rows that repeat particles' features (they
+    # join those particles' groups), keep the multi-group path's particles and answers
+    from pegflex_learning.store import Experience
+    a = many_objects(6000, 3, seed=71, jitter=0.01)
+    a.features[1::2] = a.features[0::2]
+    pairs = CompoundKDE.from_particles(a.object_id, a.features, a.cp, a.min_clearance, CONFIG)
+    assert pairs._object_clusters() is not None
+    b = many_objects(4000, 3, seed=72, jitter=0.01)
+    store, live, snap = _live(tmp_path, b)
+    snap.warm()
+    for i in (5, 6, 2000):
+        live.record(Experience(str(b.object_id[i]), b.features[i], [0.5, 0.5, 0.5], True, 0.004))
+    ext = live.snapshot()
+    assert ext._clusters is snap._clusters
+    s = store.arrays()
+    monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(TOL, cluster_groups=2.0))
+    refs = [CompoundKDE.from_particles(a.object_id, a.features, a.cp, a.min_clearance, CONFIG),
+            CompoundKDE.from_particles(s.object_id[s.success], s.features[s.success],
+                                       s.cp[s.success], s.min_clearance[s.success], CONFIG)]
+    monkeypatch.undo()
+    for kde, ref, rows in ((pairs, refs[0], a), (ext, refs[1], b)):
+        for f0 in _queries(rows, np.random.default_rng(72), 8):
+            got = kde.query(f0)
+            monkeypatch.setattr(density_module, 'TOL',
+                                dataclasses.replace(TOL, cluster_groups=2.0))
+            want = ref.query(f0)
+            monkeypatch.undo()
+            assert (got.particles, got.kernels) == (want.particles, want.kernels)
+            assert got.density == pytest.approx(want.density, rel=1e-7)
+            np.testing.assert_allclose(got.u, want.u, atol=1e-4)
+    store.close()
+
+
 @pytest.mark.parametrize('seed', range(3))
 def test_multi_group_path_keeps_the_previous_answers(seed):
     # the previous search (one conditional, plateau search) and the new path find the same
