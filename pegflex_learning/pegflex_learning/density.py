@@ -282,17 +282,31 @@ class FeatureGroups:
 
     @staticmethod
     def of(kernels: Kernels, weights: np.ndarray) -> 'FeatureGroups':
-        """Group ``kernels`` (exact equality of features and t); O(m d) for sorted stores."""
+        """
+        Group ``kernels`` (equal bytes of features and t); O(m d) for sorted stores.
+
+        Past ``TOL.hash_rows_above`` distinct runs (per-particle features) the runs' first rows
+        are grouped by :func:`_distinct_rows` (a hash, numbered by first appearance), else by
+        np.unique over their bytes.
+        """
         m = len(kernels)
         d = kernels.f.shape[1] if kernels.f.ndim == 2 else 0
-        rows = np.ascontiguousarray(np.column_stack([kernels.f.reshape(m, d), kernels.t]))
+        fm = np.ascontiguousarray(kernels.f.reshape(m, d), dtype=np.float64)
+        tm = np.ascontiguousarray(kernels.t, dtype=np.float64)
         # runs of equal consecutive rows first (stores are appended object by object), then
         # the distinct values among the runs' first rows
-        heads = np.flatnonzero(np.concatenate([[True], (rows[1:] != rows[:-1]).any(1)])) \
+        heads = np.flatnonzero(np.concatenate([[True], (fm[1:] != fm[:-1]).any(1)
+                                               | (tm[1:] != tm[:-1])])) \
             if m else np.zeros(0, dtype=np.int64)
-        key = rows[heads].view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1])))
-        _, first, run_group = np.unique(key.reshape(-1), return_index=True,
-                                        return_inverse=True)
+        fh, th = (fm, tm) if heads.size == m else (fm[heads], tm[heads])
+        found = _distinct_rows(fh, th) if heads.size > TOL.hash_rows_above else None
+        if found is None:
+            rows = np.ascontiguousarray(np.column_stack([fh, th]))
+            key = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1])))
+            _, first, run_group = np.unique(key.reshape(-1), return_index=True,
+                                            return_inverse=True)
+        else:
+            first, run_group = found
         index = np.repeat(run_group.reshape(-1), np.diff(np.append(heads, m)))
         f = kernels.f.reshape(m, d)[heads[first]]
         t = kernels.t[heads[first]]
@@ -328,6 +342,55 @@ class FeatureGroups:
         e *= np.take(self.inv2t2, idx)
         np.maximum(e, 0.0, out=e)
         return np.subtract(self.log_norm[idx], e, out=e)
+
+
+def _distinct_rows(f: np.ndarray, t: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """
+    Return (first row of each distinct (f, t) row, its group per row), or None.
+
+    The groups ``np.unique`` finds over the rows' bytes (the same bytes, the same group),
+    numbered in order of first appearance instead of byte order, from a 64-bit hash of each
+    row's words (splitmix64's finaliser per word, combined polynomially), so one sort of
+    integers replaces np.unique's sort of (d + 1) x 8-byte keys (at 1M per-particle rows of
+    d = 10: about half the time). Rows sharing a hash are checked equal word for word, and
+    None (the caller takes np.unique) if any two differ. Written here: numpy has no
+    hash-based grouping of rows.
+    """
+    m, d = f.shape
+    fw, tw = f.view(np.uint64), t.view(np.uint64)
+    h = np.empty(m, dtype=np.uint64)
+    chunk = 1 << 16                     # rows per pass: the columns stay in cache
+    for lo in range(0, m, chunk):
+        hi = min(lo + chunk, m)
+        acc = np.zeros(hi - lo, dtype=np.uint64)
+        for j in range(d + 1):          # integer arithmetic wraps modulo 2^64
+            x = (fw[lo:hi, j] if j < d else tw[lo:hi]) + np.uint64(0x9E3779B97F4A7C15)
+            x ^= x >> np.uint64(30)
+            x *= np.uint64(0xBF58476D1CE4E5B9)
+            x ^= x >> np.uint64(27)
+            x *= np.uint64(0x94D049BB133111EB)
+            x ^= x >> np.uint64(31)
+            acc *= np.uint64(0x100000001B3)
+            acc += x
+        h[lo:hi] = acc
+    order = np.argsort(h, kind='stable')
+    hs = h[order]
+    new = np.concatenate([[True], hs[1:] != hs[:-1]])
+    run_of = np.cumsum(new) - 1                 # hash run of each sorted row
+    starts = np.flatnonzero(new)
+    sizes = np.diff(np.append(starts, m))
+    if (sizes > 1).any():                       # rows sharing a hash: the same words?
+        shared = np.repeat(sizes > 1, sizes)
+        a, b = order[shared], order[starts[run_of[shared]]]
+        if not ((fw[a] == fw[b]).all() and (tw[a] == tw[b]).all()):
+            return None
+    first = order[starts]                       # stable: each run's lowest row
+    by_first = np.argsort(first, kind='stable')
+    rank = np.empty(first.size, dtype=np.int64)
+    rank[by_first] = np.arange(first.size)
+    group = np.empty(m, dtype=np.int64)
+    group[order] = rank[run_of]
+    return first[by_first], group
 
 
 class FeatureIndex:

@@ -49,6 +49,7 @@ class Tolerances:
     polish_slack: float = 1e-6      # multi-group polish (float32 heights): a step lowering the
     #                                 density by less than this fraction still counts as ascent
     local_above: int = 20_000       # polish: larger conditionals use kernels near each point
+    hash_rows_above: int = 4096     # feature groups: more distinct runs grouped by a hash
     index_above: int = 64           # more feature groups (one t): support via a k-d tree
     scan_fraction: float = 8.0      # k-d tree: more than 1 / this of the groups in the ball: scan
     scan_sample: int = 1024         # k-d tree: ... counted on a sample of this many groups

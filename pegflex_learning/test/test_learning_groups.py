@@ -128,3 +128,47 @@ def test_warm_searches_every_group_once_and_changes_no_answer():
     many = CompoundKDE.from_particles(np.arange(50).astype(str), features, a.cp[:50],
                                       a.min_clearance[:50], DensityConfig())
     assert many.warm(max_groups=10) == 0 and not many._modes
+
+
+def test_many_distinct_rows_are_grouped_by_hash_as_by_np_unique(monkeypatch):
+    # above TOL.hash_rows_above distinct runs the groups come from a hash of each row's words
+    # (density._distinct_rows), numbered by first appearance; they are np.unique's groups over
+    # the rows' bytes: repeats far apart join, 0.0 and -0.0 stay apart, t counts
+    import dataclasses
+    from pegflex_learning import density as density_module
+    from pegflex_learning.density import FeatureGroups, Kernels
+    rng = np.random.default_rng(5)
+    m = 20000
+    f = rng.normal(size=(m, 4))
+    f[rng.integers(0, m, 3000)] = f[rng.integers(0, m, 3000)]     # repeats, not consecutive
+    f[100:110] = f[99]                                             # a run of equal rows
+    f[::97] = 0.0
+    f[5::97] = 0.0
+    f[5::97, 0] = -0.0                                             # bytes differ from 0.0
+    t = np.where(np.arange(m) % 5000 == 1, 0.2, 0.1)               # a few rows of another t
+    t[2::97] = 0.2
+    k = Kernels(rng.uniform(0.0, 1.0, (m, 3)), f, np.full(m, 0.05), t,
+                np.zeros(m, dtype=np.int64), np.ones(m), rng.uniform(0.001, 0.005, m))
+    w = rng.uniform(0.1, 1.0, m)
+    by_hash = FeatureGroups.of(k, w)
+    monkeypatch.setattr(density_module, 'TOL', dataclasses.replace(TOL, hash_rows_above=10 ** 9))
+    by_unique = FeatureGroups.of(k, w)
+    rows = np.column_stack([f, t])
+    key = np.ascontiguousarray(rows).view(np.dtype((np.void, 40))).reshape(-1)
+    assert by_hash.log_mass.size == by_unique.log_mass.size == np.unique(key).size
+    # the same partition: a one-to-one map between the two numberings, and per group the same
+    # members, features, t, mass and size
+    pairs = np.unique(np.stack([by_hash.index, by_unique.index], 1), axis=0)
+    assert pairs.shape[0] == by_hash.log_mass.size
+    to_unique = np.empty(by_hash.log_mass.size, dtype=np.int64)
+    to_unique[pairs[:, 0]] = pairs[:, 1]
+    np.testing.assert_array_equal(by_hash.fc + by_hash.f_mean,
+                                  (by_unique.fc + by_unique.f_mean)[to_unique])
+    np.testing.assert_array_equal(by_hash.inv2t2, by_unique.inv2t2[to_unique])
+    np.testing.assert_allclose(by_hash.log_mass, by_unique.log_mass[to_unique], rtol=1e-12)
+    np.testing.assert_array_equal(by_hash.size, by_unique.size[to_unique])
+    assert by_hash.index[5] != by_hash.index[0]                     # -0.0 and 0.0 apart
+    assert by_hash.index[102] == by_hash.index[5] and by_hash.index[97] == by_hash.index[0]
+    # numbered by first appearance: each new group is the next number
+    first = np.flatnonzero(np.diff(np.maximum.accumulate(by_hash.index), prepend=-1))
+    np.testing.assert_array_equal(by_hash.index[first], np.arange(by_hash.log_mass.size))
