@@ -21,6 +21,7 @@ the pool, so the spinning thread goes on taking inserts off the wire).
 """
 
 import concurrent.futures
+import faulthandler
 import functools
 import sys
 import threading
@@ -333,6 +334,26 @@ def _spin_once(executor: Executor, stop: Callable[[], bool]) -> None:
         executor.spin_once(timeout_sec=STOP_POLL)
 
 
+#: [s] the longest the end of a node's process may take once its executor has stopped (the node
+#: closed and destroyed, rclpy shut down, the interpreter's exit), see :func:`bound_teardown`
+TEARDOWN_LIMIT = 15.0
+
+
+def bound_teardown(limit: float = TEARDOWN_LIMIT) -> None:
+    """
+    Arm the last resort of a process's end: past ``limit`` s, print every thread's stack, exit 1.
+
+    A DDS participant's destruction can hang (Fast DDS 2.14: rcl_node_fini waiting on a
+    discovery callback about a process that exited at the same moment, seen in a test client
+    and in a density_server refusing its store, which logged its one FATAL line and did not
+    exit within 30 s in a fresh-clone run). faulthandler's watchdog is a C thread, so it fires
+    even inside a destructor at interpreter exit that holds the GIL; it is never cancelled: a
+    process that ends sooner takes it with it. The one-process cell arms its own, after its
+    shutdown timeout.
+    """
+    faulthandler.dump_traceback_later(limit, exit=True)
+
+
 def run_node(factory: Callable[[], Node],
              executor: Optional[Callable[[Node], Executor]] = None, *,
              args: Optional[List[str]] = None, shutdown_timeout: Optional[float] = None,
@@ -349,6 +370,9 @@ def run_node(factory: Callable[[], Node],
         it has one) and destroyed.
     :return: the exit code: 0, or 2 when the node refused to start (one FATAL line says why:
         its own validator's reason, or rclpy's for a value outside a declared range or type).
+    Once the executor has stopped, the rest of the process's end is bounded by
+    :func:`bound_teardown` (a process-wide watchdog: for a process's ``main``, not a call
+    inside a longer-lived program).
     """
     from rclpy.executors import SingleThreadedExecutor
     import rclpy
@@ -374,6 +398,7 @@ def run_node(factory: Callable[[], Node],
                 spinner.shutdown(timeout_sec=shutdown_timeout)
             else:
                 spinner.shutdown()
+        bound_teardown()
         if node is not None:
             if hasattr(node, 'close'):
                 node.close()

@@ -21,8 +21,9 @@ import threading
 import time
 from typing import Collection, Optional
 
-from pegflex_common.executor import (CellExecutor, construct_node, init, spin_until_stopped,
-                                     StartupRefused, validate_start_parameters)
+from pegflex_common.executor import (bound_teardown, CellExecutor, construct_node, init,
+                                     spin_until_stopped, StartupRefused,
+                                     validate_start_parameters)
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_msgs.srv import AddExperience, GetControlPoint, GetDensityInfo
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -289,6 +290,7 @@ def main(args: Optional[list] = None) -> int:
     finally:
         if executor is not None:
             executor.shutdown()
+        bound_teardown()        # a refusal too: its partly built node is destroyed at exit
         if node is not None:
             node.destroy_node()
             node.close()
