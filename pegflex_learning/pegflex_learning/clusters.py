@@ -120,6 +120,12 @@ class ObjectClusters:
         e *= inv2t2
         return np.subtract(log_norm, e, out=e)
 
+    def kernel_ids(self, clusters: List[int], total: int) -> np.ndarray:
+        """Return the kernel indices of ``clusters``' runs, then of the tail up to ``total``."""
+        parts = [self.order[int(self.start[j]):int(self.start[j + 1])] for j in clusters]
+        parts.append(np.arange(self.count, total))
+        return np.concatenate(parts)
+
     def start_grid(self, runs: List[Tuple[int, np.ndarray]]) -> np.ndarray:
         """
         Return the binned (unsmoothed) start grid ``(big^3,)`` of clusters' peak heights.

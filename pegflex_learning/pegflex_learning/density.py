@@ -1383,9 +1383,8 @@ class CompoundKDE:
         m = len(k)
         s = float(k.s[0])
         s2 = s * s
-        t = float(k.t[0])
-        inv2t2 = 0.5 / (t * t)
-        log_norm = -0.5 * f0.size * math.log(2.0 * math.pi * t * t)
+        groups = self.groups()          # one t: its feature normalisation
+        inv2t2, log_norm = float(groups.inv2t2[0]), float(groups.log_norm[0])
         log_peak = -1.5 * math.log(2.0 * math.pi * s2)
         lw, lw_max = self._cluster_log_w(c)
         e_min = math.inf
@@ -1397,7 +1396,7 @@ class CompoundKDE:
             tail_mass = self._log_w[c.count:] + (log_norm - e)
             total = _log_sum(tail_mass)
         by, bound, least = c.candidates(f0, lw_max, log_norm, inv2t2)
-        cut = math.log(TOL.active_fraction / self.groups().log_mass.size)
+        cut = math.log(TOL.active_fraction / groups.log_mass.size)
         taken: List[Tuple[int, np.ndarray]] = []
         for j, b in zip(by.tolist(), bound.tolist()):
             if b == -math.inf or b < total + cut:
@@ -1406,7 +1405,7 @@ class CompoundKDE:
             lo, hi = int(c.start[j]), int(c.start[j + 1])
             mass = lw[lo:hi] + lf
             e_min = min(e_min, log_norm - float(lf.max()))
-            total = np.logaddexp(total, _log_sum(mass))
+            total = float(np.logaddexp(total, _log_sum(mass)))
             taken.append((j, mass))
         if not e_min <= TOL.max_exponent:   # the nearest particle, among every cluster
             for j in by[least < e_min].tolist():
@@ -1458,7 +1457,8 @@ class CompoundKDE:
         starts = grid_maxima_starts(grid)
         if starts is None:                  # the heaviest kernel's centre
             best = int(np.argmax(every))
-            starts = np.clip(k.u[self._cluster_kernel(c, taken, best)], 0.0, 1.0)[None]
+            ids = c.kernel_ids([j for j, _ in taken], m)
+            starts = np.clip(k.u[ids[best]], 0.0, 1.0)[None]
         at_point, exact = moment_point(blocks, s2)
         u, dens, csum, it = polish(at_point, starts, self.config.sigma_p,
                                    slack=TOL.polish_slack, exact=exact,
@@ -1482,10 +1482,7 @@ class CompoundKDE:
         size = groups.log_mass.size
         if size == len(self.kernels):
             return carries_weight(every, size)
-        ids = [c.order[int(c.start[j]):int(c.start[j + 1])] for j, _ in taken]
-        if len(self.kernels) > c.count:
-            ids.append(np.arange(c.count, len(self.kernels)))
-        gid = groups.index[np.concatenate(ids)] if ids else np.zeros(0, dtype=np.int64)
+        gid = groups.index[c.kernel_ids([j for j, _ in taken], len(self.kernels))]
         top = float(every.max()) if every.size else -math.inf
         if not math.isfinite(top):
             return carries_weight(every, size)          # raises no_support
@@ -1496,19 +1493,15 @@ class CompoundKDE:
             keep[present[carries_weight(np.log(mass[present]) + top, size)]] = True
         return keep[gid] & np.isfinite(every)
 
-    @staticmethod
-    def _cluster_kernel(c: ObjectClusters, taken: List[Tuple[int, np.ndarray]],
-                        position: int) -> int:
-        """Return the kernel index of ``position`` in the taken clusters' masses (then tail)."""
-        for j, mass in taken:
-            if position < mass.size:
-                return int(c.order[int(c.start[j]) + position])
-            position -= mass.size
-        return c.count + position
-
 
 def _log_sum(x: np.ndarray) -> float:
-    """Return log(sum(exp(x))) (-inf for none or all -inf)."""
+    """
+    Return log(sum(exp(x))) (-inf for none or all -inf).
+
+    Written here: scipy.special.logsumexp gives the same value but cost 0.67 ms against 0.04
+    ms for 30k values here (its generic array handling), and the per-particle path calls it
+    once per object taken.
+    """
     top = float(x.max()) if x.size else -math.inf
     if not math.isfinite(top):
         return -math.inf

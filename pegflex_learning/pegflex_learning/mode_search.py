@@ -544,24 +544,12 @@ def node_grids(u: np.ndarray, a: np.ndarray, group: np.ndarray, groups: int, s: 
     finds its starts without binning the kernels per query). Needs ``s * n >= 1``. Written
     here (numpy has no batched binned Gaussian smoothing) to reuse the plateau grid's rule.
     """
-    h = 1.0 / n
-    pad = int(math.ceil(TOL.grid_reach * s / h))
-    big = n + 1 + 2 * pad
-    t = u * n + pad
-    i0 = np.floor(t).astype(np.int64)
-    inside = ((i0 >= 0) & (i0 < big - 1)).all(1)
-    t, i0, a, group = t[inside], i0[inside], a[inside], group[inside]
-    fr = (t - i0).T
-    rest = 1.0 - fr
+    rows, weights, big = node_corners(u, s, n)     # kernels outside: weight 0
     g = np.zeros(groups * big ** 3)
-    base = group * big ** 3 + (i0[:, 0] * big + i0[:, 1]) * big + i0[:, 2]
-    for cx in range(2):
-        for cy in range(2):
-            for cz in range(2):
-                w = (fr[0] if cx else rest[0]) * (fr[1] if cy else rest[1]) \
-                    * (fr[2] if cz else rest[2]) * a
-                g += np.bincount(base + (cx * big + cy) * big + cz, weights=w,
-                                 minlength=g.size)
+    offset = group * big ** 3
+    for corner in range(8):
+        g += np.bincount(offset + rows[:, corner], weights=weights[:, corner] * a,
+                         minlength=g.size)
     return smooth_nodes(g.reshape(groups, big, big, big), s, n)
 
 
