@@ -28,11 +28,11 @@ the appended rows as a tail.
 
 from dataclasses import dataclass
 import math
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 import numpy as np
 
-from .mode_search import moment_table, node_corners
+from .mode_search import MomentColumns, node_corners
 
 
 @dataclass(frozen=True)
@@ -43,9 +43,9 @@ class ObjectClusters:
     ``order (n,)`` kernel index of each position (object by object, ascending within one);
     ``start (C + 1,)`` each cluster's run; ``centre (C, d)`` mean features; ``reach (C,)``
     largest distance of a member from the centre; ``delta (n, d)`` ``f_i - f_c``; ``dn2 (n,)``
-    ``|delta|^2``; ``u_over_s2 (n, 3)`` (u / s^2); ``base0 (n,)`` ``log N3 peak - |u|^2 /
-    2 s^2`` (the log weight is added per query); ``columns (11, n)``
-    (:func:`~pegflex_learning.mode_search.moment_table`); ``bins`` per cluster the start
+    ``|delta|^2``; ``moments`` the polish's columns
+    (:class:`~pegflex_learning.mode_search.MomentColumns`, of heights ``N3 peak``: the log
+    weight is added per query); ``bins`` per cluster the start
     grid's trilinear binning of its members (:func:`~pegflex_learning.mode_search.
     node_corners` as a scipy CSC matrix ``big^3 x members``: a product reads only its 8
     entries per member; ``big`` nodes per axis, ``n_grid`` cells).
@@ -58,9 +58,7 @@ class ObjectClusters:
     reach: np.ndarray
     delta: np.ndarray
     dn2: np.ndarray
-    u_over_s2: np.ndarray
-    base0: np.ndarray
-    columns: np.ndarray
+    moments: MomentColumns
     bins: Tuple[object, ...]
     big: int
     n_grid: int
@@ -82,14 +80,15 @@ class ObjectClusters:
         reach = np.sqrt(np.maximum.reduceat(dn2, start[:-1]))
         uo = np.ascontiguousarray(u[order])
         s2 = s * s
-        base0 = -1.5 * math.log(2.0 * math.pi * s2) - np.einsum('ij,ij->i', uo, uo) * (0.5 / s2)
         rows, weights, big = node_corners(uo, s, n_grid)
         from scipy.sparse import csc_matrix
         bins = tuple(csc_matrix((weights[lo:hi].reshape(-1), rows[lo:hi].reshape(-1),
                                  np.arange(0, 8 * (hi - lo) + 1, 8)), shape=(big ** 3, hi - lo))
                      for lo, hi in zip(start[:-1].tolist(), start[1:].tolist()))
-        return ObjectClusters(m, order, start, centre, reach, delta, dn2, uo / s2, base0,
-                              moment_table(uo, clearance[order]), bins, big, n_grid)
+        peak = np.full(m, -1.5 * math.log(2.0 * math.pi * s2))
+        return ObjectClusters(m, order, start, centre, reach, delta, dn2,
+                              MomentColumns.of(uo, peak, clearance[order], s2), bins, big,
+                              n_grid)
 
     def candidates(self, f0: np.ndarray, log_w_max: np.ndarray, log_norm: float,
                    inv2t2: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -137,11 +136,3 @@ class ObjectClusters:
             part = self.bins[j] @ heights
             grid = part if grid is None else grid + part
         return np.zeros(self.big ** 3) if grid is None else grid
-
-
-def tail_block(u: np.ndarray, base: np.ndarray, clearance: np.ndarray,
-               s2: float) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Return the ``moment_point`` block of kernels outside the structure (or None if none)."""
-    if u.shape[0] == 0:
-        return None
-    return u / s2, base, moment_table(u, clearance)

@@ -62,10 +62,10 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .clusters import ObjectClusters, tail_block
+from .clusters import ObjectClusters
 from .mixture import Conditional, TOL, Tolerances  # noqa: F401 (Tolerances: re-exported)
 from .mode_search import (find_mode, grid_maxima_starts, merge_cells,  # noqa: F401
-                          moment_point, moment_table, node_binning, node_grids, polish,
+                          moment_point, MomentColumns, node_binning, node_grids, polish,
                           search, smooth_nodes)
 
 WEIGHTINGS = ('clearance', 'equal')
@@ -568,10 +568,8 @@ class _ByGroup:
     slot: np.ndarray       # (n,) group of each (ascending)
     start: np.ndarray      # (G + 1,) start of each group's run in these arrays
     u: np.ndarray
-    u_over_s2: np.ndarray  # (n, 3) u / s^2
     log_peak: np.ndarray   # (n,) log w + log N3 peak
-    base: np.ndarray       # (n,) log_peak - |u|^2 / 2 s^2
-    columns: np.ndarray    # (11, n) moment_table(u, clearance): a row per quantity
+    moments: MomentColumns  # the polish's columns (heights exp(log_peak - ...))
     clear: np.ndarray      # (n,) mean clearance
     single: bool           # every group has one kernel (start == arange)
 
@@ -882,10 +880,9 @@ class CompoundKDE:
         u = self.kernels.u[ids]
         s2 = float(self._s2[0])
         log_peak = self._log_w[ids] + np.log(self._norm[ids])
-        table = moment_table(u, self._mean_clear[ids])
-        return _ByGroup(ids, slot, np.searchsorted(slot, np.arange(size + 1)), u, u / s2,
-                        log_peak, log_peak - np.einsum('ij,ij->i', u, u) * (0.5 / s2), table,
-                        self._mean_clear[ids],
+        clear = self._mean_clear[ids]
+        return _ByGroup(ids, slot, np.searchsorted(slot, np.arange(size + 1)), u, log_peak,
+                        MomentColumns.of(u, log_peak, clear, s2), clear,
                         bool(ids.size == size and (np.diff(slot) == 1).all()))
 
     def _main_blocks(self, main: _ByGroup) -> _Blocks:
@@ -1283,9 +1280,7 @@ class CompoundKDE:
             return out[0] if len(out) == 1 else np.concatenate(out)
         # by columns (11, n): the product at each polish step reads them several times faster
         # than a transposed view of gathered rows, and gathering columns costs as much as rows
-        blocks = [(m.u_over_s2 if pos is None else np.take(m.u_over_s2, pos, axis=0),
-                   (m.base if pos is None else np.take(m.base, pos)) + extra,
-                   m.columns if pos is None else np.take(m.columns, pos, axis=1))
+        blocks = [(m.moments if pos is None else m.moments.take(pos), extra)
                   for m, pos, extra in parts]
 
         def log_peaks() -> np.ndarray:
@@ -1435,11 +1430,9 @@ class CompoundKDE:
         if len(runs) > TOL.cluster_runs:
             pos = _run_positions(np.array([r[1] for r in runs]), np.array([r[2] for r in runs]))
             extra = np.concatenate([r[3] for r in runs])
-            blocks.append((np.take(c.u_over_s2, pos, axis=0), np.take(c.base0, pos) + extra,
-                           np.take(c.columns, pos, axis=1)))
+            blocks.append((c.moments.take(pos), extra))
         else:
-            blocks.extend((c.u_over_s2[lo:hi], c.base0[lo:hi] + extra, c.columns[:, lo:hi])
-                          for _, lo, hi, extra in runs)
+            blocks.extend((c.moments.part(lo, hi), extra) for _, lo, hi, extra in runs)
         heights = [(j, np.exp(np.maximum(extra + log_peak, -87.0))) for j, _, _, extra in runs]
         grid = smooth_nodes(c.start_grid(heights).reshape((1,) + (c.big,) * 3), s,
                             c.n_grid)[0]
@@ -1450,8 +1443,7 @@ class CompoundKDE:
                 u_t = k.u[rows]
                 log_h = tail_mass[keep] - top + log_peak
                 count += float(k.count[rows].sum())
-                blocks.append(tail_block(u_t, log_h - np.einsum('ij,ij->i', u_t, u_t) * (0.5 / s2),
-                                         self._mean_clear[rows], s2))
+                blocks.append((MomentColumns.of(u_t, log_h, self._mean_clear[rows], s2), 0.0))
                 grid += node_grids(u_t, np.exp(np.maximum(log_h, -87.0)),
                                    np.zeros(rows.size, dtype=np.int64), 1, s, c.n_grid)[0]
         starts = grid_maxima_starts(grid)

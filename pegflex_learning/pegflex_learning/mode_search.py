@@ -41,7 +41,7 @@ s_i^2)``, the derivatives it takes are::
 
 import functools
 import math
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -680,99 +680,145 @@ def _padded_offsets(size: int) -> np.ndarray:
     return (_OFFSETS @ np.array([size * size, size, 1])).astype(np.int64)
 
 
+MOMENT_CENTRE = 0.5     # [box units] the moments' origin: the search box's centre
+
+
 def moment_table(u: np.ndarray, clear: np.ndarray) -> np.ndarray:
     """
-    Return (11, n) ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_point`.
+    Return (11, n) float32 ``[1, u (3), u_j u_k (j <= k, 6), clear]`` for :func:`moment_point`.
 
-    One column per kernel, each quantity a contiguous row (a subset of kernels is a gather
-    along axis 1), so the moments at a point are one matrix-vector product, which numpy reads
-    several times faster by rows than through a transposed (n, 11) array; built row by row
-    (a transposed copy of the (n, 11) table cost as much as the rest of a 1M-kernel build).
+    ``u`` relative to :data:`MOMENT_CENTRE` (:class:`MomentColumns`), so that the raw moments
+    cancel in the Hessian only by ~(|u - x| / s)^2 over the kernels that weigh (about their
+    distance from the point, not from the box's corner). One column per kernel, each
+    quantity a contiguous row (a subset of kernels is a gather along axis 1), so the moments
+    at a point are one matrix-vector product, which numpy reads several times faster by rows
+    than through a transposed (n, 11) array; built row by row (a transposed copy of the (n,
+    11) table cost as much as the rest of a 1M-kernel build).
     """
     n = u.shape[0]
-    out = np.empty((11, n))
+    out = np.empty((11, n), dtype=np.float32)
     ut = np.asarray(u, dtype=np.float64).T
     out[0] = 1.0
     out[1:4] = ut
     j, k = np.triu_indices(3)
-    np.multiply(ut[j], ut[k], out=out[4:10])
+    for r, (a, b) in enumerate(zip(j.tolist(), k.tolist())):
+        out[4 + r] = ut[a] * ut[b]
     out[10] = clear
     return out
 
 
-def moment_point(blocks: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]],
+class MomentColumns(NamedTuple):
+    """
+    Kernels of one bandwidth s as :func:`moment_point` reads them (one row or column each).
+
+    Coordinates relative to :data:`MOMENT_CENTRE` (c): ``u_over_s2 (n, 3)`` ``(u - c) / s^2``
+    and ``base (n,)`` ``log_a - |u - c|^2 / 2 s^2`` (float64: the answer's exponents),
+    ``clear (n,)`` the clearance (float64) and ``table (11, n)`` (:func:`moment_table` of
+    ``u - c``, float32) for the polish's evaluations. Per kernel 84 bytes, against 120 with
+    the float64 table it replaces: every polish step reads them all.
+    """
+
+    u_over_s2: np.ndarray
+    base: np.ndarray
+    clear: np.ndarray
+    table: np.ndarray
+
+    @staticmethod
+    def of(u: np.ndarray, log_a: np.ndarray, clear: np.ndarray, s2: float) -> 'MomentColumns':
+        """Return the columns of kernels at ``u (n, 3)`` with log heights ``log_a (n,)``."""
+        uc = np.asarray(u, dtype=np.float64) - MOMENT_CENTRE
+        uo = uc / s2
+        return MomentColumns(uo, log_a - np.einsum('ij,ij->i', uc, uc) * (0.5 / s2),
+                             np.asarray(clear, dtype=np.float64), moment_table(uc, clear))
+
+    def take(self, pos: np.ndarray) -> 'MomentColumns':
+        """Return the kernels at positions ``pos`` (a copy)."""
+        return MomentColumns(np.take(self.u_over_s2, pos, axis=0), np.take(self.base, pos),
+                             np.take(self.clear, pos), np.take(self.table, pos, axis=1))
+
+    def part(self, lo: int, hi: int) -> 'MomentColumns':
+        """Return the kernels ``lo .. hi - 1`` (views)."""
+        return MomentColumns(self.u_over_s2[lo:hi], self.base[lo:hi], self.clear[lo:hi],
+                             self.table[:, lo:hi])
+
+
+def moment_point(blocks: Sequence[Tuple[MomentColumns, object]],
                  s2: float) -> Tuple[Callable, Callable]:
     """
     Return ``(at, exact)``: :func:`_derivatives`' quantities at one point, by moments.
 
-    For kernels of one bandwidth s, given in blocks ``(u_over_s2, base, table)`` whose moments
-    add up: heights ``k_i = exp(log_a_i - |u_i - x|^2 / 2 s^2)`` over every kernel, from
-    ``u_over_s2 = u / s^2 (n, 3)``, ``base = log_a - |u|^2 / 2 s^2 (n,)`` and ``table`` (11,
-    n) (:func:`moment_table`, or a gather of its columns; its last row is the clearance); one
-    product with the table gives ``M0 = sum k_i``, ``M1 = sum k_i u_i``, ``M2 = sum k_i u_i
-    u_i^T`` and the clearance sum, and ``grad = (M1 - M0 x) / s^2``, ``hess = (M2 - M1 x^T -
-    x M1^T + M0 x x^T) / s^4 - M0 / s^2 I``, the mean-shift target ``M1 / M0``.
+    For kernels of one bandwidth s, given in blocks ``(columns, extra)`` whose moments add up
+    (:class:`MomentColumns`; ``extra`` a log weight added to each kernel's, an array or a
+    float): heights ``k_i = exp(base_i + extra_i + v_i . y - |y|^2 / 2 s^2)`` with ``v_i =
+    (u_i - c) / s^2`` and ``y = x - c`` over every kernel; one product with the table gives
+    ``M0 = sum k_i``, ``M1 = sum k_i (u_i - c)``, ``M2 = sum k_i (u_i - c) (u_i - c)^T`` and
+    the clearance sum, and ``grad = (M1 - M0 y) / s^2``, ``hess = (M2 - M1 y^T - y M1^T + M0
+    y y^T) / s^4 - M0 / s^2 I``, the mean-shift target ``c + M1 / M0``.
 
     ``at(x)`` (x: 3 floats) returns (density, clearance sum, gradient (3,), Hessian rows (3,
-    3), target (3,)) as floats for :func:`polish`: the exponents in float64 (relative to their
-    largest, so the heights that matter keep 7 digits), the exponential in float32 (numpy's
-    exp has SIMD code for float64 only with AVX-512: elsewhere float32's is about four times
-    faster), the product with the table in float64 (the raw moments cancel by ~(|u| / s)^2 in
-    the Hessian: float32 sums lost 0.2 % of it), the 3 x 3 algebra on floats. Its quantities
-    are good to about 1e-7 relative (the heights'), its point to far below
-    ``TOL.polish_tolerance``; ``exact(x)`` returns the density and clearance sum in float64
-    (the answer's). Written here because numpy/scipy have no
-    Gaussian-mixture derivative routine.
+    3), target (3,)) as floats for :func:`polish`: the exponents in float64 (relative to
+    their largest, so the heights that matter keep 7 digits), the exponential in float32
+    (numpy's exp has SIMD code for float64 only with AVX-512: elsewhere float32's is about
+    four times faster) and the product with the float32 table (half the bytes each step reads
+    of the float64 table it replaces: 2x faster at 100k kernels; about the centre the raw
+    moments cancel by ~(|u - x| / s)^2, where raw float32 sums about the box's origin lost
+    0.2 % of the Hessian). On the clustered mixtures of the tests the density and clearance
+    sum are good to ~4e-7 relative, the gradient to ~3e-6 of ``density / s`` (the point it
+    converges to: ~3e-6 s, far below ``TOL.polish_tolerance``), the Hessian to ~4e-5 of
+    ``density / s^2``; ``exact(x)`` returns the density and clearance sum in float64 (the
+    answer's). Written here because numpy/scipy have no Gaussian-mixture derivative routine.
     """
     half = 0.5 / s2
     inv, inv2 = 1.0 / s2, 1.0 / (s2 * s2)
+    c = MOMENT_CENTRE
+    base = [cols.base + extra for cols, extra in blocks]
+    cols = [b[0] for b in blocks]
 
-    def exponents(x: Tuple[float, float, float]) -> List[np.ndarray]:
-        xv = np.array(x)
+    def exponents(y: np.ndarray) -> List[np.ndarray]:
         out = []
-        for u_over_s2, base, _ in blocks:
-            e = u_over_s2 @ xv
-            e += base
+        for col, b in zip(cols, base):
+            e = col.u_over_s2 @ y
+            e += b
             out.append(e)
         return out
 
     def at(x: Tuple[float, float, float]) -> Tuple:
-        x0, x1, x2 = x
-        es = exponents(x)
+        y0, y1, y2 = x[0] - c, x[1] - c, x[2] - c
+        es = exponents(np.array((y0, y1, y2)))
         top = max(float(e.max()) for e in es)
         moments = None
-        for e, (_, _, table) in zip(es, blocks):
-            e -= top
-            np.maximum(e, -87.0, out=e)  # exp(-87) ~ 1.6e-38: float32 stays out of subnormals
-            e32 = e.astype(np.float32)
+        for e, col in zip(es, cols):
+            e32 = np.subtract(e, top, out=np.empty(e.shape, np.float32), casting='same_kind')
+            np.maximum(e32, -87.0, out=e32)  # exp(-87) ~ 1.6e-38: no subnormals
             np.exp(e32, out=e32)
-            part = table @ e32.astype(np.float64)
-            moments = part if moments is None else moments + part
+            part = col.table @ e32
+            moments = part.astype(np.float64) if moments is None else moments + part
         m0, a0, a1, a2, q00, q01, q02, q11, q12, q22, csum = moments.tolist()
-        scale = math.exp(top - (x0 * x0 + x1 * x1 + x2 * x2) * half)
+        scale = math.exp(top - (y0 * y0 + y1 * y1 + y2 * y2) * half)
         si, si2 = scale * inv, scale * inv2
-        grad = ((a0 - m0 * x0) * si, (a1 - m0 * x1) * si, (a2 - m0 * x2) * si)
-        # (M2 - M1 x^T - x M1^T + M0 x x^T) / s^4 - M0 / s^2 I
-        h01 = (q01 - a0 * x1 - x0 * a1 + m0 * x0 * x1) * si2
-        h02 = (q02 - a0 * x2 - x0 * a2 + m0 * x0 * x2) * si2
-        h12 = (q12 - a1 * x2 - x1 * a2 + m0 * x1 * x2) * si2
-        hess = (((q00 - 2.0 * a0 * x0 + m0 * x0 * x0) * si2 - m0 * si, h01, h02),
-                (h01, (q11 - 2.0 * a1 * x1 + m0 * x1 * x1) * si2 - m0 * si, h12),
-                (h02, h12, (q22 - 2.0 * a2 * x2 + m0 * x2 * x2) * si2 - m0 * si))
-        target = (a0 / m0, a1 / m0, a2 / m0) if m0 > 0.0 else (x0, x1, x2)
+        grad = ((a0 - m0 * y0) * si, (a1 - m0 * y1) * si, (a2 - m0 * y2) * si)
+        # (M2 - M1 y^T - y M1^T + M0 y y^T) / s^4 - M0 / s^2 I
+        h01 = (q01 - a0 * y1 - y0 * a1 + m0 * y0 * y1) * si2
+        h02 = (q02 - a0 * y2 - y0 * a2 + m0 * y0 * y2) * si2
+        h12 = (q12 - a1 * y2 - y1 * a2 + m0 * y1 * y2) * si2
+        hess = (((q00 - 2.0 * a0 * y0 + m0 * y0 * y0) * si2 - m0 * si, h01, h02),
+                (h01, (q11 - 2.0 * a1 * y1 + m0 * y1 * y1) * si2 - m0 * si, h12),
+                (h02, h12, (q22 - 2.0 * a2 * y2 + m0 * y2 * y2) * si2 - m0 * si))
+        target = (c + a0 / m0, c + a1 / m0, c + a2 / m0) if m0 > 0.0 else tuple(x)
         return m0 * scale, csum * scale, grad, hess, target
 
     def exact(x: Tuple[float, float, float]) -> Tuple[float, float]:
+        y = np.array((x[0] - c, x[1] - c, x[2] - c))
         dens = csum = 0.0
-        for e, (_, _, table) in zip(exponents(x), blocks):
-            e -= (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) * half
+        for col, e in zip(cols, exponents(y)):
+            e -= float(y @ y) * half
             # heights below exp(-700) (~1e-304 of the heaviest kernel's) are taken at that
             # value, so that no subnormal reaches exp (slow on x86); their sum stays below
             # 1e-298 of it
             np.maximum(e, -700.0, out=e)
             np.exp(e, out=e)
             dens += float(e.sum())
-            csum += float(e @ table[10])
+            csum += float(e @ col.clear)
         return dens, csum
     return at, exact
 

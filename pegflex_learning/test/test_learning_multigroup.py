@@ -286,7 +286,9 @@ def test_an_extended_per_particle_density_answers_as_a_fresh_one(by_object, tmp_
         got, want = ext.query(f0), fresh.query(f0)
         ran += gidx.size > 1
         assert got.density == pytest.approx(want.density, rel=1e-9)
-        np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+        # the polish's float32 moment sums add the blocks (main, tail) in another order: the
+        # point it converges to moves by ~1e-7 (moment_point), far below TOL.polish_tolerance
+        np.testing.assert_allclose(got.u, want.u, atol=1e-6)
         assert (got.particles, got.kernels) == (want.particles, want.kernels)
         _assert_exact(ext, f0, got)
     assert ran >= 3
@@ -331,7 +333,7 @@ def test_an_extended_density_answers_as_a_fresh_one(weighting, tmp_path):
         for f0 in probe:
             got, want = ext.query(f0), fresh.query(f0)
             assert got.density == pytest.approx(want.density, rel=1e-9)
-            np.testing.assert_allclose(got.u, want.u, atol=1e-9)
+            np.testing.assert_allclose(got.u, want.u, atol=1e-6)    # float32 sums: as above
             assert (got.particles, got.kernels) == (want.particles, want.kernels)
         snap = ext
     kept = len(ext._modes)

@@ -4,7 +4,7 @@
 import numpy as np
 from pegflex_learning.mixture import Conditional, TOL
 from pegflex_learning.mode_search import (_derivatives, _grid_maxima, _newton_step, find_mode,
-                                          grid_maxima_starts, moment_point, moment_table, polish,
+                                          grid_maxima_starts, moment_point, MomentColumns, polish,
                                           smooth_nodes)
 import pytest
 
@@ -18,11 +18,9 @@ def _mixture(rng, n=3000, s=0.05, centres=3):
 
 def _moments(u, log_a, clear, s2, cuts=()):
     """moment_point over the kernels, split into blocks at the indices ``cuts``."""
-    base = log_a - np.einsum('ij,ij->i', u, u) * (0.5 / s2)
-    table = moment_table(u, clear)
+    cols = MomentColumns.of(u, log_a, clear, s2)
     edges = [0, *cuts, len(u)]
-    return moment_point([(u[a:b] / s2, base[a:b], table[:, a:b])
-                         for a, b in zip(edges[:-1], edges[1:])], s2)
+    return moment_point([(cols.part(a, b), 0.0) for a, b in zip(edges[:-1], edges[1:])], s2)
 
 
 @pytest.mark.parametrize('seed', range(4))
@@ -35,13 +33,15 @@ def test_moments_at_a_point_are_the_kernel_sums(seed):
     for x in rng.uniform(0.0, 1.0, (6, 3)):
         dens, csum, grad, hess, target = _derivatives(cond, x[None])
         d, c, g, h, t = at(tuple(x))
-        # float32 heights (~1e-7 relative each), float64 sums: ~1e-7 relative of each sum of
-        # absolute terms, the Hessian's being ~ density / s^2
+        # float32 heights (~1e-7 relative each) and float32 sums of moments about the box's
+        # centre: ~1e-6 relative of each sum of absolute terms, times the cancellation
+        # ~(|u - x| / s)^2 in the Hessian (measured: 3e-6 of density / s in the gradient,
+        # 4e-5 of density / s^2 in the Hessian)
         assert d == pytest.approx(dens[0], rel=1e-6)
         assert c == pytest.approx(csum[0], rel=1e-6)
         scale = np.abs(grad[0]).max() + dens[0] / np.sqrt(s2)
-        assert np.abs(np.array(g) - grad[0]).max() <= 1e-6 * scale
-        assert np.abs(np.array(h) - hess[0]).max() <= 1e-6 * (np.abs(hess[0]).max()
+        assert np.abs(np.array(g) - grad[0]).max() <= 1e-5 * scale
+        assert np.abs(np.array(h) - hess[0]).max() <= 1e-4 * (np.abs(hess[0]).max()
                                                               + dens[0] / s2)
         assert np.abs(np.array(t) - target[0]).max() <= 1e-5
         d64, c64 = exact(tuple(x))      # the answer's density and clearance: float64
