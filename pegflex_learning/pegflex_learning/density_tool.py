@@ -141,9 +141,12 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
     from pegflex_common.qos import SERVICE_QOS
     from pegflex_common.resend import first_answer, spun
-    rclpy.init()
+    # Ctrl-C stays Python's KeyboardInterrupt (main says "interrupted"): rclpy's handler would
+    # shut the context down under the waiting call, which then raised RCLError (a traceback)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'density_tool_{int(time.time() * 1e3) % 100000}')
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -286,6 +289,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     except (ValueError, QueryError, OSError, StoreRefused) as e:
         print(f'density_tool {args.command}: {e}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        unsure = (' (an add already sent may have been recorded: density_tool status shows the '
+                  "server's count)" if args.command == 'add' else '')
+        print(f'density_tool {args.command}: interrupted{unsure}', file=sys.stderr)
+        return 130
 
 
 if __name__ == '__main__':

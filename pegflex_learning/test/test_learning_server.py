@@ -7,6 +7,7 @@ import re
 import signal
 import time
 
+from conftest import wait_until
 import numpy as np
 from pegflex_common.qos import SERVICE_QOS
 from pegflex_learning.density import CompoundKDE, DensityConfig
@@ -329,3 +330,15 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     timed = re.search(r'^queries: (\d+)\nquery_ms: p50 [0-9.]+ p99 [0-9.]+ over the last '
                       r'(\d+) queries', status.output(), re.M)
     assert timed and int(timed[1]) == int(timed[2]) >= 2, status.output()
+
+
+def test_density_tool_stops_on_ctrl_c_with_one_line(spawn, ros_exe, ros_client):
+    # no server: the query waits for the service; Ctrl-C (SIGINT) once its node is up ends it
+    # with one line and exit 130, not rclpy's RCLError traceback (its handler had shut the
+    # context down under wait_for_service)
+    q = spawn(ros_exe('pegflex_learning', 'density_tool'), 'query', '--features', '0.1,0.2',
+              '--timeout', '120')
+    assert wait_until(lambda: any(n.startswith('density_tool_')
+                                  for n in ros_client.node.get_node_names()), 60), q.output()
+    assert q.stop(signal.SIGINT, timeout=30) == 130, q.output()
+    assert q.output().strip().splitlines() == ['density_tool query: interrupted'], q.output()
