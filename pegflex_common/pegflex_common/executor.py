@@ -213,13 +213,36 @@ def construct_node(factory: Callable[[], Node]) -> Node:
 
     rclpy raises at ``declare_parameter`` for a value outside the descriptor's range or of
     the wrong type (``-p grid_u:=0``, ``-p grid_u:=abc``); its message names the parameter,
-    the value and the range or type expected.
+    the value and the range or type expected. A node class (or a ``functools.partial`` of
+    one) whose constructor raises after ``Node.__init__`` (a refused parameter or store) is
+    destroyed here, while the context is up and nothing spins, rather than by the garbage
+    collector at interpreter exit, after ``rclpy.shutdown`` (rclpy's advice: a node's
+    entities destroyed expressly; a refusing density_server once hung in its end, 0e5e2f8).
     """
     from rclpy.exceptions import ParameterException
+    cls, args, kwargs = factory, (), {}
+    if isinstance(factory, functools.partial):
+        cls, args, kwargs = factory.func, factory.args, factory.keywords
     try:
-        return factory()
+        if not (isinstance(cls, type) and issubclass(cls, Node)):
+            return factory()
+        node = cls.__new__(cls)
+        try:
+            node.__init__(*args, **kwargs)
+        except BaseException:
+            _destroy_partial(node)
+            raise
+        return node
     except ParameterException as err:
         raise StartupRefused(f'invalid start-up parameter: {err}') from None
+
+
+def _destroy_partial(node: Node) -> None:
+    """Destroy a node whose constructor raised (nothing, if it failed inside Node's own)."""
+    try:
+        node.destroy_node()
+    except Exception:  # noqa: B902 - no handle yet (Node.__init__ itself raised): nothing made
+        pass
 
 
 def validate_start_parameters(node: Node, validator: Callable) -> None:

@@ -6,7 +6,8 @@ import threading
 import time
 
 from conftest import wait_until
-from pegflex_common.executor import CellExecutor
+from pegflex_common.executor import CellExecutor, construct_node, StartupRefused
+import pytest
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String
@@ -195,3 +196,26 @@ def test_an_inline_callback_goes_to_the_pool_while_inline_if_says_it_is_not_chea
         node.destroy_node()
     assert set(inline) == {spinner.name}                             # in the spinning thread
     assert all(name.startswith('cell') for name in pooled), pooled  # in the pool
+
+
+def test_a_node_whose_constructor_raises_is_destroyed_there(context):
+    # construct_node destroys a partly built node (its publisher and rcl node) while the
+    # context is up, instead of leaving it to the garbage collector at interpreter exit
+    destroyed = []
+
+    class Refusing(Node):
+        def __init__(self, *, code: int) -> None:
+            super().__init__('refusing', context=context)
+            self.create_publisher(String, 'refusing_out', 1)
+            raise StartupRefused(f'refused ({code})')
+
+        def destroy_node(self) -> None:
+            destroyed.append(self.get_name())
+            super().destroy_node()
+
+    with pytest.raises(StartupRefused, match=r'refused \(7\)'):
+        construct_node(functools.partial(Refusing, code=7))
+    assert destroyed == ['refusing']
+    built = construct_node(functools.partial(Node, 'built', context=context))
+    assert built.get_name() == 'built' and not destroyed[1:]
+    built.destroy_node()
