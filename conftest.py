@@ -18,6 +18,7 @@ import fcntl
 import os
 from pathlib import Path
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -91,10 +92,31 @@ class Process:
             try:
                 self.popen.wait(timeout)
             except subprocess.TimeoutExpired:
+                self._diagnose(sig, timeout)
                 os.killpg(self.popen.pid, signal.SIGKILL)
                 self.popen.wait(5)
         self._out.close()
         return self.popen.returncode
+
+    def _diagnose(self, sig: int, timeout: float) -> None:
+        """Append why a process did not stop to its log: its signal masks and native stacks."""
+        pid = self.popen.pid
+        lines = [f'--- conftest: pid {pid} did not exit within {timeout} s of signal {sig}']
+        try:
+            with open(f'/proc/{pid}/status') as status:
+                lines += [line.rstrip() for line in status if line.startswith('Sig')]
+        except OSError as err:
+            lines.append(f'/proc/{pid}/status: {err}')
+        if shutil.which('gdb'):
+            try:
+                got = subprocess.run(['gdb', '-p', str(pid), '-batch', '-ex',
+                                      'thread apply all bt'], capture_output=True, text=True,
+                                     timeout=60)
+                lines.append(got.stdout[-20000:])
+            except subprocess.TimeoutExpired:
+                lines.append('gdb did not finish within 60 s')
+        self._out.write(('\n'.join(lines) + '\n').encode())
+        self._out.flush()
 
 
 @pytest.fixture

@@ -21,6 +21,8 @@ The offline subcommands read the SQLite file directly (WAL allows it while a ser
 """
 
 import argparse
+import os
+import signal
 import sys
 import time
 from typing import List, Optional
@@ -38,8 +40,17 @@ def _floats(text: str) -> List[float]:
         raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
 
 
-def _store(path: str, bounds: Optional[Bounds] = None) -> ExperienceStore:
-    """Open the store, saying once on stderr when its ``.acks`` file was made."""
+def _store(path: str, bounds: Optional[Bounds] = None,
+           create: bool = False) -> ExperienceStore:
+    """
+    Open the store, saying once on stderr when its ``.acks`` file was made.
+
+    Only ``import`` (``create``) starts a new store at a path that is not there; the commands
+    that read one refuse it, as density_server does a typo, instead of leaving an empty store.
+    """
+    if not create and not os.path.exists(path):
+        raise StoreRefused(f'{os.path.abspath(path)}: no such store; expected an existing '
+                           'experience store (density_tool import makes one from a dataset)')
     store = ExperienceStore(path, bounds)
     if store.acks_initialised:
         print(f'store {store.path} had no {store.acks_path} (the count of acknowledged '
@@ -83,7 +94,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     """Add a dataset to the store."""
     bounds = Bounds(tuple(args.cp_lower), tuple(args.cp_upper), args.max_clearance,
                     args.max_feature)
-    with _store(args.store, bounds) as store:
+    with _store(args.store, bounds, create=True) as store:
         n = store.import_(args.file)
         print(f'imported {n} experiences from {args.file}; the store holds {store.count()}')
     return 0
@@ -142,6 +153,7 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
+    from pegflex_common.executor import bound_teardown
     from pegflex_common.qos import SERVICE_QOS
     from pegflex_common.resend import first_answer, spun
     # Ctrl-C stays Python's KeyboardInterrupt (main says "interrupted"): rclpy's handler would
@@ -169,6 +181,7 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
             print(f'no answer from {name} within {timeout} s', file=sys.stderr)
         return result
     finally:
+        bound_teardown()        # a DDS teardown that hangs: every stack printed, exit 1
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
@@ -284,6 +297,9 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Run density_tool."""
     args = parser().parse_args(argv)
+    # Ctrl-C (SIGINT) ends it with one line even where SIGINT came in ignored (a tool started
+    # in the background by a script keeps that setting), as the nodes' init does
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return args.fn(args)
     except (ValueError, QueryError, OSError, StoreRefused) as e:

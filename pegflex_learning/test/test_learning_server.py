@@ -305,6 +305,14 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     info = spawn(tool, 'info', '--store', store)
     assert info.popen.wait(60) == 0
     assert f'experiences {len(data)}' in info.output()
+    # a path that is not there is refused by the commands that read a store (not made empty)
+    for cmd in (['info'], ['export', tmp_path / 'none.npz']):
+        typo = spawn(tool, cmd[0], '--store', tmp_path / 'typo.sqlite', *cmd[1:])
+        assert typo.popen.wait(60) == 1, typo.output()
+        assert typo.output().strip().splitlines() == [
+            f'density_tool {cmd[0]}: {tmp_path / "typo.sqlite"}: no such store; expected an '
+            'existing experience store (density_tool import makes one from a dataset)']
+    assert not (tmp_path / 'typo.sqlite').exists() and not (tmp_path / 'none.npz').exists()
     out = tmp_path / 'x.npz'
     assert spawn(tool, 'export', '--store', store, out).popen.wait(60) == 0
     imp = spawn(tool, 'import', '--store', tmp_path / 'copy.sqlite', out)
@@ -332,12 +340,16 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     assert timed and int(timed[1]) == int(timed[2]) >= 2, status.output()
 
 
-def test_density_tool_stops_on_ctrl_c_with_one_line(spawn, ros_exe, ros_client):
+@pytest.mark.parametrize('inherited', ['default', 'ignored'])
+def test_density_tool_stops_on_ctrl_c_with_one_line(spawn, ros_exe, ros_client, inherited):
     # no server: the query waits for the service; Ctrl-C (SIGINT) once its node is up ends it
     # with one line and exit 130, not rclpy's RCLError traceback (its handler had shut the
-    # context down under wait_for_service)
-    q = spawn(ros_exe('pegflex_learning', 'density_tool'), 'query', '--features', '0.1,0.2',
-              '--timeout', '120')
+    # context down under wait_for_service); also where SIGINT came in ignored (started in the
+    # background by a script), which Python would otherwise keep
+    tool = [ros_exe('pegflex_learning', 'density_tool'), 'query', '--features', '0.1,0.2',
+            '--timeout', '120']
+    q = spawn(*(tool if inherited == 'default' else
+                ['bash', '-c', "trap '' INT; exec \"$0\" \"$@\"", *tool]))
     assert wait_until(lambda: any(n.startswith('density_tool_')
                                   for n in ros_client.node.get_node_names()), 60), q.output()
     assert q.stop(signal.SIGINT, timeout=30) == 130, q.output()
