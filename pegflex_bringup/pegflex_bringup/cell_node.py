@@ -181,7 +181,12 @@ def shut_down(executor: CellExecutor, nodes: List[Node], config: CellConfig,
 
 def main(args=None) -> int:
     init(with_default_params(args))  # pegflex's signal handling (a stop in order), not rclpy's
-    config = CellConfig()
+    try:        # the cell's own parameters (record, store_path, ...): refused as the nodes' are
+        config = construct_node(CellConfig)
+    except StartupRefused as err:
+        rclpy.logging.get_logger('cell').fatal(f'cell refused to start: CellConfig: {err}')
+        rclpy.try_shutdown()
+        return 2
     nodes: List[Node] = []
     executor = CellExecutor(num_threads=8, report=config.get_logger().error)
     code = 0

@@ -336,6 +336,11 @@ def test_launch_file_starts_the_same_nodes_as_the_cell(ros_exe):
     ('weighting:=bogus', "DensityServer: invalid start-up parameter: weighting 'bogus' is not "
                          'one of clearance, equal'),
     ('grid_u:=0', 'FeatureNode: invalid start-up parameter: Invalid parameter value (0)'),
+    # the cell's own parameters too (a traceback, exit 1, before)
+    ('record:=maybe', "CellConfig: invalid start-up parameter: Trying to set parameter 'record' "
+                      "to 'maybe' of type 'STRING', expecting type 'BOOL'"),
+    ('shutdown_timeout:=-1.0', 'CellConfig: invalid start-up parameter: Invalid parameter '
+                               'value (-1.0)'),
 ])
 def test_cell_refuses_a_bad_start_up_parameter_of_any_node(spawn, ros_exe, override, refusal):
     cell = spawn(ros_exe('pegflex_bringup', 'cell'), '--ros-args', '-p', override)
