@@ -411,7 +411,8 @@ def _write(args, rows, inserts, load, cases):
                   'cached per-group grids, or, with per-particle features, binned by one sparse '
                   'product whose binning is built once per density; Newton polish over every '
                   'active kernel, one start at a time, its moments from float32 exponentials '
-                  'summed in float64, the answer evaluated in float64; kernels kept in group '
+                  "summed in float32 about the box's centre, the answer evaluated in float64; "
+                  'kernels kept in group '
                   'order once per density); groups carrying weight are found through a k-d '
                   'tree over the group features above 64 groups; per-particle features of few '
                   'objects (the jitter store) take the path by object (clusters.py: the '
