@@ -5,6 +5,7 @@ density_tool: inspect, exchange and plot an experience store; query a running de
 Subcommands::
 
     density_tool info   --store PATH                     experiences, particles, objects, d
+                        [--features-of OBJECT]           ... or one object's features (f0)
     density_tool import --store PATH FILE.npz|FILE.csv   add a dataset (one transaction; a
                         [--cp-lower ..] [--cp-upper ..]  row outside the bounds refuses it all)
                         [--max-clearance M] [--max-feature F]
@@ -72,10 +73,19 @@ def _density(args: argparse.Namespace) -> CompoundKDE:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    """Print what the store holds."""
+    """Print what the store holds (or, with ``--features-of``, one object's features)."""
     with _store(args.store) as store:
         arr = store.arrays()
         meta = store.metadata()
+    if args.features_of is not None:
+        sel = arr.object_id == args.features_of
+        if not sel.any():
+            raise ValueError(f'no object {args.features_of!r} in {args.store}; it holds '
+                             f'{", ".join(sorted(set(arr.object_id.tolist()))) or "nothing"}')
+        # the mean over its rows (one vector for a sweep's object; per-scan features vary a
+        # little), comma-separated as query and plot take them
+        print(','.join(f'{v:.9g}' for v in arr.features[sel].mean(axis=0)))
+        return 0
     print(f'store {args.store}')
     print(f'experiences {len(arr)}  successes (particles) {int(arr.success.sum())}  '
           f'failures {int((~arr.success).sum())}')
@@ -263,7 +273,9 @@ def parser() -> argparse.ArgumentParser:
         s.add_argument('--cp-lower', type=_floats, default=[-0.5, -0.5, -0.5])
         s.add_argument('--cp-upper', type=_floats, default=[1.5, 1.5, 1.5])
 
-    store_cmd('info', cmd_info, 'print what the store holds')
+    s = store_cmd('info', cmd_info, 'print what the store holds')
+    s.add_argument('--features-of', metavar='OBJECT', help="print only this object's feature "
+                   'vector (the mean over its rows), comma-separated: a --features value')
     s = store_cmd('import', cmd_import, 'add a .npz/.csv dataset')
     s.add_argument('file')
     s.add_argument('--cp-lower', type=_floats, default=list(Bounds.cp_lower))

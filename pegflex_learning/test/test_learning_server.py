@@ -313,6 +313,14 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
             f'density_tool {cmd[0]}: {tmp_path / "typo.sqlite"}: no such store; expected an '
             'existing experience store (density_tool import makes one from a dataset)']
     assert not (tmp_path / 'typo.sqlite').exists() and not (tmp_path / 'none.npz').exists()
+    # one object's features as --features takes them (the README's query example)
+    name = str(data.object_id[0])
+    of = spawn(tool, 'info', '--store', store, '--features-of', name)
+    assert of.popen.wait(60) == 0, of.output()
+    np.testing.assert_allclose([float(v) for v in of.output().strip().split(',')],
+                               data.features[data.object_id == name].mean(axis=0), rtol=1e-8)
+    nope = spawn(tool, 'info', '--store', store, '--features-of', 'nope')
+    assert nope.popen.wait(60) == 1 and "no object 'nope'" in nope.output(), nope.output()
     out = tmp_path / 'x.npz'
     assert spawn(tool, 'export', '--store', store, out).popen.wait(60) == 0
     imp = spawn(tool, 'import', '--store', tmp_path / 'copy.sqlite', out)
