@@ -47,9 +47,9 @@ class Observer:
     def __init__(self) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from pegflex_common.qos import LATCHED_EVENTS
+        from pegflex_common.qos import LATCHED_EVENTS, topic_qos
         from rclpy.qos import qos_profile_sensor_data
-        from pegflex_msgs.msg import CellStatus, InsertionOutcome
+        from pegflex_msgs.msg import CellStatus, InsertionOutcome, ScannedObject
         from sensor_msgs.msg import Image
         rclpy.init()
         self.node = rclpy.create_node('pegflex_demo')
@@ -65,6 +65,12 @@ class Observer:
                                       LATCHED_EVENTS)
         self.node.create_subscription(Image, '/pegflex/camera/image_raw', self._on_image,
                                       qos_profile_sensor_data)
+        # the scanner starts once this subscription is matched too (run_cell's min_subscribers),
+        # so the first object's status and camera frames reach the observer as they happen: it
+        # had matched the cell after strip_40's insertion in 2 of 3 cold runs (its latched
+        # statuses then came at once, cycle 0.00 s, and no snapshot)
+        self.node.create_subscription(ScannedObject, '/pegflex/scan', lambda _: None,
+                                      topic_qos('/pegflex/scan'))
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -106,9 +112,12 @@ def run_cell() -> int:
     print(f'\n== The cell on {len(OBJECTS)} objects ({len(OBJECTS) - len(LEARNED)} never '
           'learned on), one process ==')
     observer = Observer()
+    from pegflex_bringup.layout import scan_readers
+    readers = len(scan_readers(True)) + 1       # the cell's readers of the scans and this one
     log = open(os.path.join(OUT, 'cell.log'), 'w')
     cell = subprocess.Popen([ros_executable('pegflex_bringup', 'cell'), '--ros-args',
                              '-p', f'objects:={objects}', '-p', 'period:=1.0',
+                             '-p', f'min_subscribers:={readers}',
                              '-p', 'record:=true', '-p', f'output:={bag}',
                              '-p', 'camera:=true', '-p', 'camera_rate:=8.0'],
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
