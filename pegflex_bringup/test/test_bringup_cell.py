@@ -4,6 +4,7 @@
 import functools
 import math
 import os
+import re
 import signal
 import threading
 import time
@@ -261,6 +262,28 @@ def test_an_arm_stopped_during_an_insertion_fails_the_object_and_is_no_experienc
     assert 'no experience' in outcome.failure_reason
     assert 'experience stored' not in procs[-1].output()
     assert ros_client.call(info, GetDensityInfo.Request()).experiences == before
+
+
+def test_an_insertion_past_its_budget_is_canceled_and_the_reason_names_the_budget(
+        spawn, ros_exe, ros_client, tmp_path):
+    """An arm slower than the plan (real_time_factor 0.5: twice the trajectory's time)."""
+    outcomes, statuses = _listen(ros_client)
+    procs = _start(spawn, ros_exe, *_planning(tmp_path),
+                   ('pegflex_sim', 'arm_sim', '-p', 'real_time_factor:=0.5'),
+                   ('pegflex_executor', 'coordinator', '-p', 'insert_timeout_margin:=0.5'))
+    scans = ros_client.node.create_publisher(ScannedObject, '/pegflex/scan', 10)
+    assert _wait_until(lambda: subscribed(ros_client.node, scans, 'coordinator',
+                                          'deformation_node'))
+    scans.publish(scan_msg('strip_80', 'strip_80'))
+    assert _wait_until(lambda: len(outcomes) == 1, timeout=60.0), procs[-1].output()
+    reason = outcomes[0].failure_reason
+    assert not outcomes[0].success
+    got = re.search(r'the insertion did not finish within ([0-9.]+) s \(the ([0-9.]+) s '
+                    r'trajectory \+ insert_timeout_margin 0.5 s; (\d+)% done by its last '
+                    r'feedback\): canceled', reason)
+    assert got, reason
+    assert float(got[1]) == pytest.approx(float(got[2]) + 0.5, abs=0.06)
+    assert 0 < int(got[3]) < 100, reason     # the arm ran at half the plan's speed
 
 
 def test_one_process_cell_inserts_and_stops_cleanly(spawn, ros_exe, ros_client, tmp_path):

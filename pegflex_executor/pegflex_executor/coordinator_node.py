@@ -171,6 +171,7 @@ class Coordinator(Node):
         self._insert = SerialisedActionClient(self, ExecuteInsertion,
                                               '/pegflex/execute_insertion',
                                               callback_group=self._clients_group)
+        self._progress = 0.0    # the running insertion's last feedback (its timeout says it)
         self._status_pub = self.create_publisher(CellStatus, '/pegflex/cell_status',
                                                  LATCHED_EVENTS)
         self._outcome_pub = self.create_publisher(InsertionOutcome, '/pegflex/outcome',
@@ -515,6 +516,7 @@ class Coordinator(Node):
         if not self._insert.server_is_ready():
             raise StageFailed('insert: action /pegflex/execute_insertion is not available')
         goal = ExecuteInsertion.Goal(trajectory=trajectory, model=model)
+        self._progress = 0.0    # the goal's last feedback (one object at a time)
         # A goal is not sent twice: a lost answer to an accepted goal would leave a second
         # copy rejected as 'busy' or, worse, run the insertion twice.
         handle = self._send(lambda: self._insert.send_goal_async(
@@ -531,19 +533,23 @@ class Coordinator(Node):
         duration = (last.sec + last.nanosec * 1e-9) if last else 0.0
         # The wait ends early when the server leaves the graph (a killed arm_sim is dropped by
         # DDS once its participant's lease expires, Fast DDS: 20 s).
-        wrapped = self._wait(handle.get_result_async(),
-                             duration + self._param('insert_timeout_margin'),
+        margin = self._param('insert_timeout_margin')
+        wrapped = self._wait(handle.get_result_async(), duration + margin,
                              alive=self._insert.server_is_ready)
         if wrapped is None:
             if not self._insert.server_is_ready():
                 raise StageFailed('insert: no action server /pegflex/execute_insertion any '
                                   'more (it went away during the insertion)')
             self._wait(handle.cancel_goal_async(), self._param('service_timeout'))
-            raise StageFailed('insert: the insertion did not finish in time (canceled)')
+            raise StageFailed(f'insert: the insertion did not finish within '
+                              f'{duration + margin:.1f} s (the {duration:.2f} s trajectory + '
+                              f'insert_timeout_margin {margin:g} s; {self._progress:.0%} done '
+                              'by its last feedback): canceled')
         return wrapped.result
 
     def _on_feedback(self, feedback) -> None:
         fb = feedback.feedback
+        self._progress = float(fb.progress)
         self.get_logger().debug(f'insert progress {fb.progress:.2f}, '
                                 f'clearance {fb.clearance * 1e3:.2f} mm')
 
