@@ -181,7 +181,8 @@ def parse_args(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument('--qos-profile-overrides-path', metavar='FILE',
                         help='YAML {topic: {reliability, durability, history, depth, ...}} '
                              "(ros2 bag play's format): the QoS to publish those topics with")
-    parser.add_argument('--quiet', action='store_true', help='no progress line')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no progress line (there is none unless stderr is a terminal)')
     args = parser.parse_args(argv)
     if args.rate <= 0 or min(args.start_offset, args.delay, args.wait_subscribers) < 0:
         parser.error('--rate must be > 0; --start-offset, --delay, --wait-subscribers >= 0')
@@ -201,6 +202,11 @@ def main(args=None) -> int:
         bag = read_bag(options.bag, options.topics)
     except (OSError, ValueError) as err:
         print(f'replay: {err}', file=sys.stderr)
+        return 1
+    absent = sorted(set(options.topics or ()) - set(bag.topics()))
+    if absent:          # a typo played nothing and exited 0
+        print(f'replay: {options.bag} has no messages on {", ".join(absent)}; it has '
+              f'{", ".join(sorted(read_bag(options.bag).topics()))}', file=sys.stderr)
         return 1
     if bag.truncated:
         print(f'replay: {options.bag} ends early (no summary, e.g. a killed recorder); '
@@ -240,8 +246,10 @@ def main(args=None) -> int:
         if not stop.is_set():
             node.get_logger().info(f'replay ready: {len(bag.messages)} messages on '
                                    f'{len(bag.topics())} topics from {options.bag}')
+        # the progress line rewrites itself with '\r': on a terminal only (in a log file it
+        # was one line of every update)
         published = play(node, bag.messages, options.rate, options.loop,
-                         options.start_offset, options.quiet, stop)
+                         options.start_offset, options.quiet or not sys.stderr.isatty(), stop)
         if interrupted.is_set() or not node.context.ok():
             print(f'replay: stopped, published {published} messages', file=sys.stderr)
         else:

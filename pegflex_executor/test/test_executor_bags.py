@@ -658,3 +658,15 @@ def test_recover_exit_codes(ros_exe, tmp_path):
     run = _run_recover(ros_exe, path, '--in-place')
     assert run.returncode == 0 and 'is complete' in run.stdout, run.stdout + run.stderr
     assert [m.data for m in bag.read_bag(path).messages] == [serialize_message(String(data='x'))]
+
+
+def test_replay_refuses_topics_the_bag_does_not_have(spawn, ros_exe):
+    # a mistyped --topics played nothing and exited 0; now one line names what the bag has
+    from conftest import WORKSPACE
+    bag = WORKSPACE / 'bags' / 'paper_strips.mcap'
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(bag), '--topics', '/pegflex/scan',
+                   '/nope')
+    assert replay.popen.wait(60) == 1, replay.output()
+    lines = replay.output().strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f'replay: {bag} has no messages on /nope; it has ') and '/pegflex/scan' in lines[0], lines

@@ -197,6 +197,14 @@ def _call(srv_type, name: str, request, timeout: float, probe=None):
         rclpy.try_shutdown()
 
 
+def _code(response) -> str:
+    """Return a response's error_code with its constant's name (``4 (OUT_OF_BOUNDS)``)."""
+    cls = type(response)
+    names = [k for k in dir(cls) if k.isupper() and type(getattr(cls, k)) is int
+             and getattr(cls, k) == response.error_code]
+    return f'{response.error_code} ({names[0]})' if names else str(response.error_code)
+
+
 def cmd_query(args: argparse.Namespace) -> int:
     """Call /pegflex/get_control_point and print the response."""
     from pegflex_msgs.srv import GetControlPoint
@@ -204,7 +212,7 @@ def cmd_query(args: argparse.Namespace) -> int:
                 GetControlPoint.Request(features=args.features), args.timeout)
     if res is None:
         return 2
-    print(f'success: {res.success}\nerror_code: {res.error_code}\nmessage: {res.message}\n'
+    print(f'success: {res.success}\nerror_code: {_code(res)}\nmessage: {res.message}\n'
           f'control_point: x={res.control_point.x:.6f} z={res.control_point.z:.6f} '
           f'pitch={res.control_point.pitch:.6f}\ndensity: {res.density:.6g}\n'
           f'expected_clearance: {res.expected_clearance:.6g}\nparticles: {res.particles}')
@@ -229,7 +237,7 @@ def cmd_add(args: argparse.Namespace) -> int:
                 probe=AddExperience.Request(object_id='density_tool probe'))
     if res is None:
         return 2
-    print(f'accepted: {res.accepted}\nerror_code: {res.error_code}\nmessage: {res.message}\n'
+    print(f'accepted: {res.accepted}\nerror_code: {_code(res)}\nmessage: {res.message}\n'
           f'particles: {res.particles}')
     return 0 if res.accepted else 1
 

@@ -334,7 +334,7 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     assert q.popen.wait(60) == 0, q.output()
     assert 'success: True' in q.output() and 'control_point: x=' in q.output()
     bad = spawn(tool, 'query', '--features', '0.1')
-    assert bad.popen.wait(60) == 1 and 'error_code: 2' in bad.output()
+    assert bad.popen.wait(60) == 1 and 'error_code: 2 (WRONG_DIMENSION)' in bad.output()
     # an add goes once (its probe, an add without features, is refused): one experience more
     add = spawn(tool, 'add', '--object-id', 'tool-add', '--features', f0, '--cp', '0.5,0.5,0.5',
                 '--success', '1', '--clearance', '0.002')
