@@ -226,10 +226,13 @@ def cmd_add(args: argparse.Namespace) -> int:
     if len(args.cp) != 3:
         print('--cp needs 3 values x,z,pitch', file=sys.stderr)
         return 2
+    if args.success and args.clearance is None:
+        print('a success needs --clearance (its minimal clearance, m)', file=sys.stderr)
+        return 2
     req = AddExperience.Request(object_id=args.object_id, features=args.features,
                                 control_point=ControlPoint(x=args.cp[0], z=args.cp[1],
                                                            pitch=args.cp[2]),
-                                success=bool(args.success), min_clearance=args.clearance,
+                                success=bool(args.success), min_clearance=args.clearance or 0.0,
                                 source=args.source)
     # an add without features is refused (nothing stored): the probe before the add, which
     # goes once (a second copy would store the experience twice)
@@ -304,12 +307,16 @@ def parser() -> argparse.ArgumentParser:
         s.add_argument('--timeout', type=float, default=10.0, help='[s] wait bound')
         s.set_defaults(fn=fn)
         if name in ('query', 'add'):
-            s.add_argument('--features', type=_floats, required=True)
+            s.add_argument('--features', type=_floats, required=True,
+                           help="the object's feature vector, comma-separated (info "
+                                '--features-of OBJECT prints one)')
         if name == 'add':
             s.add_argument('--object-id', required=True)
             s.add_argument('--cp', type=_floats, required=True, help='x,z,pitch (normalised)')
             s.add_argument('--success', type=int, choices=(0, 1), required=True)
-            s.add_argument('--clearance', type=float, default=0.0, help='[m]')
+            s.add_argument('--clearance', type=float, default=None,
+                           help='[m] the minimal clearance of the insertion: required with '
+                                '--success 1 (0 gives it no weight under clearance weighting)')
             s.add_argument('--source', default='sim', choices=('sim', 'real'))
     return p
 

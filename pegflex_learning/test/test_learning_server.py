@@ -335,6 +335,10 @@ def test_density_tool_offline_and_over_dds(spawn, ros_exe, tmp_path):
     assert 'success: True' in q.output() and 'control_point: x=' in q.output()
     bad = spawn(tool, 'query', '--features', '0.1')
     assert bad.popen.wait(60) == 1 and 'error_code: 2 (WRONG_DIMENSION)' in bad.output()
+    # a success needs its clearance (0 would weigh nothing under the clearance weighting)
+    bare = spawn(tool, 'add', '--object-id', 'tool-add', '--features', f0, '--cp', '0.5,0.5,0.5',
+                 '--success', '1')
+    assert bare.popen.wait(60) == 2 and 'a success needs --clearance' in bare.output()
     # an add goes once (its probe, an add without features, is refused): one experience more
     add = spawn(tool, 'add', '--object-id', 'tool-add', '--features', f0, '--cp', '0.5,0.5,0.5',
                 '--success', '1', '--clearance', '0.002')
