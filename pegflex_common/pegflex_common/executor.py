@@ -204,7 +204,13 @@ class CellExecutor(Executor):
 
 
 class StartupRefused(ValueError):
-    """A node cannot start (e.g. a start-up parameter is invalid); the message says why."""
+    """
+    A node cannot start (e.g. a start-up parameter is invalid); the message says why.
+
+    ``node``: the refusing node's name when :func:`construct_node` knew it (its logger's).
+    """
+
+    node: Optional[str] = None
 
 
 def construct_node(factory: Callable[[], Node]) -> Node:
@@ -229,20 +235,38 @@ def construct_node(factory: Callable[[], Node]) -> Node:
         node = cls.__new__(cls)
         try:
             node.__init__(*args, **kwargs)
-        except BaseException:
-            _destroy_partial(node)
+        except BaseException as err:
+            name = _destroy_partial(node)
+            if isinstance(err, (StartupRefused, ParameterException)):
+                refused = (err if isinstance(err, StartupRefused) else
+                           StartupRefused(f'invalid start-up parameter: {err}'))
+                refused.node = refused.node or name
+                raise refused from None
             raise
         return node
     except ParameterException as err:
         raise StartupRefused(f'invalid start-up parameter: {err}') from None
 
 
-def _destroy_partial(node: Node) -> None:
-    """Destroy a node whose constructor raised (nothing, if it failed inside Node's own)."""
+def _destroy_partial(node: Node) -> Optional[str]:
+    """
+    Destroy a node whose constructor raised; return its name (None: Node's own raised).
+
+    The class's ``destroy_node`` first; should it fail on the half-built object (it may read
+    what the constructor never made), rclpy's own.
+    """
+    try:
+        name = node.get_name()
+    except Exception:  # noqa: B902 - no handle yet (Node.__init__ itself raised): nothing made
+        return None
     try:
         node.destroy_node()
-    except Exception:  # noqa: B902 - no handle yet (Node.__init__ itself raised): nothing made
-        pass
+    except Exception:  # noqa: B902 - the subclass's teardown needs what was never built
+        try:
+            Node.destroy_node(node)
+        except Exception:  # noqa: B902 - already destroyed by the subclass's part
+            pass
+    return name
 
 
 def validate_start_parameters(node: Node, validator: Callable) -> None:
@@ -409,7 +433,8 @@ def run_node(factory: Callable[[], Node],
         spinner.add_node(node)
         spin_until_stopped(spinner)
     except StartupRefused as err:
-        rclpy.logging.get_logger(getattr(factory, '__name__', 'node')).fatal(str(err))
+        rclpy.logging.get_logger(err.node or getattr(factory, '__name__', 'node')).fatal(
+            str(err))
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -213,9 +213,32 @@ def test_a_node_whose_constructor_raises_is_destroyed_there(context):
             destroyed.append(self.get_name())
             super().destroy_node()
 
-    with pytest.raises(StartupRefused, match=r'refused \(7\)'):
+    with pytest.raises(StartupRefused, match=r'refused \(7\)') as refused:
         construct_node(functools.partial(Refusing, code=7))
-    assert destroyed == ['refusing']
+    assert destroyed == ['refusing'] and refused.value.node == 'refusing'   # its logger's name
     built = construct_node(functools.partial(Node, 'built', context=context))
     assert built.get_name() == 'built' and not destroyed[1:]
     built.destroy_node()
+
+
+def test_a_half_built_node_whose_own_teardown_fails_is_destroyed_by_rclpys(context):
+    # a subclass's destroy_node may read what its constructor never made: rclpy's then runs
+    from rclpy.exceptions import InvalidHandle
+
+    made = []
+
+    class HalfBuilt(Node):
+        def __init__(self) -> None:
+            super().__init__('half_built', context=context)
+            made.append(self)
+            raise StartupRefused('refused early')
+
+        def destroy_node(self) -> None:
+            self._engine.close()        # never made: AttributeError
+            super().destroy_node()
+
+    with pytest.raises(StartupRefused) as refused:
+        construct_node(HalfBuilt)
+    assert refused.value.node == 'half_built'
+    with pytest.raises(InvalidHandle):
+        made[0].get_name()              # its rcl node is gone

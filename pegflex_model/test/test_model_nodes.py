@@ -282,6 +282,7 @@ def test_feature_node_refuses_a_bad_start_up_value_in_one_line(spawn, ros_exe, v
     assert node.popen.wait(60) == 2, node.output()
     fatal = [line for line in node.output().splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and 'invalid start-up parameter' in fatal[0] and reason in fatal[0]
+    assert '[feature_node]:' in fatal[0], fatal     # the node's name, not its class's
     assert 'Traceback' not in node.output()
 
 
