@@ -91,6 +91,11 @@ class Replayer(Node):
             time.sleep(0.05)
         return False
 
+    def unsubscribed(self) -> List[str]:
+        """Return the topics no subscription has matched (sorted)."""
+        return sorted(t for t, p in self._topic_publishers.items()
+                      if p.get_subscription_count() == 0)
+
     def wait_for_acks(self, timeout: float) -> bool:
         """Wait until reliable subscribers acknowledged everything (late matches resend)."""
         from rclpy.duration import Duration
@@ -242,7 +247,8 @@ def main(args=None) -> int:
         stop.wait(options.delay)
         if options.wait_subscribers > 0 and not stop.is_set() and \
                 not node.wait_for_subscribers(options.wait_subscribers, stop):
-            node.get_logger().warning('not every topic has a subscriber; playing anyway')
+            node.get_logger().warning(f'no subscriber after {options.wait_subscribers:g} s on '
+                                      f'{", ".join(node.unsubscribed())}; playing anyway')
         if not stop.is_set():
             node.get_logger().info(f'replay ready: {len(bag.messages)} messages on '
                                    f'{len(bag.topics())} topics from {options.bag}')

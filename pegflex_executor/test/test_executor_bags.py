@@ -670,3 +670,12 @@ def test_replay_refuses_topics_the_bag_does_not_have(spawn, ros_exe):
     lines = replay.output().strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(
         f'replay: {bag} has no messages on /nope; it has ') and '/pegflex/scan' in lines[0], lines
+
+
+def test_replay_names_the_topics_nobody_subscribed_to(spawn, ros_exe):
+    from conftest import WORKSPACE
+    bag = WORKSPACE / 'bags' / 'paper_strips.mcap'
+    replay = spawn(ros_exe('pegflex_executor', 'replay'), str(bag), '--topics', '/pegflex/scan',
+                   '--delay', '0', '--wait-subscribers', '0.5', '--rate', '100')
+    assert replay.popen.wait(60) == 0, replay.output()
+    assert 'no subscriber after 0.5 s on /pegflex/scan; playing anyway' in replay.output()
