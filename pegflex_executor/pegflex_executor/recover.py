@@ -254,7 +254,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='recover', description=__doc__.split('\n\n')[0])
     parser.add_argument('bag', help='MCAP file to recover (read only unless --in-place)')
     target = parser.add_mutually_exclusive_group()
-    target.add_argument('-o', '--output', help='file to write; default BAG.recovered.mcap')
+    target.add_argument('-o', '--output', help='file to write; default BAG.recovered.mcap '
+                        '(BAG.recovered-2.mcap, ... when it exists)')
     target.add_argument('--in-place', action='store_true',
                         help='replace BAG by the recovered file')
     parser.add_argument('--quiet', action='store_true', help='print nothing but errors')
@@ -262,7 +263,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     source = options.bag
     if not os.path.isfile(source):
         parser.error(f'{source} is not a file')
-    output = source if options.in_place else options.output or default_output(source)
+    if is_complete(source) and not options.output:
+        # nothing to recover: no copy (an -o asks for one, e.g. to re-index)
+        print(f'recover: {source} is complete (footer and end magic): nothing to do')
+        return 0
+    # the default name is never overwritten: run.recovered-2.mcap etc. when it exists
+    output = source if options.in_place else options.output or free_output(source)
     if not options.in_place and os.path.abspath(output) == os.path.abspath(source):
         parser.error('the output is the input; pass --in-place to replace it')
     try:

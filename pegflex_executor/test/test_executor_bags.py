@@ -679,3 +679,20 @@ def test_replay_names_the_topics_nobody_subscribed_to(spawn, ros_exe):
                    '--delay', '0', '--wait-subscribers', '0.5', '--rate', '100')
     assert replay.popen.wait(60) == 0, replay.output()
     assert 'no subscriber after 0.5 s on /pegflex/scan; playing anyway' in replay.output()
+
+
+def test_recover_leaves_a_complete_bag_and_never_overwrites_a_copy(ros_exe, tmp_path):
+    import shutil
+    from conftest import WORKSPACE
+    whole = tmp_path / 'whole.mcap'
+    shutil.copy(WORKSPACE / 'bags' / 'paper_strips.mcap', whole)
+    run = _run_recover(ros_exe, whole)
+    assert run.returncode == 0 and 'is complete (footer and end magic): nothing to do' in \
+        run.stdout, run.stdout + run.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['whole.mcap']
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(whole.read_bytes()[:-100])      # the footer and end magic gone
+    first, second = _run_recover(ros_exe, cut), _run_recover(ros_exe, cut)
+    assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
+    a, b = tmp_path / 'cut.recovered.mcap', tmp_path / 'cut.recovered-2.mcap'
+    assert a.read_bytes() == b.read_bytes() and not bag.read_bag(str(b)).truncated
