@@ -696,3 +696,11 @@ def test_recover_leaves_a_complete_bag_and_never_overwrites_a_copy(ros_exe, tmp_
     assert first.returncode == 0 and second.returncode == 0, first.stderr + second.stderr
     a, b = tmp_path / 'cut.recovered.mcap', tmp_path / 'cut.recovered-2.mcap'
     assert a.read_bytes() == b.read_bytes() and not bag.read_bag(str(b)).truncated
+
+
+def test_a_file_that_is_not_an_mcap_is_named_by_its_first_bytes(tmp_path):
+    text = tmp_path / 'notes.mcap'
+    text.write_bytes(b'# just a text file\n')
+    with pytest.raises(ValueError, match=r"is not an MCAP file: it starts with b'# just a', not "
+                                         r"MCAP's magic"):
+        bag.read_bag(str(text))
