@@ -295,11 +295,12 @@ def read_bag(path: str, topics: Optional[Iterable[str]] = None) -> Bag:
                         record.publish_time, channel.metadata.get('offered_qos_profiles', '')))
         except (McapError, EOFError, struct.error, zstandard.ZstdError) as err:
             if profile is None:
+                from pegflex_executor.recover import MAGIC      # stdlib only: no cycle
                 with open(path, 'rb') as f:
-                    start = f.read(8)
-                if not start.startswith(b'\x89MCAP'):      # the library prints the bytes
+                    start = f.read(len(MAGIC))
+                if start != MAGIC:      # the library prints the bytes as a tuple of numbers
                     raise ValueError(f'{path} is not an MCAP file: it starts with {start!r}, '
-                                     "not MCAP's magic b'\\x89MCAP0\\r\\n'") from err
+                                     f"not MCAP's magic {MAGIC!r}") from err
                 raise ValueError(f'{path} is not an MCAP file: {err}') from err
             truncated = True
     messages.sort(key=lambda m: m.log_time)
